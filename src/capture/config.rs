@@ -1,0 +1,317 @@
+//! `capture.toml`: parsed with no side effects into [`CaptureConfig`], then checked.
+//!
+//! Every table denies unknown keys, so a typo is an error naming the key rather than a
+//! silently ignored setting (`docs/capture-format.md`).
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+use super::CaptureError;
+
+/// How 8- and 16-bit images are encoded. EXR is always linear.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Encoding {
+    /// sRGB transfer curve (what cameras write).
+    #[default]
+    Srgb,
+    /// Values are proportional to radiance.
+    Linear,
+}
+
+/// The printed checkerboard.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoardSpec {
+    /// Inner corners along board x, along board y.
+    pub inner_corners: [u32; 2],
+    /// Edge of one square, metres.
+    pub square: f64,
+}
+
+/// Known intrinsics (`[camera]`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraSpec {
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// Focal length x, pixels.
+    pub fx: f64,
+    /// Focal length y, pixels.
+    pub fy: f64,
+    /// Principal point x, pixels (top-left pixel centre at 0).
+    pub cx: f64,
+    /// Principal point y, pixels.
+    pub cy: f64,
+    /// `k1 k2 p1 p2 k3`.
+    #[serde(default)]
+    pub dist: [f64; 5],
+}
+
+/// Point lights or directional lights.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LightKind {
+    /// Isotropic point light with inverse-square falloff.
+    #[default]
+    Point,
+    /// Light at infinity: a direction toward the light.
+    Directional,
+}
+
+/// How light positions are obtained.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LightMethod {
+    /// Positions or directions written in `capture.toml`.
+    Given,
+    /// Shadows of vertical pins in `lightcal/`.
+    #[default]
+    Pins,
+    /// Irradiance falloff on the board's white squares.
+    Shading,
+    /// Highlights on mirror spheres.
+    Spheres,
+}
+
+/// The frame given light positions are written in.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Frame {
+    /// OpenCV camera frame.
+    #[default]
+    Camera,
+    /// Board frame (z up).
+    Board,
+}
+
+/// A vertical calibration pin standing on the board.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PinSpec {
+    /// Foot of the pin, board x y, metres.
+    pub at: [f64; 2],
+    /// Height from the board surface to the tip, metres.
+    pub height: f64,
+}
+
+/// `[lights]`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LightsSpec {
+    /// Point or directional.
+    #[serde(default)]
+    pub kind: LightKind,
+    /// How positions are found.
+    #[serde(default)]
+    pub method: LightMethod,
+    /// Frame of given positions or directions.
+    #[serde(default)]
+    pub frame: Frame,
+    /// Given point-light positions, one per `lights/` image.
+    #[serde(default)]
+    pub positions: Option<Vec<[f64; 3]>>,
+    /// Given unit directions toward directional lights, one per `lights/` image.
+    #[serde(default)]
+    pub directions: Option<Vec<[f64; 3]>>,
+    /// Calibration pins (`method = "pins"`).
+    #[serde(default)]
+    pub pins: Vec<PinSpec>,
+}
+
+/// `[object]`: a bounding sphere in the board frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObjectSpec {
+    /// Centre, board frame (camera frame when there is no board), metres.
+    pub center: [f64; 3],
+    /// Radius, metres.
+    pub radius: f64,
+}
+
+/// What the ground is.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GroundKind {
+    /// The board plane z = 0.
+    #[default]
+    Board,
+    /// No known ground: everything seen is reconstructed.
+    None,
+}
+
+/// `[ground]`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GroundSpec {
+    /// Board plane or none.
+    #[serde(default)]
+    pub kind: GroundKind,
+    /// Known board-to-camera rotation, row-major.
+    #[serde(default, rename = "R")]
+    pub r: Option<[[f64; 3]; 3]>,
+    /// Known board-to-camera translation, metres.
+    #[serde(default)]
+    pub t: Option<[f64; 3]>,
+}
+
+/// The whole `capture.toml`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CaptureConfig {
+    /// Encoding of 8/16-bit images.
+    #[serde(default)]
+    pub encoding: Encoding,
+    /// The checkerboard; may be absent only in a board-less capture.
+    #[serde(default)]
+    pub board: Option<BoardSpec>,
+    /// Known intrinsics.
+    #[serde(default)]
+    pub camera: Option<CameraSpec>,
+    /// Lights.
+    #[serde(default)]
+    pub lights: LightsSpec,
+    /// Bounding sphere of the object.
+    #[serde(default)]
+    pub object: Option<ObjectSpec>,
+    /// Ground plane.
+    #[serde(default)]
+    pub ground: GroundSpec,
+}
+
+impl CaptureConfig {
+    /// Parses `capture.toml` text; `path` is only used in error messages.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, CaptureError> {
+        let cfg: CaptureConfig = toml::from_str(text).map_err(|e| {
+            let (line, col) = e.span().map(|s| line_col(text, s.start)).unwrap_or((0, 0));
+            CaptureError::Toml {
+                path: path.to_path_buf(),
+                line,
+                col,
+                msg: e.message().trim().replace('\n', " "),
+            }
+        })?;
+        cfg.check(path)?;
+        Ok(cfg)
+    }
+
+    /// Serialises back to TOML (used by the synthetic rig and importers).
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// Checks what can be checked without looking at the images.
+    pub fn check(&self, path: &Path) -> Result<(), CaptureError> {
+        let bad = |msg: String| CaptureError::Invalid { path: path.to_path_buf(), msg };
+        if let Some(b) = &self.board {
+            let [nx, ny] = b.inner_corners;
+            if nx < 2 || ny < 2 {
+                return Err(bad(format!(
+                    "[board] inner_corners = [{nx}, {ny}]: each count must be at least 2"
+                )));
+            }
+            if nx % 2 == ny % 2 {
+                return Err(bad(format!(
+                    "[board] inner_corners = [{nx}, {ny}]: both counts are {}, so the board looks \
+                     the same turned 180 degrees and its frame is ambiguous; use one odd and one \
+                     even count (e.g. 9 x 6)",
+                    if nx % 2 == 0 { "even" } else { "odd" }
+                )));
+            }
+            if !(b.square.is_finite() && b.square > 0.0) {
+                return Err(bad(format!(
+                    "[board] square = {}: must be a positive length in metres",
+                    b.square
+                )));
+            }
+        } else {
+            let boardless = self.camera.is_some()
+                && self.lights.method == LightMethod::Given
+                && self.lights.frame == Frame::Camera
+                && self.ground.kind == GroundKind::None;
+            if !boardless {
+                return Err(bad(
+                    "[board] is missing; it may be left out only when [camera] is given, lights \
+                     are given in the camera frame and [ground] kind = \"none\""
+                        .into(),
+                ));
+            }
+        }
+        if let Some(c) = &self.camera {
+            let finite = [c.fx, c.fy, c.cx, c.cy].iter().chain(c.dist.iter()).all(|v| v.is_finite());
+            if c.width == 0 || c.height == 0 || !finite || c.fx <= 0.0 || c.fy <= 0.0 {
+                return Err(bad(format!(
+                    "[camera] needs width, height > 0 and finite fx, fy > 0 (got {}x{}, fx {}, fy {})",
+                    c.width, c.height, c.fx, c.fy
+                )));
+            }
+        }
+        let l = &self.lights;
+        if l.method == LightMethod::Given {
+            match l.kind {
+                LightKind::Point if l.positions.is_none() => {
+                    return Err(bad("[lights] method = \"given\", kind = \"point\" needs `positions`".into()))
+                }
+                LightKind::Directional if l.directions.is_none() => {
+                    return Err(bad(
+                        "[lights] method = \"given\", kind = \"directional\" needs `directions`".into()
+                    ))
+                }
+                _ => {}
+            }
+            for p in l.positions.iter().flatten().chain(l.directions.iter().flatten()) {
+                if p.iter().any(|v| !v.is_finite()) {
+                    return Err(bad(format!("[lights] a given light {p:?} is not finite")));
+                }
+            }
+            if l.kind == LightKind::Directional {
+                for d in l.directions.iter().flatten() {
+                    let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                    if n < 1e-9 {
+                        return Err(bad(format!("[lights] direction {d:?} has zero length")));
+                    }
+                }
+            }
+            if l.frame == Frame::Board && self.board.is_none() {
+                return Err(bad("[lights] frame = \"board\" needs a [board]".into()));
+            }
+        }
+        if l.method == LightMethod::Pins && self.board.is_some() && l.pins.is_empty() {
+            // Not fatal here: a capture may give masks and have lights calibrated elsewhere.
+        }
+        for p in &l.pins {
+            if !(p.height.is_finite() && p.height > 0.0) || p.at.iter().any(|v| !v.is_finite()) {
+                return Err(bad(format!(
+                    "[[lights.pins]] at {:?} height {}: needs a positive height",
+                    p.at, p.height
+                )));
+            }
+        }
+        if let Some(o) = &self.object {
+            if !(o.radius.is_finite() && o.radius > 0.0) || o.center.iter().any(|v| !v.is_finite()) {
+                return Err(bad(format!("[object] radius {} must be positive and center finite", o.radius)));
+            }
+        }
+        if self.ground.r.is_some() != self.ground.t.is_some() {
+            return Err(bad("[ground] R and t must be given together".into()));
+        }
+        if let Some(r) = &self.ground.r {
+            let m = nalgebra::Matrix3::from_fn(|i, j| r[i][j]);
+            let err = (m.transpose() * m - nalgebra::Matrix3::identity()).norm();
+            if !err.is_finite() || err > 1e-3 || m.determinant() < 0.0 {
+                return Err(bad("[ground] R is not a rotation matrix (R^T R != I or det < 0)".into()));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// 1-based line and column of a byte offset.
+fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let col = before.rsplit('\n').next().map_or(0, |s| s.chars().count()) + 1;
+    (line, col)
+}

@@ -1,0 +1,506 @@
+//! A sparse, blocked grid of signed distance samples with trilinear interpolation.
+//!
+//! Samples sit at `origin + voxel * (i, j, k)` for `i < dims[0]` etc. (world frame, metres).
+//! The grid is cut into blocks of [`BLOCK`]^3 samples; only blocks near the surface store
+//! values. An absent block is entirely outside (value `+truncation`) or entirely inside
+//! (`-truncation`). Stored values are the optimisation parameters of the reconstruction:
+//! sample `(i, j, k)` of stored block `b` is `values[b * BLOCK^3 + local index]`.
+//!
+//! Interpolation inside cell `(i, j, k)` with fractional position `(x, y, z)` in [0, 1)^3:
+//!
+//! ```text
+//! f(p) = sum over corners c in {0,1}^3 of w_c f[i + cx, j + cy, k + cz]
+//! w_c  = (cx ? x : 1 - x) (cy ? y : 1 - y) (cz ? z : 1 - z)
+//! df/dp = (1 / voxel) * (dw_c/dx, dw_c/dy, dw_c/dz) f[...]
+//! ```
+//!
+//! File format (`sdf.bin`, little endian): 8 bytes `UMBRASDF`, u32 format version (1), u32
+//! length N of a UTF-8 JSON header ([`SdfHeader`]), the N header bytes, then one u32 per block
+//! (block table, x fastest: a stored block's index, or `u32::MAX` outside / `u32::MAX - 1`
+//! inside), then `stored_blocks * BLOCK^3` f32 values (x fastest within a block).
+
+use std::io::{Read, Write};
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Samples per block edge.
+pub const BLOCK: usize = 8;
+/// Samples per block.
+pub const BLOCK3: usize = BLOCK * BLOCK * BLOCK;
+/// Block-table code of an absent block that is entirely outside the object.
+pub const ABSENT_OUTSIDE: u32 = u32::MAX;
+/// Block-table code of an absent block that is entirely inside the object.
+pub const ABSENT_INSIDE: u32 = u32::MAX - 1;
+
+const MAGIC: &[u8; 8] = b"UMBRASDF";
+const VERSION: u32 = 1;
+/// Refuses headers that would allocate absurd amounts (hostile or corrupt files).
+const MAX_SAMPLES_PER_AXIS: usize = 4096;
+const MAX_HEADER_BYTES: u32 = 1 << 20;
+
+/// Errors reading or building a grid.
+#[derive(Debug, Error)]
+pub enum GridError {
+    /// I/O failure.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// A file that is not a valid `sdf.bin`.
+    #[error("{path}: not a valid umbra SDF file: {msg}")]
+    Format {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        msg: String,
+    },
+}
+
+/// The JSON header of `sdf.bin`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SdfHeader {
+    /// World position of sample (0, 0, 0), metres.
+    pub origin: [f64; 3],
+    /// Sample spacing, metres.
+    pub voxel: f64,
+    /// Samples per axis (multiples of `block`).
+    pub dims: [usize; 3],
+    /// Block edge in samples (always [`BLOCK`]).
+    pub block: usize,
+    /// Value of absent blocks' samples (positive), metres.
+    pub truncation: f32,
+    /// Number of stored blocks.
+    pub stored_blocks: usize,
+    /// `"board"` or `"camera"`: the world frame the grid lives in.
+    pub frame: String,
+}
+
+/// A sparse blocked SDF grid.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SdfGrid {
+    /// World position of sample (0, 0, 0), metres.
+    pub origin: [f64; 3],
+    /// Sample spacing, metres.
+    pub voxel: f64,
+    /// Samples per axis (multiples of [`BLOCK`]).
+    pub dims: [usize; 3],
+    /// Value of samples in absent blocks, positive, metres.
+    pub truncation: f32,
+    /// `"board"` or `"camera"`.
+    pub frame: String,
+    /// Per block (x fastest): stored index or an `ABSENT_*` code.
+    pub block_table: Vec<u32>,
+    /// Stored samples, `BLOCK3` per stored block.
+    pub values: Vec<f32>,
+}
+
+/// Interpolation stencil of one point: the 8 corner samples and their weights.
+#[derive(Clone, Copy, Debug)]
+pub struct Stencil {
+    /// Index into `values` of each corner, or `usize::MAX` for an absent (constant) corner.
+    pub index: [usize; 8],
+    /// Corner values.
+    pub value: [f32; 8],
+    /// Fractional position in the cell.
+    pub frac: [f32; 3],
+}
+
+impl Stencil {
+    /// Trilinear weights of the 8 corners (corner c = bits x | y << 1 | z << 2).
+    #[inline]
+    pub fn weights(&self) -> [f32; 8] {
+        let [x, y, z] = self.frac;
+        let mut w = [0.0; 8];
+        for (c, wc) in w.iter_mut().enumerate() {
+            let wx = if c & 1 != 0 { x } else { 1.0 - x };
+            let wy = if c & 2 != 0 { y } else { 1.0 - y };
+            let wz = if c & 4 != 0 { z } else { 1.0 - z };
+            *wc = wx * wy * wz;
+        }
+        w
+    }
+
+    /// Gradient weights: d w_c / d p (per metre, given `inv_voxel`).
+    #[inline]
+    pub fn grad_weights(&self, inv_voxel: f32) -> [[f32; 3]; 8] {
+        let [x, y, z] = self.frac;
+        let mut g = [[0.0; 3]; 8];
+        for (c, gc) in g.iter_mut().enumerate() {
+            let (bx, by, bz) = (c & 1 != 0, c & 2 != 0, c & 4 != 0);
+            let wx = if bx { x } else { 1.0 - x };
+            let wy = if by { y } else { 1.0 - y };
+            let wz = if bz { z } else { 1.0 - z };
+            let dx = if bx { 1.0 } else { -1.0 };
+            let dy = if by { 1.0 } else { -1.0 };
+            let dz = if bz { 1.0 } else { -1.0 };
+            *gc = [dx * wy * wz * inv_voxel, wx * dy * wz * inv_voxel, wx * wy * dz * inv_voxel];
+        }
+        g
+    }
+
+    /// Interpolated value.
+    #[inline]
+    pub fn value(&self) -> f32 {
+        let w = self.weights();
+        (0..8).map(|c| w[c] * self.value[c]).sum()
+    }
+
+    /// Interpolated gradient, per metre.
+    #[inline]
+    pub fn gradient(&self, inv_voxel: f32) -> [f32; 3] {
+        let g = self.grad_weights(inv_voxel);
+        let mut out = [0.0f32; 3];
+        for c in 0..8 {
+            for a in 0..3 {
+                out[a] += g[c][a] * self.value[c];
+            }
+        }
+        out
+    }
+}
+
+impl SdfGrid {
+    /// Blocks per axis.
+    pub fn blocks(&self) -> [usize; 3] {
+        [self.dims[0] / BLOCK, self.dims[1] / BLOCK, self.dims[2] / BLOCK]
+    }
+
+    /// Number of stored blocks.
+    pub fn stored_blocks(&self) -> usize {
+        self.values.len() / BLOCK3
+    }
+
+    /// World position of sample (i, j, k).
+    pub fn sample_pos(&self, i: usize, j: usize, k: usize) -> [f64; 3] {
+        [
+            self.origin[0] + self.voxel * i as f64,
+            self.origin[1] + self.voxel * j as f64,
+            self.origin[2] + self.voxel * k as f64,
+        ]
+    }
+
+    /// World-space box covered by the samples: (min, max).
+    pub fn extent(&self) -> ([f64; 3], [f64; 3]) {
+        let max = self.sample_pos(self.dims[0] - 1, self.dims[1] - 1, self.dims[2] - 1);
+        (self.origin, max)
+    }
+
+    /// Builds a grid by sampling `f` (world position -> signed distance), storing only blocks
+    /// where some sample (or the block's neighbourhood up to `band`) is within `band` of zero.
+    /// `dims` is rounded up to multiples of [`BLOCK`].
+    pub fn from_fn<F>(origin: [f64; 3], voxel: f64, dims: [usize; 3], band: f32, frame: &str, f: F) -> Self
+    where
+        F: Fn([f64; 3]) -> f32 + Sync,
+    {
+        use rayon::prelude::*;
+        let dims = dims.map(|d| d.div_ceil(BLOCK).max(1) * BLOCK);
+        let nb = [dims[0] / BLOCK, dims[1] / BLOCK, dims[2] / BLOCK];
+        let total = nb[0] * nb[1] * nb[2];
+        let grid0 = SdfGrid {
+            origin,
+            voxel,
+            dims,
+            truncation: band.abs().max(voxel as f32),
+            frame: frame.to_string(),
+            block_table: Vec::new(),
+            values: Vec::new(),
+        };
+        let blocks: Vec<(bool, Vec<f32>)> = (0..total)
+            .into_par_iter()
+            .map(|b| {
+                let (bx, by, bz) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
+                let mut vals = Vec::with_capacity(BLOCK3);
+                for lz in 0..BLOCK {
+                    for ly in 0..BLOCK {
+                        for lx in 0..BLOCK {
+                            let p = grid0.sample_pos(bx * BLOCK + lx, by * BLOCK + ly, bz * BLOCK + lz);
+                            vals.push(f(p));
+                        }
+                    }
+                }
+                (vals[0] < 0.0, vals)
+            })
+            .collect();
+        // A block is stored if it or any face/edge/corner neighbour has a sample in the band,
+        // so that every cell whose corners straddle zero has all 8 corners stored.
+        let near: Vec<bool> = blocks.iter().map(|(_, v)| v.iter().any(|x| x.abs() <= band)).collect();
+        let mut table = vec![ABSENT_OUTSIDE; total];
+        let mut values = Vec::new();
+        for b in 0..total {
+            let (bx, by, bz) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
+            let mut keep = false;
+            for dz in -1i64..=1 {
+                for dy in -1i64..=1 {
+                    for dx in -1i64..=1 {
+                        let (x, y, z) = (bx as i64 + dx, by as i64 + dy, bz as i64 + dz);
+                        if x < 0
+                            || y < 0
+                            || z < 0
+                            || x >= nb[0] as i64
+                            || y >= nb[1] as i64
+                            || z >= nb[2] as i64
+                        {
+                            continue;
+                        }
+                        keep |= near[x as usize + nb[0] * (y as usize + nb[1] * z as usize)];
+                    }
+                }
+            }
+            if keep {
+                table[b] = (values.len() / BLOCK3) as u32;
+                values.extend_from_slice(&blocks[b].1);
+            } else {
+                table[b] = if blocks[b].0 { ABSENT_INSIDE } else { ABSENT_OUTSIDE };
+            }
+        }
+        let trunc = grid0.truncation;
+        // Clamp stored values to the truncation so absent and stored neighbours agree in scale.
+        values.iter_mut().for_each(|v| *v = v.clamp(-trunc, trunc));
+        SdfGrid { block_table: table, values, ..grid0 }
+    }
+
+    /// Value of sample (i, j, k) and its index into `values` (`usize::MAX` if absent).
+    #[inline]
+    pub fn sample(&self, i: usize, j: usize, k: usize) -> (f32, usize) {
+        let nb = self.blocks();
+        let b = (i / BLOCK) + nb[0] * ((j / BLOCK) + nb[1] * (k / BLOCK));
+        match self.block_table[b] {
+            ABSENT_OUTSIDE => (self.truncation, usize::MAX),
+            ABSENT_INSIDE => (-self.truncation, usize::MAX),
+            s => {
+                let local = (i % BLOCK) + BLOCK * ((j % BLOCK) + BLOCK * (k % BLOCK));
+                let idx = s as usize * BLOCK3 + local;
+                (self.values[idx], idx)
+            }
+        }
+    }
+
+    /// The interpolation stencil at world point `p`; `None` outside the sampled box.
+    #[inline]
+    pub fn stencil(&self, p: [f64; 3]) -> Option<Stencil> {
+        let inv = 1.0 / self.voxel;
+        let mut cell = [0usize; 3];
+        let mut frac = [0f32; 3];
+        for a in 0..3 {
+            let g = (p[a] - self.origin[a]) * inv;
+            if !(g >= 0.0 && g <= (self.dims[a] - 1) as f64) {
+                return None;
+            }
+            let c = (g.floor() as usize).min(self.dims[a] - 2);
+            cell[a] = c;
+            frac[a] = (g - c as f64) as f32;
+        }
+        let mut index = [usize::MAX; 8];
+        let mut value = [0f32; 8];
+        for c in 0..8 {
+            let (v, idx) = self.sample(cell[0] + (c & 1), cell[1] + ((c >> 1) & 1), cell[2] + ((c >> 2) & 1));
+            index[c] = idx;
+            value[c] = v;
+        }
+        Some(Stencil { index, value, frac })
+    }
+
+    /// Signed distance at `p`; `+truncation` outside the sampled box.
+    #[inline]
+    pub fn eval(&self, p: [f64; 3]) -> f32 {
+        self.stencil(p).map_or(self.truncation, |s| s.value())
+    }
+
+    /// Signed distance and gradient (per metre) at `p`; outside the box, `+truncation` and 0.
+    #[inline]
+    pub fn eval_grad(&self, p: [f64; 3]) -> (f32, [f32; 3]) {
+        match self.stencil(p) {
+            Some(s) => (s.value(), s.gradient((1.0 / self.voxel) as f32)),
+            None => (self.truncation, [0.0; 3]),
+        }
+    }
+
+    /// The header written to `sdf.bin`.
+    pub fn header(&self) -> SdfHeader {
+        SdfHeader {
+            origin: self.origin,
+            voxel: self.voxel,
+            dims: self.dims,
+            block: BLOCK,
+            truncation: self.truncation,
+            stored_blocks: self.stored_blocks(),
+            frame: self.frame.clone(),
+        }
+    }
+
+    /// Serialises to the `sdf.bin` format.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let header = serde_json::to_vec(&self.header()).unwrap_or_default();
+        let mut out =
+            Vec::with_capacity(16 + header.len() + 4 * (self.block_table.len() + self.values.len()));
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&VERSION.to_le_bytes());
+        out.extend_from_slice(&(header.len() as u32).to_le_bytes());
+        out.extend_from_slice(&header);
+        for b in &self.block_table {
+            out.extend_from_slice(&b.to_le_bytes());
+        }
+        for v in &self.values {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out
+    }
+
+    /// Writes `sdf.bin` atomically (temporary name, then rename).
+    pub fn write(&self, path: &Path) -> Result<(), GridError> {
+        let io = |source| GridError::Io { path: path.display().to_string(), source };
+        let tmp = crate::capture::image_io::tmp_path(path);
+        let mut f = std::fs::File::create(&tmp).map_err(io)?;
+        f.write_all(&self.to_bytes()).map_err(io)?;
+        f.sync_all().map_err(io)?;
+        std::fs::rename(&tmp, path).map_err(io)
+    }
+
+    /// Reads `sdf.bin`.
+    pub fn read(path: &Path) -> Result<Self, GridError> {
+        let mut bytes = Vec::new();
+        std::fs::File::open(path)
+            .and_then(|mut f| f.read_to_end(&mut bytes))
+            .map_err(|source| GridError::Io { path: path.display().to_string(), source })?;
+        Self::from_bytes(&bytes).map_err(|msg| GridError::Format { path: path.display().to_string(), msg })
+    }
+
+    /// Parses the `sdf.bin` format, checking every size and value.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, String> {
+        let take = |at: usize, n: usize| -> Result<&[u8], String> {
+            bytes
+                .get(at..at.checked_add(n).ok_or("size overflow")?)
+                .ok_or_else(|| format!("truncated at byte {at}"))
+        };
+        if take(0, 8)? != MAGIC {
+            return Err("missing UMBRASDF magic".into());
+        }
+        let u32_at = |at: usize| -> Result<u32, String> {
+            Ok(u32::from_le_bytes(take(at, 4)?.try_into().map_err(|_| "bad u32")?))
+        };
+        let version = u32_at(8)?;
+        if version != VERSION {
+            return Err(format!("format version {version}, this umbra reads {VERSION}"));
+        }
+        let hlen = u32_at(12)?;
+        if hlen > MAX_HEADER_BYTES {
+            return Err(format!("header of {hlen} bytes is too large"));
+        }
+        let header: SdfHeader =
+            serde_json::from_slice(take(16, hlen as usize)?).map_err(|e| format!("header: {e}"))?;
+        if header.block != BLOCK {
+            return Err(format!("block size {} (expected {BLOCK})", header.block));
+        }
+        if header.dims.iter().any(|&d| d < BLOCK || d % BLOCK != 0 || d > MAX_SAMPLES_PER_AXIS) {
+            return Err(format!(
+                "dims {:?} must be multiples of {BLOCK} between {BLOCK} and {MAX_SAMPLES_PER_AXIS}",
+                header.dims
+            ));
+        }
+        if !(header.voxel.is_finite() && header.voxel > 0.0) || header.origin.iter().any(|v| !v.is_finite()) {
+            return Err("voxel must be positive and origin finite".into());
+        }
+        if !(header.truncation.is_finite() && header.truncation > 0.0) {
+            return Err("truncation must be positive".into());
+        }
+        let total = header.dims.iter().map(|d| d / BLOCK).product::<usize>();
+        if header.stored_blocks > total {
+            return Err(format!("{} stored blocks but the grid has {total}", header.stored_blocks));
+        }
+        let mut at = 16 + hlen as usize;
+        let table_bytes = take(at, total * 4)?;
+        let block_table: Vec<u32> =
+            table_bytes.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        at += total * 4;
+        let mut seen = vec![false; header.stored_blocks];
+        for &b in &block_table {
+            if b != ABSENT_OUTSIDE && b != ABSENT_INSIDE {
+                let s = seen.get_mut(b as usize).ok_or_else(|| format!("block index {b} out of range"))?;
+                if *s {
+                    return Err(format!("block index {b} used twice"));
+                }
+                *s = true;
+            }
+        }
+        if seen.iter().any(|s| !s) {
+            return Err("a stored block is not referenced".into());
+        }
+        let n = header.stored_blocks * BLOCK3;
+        let vb = take(at, n * 4)?;
+        if bytes.len() != at + n * 4 {
+            return Err(format!("{} trailing bytes", bytes.len() - at - n * 4));
+        }
+        let values: Vec<f32> =
+            vb.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        if values.iter().any(|v| !v.is_finite()) {
+            return Err("a stored value is NaN or infinite".into());
+        }
+        Ok(SdfGrid {
+            origin: header.origin,
+            voxel: header.voxel,
+            dims: header.dims,
+            truncation: header.truncation,
+            frame: header.frame,
+            block_table,
+            values,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sphere_grid() -> SdfGrid {
+        SdfGrid::from_fn([-1.0; 3], 2.0 / 63.0, [64; 3], 0.1, "board", |p| {
+            ((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - 0.6) as f32
+        })
+    }
+
+    #[test]
+    fn sphere_values_and_gradient() {
+        let g = sphere_grid();
+        assert!(g.stored_blocks() < g.block_table.len());
+        // Trilinear interpolation of a smooth field: error O(h^2 * curvature), h = 0.032.
+        // Points within half the band of the surface, so no corner is clamped to the truncation.
+        for p in [[0.6f64, 0.0, 0.0], [0.0, -0.55, 0.2], [0.33, 0.33, 0.33]] {
+            let exact = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - 0.6;
+            let (v, gr) = g.eval_grad(p);
+            assert!((v as f64 - exact).abs() < 0.01, "{v} vs {exact}");
+            let n = (gr[0] * gr[0] + gr[1] * gr[1] + gr[2] * gr[2]).sqrt();
+            assert!((n - 1.0).abs() < 0.1, "|grad| = {n}");
+        }
+        assert!(g.eval([0.0; 3]) < 0.0);
+        assert!(g.eval([0.95, 0.95, 0.95]) > 0.0);
+    }
+
+    #[test]
+    fn gradient_matches_finite_differences() {
+        let g = sphere_grid();
+        let p = [0.41, -0.23, 0.17];
+        let (_, gr) = g.eval_grad(p);
+        let h = 1e-4;
+        for a in 0..3 {
+            let (mut pp, mut pm) = (p, p);
+            pp[a] += h;
+            pm[a] -= h;
+            let fd = (g.eval(pp) - g.eval(pm)) / (2.0 * h as f32);
+            assert!((fd - gr[a]).abs() < 1e-2, "axis {a}: fd {fd} analytic {}", gr[a]);
+        }
+    }
+
+    #[test]
+    fn file_round_trip_and_rejects_garbage() {
+        let g = sphere_grid();
+        let bytes = g.to_bytes();
+        assert_eq!(SdfGrid::from_bytes(&bytes).unwrap(), g);
+        assert!(SdfGrid::from_bytes(&bytes[..bytes.len() - 3]).is_err());
+        assert!(SdfGrid::from_bytes(b"UMBRASDF").is_err());
+        assert!(SdfGrid::from_bytes(&[]).is_err());
+    }
+}

@@ -1,0 +1,86 @@
+//! The calibrated rig: what every stage after calibration needs to know about the scene.
+//!
+//! World frame: the board frame when the capture has a board (z up, board in z = 0), else the
+//! camera frame. `cam_from_world` maps world points into the camera frame.
+
+use nalgebra::{Point3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::geom::{CameraModel, Pose};
+
+/// One light setting, in the camera frame.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Light {
+    /// Isotropic point light at this camera-frame position, metres.
+    Point {
+        /// Position, camera frame.
+        pos_cam: [f64; 3],
+    },
+    /// Directional light: unit vector toward the light, camera frame.
+    Directional {
+        /// Unit direction toward the light, camera frame.
+        dir_cam: [f64; 3],
+    },
+}
+
+impl Light {
+    /// Unit direction from camera-frame point `x` toward the light, and the distance
+    /// (`f64::INFINITY` for a directional light).
+    pub fn toward(&self, x: &Vector3<f64>) -> (Vector3<f64>, f64) {
+        match self {
+            Light::Point { pos_cam } => {
+                let d = Vector3::from(*pos_cam) - x;
+                let n = d.norm();
+                (d / n.max(1e-300), n)
+            }
+            Light::Directional { dir_cam } => (Vector3::from(*dir_cam).normalize(), f64::INFINITY),
+        }
+    }
+}
+
+/// The ground of the scene.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Ground {
+    /// The plane `n . X + d = 0` in the camera frame (the board plane).
+    Plane {
+        /// Unit normal pointing up (toward the camera side), camera frame.
+        n_cam: [f64; 3],
+        /// Offset: `n . X + d = 0`.
+        d: f64,
+    },
+    /// No known ground.
+    None,
+}
+
+/// A bounding sphere, world frame.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Bound {
+    /// Centre, world frame, metres.
+    pub center: [f64; 3],
+    /// Radius, metres.
+    pub radius: f64,
+}
+
+/// Camera, ground, lights: the output of calibration, the input of reconstruction.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Rig {
+    /// Intrinsics and distortion.
+    pub camera: CameraModel,
+    /// World (board) to camera; identity without a board.
+    pub cam_from_world: Pose,
+    /// Whether the world frame is the board frame.
+    pub has_board: bool,
+    /// Ground plane.
+    pub ground: Ground,
+    /// One light per `lights/` image, in order.
+    pub lights: Vec<Light>,
+    /// Bounding sphere of the object, world frame, when known.
+    pub bound: Option<Bound>,
+}
+
+impl Rig {
+    /// Camera centre in the world frame.
+    pub fn camera_center_world(&self) -> Point3<f64> {
+        self.cam_from_world.inverse_transform_point(&Point3::origin())
+    }
+}
