@@ -15,6 +15,7 @@ pub mod capture;
 pub mod eval;
 pub mod export;
 pub mod geom;
+pub mod mesh;
 pub mod recon;
 pub mod rig;
 pub mod synth;

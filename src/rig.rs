@@ -84,3 +84,67 @@ impl Rig {
         self.cam_from_world.inverse_transform_point(&Point3::origin())
     }
 }
+
+/// `rig.json`: the rig as written next to a reconstruction, so later stages (export, eval)
+/// can render the fixed view without the capture.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RigFile {
+    /// Intrinsics.
+    pub camera: CameraModel,
+    /// World-to-camera rotation, row-major.
+    #[serde(rename = "R")]
+    pub r: [[f64; 3]; 3],
+    /// World-to-camera translation, metres.
+    pub t: [f64; 3],
+    /// Whether the world frame is the board frame.
+    pub has_board: bool,
+    /// Ground plane.
+    pub ground: Ground,
+    /// Lights.
+    pub lights: Vec<Light>,
+    /// Bounding sphere, world frame.
+    pub bound: Option<Bound>,
+}
+
+impl From<&Rig> for RigFile {
+    fn from(r: &Rig) -> Self {
+        let (rot, t) = crate::geom::pose_to_rt(&r.cam_from_world);
+        RigFile {
+            camera: r.camera.clone(),
+            r: rot,
+            t,
+            has_board: r.has_board,
+            ground: r.ground,
+            lights: r.lights.clone(),
+            bound: r.bound,
+        }
+    }
+}
+
+impl From<&RigFile> for Rig {
+    fn from(f: &RigFile) -> Self {
+        Rig {
+            camera: f.camera.clone(),
+            cam_from_world: crate::geom::pose_from_rt(&f.r, &f.t),
+            has_board: f.has_board,
+            ground: f.ground,
+            lights: f.lights.clone(),
+            bound: f.bound,
+        }
+    }
+}
+
+impl Rig {
+    /// Writes `rig.json` atomically.
+    pub fn write_json(&self, path: &std::path::Path) -> std::io::Result<()> {
+        let text = serde_json::to_string_pretty(&RigFile::from(self)).map_err(std::io::Error::other)?;
+        crate::capture::image_io::write_atomic(path, text.as_bytes())
+    }
+
+    /// Reads `rig.json`.
+    pub fn read_json(path: &std::path::Path) -> Result<Rig, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let f: RigFile = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+        Ok(Rig::from(&f))
+    }
+}
