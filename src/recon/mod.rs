@@ -1,5 +1,667 @@
 //! Reconstruction: the object's signed distance field from shadow-ray supervision.
+//!
+//! Pipeline (`docs/recon.md` has the maths and the measured trade-offs):
+//! 1. Shadow carving ([`carve`]) gives a conservative hull; its signed distance transform is
+//!    the initial SDF and its blocks are the active region of a sparse grid ([`grid`]).
+//! 2. Per step, camera rays find the visible point of each pixel (object or analytic ground);
+//!    a batch of (pixel, light) shadow rays renders visibility NeuS-style ([`render`]);
+//!    a Huber loss against the masks, eikonal and smoothness terms drive Adam on the grid
+//!    values. Rays that cannot meet the bound are never traced.
+//! 3. Coarse to fine: the grid is resampled at twice the resolution and optimised again.
+//!
+//! Deterministic for a seed: batches come from a seeded generator, and gradients are summed
+//! from a fixed number of chunks in a fixed order, whatever the thread count.
 
+pub mod carve;
 pub mod grid;
+pub mod input;
+pub mod render;
+
+use std::time::Instant;
+
+use nalgebra::{Point3, Vector3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
 
 pub use grid::SdfGrid;
+
+use crate::rig::{Ground, Rig};
+use grid::{ABSENT_INSIDE, ABSENT_OUTSIDE, BLOCK, BLOCK3};
+use render::{Opacity, RaySample};
+
+/// Errors of the reconstruction.
+#[derive(Debug, Error)]
+pub enum ReconError {
+    /// Inputs that cannot be reconstructed from.
+    #[error("reconstruction input: {0}")]
+    Input(String),
+    /// A loss or gradient became NaN or infinite.
+    #[error(
+        "step {step}: the {term} became {value} (not finite); lower the learning rate or check the masks"
+    )]
+    NotFinite {
+        /// Optimisation step.
+        step: usize,
+        /// Which term.
+        term: &'static str,
+        /// The value.
+        value: f32,
+    },
+    /// Carving removed everything.
+    #[error("shadow carving left no occupied voxel: the masks, lights or bound disagree (is the [object] bound right?)")]
+    EmptyHull,
+}
+
+/// What the reconstruction needs: the rig and one mask per light, all of the fixed view.
+#[derive(Clone, Debug)]
+pub struct ReconInput {
+    /// Calibrated rig (world frame = board frame when it has a board).
+    pub rig: Rig,
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// Per light, per pixel: 1 lit, 0 shadow (soft values allowed).
+    pub masks: Vec<Vec<f32>>,
+    /// Per light, per pixel confidence in [0, 1]; `None`: all 1.
+    pub confidence: Option<Vec<Vec<f32>>>,
+    /// Per pixel: true where the object may be seen (generous); `None`: unknown.
+    pub silhouette: Option<Vec<bool>>,
+}
+
+/// Settings of the reconstruction.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ReconConfig {
+    /// Grid samples along the longest axis at each level, coarse to fine.
+    pub levels: Vec<usize>,
+    /// Optimisation steps at each level.
+    pub steps: Vec<usize>,
+    /// Shadow rays per step.
+    pub batch: usize,
+    /// Adam learning rate in voxels per step (scaled by the level's voxel size).
+    pub lr_voxels: f32,
+    /// Sharpness `s` at the start and end of each level, in 1/voxel.
+    pub sharpness_voxels: (f32, f32),
+    /// Samples per voxel along shadow rays.
+    pub samples_per_voxel: f32,
+    /// Eikonal weight.
+    pub w_eikonal: f32,
+    /// Laplacian smoothness weight.
+    pub w_smooth: f32,
+    /// Weight of shadow rays that start on the object (ground rays weigh 1).
+    pub w_object_rays: f32,
+    /// Huber transition, in visibility units (ShadowNeuS: 0.1).
+    pub huber_beta: f32,
+    /// Seed of the batch sampler.
+    pub seed: u64,
+    /// Steps between camera-ray updates.
+    pub rehit_every: usize,
+    /// Let shadow rays that start on the object move their start point (implicit
+    /// differentiation of the camera hit).
+    pub surface_gradient: bool,
+}
+
+impl Default for ReconConfig {
+    fn default() -> Self {
+        Self {
+            levels: vec![48, 96],
+            steps: vec![150, 150],
+            batch: 16384,
+            lr_voxels: 0.15,
+            sharpness_voxels: (3.0, 8.0),
+            samples_per_voxel: 2.0,
+            w_eikonal: 0.05,
+            w_smooth: 0.02,
+            w_object_rays: 0.5,
+            huber_beta: 0.1,
+            seed: 1,
+            rehit_every: 10,
+            surface_gradient: true,
+        }
+    }
+}
+
+/// One row of the loss log.
+#[derive(Clone, Debug, Serialize)]
+pub struct LogRow {
+    /// Level index.
+    pub level: usize,
+    /// Global step.
+    pub step: usize,
+    /// Seconds since the start.
+    pub seconds: f64,
+    /// Shadow (Huber) loss.
+    pub shadow: f32,
+    /// Eikonal loss.
+    pub eikonal: f32,
+    /// Smoothness loss.
+    pub smooth: f32,
+    /// Fraction of batch rays whose rendered visibility agrees with the mask (0.5 threshold).
+    pub agreement: f32,
+}
+
+/// The result of the reconstruction.
+#[derive(Clone, Debug)]
+pub struct ReconOutput {
+    /// Final SDF (world frame).
+    pub grid: SdfGrid,
+    /// Grid right after carving at the finest level (the baseline).
+    pub carved: SdfGrid,
+    /// Loss log.
+    pub log: Vec<LogRow>,
+}
+
+/// A small, fast, seedable generator (SplitMix64); the batches only need to be reproducible.
+#[derive(Clone, Debug)]
+pub struct SplitMix64(pub u64);
+
+impl SplitMix64 {
+    /// Next 64 random bits.
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1).
+    pub fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Uniform integer in [0, n).
+    pub fn below(&mut self, n: usize) -> usize {
+        (((self.next_u64() >> 32) * n as u64) >> 32) as usize
+    }
+}
+
+/// Number of gradient chunks: fixed, so sums do not depend on the thread count.
+const CHUNKS: usize = 16;
+
+/// The visible point of one pixel.
+#[derive(Clone, Copy, Debug)]
+struct Hit {
+    pixel: u32,
+    x: [f64; 3],
+    on_object: bool,
+}
+
+/// World-frame camera rays of all pixels (pixel centres), with the camera centre.
+fn camera_rays(input: &ReconInput) -> (Vector3<f64>, Vec<Option<Vector3<f64>>>) {
+    let rig = &input.rig;
+    let world_from_cam = rig.cam_from_world.inverse();
+    let center = world_from_cam * Point3::origin();
+    let w = input.width as usize;
+    let rays = (0..(input.width * input.height) as usize)
+        .into_par_iter()
+        .map(|p| {
+            let (u, v) = ((p % w) as f64, (p / w) as f64);
+            rig.camera.pixel_ray(u, v).map(|d| world_from_cam.rotation * d)
+        })
+        .collect();
+    (center.coords, rays)
+}
+
+/// The ground plane in the world frame: z = 0 for a board, or none.
+fn world_ground(rig: &Rig) -> bool {
+    rig.has_board && matches!(rig.ground, Ground::Plane { .. })
+}
+
+fn hits(grid: &SdfGrid, input: &ReconInput, cam: &Vector3<f64>, rays: &[Option<Vector3<f64>>]) -> Vec<Hit> {
+    let ground = world_ground(&input.rig);
+    let step = grid.voxel * 0.5;
+    rays.par_iter()
+        .enumerate()
+        .filter_map(|(p, d)| {
+            let d = (*d)?;
+            let t_ground = if ground && d.z < -1e-12 { Some(-cam.z / d.z) } else { None };
+            let limit = t_ground.unwrap_or(f64::INFINITY);
+            let o = [cam.x, cam.y, cam.z];
+            let dd = [d.x, d.y, d.z];
+            if let Some(t) = render::first_hit(grid, o, dd, step, limit) {
+                let x = cam + d * t;
+                return Some(Hit { pixel: p as u32, x: [x.x, x.y, x.z], on_object: true });
+            }
+            let t = t_ground?;
+            let x = cam + d * t;
+            Some(Hit { pixel: p as u32, x: [x.x, x.y, 0.0], on_object: false })
+        })
+        .collect()
+}
+
+/// Builds the sparse grid from dense samples: blocks with any sample below `band` are stored.
+fn grid_from_dense(
+    origin: [f64; 3],
+    voxel: f64,
+    dims: [usize; 3],
+    dense: &[f32],
+    band: f32,
+    frame: &str,
+) -> SdfGrid {
+    let nb = [dims[0] / BLOCK, dims[1] / BLOCK, dims[2] / BLOCK];
+    let mut table = vec![ABSENT_OUTSIDE; nb[0] * nb[1] * nb[2]];
+    let mut values = Vec::new();
+    for bz in 0..nb[2] {
+        for by in 0..nb[1] {
+            for bx in 0..nb[0] {
+                let mut block = Vec::with_capacity(BLOCK3);
+                for lz in 0..BLOCK {
+                    for ly in 0..BLOCK {
+                        for lx in 0..BLOCK {
+                            let (i, j, k) = (bx * BLOCK + lx, by * BLOCK + ly, bz * BLOCK + lz);
+                            block.push(dense[i + dims[0] * (j + dims[1] * k)].min(band));
+                        }
+                    }
+                }
+                let b = bx + nb[0] * (by + nb[1] * bz);
+                if block.iter().any(|&v| v < band) {
+                    if block.iter().all(|&v| v < -band) {
+                        table[b] = ABSENT_INSIDE;
+                        continue;
+                    }
+                    table[b] = (values.len() / BLOCK3) as u32;
+                    values.extend_from_slice(&block);
+                }
+            }
+        }
+    }
+    SdfGrid { origin, voxel, dims, truncation: band, frame: frame.into(), block_table: table, values }
+}
+
+/// The grid box of a level: the bound's box (cut below the board), `n` samples on the
+/// longest axis, rounded up to whole blocks.
+fn level_box(input: &ReconInput, n: usize) -> Result<([f64; 3], f64, [usize; 3]), ReconError> {
+    let b = input
+        .rig
+        .bound
+        .ok_or_else(|| ReconError::Input("no bounding sphere ([object] in capture.toml)".into()))?;
+    let mut lo = [b.center[0] - b.radius, b.center[1] - b.radius, b.center[2] - b.radius];
+    let hi = [b.center[0] + b.radius, b.center[1] + b.radius, b.center[2] + b.radius];
+    let voxel = 2.0 * b.radius / (n as f64 - 1.0);
+    if world_ground(&input.rig) {
+        lo[2] = lo[2].max(-3.0 * voxel);
+    }
+    let dims = [0, 1, 2].map(|a| (((hi[a] - lo[a]) / voxel).ceil() as usize + 1).div_ceil(BLOCK) * BLOCK);
+    Ok((lo, voxel, dims))
+}
+
+/// Resamples `src` trilinearly onto a new box (coarse to fine).
+fn resample(src: &SdfGrid, origin: [f64; 3], voxel: f64, dims: [usize; 3], band: f32) -> SdfGrid {
+    let n = dims[0] * dims[1] * dims[2];
+    let dense: Vec<f32> = (0..n)
+        .into_par_iter()
+        .map(|idx| {
+            let (i, j, k) = (idx % dims[0], (idx / dims[0]) % dims[1], idx / (dims[0] * dims[1]));
+            src.eval([
+                origin[0] + voxel * i as f64,
+                origin[1] + voxel * j as f64,
+                origin[2] + voxel * k as f64,
+            ])
+        })
+        .collect();
+    grid_from_dense(origin, voxel, dims, &dense, band, &src.frame)
+}
+
+/// Huber loss (smooth L1 with transition `beta`) and its derivative.
+#[inline]
+fn huber(r: f32, beta: f32) -> (f32, f32) {
+    if r.abs() < beta {
+        (0.5 * r * r / beta, r / beta)
+    } else {
+        (r.abs() - 0.5 * beta, r.signum())
+    }
+}
+
+/// Adam state for the grid values.
+struct Adam {
+    m: Vec<f32>,
+    v: Vec<f32>,
+    t: i32,
+}
+
+impl Adam {
+    fn new(n: usize) -> Self {
+        Self { m: vec![0.0; n], v: vec![0.0; n], t: 0 }
+    }
+
+    fn step(&mut self, x: &mut [f32], g: &[f32], lr: f32) {
+        const B1: f32 = 0.9;
+        const B2: f32 = 0.99;
+        // Gradients here are per metre of SDF, tiny in absolute terms: keep eps far below them.
+        const EPS: f32 = 1e-20;
+        self.t += 1;
+        let (c1, c2) = (1.0 - B1.powi(self.t), 1.0 - B2.powi(self.t));
+        x.par_iter_mut().zip(self.m.par_iter_mut().zip(self.v.par_iter_mut())).zip(g.par_iter()).for_each(
+            |((x, (m, v)), &g)| {
+                *m = B1 * *m + (1.0 - B1) * g;
+                *v = B2 * *v + (1.0 - B2) * g * g;
+                let mh = *m / c1;
+                let vh = *v / c2;
+                *x -= lr * mh / (vh.sqrt() + EPS);
+            },
+        );
+    }
+}
+
+/// Eikonal loss at random points of stored blocks where |f| is below half the truncation,
+/// accumulated into `grad`; returns the mean loss.
+fn eikonal(grid: &SdfGrid, rng: &mut SplitMix64, count: usize, weight: f32, grad: &mut [f32]) -> f32 {
+    let stored = grid.stored_blocks();
+    if stored == 0 || weight == 0.0 {
+        return 0.0;
+    }
+    let nb = grid.blocks();
+    let blocks: Vec<usize> =
+        (0..grid.block_table.len()).filter(|&b| (grid.block_table[b] as usize) < stored).collect();
+    let inv = (1.0 / grid.voxel) as f32;
+    let mut total = 0.0;
+    let mut used = 0usize;
+    for _ in 0..count {
+        let b = blocks[rng.below(blocks.len())];
+        let (bx, by, bz) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
+        let p = [
+            grid.origin[0] + grid.voxel * ((bx * BLOCK) as f64 + rng.next_f64() * BLOCK as f64),
+            grid.origin[1] + grid.voxel * ((by * BLOCK) as f64 + rng.next_f64() * BLOCK as f64),
+            grid.origin[2] + grid.voxel * ((bz * BLOCK) as f64 + rng.next_f64() * BLOCK as f64),
+        ];
+        let Some(st) = grid.stencil(p) else { continue };
+        if st.value().abs() > 0.5 * grid.truncation {
+            continue;
+        }
+        let g = st.gradient(inv);
+        let n = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+        if n < 1e-12 {
+            continue;
+        }
+        total += (n - 1.0) * (n - 1.0);
+        used += 1;
+        let coef = 2.0 * (n - 1.0) / n;
+        let gw = st.grad_weights(inv);
+        for k in 0..8 {
+            let idx = st.index[k];
+            if idx != usize::MAX {
+                let dg = g[0] * gw[k][0] + g[1] * gw[k][1] + g[2] * gw[k][2];
+                grad[idx] += weight / count as f32 * coef * dg;
+            }
+        }
+    }
+    if used == 0 {
+        0.0
+    } else {
+        total / used as f32
+    }
+}
+
+/// Laplacian smoothness: mean over stored samples of `(h * Laplacian f)^2` summed over axes
+/// (second differences in voxel units), accumulated into `grad`; returns the mean loss.
+fn smoothness(grid: &SdfGrid, weight: f32, grad: &mut [f32]) -> f32 {
+    if weight == 0.0 {
+        return 0.0;
+    }
+    let nb = grid.blocks();
+    let stored = grid.stored_blocks();
+    let h = grid.voxel as f32;
+    let n = (stored * BLOCK3) as f32;
+    let mut total = 0.0f64;
+    for b in 0..grid.block_table.len() {
+        let s = grid.block_table[b] as usize;
+        if s >= stored {
+            continue;
+        }
+        let (bx, by, bz) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
+        for l in 0..BLOCK3 {
+            let (i, j, k) =
+                (bx * BLOCK + l % BLOCK, by * BLOCK + (l / BLOCK) % BLOCK, bz * BLOCK + l / (BLOCK * BLOCK));
+            let ijk = [i, j, k];
+            for a in 0..3 {
+                if ijk[a] == 0 || ijk[a] + 1 >= grid.dims[a] {
+                    continue;
+                }
+                let mut lo = ijk;
+                lo[a] -= 1;
+                let mut hi = ijk;
+                hi[a] += 1;
+                let (f0, i0) = grid.sample(lo[0], lo[1], lo[2]);
+                let (f1, i1) = grid.sample(i, j, k);
+                let (f2, i2) = grid.sample(hi[0], hi[1], hi[2]);
+                let lap = (f0 - 2.0 * f1 + f2) / h;
+                total += (lap * lap) as f64;
+                let c = weight / n * 2.0 * lap / h;
+                for (idx, coef) in [(i0, c), (i1, -2.0 * c), (i2, c)] {
+                    if idx != usize::MAX {
+                        grad[idx] += coef;
+                    }
+                }
+            }
+        }
+    }
+    (total / n as f64) as f32
+}
+
+/// Runs the reconstruction. `progress` is called after every step with (step, total, row).
+pub fn reconstruct(
+    input: &ReconInput,
+    cfg: &ReconConfig,
+    mut progress: impl FnMut(usize, usize, &LogRow),
+) -> Result<ReconOutput, ReconError> {
+    let npix = (input.width * input.height) as usize;
+    if input.masks.len() != input.rig.lights.len() || input.masks.is_empty() {
+        return Err(ReconError::Input(format!(
+            "{} masks for {} lights",
+            input.masks.len(),
+            input.rig.lights.len()
+        )));
+    }
+    if input.masks.iter().any(|m| m.len() != npix) {
+        return Err(ReconError::Input("a mask does not match the image size".into()));
+    }
+    if cfg.levels.is_empty() || cfg.levels.len() != cfg.steps.len() {
+        return Err(ReconError::Input("levels and steps must be non-empty and of equal length".into()));
+    }
+    let start = Instant::now();
+    let frame = if input.rig.has_board { "board" } else { "camera" };
+    let (cam, rays) = camera_rays(input);
+    let world_from_cam = input.rig.cam_from_world.inverse();
+    let lights_world: Vec<crate::rig::Light> = input
+        .rig
+        .lights
+        .iter()
+        .map(|l| match l {
+            crate::rig::Light::Point { pos_cam } => {
+                let p = world_from_cam * Point3::from(Vector3::from(*pos_cam));
+                crate::rig::Light::Point { pos_cam: [p.x, p.y, p.z] }
+            }
+            crate::rig::Light::Directional { dir_cam } => {
+                let d = world_from_cam.rotation * Vector3::from(*dir_cam);
+                crate::rig::Light::Directional { dir_cam: [d.x, d.y, d.z] }
+            }
+        })
+        .collect();
+    let bound = input.rig.bound.ok_or_else(|| ReconError::Input("no bounding sphere".into()))?;
+    let total_steps: usize = cfg.steps.iter().sum();
+    let mut rng = SplitMix64(cfg.seed);
+    let mut log = Vec::new();
+    let mut grid: Option<SdfGrid> = None;
+    let mut carved_finest = None;
+    let mut global_step = 0;
+    for (level, (&res, &steps)) in cfg.levels.iter().zip(&cfg.steps).enumerate() {
+        let (origin, voxel, dims) = level_box(input, res)?;
+        let band = (4.0 * voxel) as f32;
+        let occ = carve::carve(input, origin, voxel, dims);
+        if occ.count() == 0 {
+            return Err(ReconError::EmptyHull);
+        }
+        let carved_dense = carve::signed_distance(&occ);
+        let carved = grid_from_dense(origin, voxel, dims, &carved_dense, band, frame);
+        let mut g = match &grid {
+            None => carved.clone(),
+            Some(prev) => {
+                // Finer level: the optimised coarse field, but never outside the finer hull.
+                let mut r = resample(prev, origin, voxel, dims, band);
+                let stored = r.stored_blocks();
+                let nbk = r.blocks();
+                for b in 0..r.block_table.len() {
+                    let s = r.block_table[b] as usize;
+                    if s >= stored {
+                        continue;
+                    }
+                    let (bx, by, bz) = (b % nbk[0], (b / nbk[0]) % nbk[1], b / (nbk[0] * nbk[1]));
+                    for l in 0..BLOCK3 {
+                        let (i, j, k) = (
+                            bx * BLOCK + l % BLOCK,
+                            by * BLOCK + (l / BLOCK) % BLOCK,
+                            bz * BLOCK + l / (BLOCK * BLOCK),
+                        );
+                        let hull = carved_dense[i + dims[0] * (j + dims[1] * k)];
+                        let v = &mut r.values[s * BLOCK3 + l];
+                        *v = v.max(hull.min(band));
+                    }
+                }
+                r
+            }
+        };
+        carved_finest = Some(carved);
+        let mut adam = Adam::new(g.values.len());
+        let mut hit_list: Vec<Hit> = Vec::new();
+        let mut pairs: Vec<(u32, u16)> = Vec::new();
+        let op_step = (voxel as f32) / cfg.samples_per_voxel;
+        for step in 0..steps {
+            if step % cfg.rehit_every.max(1) == 0 {
+                hit_list = hits(&g, input, &cam, &rays);
+                pairs.clear();
+                for (hi, h) in hit_list.iter().enumerate() {
+                    let x = Vector3::from(h.x);
+                    for (j, l) in lights_world.iter().enumerate() {
+                        let (dir, dist) = match l {
+                            crate::rig::Light::Point { pos_cam } => {
+                                let d = Vector3::from(*pos_cam) - x;
+                                let n = d.norm();
+                                (d / n, n)
+                            }
+                            crate::rig::Light::Directional { dir_cam } => {
+                                (Vector3::from(*dir_cam), f64::INFINITY)
+                            }
+                        };
+                        let ray = crate::geom::Ray { origin: x, dir };
+                        let meets = crate::geom::ray_sphere(&ray, &Vector3::from(bound.center), bound.radius)
+                            .is_some_and(|(t0, t1)| t1 > 0.0 && t0 < dist);
+                        if meets {
+                            pairs.push((hi as u32, j as u16));
+                        }
+                    }
+                }
+                if pairs.is_empty() {
+                    return Err(ReconError::Input("no shadow ray meets the bound".into()));
+                }
+            }
+            let frac = step as f32 / steps.max(1) as f32;
+            let kv = cfg.sharpness_voxels.0 + (cfg.sharpness_voxels.1 - cfg.sharpness_voxels.0) * frac;
+            let op = Opacity {
+                sharpness: kv / voxel as f32,
+                anneal: if level == 0 { (frac * 2.0).min(1.0) } else { 1.0 },
+                step: op_step,
+            };
+            let batch: Vec<(u32, u16)> =
+                (0..cfg.batch.min(pairs.len() * 4)).map(|_| pairs[rng.below(pairs.len())]).collect();
+            let chunk = batch.len().div_ceil(CHUNKS);
+            let parts: Vec<(Vec<f32>, f64, usize, f64)> = batch
+                .par_chunks(chunk.max(1))
+                .map(|part| {
+                    let mut grad = vec![0.0f32; g.values.len()];
+                    let mut samples: Vec<RaySample> = Vec::new();
+                    let (mut loss, mut agree, mut wsum) = (0.0f64, 0usize, 0.0f64);
+                    for &(hi, j) in part {
+                        let h = hit_list[hi as usize];
+                        let x = Vector3::from(h.x);
+                        let (dir, dist) = match &lights_world[j as usize] {
+                            crate::rig::Light::Point { pos_cam } => {
+                                let d = Vector3::from(*pos_cam) - x;
+                                let n = d.norm();
+                                (d / n, n)
+                            }
+                            crate::rig::Light::Directional { dir_cam } => {
+                                (Vector3::from(*dir_cam), f64::INFINITY)
+                            }
+                        };
+                        let l = [dir.x, dir.y, dir.z];
+                        let vis = render::shadow_forward(&g, h.x, l, dist, &op, &mut samples);
+                        let m = input.masks[j as usize][h.pixel as usize];
+                        let conf = input.confidence.as_ref().map_or(1.0, |c| c[j as usize][h.pixel as usize]);
+                        let w = conf * if h.on_object { cfg.w_object_rays } else { 1.0 };
+                        let (lv, dv) = huber(vis - m, cfg.huber_beta);
+                        loss += (w * lv) as f64;
+                        wsum += w as f64;
+                        if (vis > 0.5) == (m > 0.5) {
+                            agree += 1;
+                        }
+                        let dl_dx = render::shadow_backward(
+                            &g,
+                            l,
+                            dist,
+                            &op,
+                            &samples,
+                            w * dv / batch.len() as f32,
+                            &mut grad,
+                        );
+                        if h.on_object && cfg.surface_gradient {
+                            if let Some(d) = rays[h.pixel as usize] {
+                                render::scatter_surface_point(
+                                    &g,
+                                    h.x,
+                                    [d.x, d.y, d.z],
+                                    dl_dx,
+                                    0.2,
+                                    &mut grad,
+                                );
+                            }
+                        }
+                    }
+                    (grad, loss, agree, wsum)
+                })
+                .collect();
+            let mut grad = vec![0.0f32; g.values.len()];
+            let (mut loss, mut agree, mut wsum) = (0.0f64, 0usize, 0.0f64);
+            for (pg, pl, pa, pw) in &parts {
+                grad.iter_mut().zip(pg).for_each(|(a, b)| *a += b);
+                loss += pl;
+                agree += pa;
+                wsum += pw;
+            }
+            let shadow_loss = (loss / wsum.max(1e-12)) as f32;
+            let eik = eikonal(&g, &mut rng, 4096, cfg.w_eikonal, &mut grad);
+            let smooth = smoothness(&g, cfg.w_smooth, &mut grad);
+            for (term, v) in
+                [("shadow loss", shadow_loss), ("eikonal loss", eik), ("smoothness loss", smooth)]
+            {
+                if !v.is_finite() {
+                    return Err(ReconError::NotFinite { step: global_step, term, value: v });
+                }
+            }
+            if let Some(bad) = grad.iter().find(|v| !v.is_finite()) {
+                return Err(ReconError::NotFinite { step: global_step, term: "gradient", value: *bad });
+            }
+            // Warm-up then cosine decay to 10 % within each level.
+            let warm = (step as f32 / 10.0).min(1.0);
+            let cosine = 0.1 + 0.9 * 0.5 * (1.0 + (std::f32::consts::PI * frac).cos());
+            adam.step(&mut g.values, &grad, cfg.lr_voxels * voxel as f32 * warm * cosine);
+            let row = LogRow {
+                level,
+                step: global_step,
+                seconds: start.elapsed().as_secs_f64(),
+                shadow: shadow_loss,
+                eikonal: eik,
+                smooth,
+                agreement: agree as f32 / batch.len().max(1) as f32,
+            };
+            progress(global_step, total_steps, &row);
+            log.push(row);
+            global_step += 1;
+        }
+        grid = Some(g);
+    }
+    let grid = grid.ok_or_else(|| ReconError::Input("no level ran".into()))?;
+    let carved = carved_finest.unwrap_or_else(|| grid.clone());
+    Ok(ReconOutput { grid, carved, log })
+}

@@ -1,0 +1,278 @@
+//! Shadow carving: a conservative hull of the object from the masks, and its signed distance.
+//!
+//! Two facts carve space (Savarese et al. 2007, dual form; `docs/recon.md`):
+//! - A camera ray through a pixel outside the object's silhouette meets only the ground, so
+//!   every point in front of the ground along it is empty.
+//! - A ground point seen lit by light j has an empty segment to the light. A point `v` lies on
+//!   the segment from its own ground shadow `g_j(v)` (the ground point behind `v` as seen from
+//!   the light) to the light, so `v` is empty when the camera sees `g_j(v)` lit.
+//!
+//! Points whose evidence is unknown (outside the image, hidden by the object from the camera,
+//! unsure mask) are kept, so the hull contains the object. Its shadows from the lights are
+//! the object's silhouettes seen from the lights: carving is a visual hull from N + 1 views.
+
+use nalgebra::{Point3, Vector3};
+use rayon::prelude::*;
+
+use super::ReconInput;
+use crate::rig::{Ground, Light};
+
+/// Where carving reads "lit": a mask value above this with confidence above
+/// [`CARVE_MIN_CONFIDENCE`]. High, since a wrong carve removes object for good.
+pub const CARVE_LIT: f32 = 0.8;
+/// Minimum confidence for a pixel to carve.
+pub const CARVE_MIN_CONFIDENCE: f32 = 0.5;
+
+/// Occupancy of a regular grid of points: `true` where the point may be inside the object.
+#[derive(Clone, Debug)]
+pub struct Occupancy {
+    /// World position of point (0, 0, 0).
+    pub origin: [f64; 3],
+    /// Spacing, metres.
+    pub voxel: f64,
+    /// Points per axis.
+    pub dims: [usize; 3],
+    /// x fastest.
+    pub occupied: Vec<bool>,
+}
+
+impl Occupancy {
+    /// Index of point (i, j, k).
+    #[inline]
+    pub fn idx(&self, i: usize, j: usize, k: usize) -> usize {
+        i + self.dims[0] * (j + self.dims[1] * k)
+    }
+
+    /// World position of point (i, j, k).
+    pub fn pos(&self, i: usize, j: usize, k: usize) -> [f64; 3] {
+        [
+            self.origin[0] + self.voxel * i as f64,
+            self.origin[1] + self.voxel * j as f64,
+            self.origin[2] + self.voxel * k as f64,
+        ]
+    }
+
+    /// Number of occupied points.
+    pub fn count(&self) -> usize {
+        self.occupied.iter().filter(|&&o| o).count()
+    }
+}
+
+/// Bilinear lookup of a per-pixel value; `None` outside the image.
+fn sample_bilinear(data: &[f32], w: usize, h: usize, u: f64, v: f64) -> Option<f32> {
+    if !(u >= 0.0 && v >= 0.0 && u <= (w - 1) as f64 && v <= (h - 1) as f64) {
+        return None;
+    }
+    let (x0, y0) = ((u.floor() as usize).min(w - 2), (v.floor() as usize).min(h - 2));
+    let (fx, fy) = ((u - x0 as f64) as f32, (v - y0 as f64) as f32);
+    let at = |x: usize, y: usize| data[y * w + x];
+    Some(
+        (1.0 - fy) * ((1.0 - fx) * at(x0, y0) + fx * at(x0 + 1, y0))
+            + fy * ((1.0 - fx) * at(x0, y0 + 1) + fx * at(x0 + 1, y0 + 1)),
+    )
+}
+
+/// Nearest-pixel lookup; `None` outside the image.
+fn pixel_at(w: usize, h: usize, u: f64, v: f64) -> Option<usize> {
+    let (x, y) = (u.round(), v.round());
+    if x < 0.0 || y < 0.0 || x >= w as f64 || y >= h as f64 {
+        return None;
+    }
+    Some(y as usize * w + x as usize)
+}
+
+/// Carves the grid `origin + voxel * (i, j, k)` (`dims` points) with the silhouette and the
+/// masks of `input`. Needs a ground plane (the carving facts are about ground points).
+pub fn carve(input: &ReconInput, origin: [f64; 3], voxel: f64, dims: [usize; 3]) -> Occupancy {
+    let rig = &input.rig;
+    let (w, h) = (input.width as usize, input.height as usize);
+    let world_from_cam = rig.cam_from_world.inverse();
+    let has_ground = matches!(rig.ground, Ground::Plane { .. }) && rig.has_board;
+    let n = dims[0] * dims[1] * dims[2];
+    let bound = rig.bound;
+    let occupied: Vec<bool> = (0..n)
+        .into_par_iter()
+        .map(|idx| {
+            let (i, j, k) = (idx % dims[0], (idx / dims[0]) % dims[1], idx / (dims[0] * dims[1]));
+            let p =
+                [origin[0] + voxel * i as f64, origin[1] + voxel * j as f64, origin[2] + voxel * k as f64];
+            let pw = Vector3::from(p);
+            if let Some(b) = bound {
+                if (pw - Vector3::from(b.center)).norm() > b.radius {
+                    return false;
+                }
+            }
+            if has_ground && p[2] < 0.0 {
+                // Below the board nothing is seen; keep a thin layer so the base is closed.
+                return p[2] > -2.0 * voxel;
+            }
+            // Camera evidence: outside the silhouette the ray sees only ground (behind p).
+            let pc = rig.cam_from_world * Point3::from(pw);
+            if let (Some(sil), Some(uv)) = (&input.silhouette, rig.camera.project(&pc)) {
+                if let Some(q) = pixel_at(w, h, uv.x, uv.y) {
+                    if !sil[q] {
+                        return false;
+                    }
+                }
+            }
+            if !has_ground {
+                return true;
+            }
+            for (j, light) in rig.lights.iter().enumerate() {
+                // Ground shadow of p from light j (world frame, plane z = 0).
+                let g = match light {
+                    Light::Point { pos_cam } => {
+                        let lw = world_from_cam * Point3::from(Vector3::from(*pos_cam));
+                        if lw.z <= p[2] + 1e-9 {
+                            continue;
+                        }
+                        let s = lw.z / (lw.z - p[2]);
+                        lw.coords + (pw - lw.coords) * s
+                    }
+                    Light::Directional { dir_cam } => {
+                        let dw = world_from_cam.rotation * Vector3::from(*dir_cam);
+                        if dw.z <= 1e-9 {
+                            continue;
+                        }
+                        pw - dw * (p[2] / dw.z)
+                    }
+                };
+                let gc = rig.cam_from_world * Point3::from(g);
+                let Some(uv) = rig.camera.project(&gc) else { continue };
+                let Some(q) = pixel_at(w, h, uv.x, uv.y) else { continue };
+                // The camera must see the ground there, not the object.
+                if input.silhouette.as_ref().is_none_or(|s| s[q]) {
+                    continue;
+                }
+                let m = sample_bilinear(&input.masks[j], w, h, uv.x, uv.y).unwrap_or(0.0);
+                let c = input.confidence.as_ref().map_or(1.0, |c| c[j][q]);
+                if m > CARVE_LIT && c >= CARVE_MIN_CONFIDENCE {
+                    return false;
+                }
+            }
+            true
+        })
+        .collect();
+    Occupancy { origin, voxel, dims, occupied }
+}
+
+/// Squared Euclidean distance transform along one line (Felzenszwalb and Huttenlocher 2012):
+/// `out[q] = min_p (q - p)^2 + f[p]`.
+fn edt_1d(f: &[f32], out: &mut [f32], v: &mut [usize], z: &mut [f32]) {
+    let n = f.len();
+    let mut k = 0usize;
+    v[0] = 0;
+    z[0] = f32::NEG_INFINITY;
+    z[1] = f32::INFINITY;
+    for q in 1..n {
+        if f[q] == f32::INFINITY {
+            continue;
+        }
+        loop {
+            let p = v[k];
+            let s = if f[p] == f32::INFINITY {
+                f32::NEG_INFINITY
+            } else {
+                ((f[q] + (q * q) as f32) - (f[p] + (p * p) as f32)) / (2.0 * (q as f32 - p as f32))
+            };
+            if s <= z[k] && k > 0 {
+                k -= 1;
+                continue;
+            }
+            if s <= z[k] {
+                // k == 0 and the first parabola is dominated: replace it.
+                v[0] = q;
+                z[0] = f32::NEG_INFINITY;
+                z[1] = f32::INFINITY;
+                break;
+            }
+            k += 1;
+            v[k] = q;
+            z[k] = s;
+            z[k + 1] = f32::INFINITY;
+            break;
+        }
+    }
+    if f[v[0]] == f32::INFINITY {
+        out.iter_mut().for_each(|o| *o = f32::INFINITY);
+        return;
+    }
+    k = 0;
+    for (q, o) in out.iter_mut().enumerate() {
+        while z[k + 1] < q as f32 {
+            k += 1;
+        }
+        let p = v[k];
+        let d = q as f32 - p as f32;
+        *o = d * d + f[p];
+    }
+}
+
+/// Squared distance (in voxels^2) from every point to the nearest point where `seed` is true.
+pub fn squared_distance(seed: &[bool], dims: [usize; 3]) -> Vec<f32> {
+    let mut d: Vec<f32> = seed.iter().map(|&s| if s { 0.0 } else { f32::INFINITY }).collect();
+    let [nx, ny, nz] = dims;
+    let line_pass =
+        |d: &mut Vec<f32>, len: usize, count: usize, index: &(dyn Fn(usize, usize) -> usize + Sync)| {
+            let lines: Vec<Vec<f32>> = (0..count)
+                .into_par_iter()
+                .map(|l| {
+                    let f: Vec<f32> = (0..len).map(|t| d[index(l, t)]).collect();
+                    let mut out = vec![0.0; len];
+                    let (mut v, mut z) = (vec![0usize; len], vec![0f32; len + 1]);
+                    edt_1d(&f, &mut out, &mut v, &mut z);
+                    out
+                })
+                .collect();
+            for (l, line) in lines.iter().enumerate() {
+                for (t, val) in line.iter().enumerate() {
+                    d[index(l, t)] = *val;
+                }
+            }
+        };
+    line_pass(&mut d, nx, ny * nz, &|l, t| t + nx * l);
+    line_pass(&mut d, ny, nx * nz, &|l, t| (l % nx) + nx * (t + ny * (l / nx)));
+    line_pass(&mut d, nz, nx * ny, &|l, t| l + nx * ny * t);
+    d
+}
+
+/// Signed distance (metres, negative inside) of an occupancy grid, from exact Euclidean
+/// distance transforms of both sides; the surface sits half a voxel between them.
+pub fn signed_distance(occ: &Occupancy) -> Vec<f32> {
+    let inside = squared_distance(&occ.occupied, occ.dims);
+    let empty: Vec<bool> = occ.occupied.iter().map(|&o| !o).collect();
+    let outside = squared_distance(&empty, occ.dims);
+    let h = occ.voxel as f32;
+    occ.occupied
+        .iter()
+        .zip(inside.iter().zip(&outside))
+        .map(|(&o, (&di, &de))| if o { -(de.sqrt() - 0.5) * h } else { (di.sqrt() - 0.5) * h })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn edt_matches_brute_force() {
+        let dims = [9, 7, 5];
+        let n = dims[0] * dims[1] * dims[2];
+        let seed: Vec<bool> = (0..n).map(|i| (i * 7919) % 23 == 0).collect();
+        let d = squared_distance(&seed, dims);
+        for idx in 0..n {
+            let (i, j, k) = (idx % 9, (idx / 9) % 7, idx / 63);
+            let mut best = f32::INFINITY;
+            for s in 0..n {
+                if seed[s] {
+                    let (a, b, c) = (s % 9, (s / 9) % 7, s / 63);
+                    let dd = (i as f32 - a as f32).powi(2)
+                        + (j as f32 - b as f32).powi(2)
+                        + (k as f32 - c as f32).powi(2);
+                    best = best.min(dd);
+                }
+            }
+            assert_eq!(d[idx], best, "at {i} {j} {k}");
+        }
+    }
+}

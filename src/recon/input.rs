@@ -1,0 +1,144 @@
+//! Building a [`ReconInput`] from a capture folder.
+//!
+//! Until the calibration and mask stages feed it, the rig comes from `gt/truth.json` (or a
+//! capture that gives `[camera]`, given lights and `[ground] R t`), and the masks from
+//! `masks/` or, with ground truth, `gt/shadow/`.
+
+use super::{ReconError, ReconInput};
+use crate::capture::config::{Encoding, GroundKind, LightKind};
+use crate::capture::{image_io, Capture, NamedImage};
+use crate::rig::{Bound, Ground, Light, Rig};
+
+/// Where the masks come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MaskSource {
+    /// `masks/` of the capture.
+    Given,
+    /// `gt/shadow/` and the silhouette `gt/mask.png` (to evaluate the reconstruction alone).
+    Truth,
+}
+
+fn load_masks(files: &[NamedImage]) -> Result<Vec<Vec<f32>>, ReconError> {
+    use rayon::prelude::*;
+    files
+        .par_iter()
+        .map(|f| {
+            image_io::load_linear(&f.path, Encoding::Linear)
+                .map(|img| img.to_grey().data)
+                .map_err(|e| ReconError::Input(e.to_string()))
+        })
+        .collect()
+}
+
+/// The rig from ground truth (`gt/truth.json`), with the capture's bound.
+pub fn rig_from_truth(cap: &Capture) -> Result<Rig, ReconError> {
+    let gt = cap
+        .ground_truth()
+        .map_err(|e| ReconError::Input(e.to_string()))?
+        .ok_or_else(|| ReconError::Input(format!("{}: no gt/truth.json", cap.root.display())))?;
+    let has_board = cap.config.board.is_some() && gt.r.is_some();
+    let cam_from_world =
+        gt.cam_from_board().filter(|_| has_board).unwrap_or_else(crate::geom::Pose::identity);
+    let ground = if has_board && cap.config.ground.kind == GroundKind::Board {
+        let n = cam_from_world.rotation * nalgebra::Vector3::z();
+        let d = -n.dot(&cam_from_world.translation.vector);
+        Ground::Plane { n_cam: [n.x, n.y, n.z], d }
+    } else {
+        Ground::None
+    };
+    let lights = gt
+        .lights_camera
+        .iter()
+        .map(|p| match gt.light_kind {
+            LightKind::Point => Light::Point { pos_cam: *p },
+            LightKind::Directional => Light::Directional { dir_cam: *p },
+        })
+        .collect();
+    let bound = cap
+        .config
+        .object
+        .as_ref()
+        .map(|o| Bound { center: o.center, radius: o.radius })
+        .or(gt.object_bound.as_ref().map(|b| Bound { center: b.center, radius: b.radius }));
+    Ok(Rig { camera: gt.camera(), cam_from_world, has_board, ground, lights, bound })
+}
+
+/// The silhouette of the object: `object_mask.png`, else where `scene` differs from
+/// `ground`, else unknown. Dilated by `grow_px`, since it only has to be generous.
+///
+/// The difference also marks ground darkened by the object's occlusion of ambient light, so
+/// this outline is fat under and around the object (on rig-chair 26.6k pixels for a 16.9k
+/// pixel object): carving stays conservative but weaker there.
+pub fn silhouette(cap: &Capture, grow_px: usize) -> Result<Option<Vec<bool>>, ReconError> {
+    silhouette_from(cap, cap.object_mask.as_deref(), grow_px)
+}
+
+fn silhouette_from(
+    cap: &Capture,
+    mask: Option<&std::path::Path>,
+    grow_px: usize,
+) -> Result<Option<Vec<bool>>, ReconError> {
+    let (w, h) = (cap.image_size.0 as usize, cap.image_size.1 as usize);
+    let err = |e: crate::capture::CaptureError| ReconError::Input(e.to_string());
+    let base: Vec<bool> = if let Some(p) = mask {
+        let m = image_io::load_linear(p, Encoding::Linear).map_err(err)?.to_grey();
+        m.data.iter().map(|&v| v > 0.5).collect()
+    } else if let (Some(g), Some(s)) = (&cap.ground, &cap.scene) {
+        let g = cap.load_grey(g).map_err(err)?;
+        let s = cap.load_grey(s).map_err(err)?;
+        // Relative change: the object replaces board texture, shadows of ambient light darken
+        // around it; both belong to a generous outline. 0.15 is far above sensor noise
+        // (sigma 1-3/255 in sRGB, under 2 % relative on lit white squares).
+        g.data.iter().zip(&s.data).map(|(&a, &b)| (a - b).abs() > 0.15 * a.max(b).max(0.02)).collect()
+    } else {
+        return Ok(None);
+    };
+    let mut out = base.clone();
+    let r = grow_px as i64;
+    for y in 0..h as i64 {
+        for x in 0..w as i64 {
+            if !base[(y as usize) * w + x as usize] {
+                continue;
+            }
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let (xx, yy) = (x + dx, y + dy);
+                    if xx >= 0 && yy >= 0 && xx < w as i64 && yy < h as i64 {
+                        out[yy as usize * w + xx as usize] = true;
+                    }
+                }
+            }
+        }
+    }
+    Ok(Some(out))
+}
+
+/// A reconstruction input from a capture: rig from truth, masks from `source`.
+pub fn from_capture(cap: &Capture, source: MaskSource) -> Result<ReconInput, ReconError> {
+    let rig = rig_from_truth(cap)?;
+    let files = match source {
+        MaskSource::Given if !cap.masks.is_empty() => &cap.masks,
+        MaskSource::Given => {
+            return Err(ReconError::Input(format!(
+                "{}: no masks/ folder (run `umbra masks` or use ground-truth masks)",
+                cap.root.display()
+            )))
+        }
+        MaskSource::Truth if !cap.gt.shadows.is_empty() => &cap.gt.shadows,
+        MaskSource::Truth => {
+            return Err(ReconError::Input(format!("{}: no gt/shadow/ masks", cap.root.display())))
+        }
+    };
+    let masks = load_masks(files)?;
+    Ok(ReconInput {
+        rig,
+        width: cap.image_size.0,
+        height: cap.image_size.1,
+        masks,
+        confidence: None,
+        silhouette: match source {
+            MaskSource::Truth if cap.gt.mask.is_some() => silhouette_from(cap, cap.gt.mask.as_deref(), 1)?,
+            _ => silhouette(cap, 2)?,
+        },
+    })
+}
