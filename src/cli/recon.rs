@@ -71,6 +71,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     out.grid.write(&a.out.join("sdf.bin"))?;
     out.carved.write(&a.out.join("sdf_carved.bin"))?;
     inp.rig.write_json(&a.out.join("rig.json"))?;
+    write_view_maps(&out.grid, &inp.rig, &a.out)?;
     let mut csv = String::from("level,step,seconds,shadow,eikonal,smooth,agreement\n");
     for r in &out.log {
         csv += &format!(
@@ -131,4 +132,16 @@ pub fn quick_truth_check(
     }
     let hit = (n - miss).max(1) as f64;
     Some((l1 / hit, ang / hit, miss as f64 / n.max(1) as f64))
+}
+
+/// `OUT/depth.exr` (channel `Z`, camera z-depth in metres, 0 where no surface) and
+/// `OUT/normal.exr` (`R G B` = camera-frame unit normal) of the fixed view.
+pub fn write_view_maps(grid: &umbra::recon::SdfGrid, rig: &umbra::rig::Rig, out: &std::path::Path) -> Result<()> {
+    let (depth, normal) = umbra::recon::render::view_maps(grid, rig);
+    let (w, h) = (rig.camera.width, rig.camera.height);
+    umbra::capture::image_io::write_exr(&out.join("depth.exr"), w, h, &["Z"], &[&depth])?;
+    let chan = |c: usize| normal.iter().map(|n| n[c]).collect::<Vec<f32>>();
+    let (r, g, b) = (chan(0), chan(1), chan(2));
+    umbra::capture::image_io::write_exr(&out.join("normal.exr"), w, h, &["R", "G", "B"], &[&r, &g, &b])?;
+    Ok(())
 }

@@ -280,6 +280,27 @@ impl SdfGrid {
         }
     }
 
+    /// True when the cell containing `p` lies inside one absent block (a constant field there,
+    /// so zero gradient): a cheap test that lets ray marching skip empty space.
+    #[inline]
+    pub fn in_absent_block(&self, p: [f64; 3]) -> bool {
+        let inv = 1.0 / self.voxel;
+        let mut c = [0usize; 3];
+        for a in 0..3 {
+            let g = (p[a] - self.origin[a]) * inv;
+            if !(g >= 0.0 && g < (self.dims[a] - 1) as f64) {
+                return false;
+            }
+            c[a] = g as usize;
+            if c[a] % BLOCK == BLOCK - 1 {
+                return false;
+            }
+        }
+        let nb = self.blocks();
+        let b = (c[0] / BLOCK) + nb[0] * ((c[1] / BLOCK) + nb[1] * (c[2] / BLOCK));
+        self.block_table[b] >= ABSENT_INSIDE
+    }
+
     /// The interpolation stencil at world point `p`; `None` outside the sampled box.
     #[inline]
     pub fn stencil(&self, p: [f64; 3]) -> Option<Stencil> {
@@ -291,12 +312,34 @@ impl SdfGrid {
             if !(g >= 0.0 && g <= (self.dims[a] - 1) as f64) {
                 return None;
             }
-            let c = (g.floor() as usize).min(self.dims[a] - 2);
+            // g >= 0, so truncation is floor.
+            let c = (g as usize).min(self.dims[a] - 2);
             cell[a] = c;
             frac[a] = (g - c as f64) as f32;
         }
         let mut index = [usize::MAX; 8];
         let mut value = [0f32; 8];
+        let interior = cell.iter().all(|&c| c % BLOCK != BLOCK - 1);
+        if interior {
+            // All 8 corners in one block: one table lookup.
+            let nb = self.blocks();
+            let b = (cell[0] / BLOCK) + nb[0] * ((cell[1] / BLOCK) + nb[1] * (cell[2] / BLOCK));
+            match self.block_table[b] {
+                ABSENT_OUTSIDE => value = [self.truncation; 8],
+                ABSENT_INSIDE => value = [-self.truncation; 8],
+                s => {
+                    let base = s as usize * BLOCK3
+                        + (cell[0] % BLOCK)
+                        + BLOCK * ((cell[1] % BLOCK) + BLOCK * (cell[2] % BLOCK));
+                    for c in 0..8 {
+                        let idx = base + (c & 1) + BLOCK * (((c >> 1) & 1) + BLOCK * ((c >> 2) & 1));
+                        index[c] = idx;
+                        value[c] = self.values[idx];
+                    }
+                }
+            }
+            return Some(Stencil { index, value, frac });
+        }
         for c in 0..8 {
             let (v, idx) = self.sample(cell[0] + (c & 1), cell[1] + ((c >> 1) & 1), cell[2] + ((c >> 2) & 1));
             index[c] = idx;

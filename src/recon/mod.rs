@@ -100,6 +100,9 @@ pub struct ReconConfig {
     /// Let shadow rays that start on the object move their start point (implicit
     /// differentiation of the camera hit).
     pub surface_gradient: bool,
+    /// Keep the field at or above the carved hull's signed distance. The hull contains the
+    /// object, so the object's SDF is at least the hull's everywhere: a hard constraint.
+    pub hull_constraint: bool,
 }
 
 impl Default for ReconConfig {
@@ -118,6 +121,7 @@ impl Default for ReconConfig {
             seed: 1,
             rehit_every: 10,
             surface_gradient: true,
+            hull_constraint: true,
         }
     }
 }
@@ -212,6 +216,7 @@ fn world_ground(rig: &Rig) -> bool {
 fn hits(grid: &SdfGrid, input: &ReconInput, cam: &Vector3<f64>, rays: &[Option<Vector3<f64>>]) -> Vec<Hit> {
     let ground = world_ground(&input.rig);
     let step = grid.voxel * 0.5;
+    let bound = input.rig.bound;
     rays.par_iter()
         .enumerate()
         .filter_map(|(p, d)| {
@@ -220,7 +225,12 @@ fn hits(grid: &SdfGrid, input: &ReconInput, cam: &Vector3<f64>, rays: &[Option<V
             let limit = t_ground.unwrap_or(f64::INFINITY);
             let o = [cam.x, cam.y, cam.z];
             let dd = [d.x, d.y, d.z];
-            if let Some(t) = render::first_hit(grid, o, dd, step, limit) {
+            // Only rays that meet the bound can see the object.
+            let meets = bound.is_none_or(|b| {
+                crate::geom::ray_sphere(&crate::geom::Ray { origin: *cam, dir: d }, &Vector3::from(b.center), b.radius)
+                    .is_some_and(|(_, t1)| t1 > 0.0)
+            });
+            if let Some(t) = meets.then(|| render::first_hit(grid, o, dd, step, limit)).flatten() {
                 let x = cam + d * t;
                 return Some(Hit { pixel: p as u32, x: [x.x, x.y, x.z], on_object: true });
             }
@@ -302,6 +312,25 @@ fn resample(src: &SdfGrid, origin: [f64; 3], voxel: f64, dims: [usize; 3], band:
         })
         .collect();
     grid_from_dense(origin, voxel, dims, &dense, band, &src.frame)
+}
+
+/// The dense hull distance (clamped to the band) at every stored sample of `g`.
+fn hull_floor(g: &SdfGrid, dense: &[f32], band: f32) -> Vec<f32> {
+    let nb = g.blocks();
+    let stored = g.stored_blocks();
+    let mut floor = vec![f32::NEG_INFINITY; g.values.len()];
+    for b in 0..g.block_table.len() {
+        let s = g.block_table[b] as usize;
+        if s >= stored {
+            continue;
+        }
+        let (bx, by, bz) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
+        for l in 0..BLOCK3 {
+            let (i, j, k) = (bx * BLOCK + l % BLOCK, by * BLOCK + (l / BLOCK) % BLOCK, bz * BLOCK + l / (BLOCK * BLOCK));
+            floor[s * BLOCK3 + l] = dense[i + g.dims[0] * (j + g.dims[1] * k)].min(band);
+        }
+    }
+    floor
 }
 
 /// Huber loss (smooth L1 with transition `beta`) and its derivative.
@@ -522,6 +551,8 @@ pub fn reconstruct(
                 r
             }
         };
+        // Per stored value of `g`, the hull's signed distance at that sample (the floor).
+        let floor: Vec<f32> = if cfg.hull_constraint { hull_floor(&g, &carved_dense, band) } else { Vec::new() };
         carved_finest = Some(carved);
         let mut adam = Adam::new(g.values.len());
         let mut hit_list: Vec<Hit> = Vec::new();
@@ -646,6 +677,9 @@ pub fn reconstruct(
             let warm = (step as f32 / 10.0).min(1.0);
             let cosine = 0.1 + 0.9 * 0.5 * (1.0 + (std::f32::consts::PI * frac).cos());
             adam.step(&mut g.values, &grad, cfg.lr_voxels * voxel as f32 * warm * cosine);
+            if !floor.is_empty() {
+                g.values.par_iter_mut().zip(floor.par_iter()).for_each(|(v, &f)| *v = v.max(f));
+            }
             let row = LogRow {
                 level,
                 step: global_step,

@@ -102,18 +102,32 @@ pub fn shadow_forward(
     let lf = [l[0] as f32, l[1] as f32, l[2] as f32];
     let s = op.sharpness;
     let mut vis = 1.0f32;
-    for i in 0..n {
+    // Beyond this, alpha < exp(-NEGLIGIBLE) = 3e-7: such samples are skipped, and so are the
+    // lattice samples that the SDF value proves lie farther than that from the surface.
+    const NEGLIGIBLE: f32 = 15.0;
+    let mut i = 0usize;
+    while i < n {
         let t = t0 + (i as f64 + 0.5) * step;
+        i += 1;
         if t > t1 {
             break;
         }
         let p = [x[0] + t * l[0], x[1] + t * l[1], x[2] + t * l[2]];
+        if grid.in_absent_block(p) {
+            continue;
+        }
         let Some(st) = grid.stencil(p) else { continue };
         if st.index.iter().all(|&k| k == usize::MAX) {
             // Constant block: zero gradient, so cc = 0 and alpha = 0 (a = b).
             continue;
         }
         let f = st.value();
+        let far = f - 0.5 * op.step - NEGLIGIBLE / s;
+        if far > 0.0 {
+            // |grad f| is near 1 where the eikonal term holds; 0.5 leaves margin for where not.
+            i += (0.5 * far / op.step) as usize;
+            continue;
+        }
         let g = st.gradient(inv_voxel);
         let c = lf[0] * g[0] + lf[1] * g[1] + lf[2] * g[2];
         let a = op.anneal;
