@@ -1,1 +1,42 @@
-//! TODO: calib stage.
+//! Calibration stage: camera intrinsics from checkerboard photos.
+//!
+//! - [`corners`]: finds the board's inner corners in a photo, in board order
+//!   (`docs/capture-format.md`, "Frames"), refined to sub-pixel accuracy.
+//! - [`intrinsics`]: Zhang's closed form, then Levenberg-Marquardt over the OpenCV
+//!   five-term model and every view's pose, with outlier rejection, uncertainty,
+//!   model selection and cross-validation.
+//! - [`export`]: `camera.json`, COLMAP `cameras.txt` and mrcal `.cameramodel` files.
+//!
+//! The ground plane and the lights (the rest of the rig calibration) are separate work.
+
+pub mod corners;
+pub mod export;
+pub mod intrinsics;
+
+pub use corners::{detect_chessboard, BoardDetection, DetectOptions};
+pub use intrinsics::{calibrate, calibrate_from_corners, CalibOptions, IntrinsicsReport, K3Mode};
+
+/// What can go wrong in calibration.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibError {
+    /// The image cannot be used (size, channels).
+    #[error("unusable image: {0}")]
+    BadImage(String),
+    /// The board description cannot be used.
+    #[error("bad board: {0}")]
+    BadBoard(String),
+    /// Too little data for the requested model.
+    #[error("cannot calibrate: {0}")]
+    Underdetermined(String),
+    /// The solver did not reach a usable solution.
+    #[error("calibration failed: {0}")]
+    Solve(String),
+    /// Reading or writing a camera file.
+    #[error("{path}: {msg}")]
+    File {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What went wrong.
+        msg: String,
+    },
+}

@@ -1,0 +1,167 @@
+//! `umbra calibrate ...`: camera calibration from checkerboard photos.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use umbra::calib::export::{write_camera_json, write_colmap, write_mrcal, CameraJson};
+use umbra::calib::{calibrate, CalibOptions, K3Mode};
+use umbra::capture::config::{BoardSpec, Encoding};
+use umbra::capture::image_io::load_linear;
+use umbra::geom::natural_cmp;
+
+/// Arguments of `umbra calibrate`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    pub what: What,
+}
+
+/// What to calibrate.
+#[derive(Debug, clap::Subcommand)]
+pub enum What {
+    /// Intrinsics and lens distortion from photos of a checkerboard.
+    Intrinsics(IntrinsicsArgs),
+}
+
+/// Arguments of `umbra calibrate intrinsics`.
+#[derive(Debug, clap::Args)]
+pub struct IntrinsicsArgs {
+    /// Inner corners, along x then y (e.g. 9x6).
+    #[arg(long, value_parser = parse_board)]
+    pub board: [u32; 2],
+    /// Edge of one square, metres.
+    #[arg(long)]
+    pub square: f64,
+    /// Where to write camera.json.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Also write COLMAP's cameras.txt (FULL_OPENCV).
+    #[arg(long)]
+    pub colmap: Option<PathBuf>,
+    /// Also write an mrcal .cameramodel (LENSMODEL_OPENCV5).
+    #[arg(long)]
+    pub mrcal: Option<PathBuf>,
+    /// k3: fixed (0), free, or auto (chosen by held-out error).
+    #[arg(long, default_value = "auto", value_parser = parse_k3)]
+    pub k3: K3Mode,
+    /// Fix p1 = p2 = 0.
+    #[arg(long)]
+    pub fix_tangential: bool,
+    /// Fix fx = fy.
+    #[arg(long)]
+    pub fix_aspect: bool,
+    /// Outlier threshold in sigmas (0 keeps every corner).
+    #[arg(long, default_value_t = 3.0)]
+    pub outlier_sigmas: f64,
+    /// Images are linear rather than sRGB-encoded.
+    #[arg(long)]
+    pub linear: bool,
+    /// The checkerboard photos.
+    #[arg(required = true)]
+    pub images: Vec<PathBuf>,
+}
+
+fn parse_board(s: &str) -> Result<[u32; 2], String> {
+    let (a, b) = s.split_once(['x', 'X']).ok_or_else(|| format!("{s}: expected NxM, e.g. 9x6"))?;
+    let a = a.trim().parse::<u32>().map_err(|e| format!("{s}: {e}"))?;
+    let b = b.trim().parse::<u32>().map_err(|e| format!("{s}: {e}"))?;
+    Ok([a, b])
+}
+
+fn parse_k3(s: &str) -> Result<K3Mode, String> {
+    match s {
+        "fixed" => Ok(K3Mode::Fixed),
+        "free" => Ok(K3Mode::Free),
+        "auto" => Ok(K3Mode::Auto),
+        _ => Err(format!("{s}: expected fixed, free or auto")),
+    }
+}
+
+pub fn run(a: Args) -> Result<()> {
+    match a.what {
+        What::Intrinsics(i) => intrinsics(i),
+    }
+}
+
+fn intrinsics(a: IntrinsicsArgs) -> Result<()> {
+    if a.square.is_nan() || a.square <= 0.0 {
+        bail!("--square must be positive (metres), got {}", a.square);
+    }
+    let board = BoardSpec { inner_corners: a.board, square: a.square };
+    let mut paths = a.images.clone();
+    paths.sort_by(|x, y| natural_cmp(&x.to_string_lossy(), &y.to_string_lossy()));
+    let enc = if a.linear { Encoding::Linear } else { Encoding::Srgb };
+    let t0 = std::time::Instant::now();
+    let images = {
+        use rayon::prelude::*;
+        paths
+            .par_iter()
+            .map(|p| {
+                let im = load_linear(p, enc).with_context(|| format!("reading {}", p.display()))?;
+                let name = p
+                    .file_name()
+                    .map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned());
+                Ok((name, im.to_grey()))
+            })
+            .collect::<Result<Vec<_>>>()?
+    };
+    let t_load = t0.elapsed();
+    let opts = CalibOptions {
+        k3: a.k3,
+        fix_tangential: a.fix_tangential,
+        fix_aspect: a.fix_aspect,
+        outlier_k: (a.outlier_sigmas > 0.0).then_some(a.outlier_sigmas),
+        ..CalibOptions::default()
+    };
+    let report = calibrate(&images, &board, &opts)?;
+    let t_all = t0.elapsed();
+    let c = &report.camera;
+    let s = &report.stddev;
+    for v in &report.views {
+        if v.detected {
+            println!(
+                "{:<24} {:>3} corners  rms {:.3} px  tilt {:>4.1} deg",
+                v.file, v.used, v.rms_px, v.tilt_deg
+            );
+        } else {
+            println!("{:<24} board not found", v.file);
+        }
+    }
+    println!(
+        "fx {:.3} +- {:.3}  fy {:.3} +- {:.3}  cx {:.3} +- {:.3}  cy {:.3} +- {:.3}",
+        c.fx, s.fx, c.fy, s.fy, c.cx, s.cx, c.cy, s.cy
+    );
+    println!("dist {:?}", c.dist);
+    println!(
+        "rms {:.4} px over used corners; {} outliers; {}",
+        report.rms_px,
+        report.outliers.len(),
+        report.model.reason
+    );
+    if let Some(cv) = &report.cross_validation {
+        println!(
+            "cross-validation (two halves): median {:.3} px, worst {:.3} px where the corners are; whole image median {:.3}, worst {:.3}",
+            cv.median_px, cv.worst_px, cv.median_full_image_px, cv.worst_full_image_px
+        );
+    }
+    let u = &report.projection_uncertainty;
+    println!("projection uncertainty: centre {:.3} px, image corners {:.3?} px", u.center_px, u.corners_px);
+    for w in &report.warnings {
+        println!("warning: {w}");
+    }
+    println!(
+        "time: {:.3} s ({:.3} s reading images, {:.3} s detection, {:.3} s solving)",
+        t_all.as_secs_f64(),
+        t_load.as_secs_f64(),
+        report.detect_s,
+        report.solve_s
+    );
+    write_camera_json(&a.output, &CameraJson::from_report(&report))?;
+    if let Some(p) = &a.colmap {
+        write_colmap(p, c)?;
+    }
+    if let Some(p) = &a.mrcal {
+        write_mrcal(p, c)?;
+    }
+    Ok(())
+}
