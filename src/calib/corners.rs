@@ -48,7 +48,7 @@ pub struct DetectOptions {
 
 impl Default for DetectOptions {
     fn default() -> Self {
-        Self { sigma_px: 1.5, window_fraction: 0.2, window_limits: (2, 10), refine: true }
+        Self { sigma_px: 1.5, window_fraction: 0.3, window_limits: (2, 10), refine: true }
     }
 }
 

@@ -747,7 +747,9 @@ fn bundle(
                     poses = np;
                     n = build_normal(views, used, &intr, &poses, mask, aspect).ok_or_else(fail)?;
                     lambda = (lambda / 3.0).max(1e-12);
-                    accepted = rel > 1e-12;
+                    // Exact data (synthetic, noise-free) reaches round-off: stop there
+                    // rather than creep on by relative steps.
+                    accepted = rel > 1e-12 && c > 1e-18 * n.n_used.max(1) as f64;
                     break;
                 }
                 _ => lambda *= 4.0,

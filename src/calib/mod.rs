@@ -5,6 +5,7 @@
 //! - [`intrinsics`]: Zhang's closed form, then Levenberg-Marquardt over the OpenCV
 //!   five-term model and every view's pose, with outlier rejection, uncertainty,
 //!   model selection and cross-validation.
+//! - [`synthetic`]: board views through a known camera, for tests and benchmarks.
 //! - [`export`]: `camera.json`, COLMAP `cameras.txt` and mrcal `.cameramodel` files.
 //!
 //! The ground plane and the lights (the rest of the rig calibration) are separate work.
@@ -12,6 +13,7 @@
 pub mod corners;
 pub mod export;
 pub mod intrinsics;
+pub mod synthetic;
 
 pub use corners::{detect_chessboard, BoardDetection, DetectOptions};
 pub use intrinsics::{calibrate, calibrate_from_corners, CalibOptions, IntrinsicsReport, K3Mode};
