@@ -1,6 +1,7 @@
 //! Command-line interface: one file per subcommand, each parsing its arguments and calling
 //! the library.
 
+mod calibrate;
 mod info;
 mod recon;
 
@@ -26,6 +27,8 @@ pub enum Command {
     Info(info::Args),
     /// Reconstruct the object's SDF from the shadow masks.
     Recon(recon::Args),
+    /// Camera calibration from checkerboard photos (`calibrate intrinsics ...`).
+    Calibrate(calibrate::Args),
 }
 
 /// Sets up `tracing` on stderr; `RUST_LOG` overrides the level.
@@ -50,5 +53,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Info(a) => info::run(a),
         Command::Recon(a) => recon::run(a, cli.quiet),
+        Command::Calibrate(a) => calibrate::run(a),
     }
 }
