@@ -2,6 +2,7 @@
 //! the library.
 
 mod info;
+mod synth;
 
 use clap::{Parser, Subcommand};
 
@@ -23,6 +24,8 @@ pub struct Cli {
 pub enum Command {
     /// Show what a capture folder holds and every problem found in it.
     Info(info::Args),
+    /// Render a synthetic capture folder with exact ground truth.
+    Synth(synth::Args),
 }
 
 /// Sets up `tracing` on stderr; `RUST_LOG` overrides the level.
@@ -46,5 +49,6 @@ pub fn init_logging(verbose: u8, quiet: bool) {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Info(a) => info::run(a),
+        Command::Synth(a) => synth::run(a),
     }
 }

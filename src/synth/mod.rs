@@ -1,1 +1,991 @@
-//! TODO: synth stage.
+//! The synthetic rig: renders a complete capture folder (`docs/capture-format.md`) with exact
+//! ground truth, so every later stage can be tested and benchmarked against known answers.
+//!
+//! The scene mimics `rig-chair` (rendered by an independent Mitsuba path): a 9 x 6 board of
+//! 20 mm squares printed on a table (the plane z = 0 of the board frame, see [`scenes`]), an
+//! object standing on it, calibration pins for `lightcal/`, a fixed camera at 45 degrees
+//! elevation 0.45 m from the object, and lights on a ring around the object at elevations
+//! 20-75 degrees and distances 0.3-0.6 m.
+//!
+//! Exposure and pixel values (all images greyscale):
+//!
+//! ```text
+//! lights/, lightcal/, dark:  value = Q(exposure_lights * (direct_i + L_sky * rho * A))
+//! ground, scene, calib/:     value = Q(exposure_ground * rho * A)      (unit sky, no lamp)
+//! Q(x) = clip(round(M * srgb(x) + N(0, sigma * M / 255)))  with M = 255 or 65535
+//! ```
+//!
+//! `exposure_lights` maps the largest 99.9th percentile over the `lights/` images to 0.8;
+//! `L_sky` makes a white square under the sky alone `ambient` times the median lit white at
+//! the object's foot; `exposure_ground` makes white squares 0.75 under the unit sky.
+//!
+//! Ground truth (`gt/`) comes from one ray through each pixel centre: camera z-depth, the
+//! camera-frame normal facing the camera, the object mask, and per light 255 where the seen
+//! point faces the light (n.l > 0) and nothing blocks the segment to it.
+
+pub mod bvh;
+pub mod render;
+pub mod scenes;
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Point3, Rotation3, Vector2, Vector3};
+use serde_json::json;
+use thiserror::Error;
+
+use crate::capture::config::{
+    BoardSpec, CameraSpec, CaptureConfig, Encoding, Frame, LightKind, LightMethod, LightsSpec, ObjectSpec,
+    PinSpec,
+};
+use crate::capture::image_io::{linear_to_srgb, write_exr, write_png16, write_png8};
+use crate::capture::truth::{BoundSphere, GroundTruth, PinTruth, PoseTruth};
+use crate::geom::{pose_from_rt, pose_to_rt, CameraModel, Pose};
+use crate::mesh::{Mesh, MeshError};
+
+use render::{LightSource, Rendered, Streams, View, World, TAG_OBJECT, TAG_PIN};
+use scenes::{BoardLayout, SceneKind};
+
+type V3 = Vector3<f64>;
+
+/// Errors of the synthetic rig.
+#[derive(Debug, Error)]
+pub enum SynthError {
+    /// An option out of range, or a scene that cannot be rendered.
+    #[error("{0}")]
+    Invalid(String),
+    /// The OBJ scene could not be read.
+    #[error(transparent)]
+    Mesh(#[from] MeshError),
+    /// Writing an output file failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Cause.
+        source: std::io::Error,
+    },
+}
+
+/// Everything `umbra synth` can set.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SynthOptions {
+    /// What stands on the board.
+    pub scene: SceneKind,
+    /// Use OBJ coordinates as they are (board frame, metres) instead of fitting the object in.
+    pub keep_obj_coords: bool,
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// Number of light settings.
+    pub lights: usize,
+    /// Seed of every random choice (light jitter, samples, noise).
+    pub seed: u64,
+    /// Lens distortion `k1 k2 p1 p2 k3`.
+    pub distortion: [f64; 5],
+    /// Sensor noise standard deviation, in 8-bit steps.
+    pub noise_sigma: f64,
+    /// Sky light in `lights/`: a white square under the sky alone, as a fraction of a lit one.
+    pub ambient: f64,
+    /// 8 or 16 bits per sample.
+    pub bits: u8,
+    /// Number of `calib/` photos.
+    pub calib_views: usize,
+    /// Radius of the lights (0: hard shadows), metres.
+    pub light_radius: f64,
+    /// Directional lights instead of point lights.
+    pub directional: bool,
+    /// Write the true intrinsics into `capture.toml`.
+    pub given_camera: bool,
+    /// Write the true lights (camera frame) into `capture.toml`.
+    pub given_lights: bool,
+    /// Samples per pixel of `lights/`, `lightcal/` and `dark` (rounded to a square).
+    pub spp: u32,
+    /// Samples per pixel of `ground`, `scene` and `calib/` (rounded to a square).
+    pub spp_ambient: u32,
+}
+
+impl Default for SynthOptions {
+    fn default() -> Self {
+        SynthOptions {
+            scene: SceneKind::Chair,
+            keep_obj_coords: false,
+            width: 512,
+            height: 512,
+            lights: 16,
+            seed: 1,
+            distortion: [0.0; 5],
+            noise_sigma: 1.0,
+            ambient: 0.02,
+            bits: 8,
+            calib_views: 12,
+            light_radius: 0.0,
+            directional: false,
+            given_camera: false,
+            given_lights: false,
+            spp: 16,
+            spp_ambient: 64,
+        }
+    }
+}
+
+/// What was written.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SynthSummary {
+    /// Image files written (photos and ground-truth maps).
+    pub files: usize,
+    /// Object triangles.
+    pub triangles: usize,
+    /// Exposure of the lamp-lit images.
+    pub exposure_lights: f64,
+}
+
+// Random streams: one per output image (noise, light sampling), one per view (samples).
+const STREAM_LIGHTS: u64 = 1;
+const STREAM_LIGHTCAL: u64 = 10_000;
+const STREAM_CALIB: u64 = 20_000;
+const STREAM_DARK: u64 = 30_000;
+const STREAM_GROUND: u64 = 30_001;
+const STREAM_SCENE: u64 = 30_002;
+const STREAM_LIGHT_JITTER: u64 = 40_000;
+const STREAM_CALIB_POSES: u64 = 40_001;
+const STREAM_VIEW_FIXED: u64 = 50_000;
+const STREAM_VIEW_FIXED_SKY: u64 = 50_001;
+const STREAM_VIEW_CALIB: u64 = 60_000;
+// Light-sampling streams sit far from the noise streams of the same image.
+const LIGHT_SAMPLING_OFFSET: u64 = 1 << 32;
+
+/// rig-chair's camera: 705 px focal length at 512 px wide, 45 degrees elevation, 0.45 m.
+const FX_AT_512: f64 = 705.0;
+const CAMERA_ELEVATION_DEG: f64 = 45.0;
+const CAMERA_AZIMUTH_DEG: f64 = -100.0;
+const CAMERA_DISTANCE_M: f64 = 0.45;
+const CAMERA_ROLL_DEG: f64 = 1.0;
+/// The camera aims this high above the object's foot, so a 4:3 frame holds the object's top
+/// and the near edge of the board.
+const CAMERA_TARGET_Z_M: f64 = 0.02;
+/// Light ring (rig-chair's): elevation and distance ranges, azimuth offset and jitters.
+const LIGHT_ELEVATION_DEG: [f64; 2] = [20.0, 75.0];
+const LIGHT_DISTANCE_M: [f64; 2] = [0.3, 0.6];
+const LIGHT_AZIMUTH_OFFSET_DEG: f64 = 8.0;
+const LIGHT_AZIMUTH_JITTER_DEG: f64 = 6.0;
+const LIGHT_DISTANCE_JITTER_M: f64 = 0.08;
+const LIGHT_INTENSITY: f64 = 1.0;
+/// Bound sphere radius over the farthest vertex (rig-chair's 20 per cent margin).
+const BOUND_MARGIN: f64 = 1.2;
+/// Exposure targets (rig-chair's).
+const PEAK_LIT: f64 = 0.8;
+const GROUND_WHITE: f64 = 0.75;
+/// Pins whose tip shadow must land on the paper, inside the image, for `lightcal/` to be usable.
+const MIN_USABLE_PIN_SHADOWS: usize = 2;
+/// Pixels kept free around the paper in `calib/` views.
+const CALIB_BORDER_PX: f64 = 3.0;
+
+/// Renders a capture into `dir` (created if needed; existing files of the same names are
+/// replaced).
+pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, SynthError> {
+    check_options(opts)?;
+    let board = BoardLayout::default();
+    let object = scenes::object_mesh(&opts.scene, opts.keep_obj_coords)?;
+    let (lo, hi) = object.bounds().ok_or_else(|| SynthError::Invalid("the object mesh is empty".into()))?;
+    let centre = (V3::from(lo) + V3::from(hi)) * 0.5;
+    let radius =
+        BOUND_MARGIN * object.positions.iter().map(|p| (V3::from(*p) - centre).norm()).fold(0.0, f64::max);
+
+    let camera = camera_model(opts);
+    let target = V3::new(centre.x, centre.y, CAMERA_TARGET_Z_M);
+    let cam_centre = target + spherical(CAMERA_ELEVATION_DEG, CAMERA_AZIMUTH_DEG) * CAMERA_DISTANCE_M;
+    let cam_from_board = look_at(&cam_centre, &target, &V3::z(), CAMERA_ROLL_DEG.to_radians());
+    let view = View { camera: camera.clone(), cam_from_board };
+    check_lens(&camera)?;
+    if !paper_fits(&board, &view, 0.0) {
+        tracing::warn!("the board is not fully inside the {} x {} image", camera.width, camera.height);
+    }
+
+    let pins: Vec<PinTruth> = pin_feet(&board)
+        .into_iter()
+        .map(|at| PinTruth { at, height: scenes::PIN_HEIGHT, radius: Some(scenes::PIN_RADIUS) })
+        .collect();
+    let placed = place_lights(opts, &centre, &board, &view, &pins);
+    let lights: Vec<LightSource> = placed.iter().map(|p| p.source(opts, &centre)).collect();
+
+    let world_object = World::new(board.clone(), &[(&object, scenes::OBJECT_ALBEDO, TAG_OBJECT)]);
+    let pin_meshes: Vec<Mesh> =
+        pins.iter().map(|p| scenes::pin_mesh(p.at, p.height, scenes::PIN_RADIUS)).collect();
+    let pin_refs: Vec<(&Mesh, f64, u32)> =
+        pin_meshes.iter().map(|m| (m, scenes::PIN_ALBEDO, TAG_PIN)).collect();
+    let world_pins = World::new(board.clone(), &pin_refs);
+    let world_board = World::new(board.clone(), &[]);
+
+    let spp_side = side(opts.spp);
+    let spp_sky_side = side(opts.spp_ambient);
+    let soft = opts.light_radius > 0.0;
+    let light_streams = |base: u64| -> Vec<u64> {
+        if soft {
+            (0..lights.len() as u64).map(|i| LIGHT_SAMPLING_OFFSET + base + i).collect()
+        } else {
+            Vec::new()
+        }
+    };
+    let streams = |view_stream: u64, light_base: u64| Streams {
+        seed: opts.seed,
+        view_stream,
+        light_streams: light_streams(light_base),
+    };
+
+    // Sky level relative to the lamps: the median lit white at the object's foot.
+    let foot = V3::new(centre.x, centre.y, 0.0);
+    let mut lit_white: Vec<f64> = lights
+        .iter()
+        .map(|l| {
+            let (d, dist) = l.toward(&foot);
+            let e = match l {
+                LightSource::Point { intensity, .. } => intensity / (dist * dist),
+                LightSource::Directional { irradiance, .. } => *irradiance,
+            };
+            board.albedo_white / std::f64::consts::PI * e * d.z.max(0.0)
+        })
+        .collect();
+    lit_white.sort_by(f64::total_cmp);
+    let typical_lit_white = lit_white[lit_white.len() / 2];
+    let sky_radiance = opts.ambient * typical_lit_white / board.albedo_white;
+
+    let rendered = render::render(
+        &world_object,
+        &view,
+        &lights,
+        true,
+        spp_side,
+        &streams(STREAM_VIEW_FIXED, STREAM_LIGHTS),
+    );
+    let sky = rendered.sky.clone().unwrap_or_default();
+    let lit: Vec<Vec<f32>> = combine(&rendered, sky_radiance);
+    let peak = lit.iter().map(|img| percentile(img, 0.999)).fold(0.0, f64::max);
+    if peak.is_nan() || peak <= 0.0 {
+        return Err(SynthError::Invalid(
+            "no light reaches the visible scene: every lights/ image is black".into(),
+        ));
+    }
+    let exposure = PEAK_LIT / peak;
+    let exposure_ground = GROUND_WHITE / board.albedo_white;
+
+    let mkdir = |p: PathBuf| std::fs::create_dir_all(&p).map_err(|source| SynthError::Io { path: p, source });
+    for sub in ["lights", "lightcal", "calib", "gt/shadow"] {
+        mkdir(dir.join(sub))?;
+    }
+    let (w, h) = (camera.width, camera.height);
+    let out = Writer { w, h, bits: opts.bits, sigma: opts.noise_sigma, seed: opts.seed };
+    let names: Vec<String> = image_names(lights.len());
+    let mut files = 0;
+    for (i, img) in lit.iter().enumerate() {
+        out.photo(&dir.join("lights").join(&names[i]), img, exposure, STREAM_LIGHTS + i as u64)?;
+        files += 1;
+    }
+    let cal = render::render(
+        &world_pins,
+        &view,
+        &lights,
+        true,
+        spp_side,
+        &streams(STREAM_VIEW_FIXED, STREAM_LIGHTCAL),
+    );
+    for (i, img) in combine(&cal, sky_radiance).iter().enumerate() {
+        out.photo(&dir.join("lightcal").join(&names[i]), img, exposure, STREAM_LIGHTCAL + i as u64)?;
+        files += 1;
+    }
+    let dark: Vec<f32> = sky.iter().map(|v| v * sky_radiance as f32).collect();
+    out.photo(&dir.join("dark.png"), &dark, exposure, STREAM_DARK)?;
+    for (world, name, stream) in
+        [(&world_board, "ground.png", STREAM_GROUND), (&world_object, "scene.png", STREAM_SCENE)]
+    {
+        let r = render::render(world, &view, &[], true, spp_sky_side, &streams(STREAM_VIEW_FIXED_SKY, 0));
+        out.photo(&dir.join(name), &r.sky.unwrap_or_default(), exposure_ground, stream)?;
+    }
+    files += 3;
+
+    let calib = calib_views(opts, &board, &camera);
+    let calib_names = image_names(calib.len());
+    for (k, c) in calib.iter().enumerate() {
+        let v = View { camera: camera.clone(), cam_from_board: c.pose };
+        let r = render::render(
+            &world_board,
+            &v,
+            &[],
+            true,
+            spp_sky_side,
+            &streams(STREAM_VIEW_CALIB + k as u64, 0),
+        );
+        out.photo(
+            &dir.join("calib").join(&calib_names[k]),
+            &r.sky.unwrap_or_default(),
+            exposure_ground,
+            STREAM_CALIB + k as u64,
+        )?;
+        files += 1;
+    }
+
+    let gt = render::truth_maps(&world_object, &view, &lights).map_err(|(u, v)| {
+        SynthError::Invalid(format!(
+            "the lens model cannot be inverted at pixel ({u}, {v}): distortion too strong"
+        ))
+    })?;
+    let gt_dir = dir.join("gt");
+    let io = |path: PathBuf| move |source| SynthError::Io { path, source };
+    let p = gt_dir.join("depth.exr");
+    write_exr(&p, w, h, &["Y"], &[&gt.depth_m]).map_err(io(p.clone()))?;
+    let n = (w * h) as usize;
+    let chan = |c: usize| -> Vec<f32> { (0..n).map(|i| gt.normal_cam[3 * i + c]).collect() };
+    let (nr, ng, nb) = (chan(0), chan(1), chan(2));
+    let p = gt_dir.join("normal.exr");
+    write_exr(&p, w, h, &["R", "G", "B"], &[&nr, &ng, &nb]).map_err(io(p.clone()))?;
+    let p = gt_dir.join("mask.png");
+    write_png8(&p, w, h, 1, &gt.mask).map_err(io(p.clone()))?;
+    for (i, s) in gt.shadow.iter().enumerate() {
+        let p = gt_dir.join("shadow").join(&names[i]);
+        write_png8(&p, w, h, 1, s).map_err(io(p.clone()))?;
+    }
+    files += 3 + gt.shadow.len();
+    let p = gt_dir.join("mesh.obj");
+    object.write_obj(&p).map_err(io(p.clone()))?;
+
+    let bound = BoundSphere { center: [centre.x, centre.y, centre.z], radius };
+    let truth = truth_json(
+        opts,
+        &board,
+        &view,
+        &object,
+        &bound,
+        &pins,
+        &placed,
+        &lights,
+        &calib,
+        exposure,
+        exposure_ground,
+        sky_radiance,
+        typical_lit_white,
+    );
+    let p = gt_dir.join("truth.json");
+    let text = serde_json::to_string_pretty(&truth).map_err(|e| SynthError::Invalid(e.to_string()))?;
+    crate::capture::image_io::write_atomic(&p, text.as_bytes()).map_err(io(p.clone()))?;
+
+    let cfg = capture_config(opts, &view, &bound, &pins, &lights);
+    let p = dir.join("capture.toml");
+    let text = format!(
+        "# Synthetic capture rendered by `umbra synth` (scene {}, seed {}); truth in gt/.\n{}",
+        opts.scene.name(),
+        opts.seed,
+        cfg.to_toml()
+    );
+    crate::capture::image_io::write_atomic(&p, text.as_bytes()).map_err(io(p.clone()))?;
+    Ok(SynthSummary { files, triangles: object.triangles.len(), exposure_lights: exposure })
+}
+
+fn check_options(o: &SynthOptions) -> Result<(), SynthError> {
+    let bad = |m: String| Err(SynthError::Invalid(m));
+    if o.width < 16 || o.height < 16 || o.width > 16384 || o.height > 16384 {
+        return bad(format!("image size {} x {}: each side must be 16..16384 pixels", o.width, o.height));
+    }
+    if o.lights == 0 || o.lights > 10_000 {
+        return bad(format!("{} lights: need 1..10000", o.lights));
+    }
+    if o.bits != 8 && o.bits != 16 {
+        return bad(format!("{} bits: use 8 or 16", o.bits));
+    }
+    if !(o.noise_sigma.is_finite() && o.noise_sigma >= 0.0) {
+        return bad(format!("noise sigma {}: must be >= 0", o.noise_sigma));
+    }
+    if !(o.ambient.is_finite() && o.ambient >= 0.0) {
+        return bad(format!("ambient {}: must be >= 0", o.ambient));
+    }
+    if !(o.light_radius.is_finite() && o.light_radius >= 0.0 && o.light_radius < LIGHT_DISTANCE_M[0]) {
+        return bad(format!("light radius {} m: must be in [0, {})", o.light_radius, LIGHT_DISTANCE_M[0]));
+    }
+    if o.distortion.iter().any(|d| !d.is_finite()) {
+        return bad("distortion coefficients must be finite".into());
+    }
+    if o.calib_views > 1000 || o.spp == 0 || o.spp_ambient == 0 {
+        return bad("calib views must be <= 1000 and samples per pixel >= 1".into());
+    }
+    Ok(())
+}
+
+/// Samples per pixel to the side of the stratification grid.
+fn side(spp: u32) -> u32 {
+    ((spp as f64).sqrt().round() as u32).max(1)
+}
+
+/// rig-chair's intrinsics scaled to the image width (its principal point sits 2.5 px right
+/// and 2 px up of the centre at 512 px).
+fn camera_model(o: &SynthOptions) -> CameraModel {
+    let k = o.width as f64 / 512.0;
+    CameraModel {
+        width: o.width,
+        height: o.height,
+        fx: FX_AT_512 * k,
+        fy: FX_AT_512 * k,
+        cx: (o.width as f64 - 1.0) / 2.0 + 2.5 * k,
+        cy: (o.height as f64 - 1.0) / 2.0 - 2.0 * k,
+        dist: o.distortion,
+    }
+}
+
+/// Every pixel centre's ray must exist (the lens model must be invertible on the image).
+fn check_lens(c: &CameraModel) -> Result<(), SynthError> {
+    let (w, h) = (c.width, c.height);
+    for &(u, v) in &[
+        (0, 0),
+        (w - 1, 0),
+        (0, h - 1),
+        (w - 1, h - 1),
+        (w / 2, 0),
+        (0, h / 2),
+        (w - 1, h / 2),
+        (w / 2, h - 1),
+    ] {
+        if c.pixel_ray(u as f64, v as f64).is_none() {
+            return Err(SynthError::Invalid(format!(
+                "distortion {:?}: the lens model cannot be inverted at pixel ({u}, {v})",
+                c.dist
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Unit vector at `elevation` above the xy plane and `azimuth` from +x toward +y, degrees.
+fn spherical(elevation_deg: f64, azimuth_deg: f64) -> V3 {
+    let (el, az) = (elevation_deg.to_radians(), azimuth_deg.to_radians());
+    V3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin())
+}
+
+/// The pose of a camera at `c` looking at `target`, with `up` pointing up in the image (image
+/// y = down is the negative of `up` projected off the axis), then turned by `roll` about the
+/// optical axis.
+pub fn look_at(c: &V3, target: &V3, up: &V3, roll: f64) -> Pose {
+    let f = (target - c).normalize();
+    let y0 = -(up - f * up.dot(&f)).normalize();
+    let x0 = y0.cross(&f);
+    let (s, co) = roll.sin_cos();
+    let x = x0 * co + y0 * s;
+    let y = y0 * co - x0 * s;
+    let r = [[x.x, x.y, x.z], [y.x, y.y, y.z], [f.x, f.y, f.z]];
+    let rot = nalgebra::Matrix3::new(x.x, x.y, x.z, y.x, y.y, y.z, f.x, f.y, f.z);
+    let t = -(rot * c);
+    pose_from_rt(&r, &[t.x, t.y, t.z])
+}
+
+/// rig-chair's pins: on the inner corners (0, 0), (nx-1, 0) and (nx-1, ny-1).
+fn pin_feet(b: &BoardLayout) -> Vec<[f64; 2]> {
+    let [nx, ny] = b.inner_corners;
+    [(0, 0), (nx - 1, 0), (nx - 1, ny - 1)]
+        .iter()
+        .map(|&(i, j)| {
+            let c = b.corner(i, j);
+            [c.x, c.y]
+        })
+        .collect()
+}
+
+/// A placed light, before it becomes a [`LightSource`].
+#[derive(Clone, Debug)]
+struct PlacedLight {
+    pos: V3,
+    distance: f64,
+    elevation_deg: f64,
+    azimuth_deg: f64,
+    rotated_deg: f64,
+    usable_pins: usize,
+}
+
+impl PlacedLight {
+    fn source(&self, o: &SynthOptions, centre: &V3) -> LightSource {
+        if o.directional {
+            LightSource::Directional {
+                dir: (self.pos - centre).normalize(),
+                irradiance: LIGHT_INTENSITY / (self.distance * self.distance),
+                angular_radius: (o.light_radius / self.distance).atan(),
+            }
+        } else {
+            LightSource::Point { pos: self.pos, intensity: LIGHT_INTENSITY, radius: o.light_radius }
+        }
+    }
+}
+
+/// A step coprime with `n` near 7/16 of it, so consecutive lights jump across the elevation
+/// range (rig-chair's order for 16 lights: 0, 7, 14, 5, ...).
+fn elevation_step(n: usize) -> usize {
+    let gcd = |mut a: usize, mut b: usize| {
+        while b != 0 {
+            (a, b) = (b, a % b);
+        }
+        a
+    };
+    let base = (n as f64 * 7.0 / 16.0).round() as usize;
+    (0..n).flat_map(|k| [base + k, base.saturating_sub(k)]).find(|&p| p > 0 && gcd(p, n) == 1).unwrap_or(1)
+}
+
+/// The light ring around the object centre (board frame); a light whose pin tip shadows
+/// mostly miss the paper is turned in azimuth until at least two land on it.
+fn place_lights(
+    o: &SynthOptions,
+    centre: &V3,
+    board: &BoardLayout,
+    view: &View,
+    pins: &[PinTruth],
+) -> Vec<PlacedLight> {
+    let n = o.lights;
+    let step = elevation_step(n);
+    (0..n)
+        .map(|i| {
+            let mut rng = render::Rng::new(o.seed, STREAM_LIGHT_JITTER, i as u64);
+            let frac = if n > 1 { ((i * step) % n) as f64 / (n - 1) as f64 } else { 0.5 };
+            let el = LIGHT_ELEVATION_DEG[0] + (LIGHT_ELEVATION_DEG[1] - LIGHT_ELEVATION_DEG[0]) * frac;
+            let az0 = LIGHT_AZIMUTH_OFFSET_DEG
+                + 360.0 * i as f64 / n as f64
+                + LIGHT_AZIMUTH_JITTER_DEG * (2.0 * rng.uniform() - 1.0);
+            let dist = (LIGHT_DISTANCE_M[0]
+                + (LIGHT_DISTANCE_M[1] - LIGHT_DISTANCE_M[0]) * frac
+                + LIGHT_DISTANCE_JITTER_M * (2.0 * rng.uniform() - 1.0))
+                .clamp(LIGHT_DISTANCE_M[0], LIGHT_DISTANCE_M[1]);
+            let at = |rot: f64| {
+                let pos = centre + spherical(el, az0 + rot) * dist;
+                let l = PlacedLight {
+                    pos,
+                    distance: dist,
+                    elevation_deg: el,
+                    azimuth_deg: wrap_deg(az0 + rot),
+                    rotated_deg: rot,
+                    usable_pins: 0,
+                };
+                let usable = usable_pin_shadows(&l.source(o, centre), board, view, pins);
+                PlacedLight { usable_pins: usable, ..l }
+            };
+            let need = MIN_USABLE_PIN_SHADOWS.min(pins.len());
+            [0.0, -10.0, 10.0, -20.0, 20.0, -30.0, 30.0, -40.0, 40.0]
+                .iter()
+                .map(|&r| at(r))
+                .find(|l| l.usable_pins >= need)
+                .unwrap_or_else(|| at(0.0))
+        })
+        .collect()
+}
+
+fn wrap_deg(a: f64) -> f64 {
+    (a + 180.0).rem_euclid(360.0) - 180.0
+}
+
+/// Pins whose tip shadow falls on the paper and inside the image.
+fn usable_pin_shadows(light: &LightSource, board: &BoardLayout, view: &View, pins: &[PinTruth]) -> usize {
+    let [x0, x1, y0, y1] = board.paper_rect();
+    pins.iter()
+        .filter(|p| {
+            let tip = V3::new(p.at[0], p.at[1], p.height);
+            let (l, _) = light.toward(&tip);
+            if l.z <= 0.0 {
+                return false;
+            }
+            let s = tip - l * (tip.z / l.z);
+            let on_paper = s.x > x0 && s.x < x1 && s.y > y0 && s.y < y1;
+            on_paper && projects_inside(view, &s, 2.0)
+        })
+        .count()
+}
+
+fn projects_inside(view: &View, p_board: &V3, border: f64) -> bool {
+    let p_cam = view.cam_from_board * Point3::from(*p_board);
+    view.camera.project(&p_cam).is_some_and(|q: Vector2<f64>| {
+        q.x >= border
+            && q.y >= border
+            && q.x <= view.camera.width as f64 - 1.0 - border
+            && q.y <= view.camera.height as f64 - 1.0 - border
+    })
+}
+
+/// True when the whole paper (sampled along its edges) projects inside the image.
+fn paper_fits(board: &BoardLayout, view: &View, border: f64) -> bool {
+    let [x0, x1, y0, y1] = board.paper_rect();
+    let k = 32;
+    (0..=k).all(|i| {
+        let f = i as f64 / k as f64;
+        let (x, y) = (x0 + (x1 - x0) * f, y0 + (y1 - y0) * f);
+        [V3::new(x, y0, 0.0), V3::new(x, y1, 0.0), V3::new(x0, y, 0.0), V3::new(x1, y, 0.0)]
+            .iter()
+            .all(|p| projects_inside(view, p, border))
+    })
+}
+
+/// One `calib/` photo's pose and how it was chosen.
+#[derive(Clone, Debug)]
+struct CalibView {
+    pose: Pose,
+    distance: f64,
+    tilt_deg: f64,
+    roll_deg: f64,
+}
+
+/// Tilts of the board against the optical axis (rig-chair's spread, 15-50 degrees).
+const CALIB_TILTS_DEG: [f64; 11] = [20.0, 35.0, 50.0, 45.0, 25.0, 40.0, 30.0, 15.0, 45.0, 35.0, 50.0];
+
+/// Board poses for `calib/`: the first looks straight down; the others tilt 15-50 degrees in
+/// golden-angle steps of direction, roll up to 30 degrees (every fourth upside down), aim near
+/// the board centre, and stand as close as the paper allows, then up to 30 per cent farther.
+fn calib_views(o: &SynthOptions, board: &BoardLayout, camera: &CameraModel) -> Vec<CalibView> {
+    (0..o.calib_views)
+        .map(|k| {
+            let mut rng = render::Rng::new(o.seed, STREAM_CALIB_POSES, k as u64);
+            let (tilt, roll) = if k == 0 {
+                (0.0, 0.0)
+            } else {
+                let tilt = CALIB_TILTS_DEG[(k - 1) % CALIB_TILTS_DEG.len()] + 4.0 * rng.uniform() - 2.0;
+                let roll = 60.0 * rng.uniform() - 30.0 + if k % 4 == 2 { 180.0 } else { 0.0 };
+                (tilt, roll)
+            };
+            let phi = (k as f64 * 137.507_764).to_radians();
+            let target = board.centre()
+                + if k == 0 {
+                    V3::zeros()
+                } else {
+                    V3::new(0.03 * (rng.uniform() - 0.5), 0.02 * (rng.uniform() - 0.5), 0.0)
+                };
+            let dir = V3::new(
+                tilt.to_radians().sin() * phi.cos(),
+                tilt.to_radians().sin() * phi.sin(),
+                tilt.to_radians().cos(),
+            );
+            let up = Rotation3::from_axis_angle(&V3::z_axis(), roll.to_radians()) * V3::y();
+            let pose_at = |d: f64| look_at(&(target + dir * d), &target, &up, 0.0);
+            let mut d = 0.15;
+            while d < 5.0
+                && !paper_fits(
+                    board,
+                    &View { camera: camera.clone(), cam_from_board: pose_at(d) },
+                    CALIB_BORDER_PX,
+                )
+            {
+                d *= 1.02;
+            }
+            let d = d * (1.0 + 0.3 * rng.uniform());
+            CalibView { pose: pose_at(d), distance: d, tilt_deg: tilt, roll_deg: roll }
+        })
+        .collect()
+}
+
+/// `direct_i + L_sky * sky` for each light.
+fn combine(r: &Rendered, sky_radiance: f64) -> Vec<Vec<f32>> {
+    let s = sky_radiance as f32;
+    r.direct
+        .iter()
+        .map(|d| match &r.sky {
+            Some(sky) => d.iter().zip(sky).map(|(a, b)| a + s * b).collect(),
+            None => d.clone(),
+        })
+        .collect()
+}
+
+/// The `q` quantile of the values (nearest rank).
+fn percentile(v: &[f32], q: f64) -> f64 {
+    let mut s: Vec<f32> = v.to_vec();
+    s.sort_by(f32::total_cmp);
+    s.get(((s.len().saturating_sub(1)) as f64 * q).round() as usize).copied().unwrap_or(0.0) as f64
+}
+
+/// `000.png`, `001.png`, ... (at least three digits, so names sort the same either way).
+fn image_names(n: usize) -> Vec<String> {
+    let digits = n.saturating_sub(1).to_string().len().max(3);
+    (0..n).map(|i| format!("{i:0digits$}.png")).collect()
+}
+
+/// Encodes linear images into photos.
+struct Writer {
+    w: u32,
+    h: u32,
+    bits: u8,
+    sigma: f64,
+    seed: u64,
+}
+
+impl Writer {
+    fn photo(&self, path: &Path, linear: &[f32], exposure: f64, stream: u64) -> Result<(), SynthError> {
+        let max = if self.bits == 16 { 65535.0 } else { 255.0 };
+        let sigma = self.sigma * max / 255.0;
+        let values: Vec<f64> = linear
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| {
+                let x = max * linear_to_srgb((exposure * v as f64) as f32) as f64;
+                let noise = if sigma > 0.0 {
+                    sigma * render::Rng::new(self.seed, stream, i as u64).gaussian()
+                } else {
+                    0.0
+                };
+                (x + noise).round().clamp(0.0, max)
+            })
+            .collect();
+        let res = if self.bits == 16 {
+            let d: Vec<u16> = values.iter().map(|&v| v as u16).collect();
+            write_png16(path, self.w, self.h, 1, &d)
+        } else {
+            let d: Vec<u8> = values.iter().map(|&v| v as u8).collect();
+            write_png8(path, self.w, self.h, 1, &d)
+        };
+        res.map_err(|source| SynthError::Io { path: path.to_path_buf(), source })
+    }
+}
+
+/// Largest error of project(pixel_ray(u, v)) against (u, v) on a grid of pixels.
+fn lens_round_trip_px(c: &CameraModel) -> f64 {
+    let mut worst = 0.0f64;
+    for v in (0..c.height).step_by(7) {
+        for u in (0..c.width).step_by(7) {
+            if let Some(q) = c.pixel_ray(u as f64, v as f64).and_then(|r| c.project(&Point3::from(r))) {
+                worst = worst.max((q - Vector2::new(u as f64, v as f64)).norm());
+            }
+        }
+    }
+    worst
+}
+
+fn capture_config(
+    o: &SynthOptions,
+    view: &View,
+    bound: &BoundSphere,
+    pins: &[PinTruth],
+    lights: &[LightSource],
+) -> CaptureConfig {
+    let c = &view.camera;
+    let camera = o.given_camera.then_some(CameraSpec {
+        width: c.width,
+        height: c.height,
+        fx: c.fx,
+        fy: c.fy,
+        cx: c.cx,
+        cy: c.cy,
+        dist: c.dist,
+    });
+    let cam_lights = lights_camera(view, lights);
+    let kind = if o.directional { LightKind::Directional } else { LightKind::Point };
+    let lights = LightsSpec {
+        kind,
+        method: if o.given_lights { LightMethod::Given } else { LightMethod::Pins },
+        frame: Frame::Camera,
+        positions: (o.given_lights && !o.directional).then(|| cam_lights.clone()),
+        directions: (o.given_lights && o.directional).then_some(cam_lights),
+        pins: pins.iter().map(PinSpec::from).collect(),
+    };
+    CaptureConfig {
+        encoding: Encoding::Srgb,
+        board: Some(BoardSpec { inner_corners: [9, 6], square: 0.02 }),
+        camera,
+        lights,
+        object: Some(ObjectSpec { center: bound.center, radius: bound.radius }),
+        ground: Default::default(),
+    }
+}
+
+fn lights_camera(view: &View, lights: &[LightSource]) -> Vec<[f64; 3]> {
+    lights
+        .iter()
+        .map(|l| {
+            let v = match l {
+                LightSource::Point { pos, .. } => (view.cam_from_board * Point3::from(*pos)).coords,
+                LightSource::Directional { dir, .. } => view.cam_from_board.rotation * dir,
+            };
+            [v.x, v.y, v.z]
+        })
+        .collect()
+}
+
+fn truth_json(
+    o: &SynthOptions,
+    board: &BoardLayout,
+    view: &View,
+    object: &Mesh,
+    bound: &BoundSphere,
+    pins: &[PinTruth],
+    placed: &[PlacedLight],
+    lights: &[LightSource],
+    calib: &[CalibView],
+    exposure: f64,
+    exposure_ground: f64,
+    sky_radiance: f64,
+    typical_lit_white: f64,
+) -> serde_json::Value {
+    let c = &view.camera;
+    let (r, t) = pose_to_rt(&view.cam_from_board);
+    let lights_board: Vec<[f64; 3]> = lights
+        .iter()
+        .map(|l| match l {
+            LightSource::Point { pos, .. } => [pos.x, pos.y, pos.z],
+            LightSource::Directional { dir, .. } => [dir.x, dir.y, dir.z],
+        })
+        .collect();
+    let truth = GroundTruth {
+        k: [[c.fx, 0.0, c.cx], [0.0, c.fy, c.cy], [0.0, 0.0, 1.0]],
+        dist: c.dist,
+        width: c.width,
+        height: c.height,
+        r: Some(r),
+        t: Some(t),
+        lights_camera: lights_camera(view, lights),
+        lights_board: Some(lights_board),
+        light_kind: if o.directional { LightKind::Directional } else { LightKind::Point },
+        pins: pins.to_vec(),
+        object_bound: Some(bound.clone()),
+        calib_poses: Some(
+            calib
+                .iter()
+                .map(|v| {
+                    let (r, t) = pose_to_rt(&v.pose);
+                    PoseTruth { r, t }
+                })
+                .collect(),
+        ),
+    };
+    let mut j = serde_json::to_value(&truth).unwrap_or_default();
+    let names = image_names(calib.len());
+    if let Some(poses) = j.get_mut("calib_poses").and_then(|p| p.as_array_mut()) {
+        for (k, p) in poses.iter_mut().enumerate() {
+            if let Some(m) = p.as_object_mut() {
+                m.insert("file".into(), json!(format!("calib/{}", names[k])));
+                m.insert("distance_m".into(), json!(calib[k].distance));
+                m.insert("tilt_deg".into(), json!(calib[k].tilt_deg));
+                m.insert("roll_deg".into(), json!(calib[k].roll_deg));
+            }
+        }
+    }
+    let cam_centre = view.cam_from_board.inverse().translation.vector;
+    let (lo, hi) = object.bounds().unwrap_or_default();
+    let [nx, ny] = board.inner_corners;
+    let extra = json!({
+        "camera_centre_board": [cam_centre.x, cam_centre.y, cam_centre.z],
+        "board": {
+            "inner_corners": board.inner_corners,
+            "square": board.square,
+            "margin": board.margin,
+            "square_rule": format!(
+                "square (a,b) = [a*s,(a+1)*s] x [b*s,(b+1)*s], a=-1..{}, b=-1..{}, black iff a+b even; origin = inner corner next to the black corner square (-1,-1)",
+                nx - 1, ny - 1),
+            "albedo_black": board.albedo_black,
+            "albedo_white": board.albedo_white,
+            "albedo_margin": board.albedo_margin,
+            "table_albedo": board.albedo_table,
+        },
+        "objects": [{
+            "type": o.scene.name(),
+            "bbox_min": lo,
+            "bbox_max": hi,
+            "vertices": object.positions.len(),
+            "faces": object.triangles.len(),
+            "albedo": scenes::OBJECT_ALBEDO,
+        }],
+        "object_albedo": [scenes::OBJECT_ALBEDO],
+        "pin_albedo": scenes::PIN_ALBEDO,
+        "lights_info": placed.iter().map(|l| json!({
+            "distance_from_object_centre": l.distance,
+            "elevation_deg": l.elevation_deg,
+            "azimuth_deg": l.azimuth_deg,
+        })).collect::<Vec<_>>(),
+        "pin_tip_shadows_usable": placed.iter().map(|l| l.usable_pins).collect::<Vec<_>>(),
+        "lights_rotated_for_pins_deg": placed.iter().map(|l| l.rotated_deg).collect::<Vec<_>>(),
+        "radiometry": {
+            "light_intensity_W_per_sr": LIGHT_INTENSITY,
+            "directional_irradiance": "intensity / distance^2 of the light's placement",
+            "light_radius_m": o.light_radius,
+            "exposure_lights": exposure,
+            "ambient": "uniform sky with occlusion (radiance ambient_radiance, x exposure_lights) in lights/, lightcal/, dark",
+            "ambient_radiance": sky_radiance,
+            "ambient_fraction": o.ambient,
+            "typical_lit_white": typical_lit_white * exposure,
+            "exposure_ground_calib": exposure_ground,
+            "ground_calib_light": "uniform sky with occlusion, radiance 1 (x exposure_ground_calib), no lamp",
+            "pixel_value": if o.bits == 16 {
+                "16-bit = clip(round(65535*srgb(exposure*radiance) + N(0, sigma*257)))"
+            } else {
+                "8-bit = clip(round(255*srgb(exposure*radiance) + N(0, sigma)))"
+            },
+            "noise_sigma_8bit": o.noise_sigma,
+        },
+        "images": {"format": "png", "bits": o.bits, "channels": "greyscale (1 channel)", "encoding": "srgb"},
+        "lens": {
+            "model": if c.is_pinhole() { "pinhole, no distortion" } else { "opencv5 (k1 k2 p1 p2 k3)" },
+            "method": "each sample's ray is the Newton inverse of the distortion at the sample position",
+            "undistort_roundtrip_max_px": lens_round_trip_px(c),
+        },
+        "gt_files": {
+            "depth.exr": "float32, one channel 'Y': camera z-depth in metres, every pixel (one ray through the pixel centre's ideal point)",
+            "normal.exr": "float32, channels R,G,B = x,y,z of the unit normal in the OpenCV camera frame, oriented toward the camera",
+            "mask.png": "255 where an object is seen",
+            "shadow/NNN.png": "255 where the seen point is unoccluded toward light NNN and faces it (n.l > 0)",
+            "mesh.obj": "all objects, board frame, metres, outward winding",
+        },
+        "render": {
+            "renderer": concat!("umbra synth ", env!("CARGO_PKG_VERSION"), " (CPU ray tracer, f64, BVH)"),
+            "integrator": "direct light + sky occlusion, no interreflection",
+            "spp_lights": side(o.spp).pow(2),
+            "spp_ambient_ground_calib": side(o.spp_ambient).pow(2),
+            "sampler": "stratified (jittered grid)",
+            "rfilter": "box",
+            "materials": "Lambertian; objects and pins two-sided; face normals (flat triangles)",
+        },
+        "scene_config": {
+            "name": o.scene.name(),
+            "seed": o.seed,
+            "image": {"width": c.width, "height": c.height, "format": "png", "bits": o.bits},
+            "camera": {
+                "fx": c.fx, "cx": c.cx, "cy": c.cy, "dist": c.dist,
+                "elevation_deg": CAMERA_ELEVATION_DEG, "azimuth_deg": CAMERA_AZIMUTH_DEG,
+                "distance": CAMERA_DISTANCE_M, "target_z": CAMERA_TARGET_Z_M, "roll_deg": CAMERA_ROLL_DEG,
+            },
+            "lights": {
+                "count": o.lights,
+                "kind": if o.directional { "directional" } else { "point" },
+                "elevation_deg": LIGHT_ELEVATION_DEG,
+                "distance": LIGHT_DISTANCE_M,
+                "azimuth_offset_deg": LIGHT_AZIMUTH_OFFSET_DEG,
+                "azimuth_jitter_deg": LIGHT_AZIMUTH_JITTER_DEG,
+                "distance_jitter": LIGHT_DISTANCE_JITTER_M,
+            },
+            "calib": {"count": o.calib_views},
+            "capture_toml": {"camera": o.given_camera, "lights_method": if o.given_lights { "given" } else { "pins" }, "given_frame": "camera"},
+            "exposure": {"peak": PEAK_LIT, "ambient_fraction": o.ambient, "ground_white": GROUND_WHITE, "noise_sigma_8bit": o.noise_sigma},
+        },
+    });
+    if let (Some(m), serde_json::Value::Object(e)) = (j.as_object_mut(), extra) {
+        m.extend(e);
+    }
+    j
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn look_at_is_a_proper_rotation_facing_the_target() {
+        let c = V3::new(0.02, -0.26, 0.32);
+        let target = V3::new(0.08, 0.05, 0.0);
+        let pose = look_at(&c, &target, &V3::z(), 0.3);
+        let m = pose.rotation.to_rotation_matrix().into_inner();
+        assert!((m.determinant() - 1.0).abs() < 1e-12);
+        let p = pose * Point3::from(target);
+        assert!(p.x.abs() < 1e-12 && p.y.abs() < 1e-12 && p.z > 0.0);
+        assert!((pose * Point3::from(c)).coords.norm() < 1e-12);
+    }
+
+    #[test]
+    fn elevation_order_matches_rig_chair_for_16() {
+        assert_eq!(elevation_step(16), 7);
+        for n in 1..40 {
+            let s = elevation_step(n);
+            let mut seen: Vec<usize> = (0..n).map(|i| (i * s) % n).collect();
+            seen.sort();
+            assert_eq!(seen, (0..n).collect::<Vec<_>>(), "n = {n}");
+        }
+    }
+
+    #[test]
+    fn names_sort_naturally_and_lexically() {
+        assert_eq!(image_names(3), ["000.png", "001.png", "002.png"]);
+        assert_eq!(image_names(1001)[1000], "1000.png");
+    }
+}

@@ -1,0 +1,163 @@
+//! `umbra synth <scene> -o DIR`: renders a synthetic capture with ground truth.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use umbra::synth::scenes::SceneKind;
+use umbra::synth::{synthesize, SynthOptions};
+
+/// Arguments of `umbra synth`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// `sphere`, `chair`, `knot`, or the path of an OBJ file.
+    pub scene: String,
+    /// Output capture folder (must be empty or absent unless --force).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Image size, WxH.
+    #[arg(long, default_value = "512x512", value_parser = parse_size)]
+    pub size: (u32, u32),
+    /// Number of light settings.
+    #[arg(long, default_value_t = 16)]
+    pub lights: usize,
+    /// Seed of every random choice.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Lens distortion k1,k2,p1,p2,k3 (OpenCV order).
+    #[arg(long, value_parser = parse_dist, allow_hyphen_values = true)]
+    pub distortion: Option<[f64; 5]>,
+    /// Sensor noise standard deviation, 8-bit steps.
+    #[arg(long, default_value_t = 1.0)]
+    pub noise: f64,
+    /// Sky light in lights/: white under the sky alone over a lit white.
+    #[arg(long, default_value_t = 0.02)]
+    pub ambient: f64,
+    /// Bits per sample of the photos: 8 or 16.
+    #[arg(long, default_value_t = 8)]
+    pub bits: u8,
+    /// Number of calib/ photos.
+    #[arg(long, default_value_t = 12)]
+    pub calib_views: usize,
+    /// Light radius in metres (soft shadows); 0 gives hard shadows.
+    #[arg(long, default_value_t = 0.0)]
+    pub light_radius: f64,
+    /// Directional lights instead of point lights.
+    #[arg(long)]
+    pub directional: bool,
+    /// Write the true intrinsics into capture.toml.
+    #[arg(long)]
+    pub given_camera: bool,
+    /// Write the true light positions (camera frame) into capture.toml.
+    #[arg(long)]
+    pub given_lights: bool,
+    /// Samples per pixel for lights/, lightcal/, dark (rounded to a square).
+    #[arg(long, default_value_t = 16)]
+    pub spp: u32,
+    /// Samples per pixel for ground, scene, calib/ (rounded to a square).
+    #[arg(long, default_value_t = 64)]
+    pub spp_ambient: u32,
+    /// Use an OBJ file's coordinates as they are (board frame, metres, z up).
+    #[arg(long)]
+    pub keep_obj_coords: bool,
+    /// Replace the capture files in a non-empty output folder.
+    #[arg(long)]
+    pub force: bool,
+}
+
+fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = s.split_once(['x', 'X']).ok_or_else(|| format!("`{s}`: expected WxH, e.g. 256x192"))?;
+    let p = |v: &str| v.trim().parse::<u32>().map_err(|e| format!("`{s}`: {e}"));
+    Ok((p(w)?, p(h)?))
+}
+
+fn parse_dist(s: &str) -> Result<[f64; 5], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>().map_err(|e| format!("`{x}`: {e}")))
+        .collect::<Result<_, _>>()?;
+    v.try_into()
+        .map_err(|v: Vec<f64>| format!("expected 5 comma-separated numbers k1,k2,p1,p2,k3, got {}", v.len()))
+}
+
+/// What a capture folder may hold: replaced as a whole with --force, so no stale image of an
+/// earlier run (say a 20th light) survives beside the new ones.
+const CAPTURE_ENTRIES: [&str; 10] = [
+    "capture.toml",
+    "calib",
+    "lights",
+    "lightcal",
+    "masks",
+    "gt",
+    "ground.png",
+    "scene.png",
+    "dark.png",
+    "object_mask.png",
+];
+
+fn prepare_output(dir: &Path, force: bool) -> Result<()> {
+    if dir.exists() {
+        let non_empty = std::fs::read_dir(dir)
+            .with_context(|| format!("{}: cannot list the output folder", dir.display()))?
+            .next()
+            .is_some();
+        if non_empty && !force {
+            bail!(
+                "{}: the output folder is not empty (use --force to replace the capture in it)",
+                dir.display()
+            );
+        }
+        for e in CAPTURE_ENTRIES {
+            let p = dir.join(e);
+            if p.is_dir() {
+                std::fs::remove_dir_all(&p).with_context(|| format!("{}: cannot remove", p.display()))?;
+            } else if p.exists() {
+                std::fs::remove_file(&p).with_context(|| format!("{}: cannot remove", p.display()))?;
+            }
+        }
+    }
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("{}: cannot create the output folder", dir.display()))
+}
+
+pub fn run(a: Args) -> Result<()> {
+    let opts = SynthOptions {
+        scene: SceneKind::parse(&a.scene),
+        keep_obj_coords: a.keep_obj_coords,
+        width: a.size.0,
+        height: a.size.1,
+        lights: a.lights,
+        seed: a.seed,
+        distortion: a.distortion.unwrap_or([0.0; 5]),
+        noise_sigma: a.noise,
+        ambient: a.ambient,
+        bits: a.bits,
+        calib_views: a.calib_views,
+        light_radius: a.light_radius,
+        directional: a.directional,
+        given_camera: a.given_camera,
+        given_lights: a.given_lights,
+        spp: a.spp,
+        spp_ambient: a.spp_ambient,
+    };
+    prepare_output(&a.output, a.force)?;
+    let start = Instant::now();
+    let s = synthesize(&opts, &a.output).with_context(|| format!("umbra synth {}", a.scene))?;
+    tracing::info!(
+        "wrote {} images, object of {} triangles, exposure {:.4}, in {:.2} s",
+        s.files,
+        s.triangles,
+        s.exposure_lights,
+        start.elapsed().as_secs_f64()
+    );
+    println!(
+        "{}: {} images ({} x {}, {} lights) in {:.2} s",
+        a.output.display(),
+        s.files,
+        a.size.0,
+        a.size.1,
+        a.lights,
+        start.elapsed().as_secs_f64()
+    );
+    Ok(())
+}

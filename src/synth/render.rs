@@ -1,0 +1,454 @@
+//! The ray tracer: primary rays through the lens, the table plane and a triangle BVH, shadow
+//! rays toward point or directional lights, and ambient occlusion under a uniform sky.
+//!
+//! Radiometry (linear, before exposure), for a Lambertian point of albedo `rho`, unit normal
+//! `n` facing the camera:
+//!
+//! ```text
+//! point light (intensity I, W/sr) at distance d, direction l:  L = rho / pi * I * max(n.l, 0) / d^2 * V
+//! directional light (irradiance E at normal incidence):        L = rho / pi * E * max(n.l, 0) * V
+//! uniform sky of radiance L_sky:                                L = rho * L_sky * A
+//! ```
+//!
+//! `V` is the visibility of the light (1 or 0; the fraction of a spherical light's disc for
+//! soft shadows), `A` the cosine-weighted fraction of the hemisphere not blocked by the scene
+//! (the table blocks everything below z = 0). Each pixel averages `spp_side^2` stratified
+//! samples (a box filter over the pixel); each sample's ray is the exact inverse of the lens
+//! model at the sample position (`CameraModel::pixel_ray`, Newton undistortion). Inter-
+//! reflections are not simulated.
+//!
+//! Determinism: every random number comes from a counter-based generator keyed by
+//! `(seed, stream, pixel)`, and every pixel is computed by one thread in a fixed order, so the
+//! output does not depend on the number of threads.
+
+use nalgebra::Vector3;
+use rayon::prelude::*;
+
+use super::bvh::{Bvh, Triangle};
+use super::scenes::BoardLayout;
+use crate::geom::{CameraModel, Pose};
+use crate::mesh::Mesh;
+
+type V3 = Vector3<f64>;
+
+/// Shadow and occlusion rays start this far off the surface along its normal, metres:
+/// far above f64 round-off at rig scale (1e-16 * 0.5 m) and far below a pixel's footprint
+/// (about 1e-3 m at 256 px wide).
+pub const SURFACE_EPS_M: f64 = 1e-7;
+
+/// Triangle tag of object triangles (pins and others get other tags).
+pub const TAG_OBJECT: u32 = 0;
+/// Triangle tag of calibration pins.
+pub const TAG_PIN: u32 = 1;
+
+/// A counter-based random generator (SplitMix64 on a keyed state).
+#[derive(Clone, Debug)]
+pub struct Rng(u64);
+
+fn mix64(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+impl Rng {
+    /// The stream for `(seed, stream, pixel)`.
+    pub fn new(seed: u64, stream: u64, pixel: u64) -> Self {
+        Rng(mix64(seed ^ mix64(stream.wrapping_add(0x9e37_79b9_7f4a_7c15) ^ mix64(pixel))))
+    }
+
+    /// Next 64 random bits.
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        mix64(self.0)
+    }
+
+    /// Uniform in [0, 1).
+    pub fn uniform(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+
+    /// Standard normal (Box-Muller).
+    pub fn gaussian(&mut self) -> f64 {
+        let u1 = 1.0 - self.uniform();
+        let u2 = self.uniform();
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+    }
+}
+
+/// A light, board frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum LightSource {
+    /// Isotropic point light.
+    Point {
+        /// Position, board frame, metres.
+        pos: V3,
+        /// Intensity, W/sr.
+        intensity: f64,
+        /// Radius of the emitting sphere (0: hard shadows), metres.
+        radius: f64,
+    },
+    /// Light at infinity.
+    Directional {
+        /// Unit vector toward the light, board frame.
+        dir: V3,
+        /// Irradiance at normal incidence.
+        irradiance: f64,
+        /// Angular radius of the source (0: hard shadows), radians.
+        angular_radius: f64,
+    },
+}
+
+impl LightSource {
+    /// Unit direction from `p` toward the light's centre and the distance to it.
+    pub fn toward(&self, p: &V3) -> (V3, f64) {
+        match self {
+            LightSource::Point { pos, .. } => {
+                let d = pos - p;
+                let n = d.norm();
+                (d / n, n)
+            }
+            LightSource::Directional { dir, .. } => (*dir, f64::INFINITY),
+        }
+    }
+}
+
+/// Surface seen by a ray.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Surface {
+    /// The table plane z = 0 (board print or table).
+    Table,
+    /// A triangle with this tag.
+    Mesh(u32),
+}
+
+/// A ray hit, board frame.
+#[derive(Clone, Copy, Debug)]
+pub struct Hit {
+    /// Ray parameter (distance, for a unit direction).
+    pub t: f64,
+    /// Point, board frame.
+    pub p: V3,
+    /// Unit geometric normal turned toward the ray origin (surfaces are two-sided).
+    pub n: V3,
+    /// Albedo.
+    pub albedo: f64,
+    /// What was hit.
+    pub surface: Surface,
+}
+
+/// The scene: the table plane z = 0 with the board printed on it, and triangles.
+#[derive(Clone, Debug)]
+pub struct World {
+    /// The print.
+    pub board: BoardLayout,
+    /// Object and pin triangles.
+    pub bvh: Bvh,
+}
+
+impl World {
+    /// Builds the BVH from tagged meshes `(mesh, albedo, tag)`; degenerate triangles are skipped.
+    pub fn new(board: BoardLayout, meshes: &[(&Mesh, f64, u32)]) -> Self {
+        let mut tris = Vec::new();
+        for (m, albedo, tag) in meshes {
+            for t in &m.triangles {
+                let [a, b, c] = t.map(|i| V3::from(m.positions[i as usize]));
+                tris.extend(Triangle::new(a, b, c, *albedo, *tag));
+            }
+        }
+        World { board, bvh: Bvh::new(tris) }
+    }
+
+    /// Nearest hit of the ray `o + t d`, `t > 0`.
+    pub fn trace(&self, o: &V3, d: &V3) -> Option<Hit> {
+        // The table is the plane z = 0, seen from above only (the camera is above it).
+        let t_plane = if d.z < 0.0 && o.z > 0.0 { -o.z / d.z } else { f64::INFINITY };
+        if let Some((t, tri)) = self.bvh.closest(o, d, 0.0, t_plane) {
+            let n = if tri.normal.dot(d) > 0.0 { -tri.normal } else { tri.normal };
+            return Some(Hit { t, p: o + d * t, n, albedo: tri.albedo, surface: Surface::Mesh(tri.tag) });
+        }
+        if t_plane.is_finite() {
+            let p = o + d * t_plane;
+            let p = V3::new(p.x, p.y, 0.0);
+            return Some(Hit {
+                t: t_plane,
+                p,
+                n: V3::z(),
+                albedo: self.board.albedo(p.x, p.y),
+                surface: Surface::Table,
+            });
+        }
+        None
+    }
+
+    /// True when something blocks `o + t d` for `0 < t < t_max` (the table blocks downward rays).
+    pub fn occluded(&self, o: &V3, d: &V3, t_max: f64) -> bool {
+        if d.z < 0.0 && o.z > 0.0 && -o.z / d.z < t_max {
+            return true;
+        }
+        self.bvh.any_hit(o, d, 0.0, t_max)
+    }
+
+    /// Visibility of `light` from the surface point `hit` (1 lit, 0 shadowed; a fraction
+    /// estimate for an extended light when `rng` samples it).
+    fn light_sample(&self, hit: &Hit, light: &LightSource, rng: Option<&mut Rng>) -> f64 {
+        let o = hit.p + hit.n * SURFACE_EPS_M;
+        let (l, dist) = match (light, rng) {
+            (LightSource::Point { pos, radius, .. }, Some(rng)) if *radius > 0.0 => {
+                let (c, _) = light.toward(&o);
+                let q = pos + disc_point(&c, *radius, rng);
+                let d = q - o;
+                let n = d.norm();
+                (d / n, n)
+            }
+            (LightSource::Directional { dir, angular_radius, .. }, Some(rng)) if *angular_radius > 0.0 => {
+                ((dir + disc_point(dir, angular_radius.tan(), rng)).normalize(), f64::INFINITY)
+            }
+            _ => light.toward(&o),
+        };
+        let cos = hit.n.dot(&l);
+        if cos <= 0.0 || self.occluded(&o, &l, dist) {
+            return 0.0;
+        }
+        match light {
+            LightSource::Point { intensity, .. } => intensity * cos / (dist * dist),
+            LightSource::Directional { irradiance, .. } => irradiance * cos,
+        }
+    }
+}
+
+/// A uniform point on the disc of radius `r` perpendicular to unit `axis`.
+fn disc_point(axis: &V3, r: f64, rng: &mut Rng) -> V3 {
+    let (a, b) = orthonormal_basis(axis);
+    let rho = r * rng.uniform().sqrt();
+    let phi = 2.0 * std::f64::consts::PI * rng.uniform();
+    a * (rho * phi.cos()) + b * (rho * phi.sin())
+}
+
+/// Two unit vectors completing `n` to an orthonormal basis (Duff et al. 2017).
+fn orthonormal_basis(n: &V3) -> (V3, V3) {
+    let sign = 1f64.copysign(n.z);
+    let a = -1.0 / (sign + n.z);
+    let b = n.x * n.y * a;
+    (V3::new(1.0 + sign * n.x * n.x * a, sign * b, -sign * n.x), V3::new(b, sign + n.y * n.y * a, -n.y))
+}
+
+/// The cosine-weighted direction about `n` for two uniform numbers in [0, 1).
+fn cosine_dir(n: &V3, u1: f64, u2: f64) -> V3 {
+    let (a, b) = orthonormal_basis(n);
+    let r = u1.sqrt();
+    let phi = 2.0 * std::f64::consts::PI * u2;
+    let z = (1.0 - r * r).max(0.0).sqrt();
+    a * (r * phi.cos()) + b * (r * phi.sin()) + n * z
+}
+
+/// One camera placement.
+#[derive(Clone, Debug)]
+pub struct View {
+    /// Intrinsics and lens.
+    pub camera: CameraModel,
+    /// Board to camera.
+    pub cam_from_board: Pose,
+}
+
+impl View {
+    /// Camera centre and ray direction (board frame) through pixel position (u, v).
+    fn ray(&self, u: f64, v: f64) -> Option<(V3, V3)> {
+        let d_cam = self.camera.pixel_ray(u, v)?;
+        let board_from_cam = self.cam_from_board.inverse();
+        Some((board_from_cam.translation.vector, board_from_cam.rotation * d_cam))
+    }
+}
+
+/// Random streams of one render: `view_stream` keys the sample positions and sky directions;
+/// `light_streams[i]` keys the sampling of extended light `i`.
+#[derive(Clone, Debug)]
+pub struct Streams {
+    /// Seed of the capture.
+    pub seed: u64,
+    /// Stream of the view's samples.
+    pub view_stream: u64,
+    /// One stream per light.
+    pub light_streams: Vec<u64>,
+}
+
+/// Linear renders of one view: the direct light of each light (`direct[i]`, row-major) and,
+/// when asked for, the sky term for unit sky radiance (`sky`, `rho * A`).
+#[derive(Clone, Debug)]
+pub struct Rendered {
+    /// One image per light.
+    pub direct: Vec<Vec<f32>>,
+    /// Sky (ambient) image for unit sky radiance, if rendered.
+    pub sky: Option<Vec<f32>>,
+}
+
+/// Renders `lights` (and the sky term when `with_sky`) from `view` with `spp_side^2`
+/// stratified samples per pixel; the primary samples are shared by all lights.
+pub fn render(
+    world: &World,
+    view: &View,
+    lights: &[LightSource],
+    with_sky: bool,
+    spp_side: u32,
+    streams: &Streams,
+) -> Rendered {
+    let (w, h) = (view.camera.width as usize, view.camera.height as usize);
+    let nl = lights.len();
+    let per_px = nl + usize::from(with_sky);
+    let n_side = spp_side.max(1);
+    let inv_n = 1.0 / n_side as f64;
+    let inv_spp = 1.0 / (n_side * n_side) as f64;
+    let rows: Vec<Vec<f32>> = (0..h)
+        .into_par_iter()
+        .map(|y| {
+            let mut out = vec![0f32; w * per_px];
+            let mut acc = vec![0f64; per_px];
+            for x in 0..w {
+                let pixel = (y * w + x) as u64;
+                let mut rng = Rng::new(streams.seed, streams.view_stream, pixel);
+                let mut light_rng: Vec<Rng> =
+                    streams.light_streams.iter().map(|&s| Rng::new(streams.seed, s, pixel)).collect();
+                acc.iter_mut().for_each(|a| *a = 0.0);
+                for sy in 0..n_side {
+                    for sx in 0..n_side {
+                        let u = x as f64 - 0.5 + (sx as f64 + rng.uniform()) * inv_n;
+                        let v = y as f64 - 0.5 + (sy as f64 + rng.uniform()) * inv_n;
+                        // Drawn for every sample, hit or not, so views of the same scene with
+                        // and without an object share their sky directions pixel by pixel.
+                        let sky_rnd = (rng.uniform(), rng.uniform());
+                        let Some((o, d)) = view.ray(u, v) else { continue };
+                        let Some(hit) = world.trace(&o, &d) else { continue };
+                        let k = hit.albedo / std::f64::consts::PI;
+                        for (i, light) in lights.iter().enumerate() {
+                            let r = light_rng.get_mut(i);
+                            acc[i] += k * world.light_sample(&hit, light, r);
+                        }
+                        if with_sky {
+                            let dir = cosine_dir(&hit.n, sky_rnd.0, sky_rnd.1);
+                            let o2 = hit.p + hit.n * SURFACE_EPS_M;
+                            if !world.occluded(&o2, &dir, f64::INFINITY) {
+                                acc[nl] += hit.albedo;
+                            }
+                        }
+                    }
+                }
+                for (i, a) in acc.iter().enumerate() {
+                    out[i * w + x] = (a * inv_spp) as f32;
+                }
+            }
+            out
+        })
+        .collect();
+    let mut direct = vec![vec![0f32; w * h]; nl];
+    let mut sky = with_sky.then(|| vec![0f32; w * h]);
+    for (y, row) in rows.iter().enumerate() {
+        for (i, img) in direct.iter_mut().enumerate() {
+            img[y * w..(y + 1) * w].copy_from_slice(&row[i * w..(i + 1) * w]);
+        }
+        if let Some(s) = sky.as_mut() {
+            s[y * w..(y + 1) * w].copy_from_slice(&row[nl * w..(nl + 1) * w]);
+        }
+    }
+    Rendered { direct, sky }
+}
+
+/// Exact per-pixel truth of one view, from one ray through each pixel centre.
+#[derive(Clone, Debug)]
+pub struct TruthMaps {
+    /// Camera z-depth, metres (infinite where the ray leaves the scene).
+    pub depth_m: Vec<f32>,
+    /// Unit normals, camera frame, toward the camera; x, y, z interleaved.
+    pub normal_cam: Vec<f32>,
+    /// 255 where a triangle with tag [`TAG_OBJECT`] is seen.
+    pub mask: Vec<u8>,
+    /// Per light: 255 where the seen point faces the light (n.l > 0) and nothing blocks it.
+    pub shadow: Vec<Vec<u8>>,
+}
+
+/// Computes [`TruthMaps`]; `Err((u, v))` names the first pixel whose ray cannot be found
+/// (undistortion does not converge: distortion too strong for this image).
+pub fn truth_maps(world: &World, view: &View, lights: &[LightSource]) -> Result<TruthMaps, (u32, u32)> {
+    let (w, h) = (view.camera.width as usize, view.camera.height as usize);
+    let rot = view.cam_from_board.rotation;
+    type Row = (Vec<f32>, Vec<f32>, Vec<u8>, Vec<Vec<u8>>);
+    let rows: Vec<Result<Row, (u32, u32)>> = (0..h)
+        .into_par_iter()
+        .map(|y| {
+            let mut depth = vec![f32::INFINITY; w];
+            let mut normal = vec![0f32; 3 * w];
+            let mut mask = vec![0u8; w];
+            let mut shadow = vec![vec![0u8; w]; lights.len()];
+            for x in 0..w {
+                let (o, d) = view.ray(x as f64, y as f64).ok_or((x as u32, y as u32))?;
+                let Some(hit) = world.trace(&o, &d) else { continue };
+                let p_cam = view.cam_from_board * nalgebra::Point3::from(hit.p);
+                depth[x] = p_cam.z as f32;
+                let n_cam = rot * hit.n;
+                normal[3 * x..3 * x + 3].copy_from_slice(&[n_cam.x as f32, n_cam.y as f32, n_cam.z as f32]);
+                if hit.surface == Surface::Mesh(TAG_OBJECT) {
+                    mask[x] = 255;
+                }
+                for (i, light) in lights.iter().enumerate() {
+                    if world.light_sample(&hit, light, None) > 0.0 {
+                        shadow[i][x] = 255;
+                    }
+                }
+            }
+            Ok((depth, normal, mask, shadow))
+        })
+        .collect();
+    let mut t = TruthMaps {
+        depth_m: Vec::with_capacity(w * h),
+        normal_cam: Vec::with_capacity(3 * w * h),
+        mask: Vec::with_capacity(w * h),
+        shadow: vec![Vec::with_capacity(w * h); lights.len()],
+    };
+    for r in rows {
+        let (d, n, m, s) = r?;
+        t.depth_m.extend(d);
+        t.normal_cam.extend(n);
+        t.mask.extend(m);
+        for (dst, src) in t.shadow.iter_mut().zip(s) {
+            dst.extend(src);
+        }
+    }
+    Ok(t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rng_streams_are_independent_and_repeatable() {
+        let mut a = Rng::new(1, 2, 3);
+        let mut b = Rng::new(1, 2, 3);
+        let mut c = Rng::new(1, 2, 4);
+        let xa: Vec<u64> = (0..4).map(|_| a.next_u64()).collect();
+        let xb: Vec<u64> = (0..4).map(|_| b.next_u64()).collect();
+        let xc: Vec<u64> = (0..4).map(|_| c.next_u64()).collect();
+        assert_eq!(xa, xb);
+        assert_ne!(xa, xc);
+        let mut g = Rng::new(7, 0, 0);
+        let n = 20000;
+        let s: Vec<f64> = (0..n).map(|_| g.gaussian()).collect();
+        let mean = s.iter().sum::<f64>() / n as f64;
+        let var = s.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n as f64;
+        // Standard errors at n = 20000: mean 0.007, variance 0.01.
+        assert!(mean.abs() < 0.03 && (var - 1.0).abs() < 0.05, "mean {mean} var {var}");
+    }
+
+    #[test]
+    fn cosine_directions_are_in_the_hemisphere() {
+        let mut r = Rng::new(3, 3, 3);
+        let n = V3::new(0.3, -0.5, 0.8).normalize();
+        let mut mean_cos = 0.0;
+        for _ in 0..10000 {
+            let d = cosine_dir(&n, r.uniform(), r.uniform());
+            assert!((d.norm() - 1.0).abs() < 1e-12 && d.dot(&n) >= 0.0);
+            mean_cos += d.dot(&n) / 10000.0;
+        }
+        // E[cos] under a cosine-weighted hemisphere is 2/3; standard error 0.0024.
+        assert!((mean_cos - 2.0 / 3.0).abs() < 0.01, "{mean_cos}");
+    }
+}
