@@ -277,10 +277,12 @@ pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, Synth
     let out = Writer { w, h, bits: opts.bits, sigma: opts.noise_sigma, seed: opts.seed };
     let names: Vec<String> = image_names(lights.len());
     let mut files = 0;
-    for (i, img) in lit.iter().enumerate() {
-        out.photo(&dir.join("lights").join(&names[i]), img, exposure, STREAM_LIGHTS + i as u64)?;
-        files += 1;
-    }
+    let lights_dir = dir.join("lights");
+    files += out.batch(
+        lit.iter()
+            .enumerate()
+            .map(|(i, img)| (lights_dir.join(&names[i]), &img[..], exposure, STREAM_LIGHTS + i as u64)),
+    )?;
     let cal = render::render(
         &world_pins,
         &view,
@@ -289,40 +291,41 @@ pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, Synth
         spp_side,
         &streams(STREAM_VIEW_FIXED, STREAM_LIGHTCAL),
     );
-    for (i, img) in combine(&cal, sky_radiance).iter().enumerate() {
-        out.photo(&dir.join("lightcal").join(&names[i]), img, exposure, STREAM_LIGHTCAL + i as u64)?;
-        files += 1;
-    }
+    let cal = combine(&cal, sky_radiance);
+    let lightcal_dir = dir.join("lightcal");
+    files += out.batch(
+        cal.iter()
+            .enumerate()
+            .map(|(i, img)| (lightcal_dir.join(&names[i]), &img[..], exposure, STREAM_LIGHTCAL + i as u64)),
+    )?;
     let dark: Vec<f32> = sky.iter().map(|v| v * sky_radiance as f32).collect();
-    out.photo(&dir.join("dark.png"), &dark, exposure, STREAM_DARK)?;
-    for (world, name, stream) in
-        [(&world_board, "ground.png", STREAM_GROUND), (&world_object, "scene.png", STREAM_SCENE)]
-    {
-        let r = render::render(world, &view, &[], true, spp_sky_side, &streams(STREAM_VIEW_FIXED_SKY, 0));
-        out.photo(&dir.join(name), &r.sky.unwrap_or_default(), exposure_ground, stream)?;
-    }
-    files += 3;
+    let fixed_sky = |world: &World| {
+        render::render(world, &view, &[], true, spp_sky_side, &streams(STREAM_VIEW_FIXED_SKY, 0))
+            .sky
+            .unwrap_or_default()
+    };
+    let (ground, scene) = (fixed_sky(&world_board), fixed_sky(&world_object));
+    files += out.batch([
+        (dir.join("dark.png"), &dark[..], exposure, STREAM_DARK),
+        (dir.join("ground.png"), &ground[..], exposure_ground, STREAM_GROUND),
+        (dir.join("scene.png"), &scene[..], exposure_ground, STREAM_SCENE),
+    ])?;
 
     let calib = calib_views(opts, &board, &camera);
     let calib_names = image_names(calib.len());
-    for (k, c) in calib.iter().enumerate() {
-        let v = View { camera: camera.clone(), cam_from_board: c.pose };
-        let r = render::render(
-            &world_board,
-            &v,
-            &[],
-            true,
-            spp_sky_side,
-            &streams(STREAM_VIEW_CALIB + k as u64, 0),
-        );
-        out.photo(
-            &dir.join("calib").join(&calib_names[k]),
-            &r.sky.unwrap_or_default(),
-            exposure_ground,
-            STREAM_CALIB + k as u64,
-        )?;
-        files += 1;
-    }
+    let calib_imgs: Vec<Vec<f32>> = calib
+        .iter()
+        .enumerate()
+        .map(|(k, c)| {
+            let v = View { camera: camera.clone(), cam_from_board: c.pose };
+            let st = streams(STREAM_VIEW_CALIB + k as u64, 0);
+            render::render(&world_board, &v, &[], true, spp_sky_side, &st).sky.unwrap_or_default()
+        })
+        .collect();
+    let calib_dir = dir.join("calib");
+    files += out.batch(calib_imgs.iter().enumerate().map(|(k, img)| {
+        (calib_dir.join(&calib_names[k]), &img[..], exposure_ground, STREAM_CALIB + k as u64)
+    }))?;
 
     let gt = render::truth_maps(&world_object, &view, &lights).map_err(|(u, v)| {
         SynthError::Invalid(format!(
@@ -705,6 +708,17 @@ struct Writer {
 }
 
 impl Writer {
+    /// Writes photos in parallel (noise and PNG encoding); returns how many.
+    fn batch<'a>(
+        &self,
+        jobs: impl IntoIterator<Item = (PathBuf, &'a [f32], f64, u64)>,
+    ) -> Result<usize, SynthError> {
+        use rayon::prelude::*;
+        let jobs: Vec<_> = jobs.into_iter().collect();
+        jobs.par_iter().map(|(p, img, e, s)| self.photo(p, img, *e, *s)).collect::<Result<Vec<()>, _>>()?;
+        Ok(jobs.len())
+    }
+
     fn photo(&self, path: &Path, linear: &[f32], exposure: f64, stream: u64) -> Result<(), SynthError> {
         let max = if self.bits == 16 { 65535.0 } else { 255.0 };
         let sigma = self.sigma * max / 255.0;

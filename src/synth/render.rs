@@ -251,12 +251,28 @@ pub struct View {
     pub cam_from_board: Pose,
 }
 
-impl View {
+/// A view ready for ray generation: the camera centre and camera-to-board rotation, once.
+struct RayGen<'a> {
+    camera: &'a CameraModel,
+    origin: V3,
+    board_from_cam: nalgebra::Matrix3<f64>,
+}
+
+impl<'a> RayGen<'a> {
+    fn new(view: &'a View) -> Self {
+        let inv = view.cam_from_board.inverse();
+        RayGen {
+            camera: &view.camera,
+            origin: inv.translation.vector,
+            board_from_cam: inv.rotation.to_rotation_matrix().into_inner(),
+        }
+    }
+
     /// Camera centre and ray direction (board frame) through pixel position (u, v).
+    #[inline]
     fn ray(&self, u: f64, v: f64) -> Option<(V3, V3)> {
         let d_cam = self.camera.pixel_ray(u, v)?;
-        let board_from_cam = self.cam_from_board.inverse();
-        Some((board_from_cam.translation.vector, board_from_cam.rotation * d_cam))
+        Some((self.origin, self.board_from_cam * d_cam))
     }
 }
 
@@ -298,6 +314,9 @@ pub fn render(
     let n_side = spp_side.max(1);
     let inv_n = 1.0 / n_side as f64;
     let inv_spp = 1.0 / (n_side * n_side) as f64;
+    let gen = RayGen::new(view);
+    // Without triangles nothing lies above the table, so the sky is unoccluded everywhere.
+    let open_sky = world.bvh.is_empty();
     let rows: Vec<Vec<f32>> = (0..h)
         .into_par_iter()
         .map(|y| {
@@ -316,14 +335,16 @@ pub fn render(
                         // Drawn for every sample, hit or not, so views of the same scene with
                         // and without an object share their sky directions pixel by pixel.
                         let sky_rnd = (rng.uniform(), rng.uniform());
-                        let Some((o, d)) = view.ray(u, v) else { continue };
+                        let Some((o, d)) = gen.ray(u, v) else { continue };
                         let Some(hit) = world.trace(&o, &d) else { continue };
                         let k = hit.albedo / std::f64::consts::PI;
                         for (i, light) in lights.iter().enumerate() {
                             let r = light_rng.get_mut(i);
                             acc[i] += k * world.light_sample(&hit, light, r);
                         }
-                        if with_sky {
+                        if with_sky && open_sky {
+                            acc[nl] += hit.albedo;
+                        } else if with_sky {
                             let dir = cosine_dir(&hit.n, sky_rnd.0, sky_rnd.1);
                             let o2 = hit.p + hit.n * SURFACE_EPS_M;
                             if !world.occluded(&o2, &dir, f64::INFINITY) {
@@ -370,6 +391,7 @@ pub struct TruthMaps {
 pub fn truth_maps(world: &World, view: &View, lights: &[LightSource]) -> Result<TruthMaps, (u32, u32)> {
     let (w, h) = (view.camera.width as usize, view.camera.height as usize);
     let rot = view.cam_from_board.rotation;
+    let gen = RayGen::new(view);
     type Row = (Vec<f32>, Vec<f32>, Vec<u8>, Vec<Vec<u8>>);
     let rows: Vec<Result<Row, (u32, u32)>> = (0..h)
         .into_par_iter()
@@ -379,7 +401,7 @@ pub fn truth_maps(world: &World, view: &View, lights: &[LightSource]) -> Result<
             let mut mask = vec![0u8; w];
             let mut shadow = vec![vec![0u8; w]; lights.len()];
             for x in 0..w {
-                let (o, d) = view.ray(x as f64, y as f64).ok_or((x as u32, y as u32))?;
+                let (o, d) = gen.ray(x as f64, y as f64).ok_or((x as u32, y as u32))?;
                 let Some(hit) = world.trace(&o, &d) else { continue };
                 let p_cam = view.cam_from_board * nalgebra::Point3::from(hit.p);
                 depth[x] = p_cam.z as f32;
