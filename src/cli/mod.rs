@@ -4,6 +4,7 @@
 mod calibrate;
 mod info;
 mod recon;
+mod synth;
 
 use clap::{Parser, Subcommand};
 
@@ -29,6 +30,8 @@ pub enum Command {
     Recon(recon::Args),
     /// Camera calibration from checkerboard photos (`calibrate intrinsics ...`).
     Calibrate(calibrate::Args),
+    /// Render a synthetic capture folder with exact ground truth.
+    Synth(synth::Args),
 }
 
 /// Sets up `tracing` on stderr; `RUST_LOG` overrides the level.
@@ -54,5 +57,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Info(a) => info::run(a),
         Command::Recon(a) => recon::run(a, cli.quiet),
         Command::Calibrate(a) => calibrate::run(a),
+        Command::Synth(a) => synth::run(a),
     }
 }
