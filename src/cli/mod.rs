@@ -1,6 +1,8 @@
 //! Command-line interface: one file per subcommand, each parsing its arguments and calling
 //! the library.
 
+mod eval;
+mod import;
 mod info;
 
 use clap::{Parser, Subcommand};
@@ -23,6 +25,10 @@ pub struct Cli {
 pub enum Command {
     /// Show what a capture folder holds and every problem found in it.
     Info(info::Args),
+    /// Score a result folder against a capture's ground truth; writes OUT/metrics.json.
+    Eval(eval::Args),
+    /// Turn a public dataset scene into a capture folder.
+    Import(import::Args),
 }
 
 /// Sets up `tracing` on stderr; `RUST_LOG` overrides the level.
@@ -46,5 +52,7 @@ pub fn init_logging(verbose: u8, quiet: bool) {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Info(a) => info::run(a),
+        Command::Eval(a) => eval::run(a),
+        Command::Import(a) => import::run(a),
     }
 }
