@@ -20,7 +20,7 @@
 //! back-projected true depth toward the converted lights (with attached shadows from the true
 //! normals) reproduces the given shadow masks on 97.6 % (cactus) and 96.0 % (sine_surface) of
 //! the pixels, mean over the lights ([`cast_shadows`], test `tests/eval_deepshadow.rs`); lights
-//! taken as camera-frame positions give about 50 %, y left unflipped about 80 %. Moving the
+//! taken as camera-frame positions give 47 %, y left unflipped 67 to 78 %. Moving the
 //! camera along world z (`h - z` for h = 1, 1.5, 2, 3, 4) peaks at h = 1 to 1.5, so the frame
 //! and the units are DeepShadow's own; the depths are used as metres.
 //!
