@@ -2,6 +2,8 @@
 //! the library.
 
 mod calibrate;
+mod eval;
+mod import;
 mod info;
 mod recon;
 mod synth;
@@ -32,6 +34,10 @@ pub enum Command {
     Calibrate(calibrate::Args),
     /// Render a synthetic capture folder with exact ground truth.
     Synth(synth::Args),
+    /// Score a result folder against a capture's ground truth; writes OUT/metrics.json.
+    Eval(eval::Args),
+    /// Turn a public dataset scene into a capture folder.
+    Import(import::Args),
 }
 
 /// Sets up `tracing` on stderr; `RUST_LOG` overrides the level.
@@ -58,5 +64,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Recon(a) => recon::run(a, cli.quiet),
         Command::Calibrate(a) => calibrate::run(a),
         Command::Synth(a) => synth::run(a),
+        Command::Eval(a) => eval::run(a),
+        Command::Import(a) => import::run(a),
     }
 }
