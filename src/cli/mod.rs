@@ -1,6 +1,7 @@
 //! Command-line interface: one file per subcommand, each parsing its arguments and calling
 //! the library.
 
+mod export;
 mod info;
 
 use clap::{Parser, Subcommand};
@@ -23,6 +24,8 @@ pub struct Cli {
 pub enum Command {
     /// Show what a capture folder holds and every problem found in it.
     Info(info::Args),
+    /// Mesh (OBJ, PLY, glTF) and depth/normal maps from a reconstruction folder.
+    Export(export::Args),
 }
 
 /// Sets up `tracing` on stderr; `RUST_LOG` overrides the level.
@@ -46,5 +49,6 @@ pub fn init_logging(verbose: u8, quiet: bool) {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Info(a) => info::run(a),
+        Command::Export(a) => export::run(a),
     }
 }

@@ -1,0 +1,76 @@
+//! `umbra export OUT`.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use umbra::export::marching::Components;
+use umbra::export::{export_folder, ExportOptions, MeshFormat};
+
+/// Arguments of `umbra export`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The reconstruction output folder (holds sdf.bin and rig.json; the exports go there).
+    pub out: PathBuf,
+    /// Mesh formats, comma separated: obj, ply, glb.
+    #[arg(long, default_value = "obj,ply,glb")]
+    pub format: String,
+    /// Resample the SDF to N samples along its longest axis before meshing.
+    #[arg(long, value_name = "N")]
+    pub resolution: Option<usize>,
+    /// Keep every connected component, not only the largest.
+    #[arg(long)]
+    pub all_components: bool,
+    /// Keep every component with at least this many triangles (implies several components).
+    #[arg(long, value_name = "TRIANGLES", conflicts_with = "all_components")]
+    pub min_component: Option<usize>,
+    /// Do not cut the mesh at the ground plane.
+    #[arg(long)]
+    pub no_clip: bool,
+    /// Skip the depth and normal maps.
+    #[arg(long)]
+    pub no_maps: bool,
+}
+
+pub fn run(a: Args) -> Result<()> {
+    let mut formats = Vec::new();
+    for f in a.format.split(',').filter(|s| !s.trim().is_empty()) {
+        match MeshFormat::parse(f) {
+            Some(m) if !formats.contains(&m) => formats.push(m),
+            Some(_) => {}
+            None => bail!("unknown mesh format `{f}` (expected obj, ply or glb)"),
+        }
+    }
+    let components = match (a.all_components, a.min_component) {
+        (true, _) => Components::AtLeast(0),
+        (false, Some(n)) => Components::AtLeast(n),
+        (false, None) => Components::Largest,
+    };
+    let opts = ExportOptions {
+        formats,
+        resolution: a.resolution,
+        components,
+        clip_ground: !a.no_clip,
+        maps: !a.no_maps,
+    };
+    let r = export_folder(&a.out, &opts).with_context(|| format!("exporting {}", a.out.display()))?;
+    println!(
+        "grid      {} x {} x {} samples, voxel {:.5} m, clip {:?}",
+        r.dims[0], r.dims[1], r.dims[2], r.voxel, r.clip
+    );
+    println!(
+        "mesh      {} vertices, {} triangles, volume {:.6e} m^3 ({} of {} components kept, {:.3} s)",
+        r.vertices, r.triangles, r.volume_m3, r.components.kept, r.components.found, r.mesh_seconds
+    );
+    let (lo, hi) = r.bounds;
+    println!(
+        "bounds    [{:.4}, {:.4}, {:.4}] .. [{:.4}, {:.4}, {:.4}] m",
+        lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]
+    );
+    if !a.no_maps {
+        println!("maps      {:.3} s", r.maps_seconds);
+    }
+    for f in &r.files {
+        println!("wrote     {}", f.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,275 @@
+//! Depth and normal maps of the fixed view, rendered from the (clipped) SDF.
+//!
+//! For pixel `(u, v)` (pixel centres at integers, see `docs/conventions.md`) the camera-frame
+//! ray `d_cam = pixel_ray(u, v)` (lens distortion inverted) becomes the world ray
+//! `o + t d_w` with `o` the camera centre and `d_w = R^T d_cam` (`R` the rotation of
+//! `cam_from_world`). The ray is clipped to the grid's box and marched: steps of
+//! `max(0.9 g, voxel / 2)` while `g > 0` (sphere tracing, floored so that a field whose
+//! gradient is not exactly unit cannot stall it), then the first sign change is refined by
+//! bisection. At the hit `X_w`:
+//!
+//! ```text
+//! depth_m  = (cam_from_world X_w).z                    (camera z-depth, metres)
+//! n_cam    = R grad g(X_w) / |grad g(X_w)|, flipped if n_cam . d_cam > 0 (faces the camera)
+//! ```
+//!
+//! Pixels whose ray meets no object surface get depth 0 and normal (0, 0, 0). The ground is
+//! not rendered: with the board clip the field is positive below z = 0.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Point3, Vector3};
+use rayon::prelude::*;
+
+use super::marching::Field;
+use crate::capture::image_io::{write_exr, write_png8};
+use crate::rig::Rig;
+
+/// Sphere-tracing safety factor: a step of 0.9 g stays short of the surface while the
+/// trilinear field overestimates the distance by less than 10 %.
+const TRACE_FACTOR: f64 = 0.9;
+/// Smallest step, in voxels.
+const MIN_STEP_VOXELS: f64 = 0.5;
+/// Bisection halvings: 0.5 voxel / 2^30 is far below f32 depth resolution.
+const BISECTIONS: usize = 30;
+
+/// The rendered maps, row-major, `width * height` pixels.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Maps {
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// Camera z-depth, metres; 0 where no surface.
+    pub depth_m: Vec<f32>,
+    /// Unit normal, camera frame; zero where no surface.
+    pub normal_cam: Vec<[f32; 3]>,
+}
+
+/// Renders depth and normal maps of the rig's camera view of `field`.
+pub fn render_maps(field: &Field, rig: &Rig) -> Maps {
+    let cam = &rig.camera;
+    let (w, h) = (cam.width, cam.height);
+    let origin_w = rig.camera_center_world().coords;
+    let (lo, hi) = field.grid.extent();
+    let pixels: Vec<(f32, [f32; 3])> = (0..(w as usize * h as usize))
+        .into_par_iter()
+        .map(|i| {
+            let (u, v) = ((i % w as usize) as f64, (i / w as usize) as f64);
+            let Some(d_cam) = cam.pixel_ray(u, v) else { return (0.0, [0.0; 3]) };
+            let d_w = rig.cam_from_world.inverse_transform_vector(&d_cam);
+            match trace(field, &origin_w, &d_w, lo, hi) {
+                Some(x_w) => {
+                    let x_cam = rig.cam_from_world * Point3::from(x_w);
+                    let (_, g) = field.eval_grad([x_w.x, x_w.y, x_w.z]);
+                    let g_w = Vector3::new(g[0] as f64, g[1] as f64, g[2] as f64);
+                    let mut n_cam = rig.cam_from_world.rotation * g_w;
+                    let len = n_cam.norm();
+                    if len > 0.0 && len.is_finite() {
+                        n_cam /= len;
+                        if n_cam.dot(&d_cam) > 0.0 {
+                            n_cam = -n_cam;
+                        }
+                    } else {
+                        n_cam = -d_cam;
+                    }
+                    (x_cam.z as f32, [n_cam.x as f32, n_cam.y as f32, n_cam.z as f32])
+                }
+                None => (0.0, [0.0; 3]),
+            }
+        })
+        .collect();
+    Maps {
+        width: w,
+        height: h,
+        depth_m: pixels.iter().map(|p| p.0).collect(),
+        normal_cam: pixels.iter().map(|p| p.1).collect(),
+    }
+}
+
+/// Parameters where the ray enters and leaves the box (slab method); `None` when it misses.
+fn ray_box(o: &Vector3<f64>, d: &Vector3<f64>, lo: [f64; 3], hi: [f64; 3]) -> Option<(f64, f64)> {
+    let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
+    for a in 0..3 {
+        if d[a].abs() < 1e-300 {
+            if o[a] < lo[a] || o[a] > hi[a] {
+                return None;
+            }
+            continue;
+        }
+        let (ta, tb) = ((lo[a] - o[a]) / d[a], (hi[a] - o[a]) / d[a]);
+        t0 = t0.max(ta.min(tb));
+        t1 = t1.min(ta.max(tb));
+    }
+    (t0 <= t1).then_some((t0, t1))
+}
+
+/// First point where the ray enters `g < 0` inside the box.
+fn trace(
+    field: &Field,
+    o: &Vector3<f64>,
+    d: &Vector3<f64>,
+    lo: [f64; 3],
+    hi: [f64; 3],
+) -> Option<Vector3<f64>> {
+    let (t0, t1) = ray_box(o, d, lo, hi)?;
+    let at = |t: f64| {
+        let p = o + d * t;
+        field.eval([p.x, p.y, p.z]) as f64
+    };
+    let min_step = MIN_STEP_VOXELS * field.grid.voxel;
+    let mut t = t0;
+    let mut g = at(t);
+    if g < 0.0 {
+        return Some(o + d * t0);
+    }
+    while t < t1 {
+        let t_prev = t;
+        t = (t + (TRACE_FACTOR * g).max(min_step)).min(t1);
+        g = at(t);
+        if g < 0.0 {
+            let (mut a, mut b) = (t_prev, t);
+            for _ in 0..BISECTIONS {
+                let m = 0.5 * (a + b);
+                if at(m) < 0.0 {
+                    b = m;
+                } else {
+                    a = m;
+                }
+            }
+            return Some(o + d * (0.5 * (a + b)));
+        }
+        if t >= t1 {
+            break;
+        }
+    }
+    None
+}
+
+/// Writes `depth.exr` (channel `Z`), `normal.exr` (`R`, `G`, `B` = x, y, z) and the previews
+/// `depth.png` and `normal.png` into `dir`; returns the paths written.
+pub fn write_maps(maps: &Maps, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    let (w, h) = (maps.width, maps.height);
+    let depth = dir.join("depth.exr");
+    write_exr(&depth, w, h, &["Z"], &[&maps.depth_m])?;
+    let chan = |a: usize| maps.normal_cam.iter().map(|n| n[a]).collect::<Vec<f32>>();
+    let (nx, ny, nz) = (chan(0), chan(1), chan(2));
+    let normal = dir.join("normal.exr");
+    write_exr(&normal, w, h, &["R", "G", "B"], &[&nx, &ny, &nz])?;
+    let depth_png = dir.join("depth.png");
+    let (pw, ph, rgb) = depth_preview(maps);
+    write_png8(&depth_png, pw, ph, 3, &rgb)?;
+    let normal_png = dir.join("normal.png");
+    write_png8(&normal_png, w, h, 3, &normal_preview(maps))?;
+    Ok(vec![depth, normal, depth_png, normal_png])
+}
+
+/// Normals as RGB: `(n + 1) / 2` per channel; black where no surface.
+pub fn normal_preview(maps: &Maps) -> Vec<u8> {
+    maps.normal_cam
+        .iter()
+        .zip(&maps.depth_m)
+        .flat_map(|(n, &d)| {
+            if d > 0.0 {
+                n.map(|v| ((v.clamp(-1.0, 1.0) + 1.0) * 0.5 * 255.0).round() as u8)
+            } else {
+                [0; 3]
+            }
+        })
+        .collect()
+}
+
+/// Turbo colour map (Mikhailov 2019, polynomial fit), `t` in [0, 1].
+fn turbo(t: f64) -> [u8; 3] {
+    let t = t.clamp(0.0, 1.0);
+    let (t2, t3, t4, t5) = (t * t, t * t * t, t.powi(4), t.powi(5));
+    let r = 0.13572138 + 4.61539260 * t - 42.66032258 * t2 + 132.13108234 * t3 - 152.94239396 * t4
+        + 59.28637943 * t5;
+    let g =
+        0.09140261 + 2.19418839 * t + 4.84296658 * t2 - 14.18503333 * t3 + 4.27729857 * t4 + 2.82956604 * t5;
+    let b = 0.10667330 + 12.64194608 * t - 60.58204836 * t2 + 110.36276771 * t3 - 89.90310912 * t4
+        + 27.34824973 * t5;
+    [r, g, b].map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8)
+}
+
+/// 5 x 7 glyphs (rows top to bottom, bit 4 = leftmost column) for the scale-bar labels.
+fn glyph(c: char) -> [u8; 7] {
+    match c {
+        '0' => [0x0E, 0x11, 0x13, 0x15, 0x19, 0x11, 0x0E],
+        '1' => [0x04, 0x0C, 0x04, 0x04, 0x04, 0x04, 0x0E],
+        '2' => [0x0E, 0x11, 0x01, 0x02, 0x04, 0x08, 0x1F],
+        '3' => [0x1F, 0x02, 0x04, 0x02, 0x01, 0x11, 0x0E],
+        '4' => [0x02, 0x06, 0x0A, 0x12, 0x1F, 0x02, 0x02],
+        '5' => [0x1F, 0x10, 0x1E, 0x01, 0x01, 0x11, 0x0E],
+        '6' => [0x06, 0x08, 0x10, 0x1E, 0x11, 0x11, 0x0E],
+        '7' => [0x1F, 0x01, 0x02, 0x04, 0x08, 0x08, 0x08],
+        '8' => [0x0E, 0x11, 0x11, 0x0E, 0x11, 0x11, 0x0E],
+        '9' => [0x0E, 0x11, 0x11, 0x0F, 0x01, 0x02, 0x0C],
+        '.' => [0, 0, 0, 0, 0, 0x0C, 0x0C],
+        '-' => [0, 0, 0, 0x1F, 0, 0, 0],
+        'm' => [0, 0, 0x1A, 0x15, 0x15, 0x11, 0x11],
+        _ => [0; 7],
+    }
+}
+
+/// Draws `text` with its top-left corner at (x, y), glyphs scaled by `s`, in white.
+fn draw_text(rgb: &mut [u8], w: usize, h: usize, x: usize, y: usize, s: usize, text: &str) {
+    for (ci, c) in text.chars().enumerate() {
+        let g = glyph(c);
+        for (row, bits) in g.iter().enumerate() {
+            for col in 0..5 {
+                if bits & (0x10 >> col) == 0 {
+                    continue;
+                }
+                for dy in 0..s {
+                    for dx in 0..s {
+                        let (px, py) = (x + (ci * 6 + col) * s + dx, y + row * s + dy);
+                        if px < w && py < h {
+                            rgb[3 * (py * w + px)..3 * (py * w + px) + 3].copy_from_slice(&[255; 3]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The depth preview: turbo colour map from the nearest (0) to the farthest (1) surface
+/// depth, black where no surface, above a strip with the colour bar and its end values in
+/// metres. Returns (width, height, RGB bytes).
+pub fn depth_preview(maps: &Maps) -> (u32, u32, Vec<u8>) {
+    let (w, h) = (maps.width as usize, maps.height as usize);
+    let valid = maps.depth_m.iter().filter(|&&d| d > 0.0);
+    let (dmin, dmax) = valid.fold((f64::INFINITY, 0.0f64), |(a, b), &d| (a.min(d as f64), b.max(d as f64)));
+    let span = if dmax > dmin { dmax - dmin } else { 1.0 };
+    // Glyph scale grows with the image so the labels stay readable.
+    let s = (w / 320).clamp(1, 4);
+    let strip = 18 * s;
+    let hh = h + strip;
+    let mut rgb = vec![0u8; w * hh * 3];
+    for (i, &d) in maps.depth_m.iter().enumerate() {
+        if d > 0.0 {
+            rgb[3 * i..3 * i + 3].copy_from_slice(&turbo((d as f64 - dmin) / span));
+        }
+    }
+    let margin = 4 * s;
+    let label_w = |t: &str| t.chars().count() * 6 * s;
+    if w > 2 * margin {
+        let (x0, x1) = (margin, w - margin);
+        for y in h + 2 * s..h + 7 * s {
+            for x in x0..x1 {
+                let c = turbo((x - x0) as f64 / (x1 - x0 - 1).max(1) as f64);
+                rgb[3 * (y * w + x)..3 * (y * w + x) + 3].copy_from_slice(&c);
+            }
+        }
+        if dmin.is_finite() {
+            let (a, b) = (format!("{dmin:.3} m"), format!("{dmax:.3} m"));
+            draw_text(&mut rgb, w, hh, x0, h + 9 * s, s, &a);
+            let bx = x1.saturating_sub(label_w(&b));
+            if bx > x0 + label_w(&a) {
+                draw_text(&mut rgb, w, hh, bx, h + 9 * s, s, &b);
+            }
+        }
+    }
+    (w as u32, hh as u32, rgb)
+}
