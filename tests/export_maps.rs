@@ -1,0 +1,142 @@
+//! Depth and normal maps of an analytic sphere match the analytic ray-sphere answer.
+
+use std::path::Path;
+
+use nalgebra::{Point3, Vector3};
+use umbra::export::maps::{depth_preview, normal_preview, render_maps, write_maps};
+use umbra::export::marching::{Clip, Field};
+use umbra::geom::{ray_sphere, CameraModel, Pose, Ray};
+use umbra::recon::grid::SdfGrid;
+use umbra::rig::{Ground, Rig};
+
+fn camera_frame_rig(camera: CameraModel) -> Rig {
+    Rig {
+        camera,
+        cam_from_world: Pose::identity(),
+        has_board: false,
+        ground: Ground::None,
+        lights: vec![],
+        bound: None,
+    }
+}
+
+/// Renders a sphere in front of the camera and compares with ray_sphere; returns
+/// (hit pixels, silhouette mismatches, worst depth error / voxel, worst normal angle deg).
+fn compare(camera: CameraModel) -> (usize, usize, f64, f64) {
+    let (c, r) = (Vector3::new(0.03, -0.02, 0.5), 0.1);
+    let n = 64;
+    let voxel = 0.26 / (n - 1) as f64;
+    let origin = [c.x - 0.13, c.y - 0.13, c.z - 0.13];
+    let grid = SdfGrid::from_fn(origin, voxel, [n; 3], (4.0 * voxel) as f32, "camera", |p| {
+        ((Vector3::from(p) - c).norm() - r) as f32
+    });
+    let rig = camera_frame_rig(camera.clone());
+    let maps = render_maps(&Field::new(&grid, Clip::None), &rig);
+    assert_eq!(maps.depth_m.len(), (camera.width * camera.height) as usize);
+    let (mut hits, mut mismatch, mut worst_d, mut worst_a) = (0, 0, 0.0f64, 0.0f64);
+    for v in 0..camera.height {
+        for u in 0..camera.width {
+            let i = (v * camera.width + u) as usize;
+            let d = camera.pixel_ray(u as f64, v as f64).unwrap();
+            let got = maps.depth_m[i] as f64;
+            match ray_sphere(&Ray { origin: Vector3::zeros(), dir: d }, &c, r) {
+                Some((t, _)) => {
+                    let x = d * t;
+                    let n_true = (x - c) / r;
+                    // Grazing rays (within ~1 voxel of the silhouette) may miss the sampled sphere.
+                    let cos = -n_true.dot(&d);
+                    if got == 0.0 {
+                        mismatch += 1;
+                        assert!(cos < 0.3, "pixel ({u}, {v}) missed, cos {cos}");
+                        continue;
+                    }
+                    hits += 1;
+                    if cos > 0.3 {
+                        worst_d = worst_d.max((got - x.z).abs() / voxel);
+                        let nm = maps.normal_cam[i];
+                        let ng = Vector3::new(nm[0] as f64, nm[1] as f64, nm[2] as f64);
+                        assert!((ng.norm() - 1.0).abs() < 1e-5);
+                        worst_a = worst_a.max(ng.dot(&n_true).clamp(-1.0, 1.0).acos().to_degrees());
+                    }
+                }
+                None => {
+                    if got != 0.0 {
+                        mismatch += 1;
+                        // Only just outside the silhouette.
+                        let dist = (Point3::from(c) - Point3::from(d * d.dot(&c))).norm();
+                        assert!(
+                            dist < r + voxel,
+                            "pixel ({u}, {v}) hit {got} m but the ray misses by {}",
+                            dist - r
+                        );
+                    }
+                }
+            }
+        }
+    }
+    (hits, mismatch, worst_d, worst_a)
+}
+
+#[test]
+fn pinhole_sphere_depth_and_normals() {
+    let cam = CameraModel::pinhole(160, 120, 180.0, 180.0, 79.5, 59.5);
+    let (hits, mismatch, worst_d, worst_a) = compare(cam);
+    eprintln!("pinhole: {hits} hits, {mismatch} mismatches, depth err {worst_d:.4} voxel, normal err {worst_a:.3} deg");
+    assert!(hits > 3000);
+    // Trilinear interpolation of the sampled SDF: depth error O(voxel^2 / r), measured
+    // 0.032 voxel; the trilinear gradient's error is O(voxel / r), measured 1.61 degrees
+    // (voxel / r = 0.04).
+    assert!(worst_d < 0.06, "depth error {worst_d} voxel");
+    assert!(worst_a < 2.5, "normal error {worst_a} deg");
+    assert!(mismatch * 50 < hits, "{mismatch} silhouette mismatches");
+}
+
+#[test]
+fn distorted_camera_follows_the_lens_model() {
+    let mut cam = CameraModel::pinhole(160, 120, 180.0, 181.0, 80.2, 58.7);
+    cam.dist = [-0.25, 0.08, 0.001, -0.0005, 0.01];
+    let (hits, mismatch, worst_d, worst_a) = compare(cam);
+    eprintln!("distorted: {hits} hits, {mismatch} mismatches, depth err {worst_d:.4} voxel, normal err {worst_a:.3} deg");
+    assert!(hits > 3000 && worst_d < 0.06 && worst_a < 2.5 && mismatch * 50 < hits);
+}
+
+#[test]
+fn files_and_previews() {
+    let cam = CameraModel::pinhole(120, 90, 140.0, 140.0, 59.5, 44.5);
+    let c = Vector3::new(0.0, 0.0, 0.4);
+    let grid = SdfGrid::from_fn([-0.1, -0.1, 0.3], 0.2 / 47.0, [48; 3], 0.02, "camera", |p| {
+        // A sphere with a dent, so the previews show some shape.
+        let q = Vector3::from(p) - c;
+        let dent = ((q - Vector3::new(0.05, -0.04, -0.06)).norm() - 0.04) as f32;
+        ((q.norm() - 0.08) as f32).max(-dent)
+    });
+    let maps = render_maps(&Field::new(&grid, Clip::None), &camera_frame_rig(cam));
+    let dir = tempfile::tempdir().unwrap();
+    let files = write_maps(&maps, dir.path()).unwrap();
+    assert_eq!(files.len(), 4);
+    let depth = umbra::capture::image_io::load_exr(&dir.path().join("depth.exr")).unwrap();
+    assert_eq!((depth.width, depth.height, depth.channels), (120, 90, 1));
+    assert_eq!(depth.data, maps.depth_m);
+    let normal = umbra::capture::image_io::load_exr(&dir.path().join("normal.exr")).unwrap();
+    assert_eq!(normal.channels, 3);
+    let centre = (45 * 120 + 60) as usize;
+    // Centre pixel: depth 0.4 - 0.08, normal toward the camera (0, 0, -1).
+    assert!((maps.depth_m[centre] - 0.32).abs() < 1e-4);
+    assert!(
+        (normal.data[3 * centre + 2] + 1.0).abs() < 1e-3,
+        "{:?}",
+        &normal.data[3 * centre..3 * centre + 3]
+    );
+    assert_eq!(maps.depth_m[0], 0.0, "corner pixel sees nothing");
+    let (pw, ph, rgb) = depth_preview(&maps);
+    assert_eq!((pw, ph), (120, 90 + 18));
+    assert_eq!(&rgb[..3], &[0, 0, 0]);
+    let img = image::open(dir.path().join("depth.png")).unwrap();
+    assert_eq!((img.width(), img.height()), (pw, ph));
+    assert_eq!(normal_preview(&maps)[3 * centre + 2], 0, "n_z = -1 maps to 0");
+    if let Ok(keep) = std::env::var("UMBRA_KEEP_MAPS") {
+        for f in files {
+            std::fs::copy(&f, Path::new(&keep).join(f.file_name().unwrap())).unwrap();
+        }
+    }
+}
