@@ -1,7 +1,7 @@
 //! `write_all` on an analytic SDF: every file is written and reads back with the same
-#![allow(clippy::needless_range_loop)]
 //! counts and bounds (glTF through the `gltf` crate, OBJ through `Mesh::read_obj`, PLY through
 //! a minimal reader here).
+#![allow(clippy::needless_range_loop)]
 
 use std::path::Path;
 
