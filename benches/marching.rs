@@ -9,8 +9,11 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
+use umbra::export::maps::render_maps;
 use umbra::export::marching::{extract, Clip, Field};
+use umbra::geom::{CameraModel, Pose};
 use umbra::recon::grid::SdfGrid;
+use umbra::rig::{Ground, Rig};
 
 struct Counting;
 
@@ -96,4 +99,21 @@ fn main() {
             mesh_bytes as f64 / (1 << 20) as f64,
         );
     }
+    // Depth and normal maps of a 1280 x 960 view of the sphere grid, 2.5 m away (camera frame
+    // as world: the grid is moved in front of the camera).
+    let grid = SdfGrid::from_fn([-1.0, -1.0, 1.5], voxel, [n; 3], (3.0 * voxel) as f32, "camera", |p| {
+        ((p[0] * p[0] + p[1] * p[1] + (p[2] - 2.5).powi(2)).sqrt() - 0.8) as f32
+    });
+    let rig = Rig {
+        camera: CameraModel::pinhole(1280, 960, 1000.0, 1000.0, 639.5, 479.5),
+        cam_from_world: Pose::identity(),
+        has_board: false,
+        ground: Ground::None,
+        lights: vec![],
+        bound: None,
+    };
+    let t = Instant::now();
+    let maps = render_maps(&Field::new(&grid, Clip::None), &rig);
+    let hits = maps.depth_m.iter().filter(|&&d| d > 0.0).count();
+    println!("maps 1280x960 of the 256^3 sphere: {hits} surface pixels, {:.3} s", t.elapsed().as_secs_f64());
 }

@@ -3,9 +3,10 @@
 //! For pixel `(u, v)` (pixel centres at integers, see `docs/conventions.md`) the camera-frame
 //! ray `d_cam = pixel_ray(u, v)` (lens distortion inverted) becomes the world ray
 //! `o + t d_w` with `o` the camera centre and `d_w = R^T d_cam` (`R` the rotation of
-//! `cam_from_world`). The ray is clipped to the grid's box and marched: steps of
+//! `cam_from_world`). The ray is clipped to the grid's box and marched: it jumps across
+//! blocks where the field is `+truncation` throughout, and elsewhere steps by
 //! `max(0.9 g, voxel / 2)` while `g > 0` (sphere tracing, floored so that a field whose
-//! gradient is not exactly unit cannot stall it), then the first sign change is refined by
+//! gradient is not exactly unit cannot stall it); the first sign change is refined by
 //! bisection. At the hit `X_w`:
 //!
 //! ```text
@@ -23,6 +24,7 @@ use rayon::prelude::*;
 
 use super::marching::Field;
 use crate::capture::image_io::{write_exr, write_png8};
+use crate::recon::grid::{SdfGrid, ABSENT_OUTSIDE, BLOCK};
 use crate::rig::Rig;
 
 /// Sphere-tracing safety factor: a step of 0.9 g stays short of the surface while the
@@ -30,8 +32,9 @@ use crate::rig::Rig;
 const TRACE_FACTOR: f64 = 0.9;
 /// Smallest step, in voxels.
 const MIN_STEP_VOXELS: f64 = 0.5;
-/// Bisection halvings: 0.5 voxel / 2^30 is far below f32 depth resolution.
-const BISECTIONS: usize = 30;
+/// Bisection halvings: an interval of up to 3 voxels / 2^24 is under 2e-7 voxel, below the
+/// f32 resolution of the depth.
+const BISECTIONS: usize = 24;
 
 /// The rendered maps, row-major, `width * height` pixels.
 #[derive(Clone, Debug, PartialEq)]
@@ -52,13 +55,14 @@ pub fn render_maps(field: &Field, rig: &Rig) -> Maps {
     let (w, h) = (cam.width, cam.height);
     let origin_w = rig.camera_center_world().coords;
     let (lo, hi) = field.grid.extent();
+    let skip = EmptySpace::new(field.grid);
     let pixels: Vec<(f32, [f32; 3])> = (0..(w as usize * h as usize))
         .into_par_iter()
         .map(|i| {
             let (u, v) = ((i % w as usize) as f64, (i / w as usize) as f64);
             let Some(d_cam) = cam.pixel_ray(u, v) else { return (0.0, [0.0; 3]) };
             let d_w = rig.cam_from_world.inverse_transform_vector(&d_cam);
-            match trace(field, &origin_w, &d_w, lo, hi) {
+            match trace(field, &skip, &origin_w, &d_w, lo, hi) {
                 Some(x_w) => {
                     let x_cam = rig.cam_from_world * Point3::from(x_w);
                     let (_, g) = field.eval_grad([x_w.x, x_w.y, x_w.z]);
@@ -104,9 +108,62 @@ fn ray_box(o: &Vector3<f64>, d: &Vector3<f64>, lo: [f64; 3], hi: [f64; 3]) -> Op
     (t0 <= t1).then_some((t0, t1))
 }
 
+/// Blocks where the field is `+truncation` throughout: the block and its seven neighbours
+/// toward +x, +y, +z (which the interpolation stencils of its points reach) are absent and
+/// outside. Rays jump across them.
+struct EmptySpace {
+    nb: [usize; 3],
+    empty: Vec<bool>,
+    origin: [f64; 3],
+    block_m: f64,
+}
+
+impl EmptySpace {
+    fn new(grid: &SdfGrid) -> Self {
+        let nb = grid.blocks();
+        let outside = |x: usize, y: usize, z: usize| {
+            x >= nb[0]
+                || y >= nb[1]
+                || z >= nb[2]
+                || grid.block_table[x + nb[0] * (y + nb[1] * z)] == ABSENT_OUTSIDE
+        };
+        let empty = (0..grid.block_table.len())
+            .map(|b| {
+                let (x, y, z) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
+                (0..8).all(|c| outside(x + (c & 1), y + ((c >> 1) & 1), z + ((c >> 2) & 1)))
+            })
+            .collect();
+        EmptySpace { nb, empty, origin: grid.origin, block_m: grid.voxel * BLOCK as f64 }
+    }
+
+    /// Where the ray leaves the empty block holding `p`; `None` when that block is not empty.
+    fn exit(&self, p: &Vector3<f64>, o: &Vector3<f64>, d: &Vector3<f64>) -> Option<f64> {
+        let mut b = [0usize; 3];
+        for a in 0..3 {
+            let g = (p[a] - self.origin[a]) / self.block_m;
+            if g.is_nan() || g < 0.0 {
+                return None;
+            }
+            b[a] = (g as usize).min(self.nb[a] - 1);
+        }
+        if !self.empty[b[0] + self.nb[0] * (b[1] + self.nb[1] * b[2])] {
+            return None;
+        }
+        let mut t_exit = f64::INFINITY;
+        for a in 0..3 {
+            if d[a].abs() > 1e-300 {
+                let face = self.origin[a] + self.block_m * (b[a] + usize::from(d[a] > 0.0)) as f64;
+                t_exit = t_exit.min((face - o[a]) / d[a]);
+            }
+        }
+        Some(t_exit)
+    }
+}
+
 /// First point where the ray enters `g < 0` inside the box.
 fn trace(
     field: &Field,
+    skip: &EmptySpace,
     o: &Vector3<f64>,
     d: &Vector3<f64>,
     lo: [f64; 3],
@@ -117,18 +174,25 @@ fn trace(
         let p = o + d * t;
         field.eval([p.x, p.y, p.z]) as f64
     };
-    let min_step = MIN_STEP_VOXELS * field.grid.voxel;
-    let mut t = t0;
-    let mut g = at(t);
-    if g < 0.0 {
-        return Some(o + d * t0);
-    }
-    while t < t1 {
-        let t_prev = t;
-        t = (t + (TRACE_FACTOR * g).max(min_step)).min(t1);
-        g = at(t);
+    let voxel = field.grid.voxel;
+    let min_step = MIN_STEP_VOXELS * voxel;
+    // `t_pos`: the last parameter known to be outside (g > 0).
+    let (mut t, mut t_pos) = (t0, t0);
+    while t <= t1 {
+        if let Some(te) = skip.exit(&(o + d * t), o, d) {
+            if te > t {
+                // The field is +truncation up to the block's face: no evaluation needed.
+                t_pos = t;
+                t = te + 1e-6 * voxel;
+                continue;
+            }
+        }
+        let g = at(t);
         if g < 0.0 {
-            let (mut a, mut b) = (t_prev, t);
+            if t == t0 {
+                return Some(o + d * t0);
+            }
+            let (mut a, mut b) = (t_pos, t);
             for _ in 0..BISECTIONS {
                 let m = 0.5 * (a + b);
                 if at(m) < 0.0 {
@@ -139,9 +203,11 @@ fn trace(
             }
             return Some(o + d * (0.5 * (a + b)));
         }
-        if t >= t1 {
+        if t == t1 {
             break;
         }
+        t_pos = t;
+        t = (t + (TRACE_FACTOR * g).max(min_step)).min(t1);
     }
     None
 }
@@ -263,11 +329,18 @@ pub fn depth_preview(maps: &Maps) -> (u32, u32, Vec<u8>) {
             }
         }
         if dmin.is_finite() {
-            let (a, b) = (format!("{dmin:.3} m"), format!("{dmax:.3} m"));
+            // Drop the unit, then the far label, when the image is too narrow for both.
+            let fits = |a: &str, b: &str| label_w(a) + 6 * s + label_w(b) <= x1 - x0;
+            let (a, b) = [
+                (format!("{dmin:.3} m"), format!("{dmax:.3} m")),
+                (format!("{dmin:.3}"), format!("{dmax:.3}")),
+            ]
+            .into_iter()
+            .find(|(a, b)| fits(a, b))
+            .unwrap_or_else(|| (format!("{dmin:.3}"), String::new()));
             draw_text(&mut rgb, w, hh, x0, h + 9 * s, s, &a);
-            let bx = x1.saturating_sub(label_w(&b));
-            if bx > x0 + label_w(&a) {
-                draw_text(&mut rgb, w, hh, bx, h + 9 * s, s, &b);
+            if !b.is_empty() {
+                draw_text(&mut rgb, w, hh, x1 - label_w(&b), h + 9 * s, s, &b);
             }
         }
     }
