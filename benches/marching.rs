@@ -15,6 +15,9 @@ use umbra::geom::{CameraModel, Pose};
 use umbra::recon::grid::SdfGrid;
 use umbra::rig::{Ground, Rig};
 
+/// An analytic signed distance function.
+type Sdf = dyn Fn([f64; 3]) -> f32 + Sync;
+
 struct Counting;
 
 static LIVE: AtomicUsize = AtomicUsize::new(0);
@@ -47,7 +50,7 @@ fn main() {
     println!("threads {}", rayon::current_num_threads());
     let n = 256;
     let voxel = 2.0 / (n - 1) as f64;
-    let shapes: [(&str, Box<dyn Fn([f64; 3]) -> f32 + Sync>); 2] = [
+    let shapes: [(&str, Box<Sdf>); 2] = [
         (
             "sphere r 0.8",
             Box::new(|p: [f64; 3]| ((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - 0.8) as f32),
