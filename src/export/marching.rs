@@ -61,7 +61,7 @@ pub struct Field<'a> {
 }
 
 impl<'a> Field<'a> {
-    /// A field without clip.
+    /// The field of `grid` under `clip`.
     pub fn new(grid: &'a SdfGrid, clip: Clip) -> Self {
         Field { grid, clip }
     }
