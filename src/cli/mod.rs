@@ -4,6 +4,7 @@
 mod calibrate;
 mod eval;
 mod import;
+mod export;
 mod info;
 mod recon;
 mod synth;
@@ -38,6 +39,8 @@ pub enum Command {
     Eval(eval::Args),
     /// Turn a public dataset scene into a capture folder.
     Import(import::Args),
+    /// Mesh (OBJ, PLY, glTF) and depth/normal maps from a reconstruction folder.
+    Export(export::Args),
 }
 
 /// Sets up `tracing` on stderr; `RUST_LOG` overrides the level.
@@ -66,5 +69,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Synth(a) => synth::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Import(a) => import::run(a),
+        Command::Export(a) => export::run(a),
     }
 }
