@@ -442,7 +442,7 @@ fn seed_neighbours(seed: usize, cand: &[Candidate]) -> [Option<usize>; 4] {
             if axis_diff(q.edges[0], ang).min(axis_diff(q.edges[1], ang)) > EDGE_TOL_RAD {
                 continue;
             }
-            if best.map_or(true, |(bd, _)| d < bd) {
+            if best.is_none_or(|(bd, _)| d < bd) {
                 best = Some((d, k));
             }
         }
@@ -514,7 +514,7 @@ fn grow(seed: usize, cand: &[Candidate], max_extent: i32) -> Option<Grid> {
                 if same != want_same {
                     continue;
                 }
-                if best.map_or(true, |(bd, _)| d < bd) {
+                if best.is_none_or(|(bd, _)| d < bd) {
                     best = Some((d, k));
                 }
             }
@@ -564,7 +564,7 @@ fn best_window(grid: &Grid, cand: &[Candidate], n0: i32, n1: i32) -> Option<Vec<
                     }
                     rows.push(row);
                 }
-                if full && best.as_ref().map_or(true, |(s, _)| score > *s) {
+                if full && best.as_ref().is_none_or(|(s, _)| score > *s) {
                     best = Some((score, rows));
                 }
             }

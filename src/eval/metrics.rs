@@ -143,7 +143,7 @@ pub fn depth_to_points(
 ) -> Vec<(usize, Point3<f64>)> {
     (0..depth.len())
         .into_par_iter()
-        .filter(|&i| mask.map_or(true, |m| m[i]) && depth_valid(depth.data[i]))
+        .filter(|&i| mask.is_none_or(|m| m[i]) && depth_valid(depth.data[i]))
         .filter_map(|i| back_project(camera, depth.width, i, depth.data[i] as f64).map(|p| (i, p)))
         .collect()
 }
@@ -173,7 +173,7 @@ pub fn depth_l1_icp(
     same_size("depth", (est.width, est.height), (gt.width, gt.height))?;
     check_mask("depth", mask, gt.len())?;
     let both: Vec<bool> = (0..gt.len())
-        .map(|i| mask.map_or(true, |m| m[i]) && depth_valid(gt.data[i]) && depth_valid(est.data[i]))
+        .map(|i| mask.is_none_or(|m| m[i]) && depth_valid(gt.data[i]) && depth_valid(est.data[i]))
         .collect();
     let src = depth_to_points(camera, est, Some(&both));
     let dst = depth_to_points(camera, gt, Some(&both));
@@ -241,7 +241,7 @@ pub fn normal_mae(est: &NormalMap, gt: &NormalMap, mask: Option<&[bool]>) -> Res
     same_size("normal", (est.width, est.height), (gt.width, gt.height))?;
     check_mask("normal", mask, gt.data.len())?;
     let mut angles: Vec<f64> = (0..gt.data.len())
-        .filter(|&i| mask.map_or(true, |m| m[i]))
+        .filter(|&i| mask.is_none_or(|m| m[i]))
         .filter_map(|i| {
             let a = Vector3::from(est.data[i].map(f64::from));
             let b = Vector3::from(gt.data[i].map(f64::from));

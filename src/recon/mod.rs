@@ -13,6 +13,7 @@
 //! from a fixed number of chunks in a fixed order, whatever the thread count.
 
 pub mod carve;
+pub mod checkpoint;
 pub mod grid;
 pub mod input;
 pub mod render;
@@ -48,6 +49,9 @@ pub enum ReconError {
         /// The value.
         value: f32,
     },
+    /// A checkpoint that does not belong to this run.
+    #[error("cannot resume: {0}")]
+    Resume(String),
     /// Carving removed everything.
     #[error("shadow carving left no occupied voxel: the masks, lights or bound disagree (is the [object] bound right?)")]
     EmptyHull,
@@ -71,7 +75,7 @@ pub struct ReconInput {
 }
 
 /// Settings of the reconstruction.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ReconConfig {
     /// Grid samples along the longest axis at each level, coarse to fine.
     pub levels: Vec<usize>,
@@ -100,6 +104,14 @@ pub struct ReconConfig {
     /// Let shadow rays that start on the object move their start point (implicit
     /// differentiation of the camera hit).
     pub surface_gradient: bool,
+    /// Weight of the minimal-volume prior: pushes the surface inward wherever no shadow
+    /// holds it, so space that no camera ray or visible shadow observes ends up empty
+    /// instead of keeping the carved hull there.
+    pub w_shrink: f32,
+    /// A sample counts as hidden from the camera when it lies this many voxels behind the
+    /// visible surface. Measured on fixtures/chair: 2 erodes the back of the thin legs
+    /// (4.5 % of object pixels lost), 4 leaves hull remnants (Chamfer 1.9 mm vs 1.5 mm at 3).
+    pub hidden_margin_voxels: f64,
     /// Keep the field at or above the carved hull's signed distance. The hull contains the
     /// object, so the object's SDF is at least the hull's everywhere: a hard constraint.
     pub hull_constraint: bool,
@@ -122,12 +134,14 @@ impl Default for ReconConfig {
             rehit_every: 10,
             surface_gradient: true,
             hull_constraint: true,
+            w_shrink: 200.0,
+            hidden_margin_voxels: 3.0,
         }
     }
 }
 
 /// One row of the loss log.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LogRow {
     /// Level index.
     pub level: usize,
@@ -227,8 +241,12 @@ fn hits(grid: &SdfGrid, input: &ReconInput, cam: &Vector3<f64>, rays: &[Option<V
             let dd = [d.x, d.y, d.z];
             // Only rays that meet the bound can see the object.
             let meets = bound.is_none_or(|b| {
-                crate::geom::ray_sphere(&crate::geom::Ray { origin: *cam, dir: d }, &Vector3::from(b.center), b.radius)
-                    .is_some_and(|(_, t1)| t1 > 0.0)
+                crate::geom::ray_sphere(
+                    &crate::geom::Ray { origin: *cam, dir: d },
+                    &Vector3::from(b.center),
+                    b.radius,
+                )
+                .is_some_and(|(_, t1)| t1 > 0.0)
             });
             if let Some(t) = meets.then(|| render::first_hit(grid, o, dd, step, limit)).flatten() {
                 let x = cam + d * t;
@@ -314,6 +332,61 @@ fn resample(src: &SdfGrid, origin: [f64; 3], voxel: f64, dims: [usize; 3], band:
     grid_from_dense(origin, voxel, dims, &dense, band, &src.frame)
 }
 
+/// Per stored value: true when its sample lies behind the visible surface as the camera sees
+/// it (farther than the pixel's current hit plus `margin`), so no camera ray observes it.
+fn hidden_samples(
+    g: &SdfGrid,
+    input: &ReconInput,
+    cam: &Vector3<f64>,
+    hits: &[Hit],
+    margin: f64,
+) -> Vec<bool> {
+    let npix = (input.width * input.height) as usize;
+    let mut t_vis = vec![f64::INFINITY; npix];
+    for h in hits {
+        t_vis[h.pixel as usize] = (Vector3::from(h.x) - cam).norm();
+    }
+    let (w, hgt) = (input.width as f64, input.height as f64);
+    let nb = g.blocks();
+    let stored = g.stored_blocks();
+    let mut hidden = vec![false; g.values.len()];
+    let blocks: Vec<(usize, usize)> = (0..g.block_table.len())
+        .filter_map(|b| {
+            let s = g.block_table[b] as usize;
+            (s < stored).then_some((b, s))
+        })
+        .collect();
+    let per_block: Vec<(usize, Vec<bool>)> = blocks
+        .par_iter()
+        .map(|&(b, s)| {
+            let (bx, by, bz) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
+            let flags = (0..BLOCK3)
+                .map(|l| {
+                    let p = g.sample_pos(
+                        bx * BLOCK + l % BLOCK,
+                        by * BLOCK + (l / BLOCK) % BLOCK,
+                        bz * BLOCK + l / (BLOCK * BLOCK),
+                    );
+                    let pc = input.rig.cam_from_world * Point3::from(Vector3::from(p));
+                    let Some(uv) = input.rig.camera.project(&pc) else { return false };
+                    let (u, v) = (uv.x.round(), uv.y.round());
+                    if u < 0.0 || v < 0.0 || u >= w || v >= hgt {
+                        // Outside the image: never observed by the camera.
+                        return true;
+                    }
+                    let t = t_vis[v as usize * input.width as usize + u as usize];
+                    (Vector3::from(p) - cam).norm() > t + margin
+                })
+                .collect();
+            (s, flags)
+        })
+        .collect();
+    for (s, flags) in per_block {
+        hidden[s * BLOCK3..(s + 1) * BLOCK3].copy_from_slice(&flags);
+    }
+    hidden
+}
+
 /// The dense hull distance (clamped to the band) at every stored sample of `g`.
 fn hull_floor(g: &SdfGrid, dense: &[f32], band: f32) -> Vec<f32> {
     let nb = g.blocks();
@@ -326,7 +399,8 @@ fn hull_floor(g: &SdfGrid, dense: &[f32], band: f32) -> Vec<f32> {
         }
         let (bx, by, bz) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
         for l in 0..BLOCK3 {
-            let (i, j, k) = (bx * BLOCK + l % BLOCK, by * BLOCK + (l / BLOCK) % BLOCK, bz * BLOCK + l / (BLOCK * BLOCK));
+            let (i, j, k) =
+                (bx * BLOCK + l % BLOCK, by * BLOCK + (l / BLOCK) % BLOCK, bz * BLOCK + l / (BLOCK * BLOCK));
             floor[s * BLOCK3 + l] = dense[i + g.dims[0] * (j + g.dims[1] * k)].min(band);
         }
     }
@@ -469,12 +543,49 @@ fn smoothness(grid: &SdfGrid, weight: f32, grad: &mut [f32]) -> f32 {
     (total / n as f64) as f32
 }
 
-/// Runs the reconstruction. `progress` is called after every step with (step, total, row).
+/// Interruption and resumption of a run.
+#[derive(Default)]
+pub struct Control<'a> {
+    /// Set (e.g. by a Ctrl-C handler) to stop at the next checkpointable step.
+    pub cancel: Option<&'a std::sync::atomic::AtomicBool>,
+    /// State to resume from.
+    pub resume: Option<checkpoint::Checkpoint>,
+    /// Take a checkpoint about every this many steps (0: never; rounded to the camera-hit
+    /// refresh interval).
+    pub checkpoint_every: usize,
+    /// Called with each checkpoint (e.g. to write it to disk).
+    pub on_checkpoint: Option<&'a mut dyn FnMut(&checkpoint::Checkpoint)>,
+}
+
+/// How a run ended.
+#[derive(Debug)]
+pub enum Outcome {
+    /// Finished.
+    Done(Box<ReconOutput>),
+    /// Stopped by the cancel flag; resume from this.
+    Cancelled(Box<checkpoint::Checkpoint>),
+}
+
+/// Runs the reconstruction to the end. `progress` is called after every step with
+/// (step, total, row).
 pub fn reconstruct(
     input: &ReconInput,
     cfg: &ReconConfig,
-    mut progress: impl FnMut(usize, usize, &LogRow),
+    progress: impl FnMut(usize, usize, &LogRow),
 ) -> Result<ReconOutput, ReconError> {
+    match reconstruct_with(input, cfg, Control::default(), progress)? {
+        Outcome::Done(out) => Ok(*out),
+        Outcome::Cancelled(_) => Err(ReconError::Input("cancelled".into())),
+    }
+}
+
+/// Runs the reconstruction with interruption, checkpoints and resumption.
+pub fn reconstruct_with(
+    input: &ReconInput,
+    cfg: &ReconConfig,
+    mut control: Control<'_>,
+    mut progress: impl FnMut(usize, usize, &LogRow),
+) -> Result<Outcome, ReconError> {
     let npix = (input.width * input.height) as usize;
     if input.masks.len() != input.rig.lights.len() || input.masks.is_empty() {
         return Err(ReconError::Input(format!(
@@ -515,7 +626,29 @@ pub fn reconstruct(
     let mut grid: Option<SdfGrid> = None;
     let mut carved_finest = None;
     let mut global_step = 0;
+    let mut resume = control.resume.take();
+    let mut clock_offset = 0.0;
+    if let Some(ck) = &resume {
+        if ck.config != *cfg {
+            return Err(ReconError::Resume(
+                "the checkpoint was made with other reconstruction settings".into(),
+            ));
+        }
+        if ck.level >= cfg.levels.len() {
+            return Err(ReconError::Resume("the checkpoint's level is past the last level".into()));
+        }
+        rng = SplitMix64(ck.rng);
+        log = ck.log.clone();
+        global_step = ck.global_step;
+        clock_offset = ck.seconds;
+    }
+    let rehit = cfg.rehit_every.max(1);
+    let ckpt_every =
+        if control.checkpoint_every == 0 { 0 } else { control.checkpoint_every.div_ceil(rehit) * rehit };
     for (level, (&res, &steps)) in cfg.levels.iter().zip(&cfg.steps).enumerate() {
+        if resume.as_ref().is_some_and(|ck| level < ck.level) {
+            continue;
+        }
         let (origin, voxel, dims) = level_box(input, res)?;
         let band = (4.0 * voxel) as f32;
         let occ = carve::carve(input, origin, voxel, dims);
@@ -524,9 +657,18 @@ pub fn reconstruct(
         }
         let carved_dense = carve::signed_distance(&occ);
         let carved = grid_from_dense(origin, voxel, dims, &carved_dense, band, frame);
-        let mut g = match &grid {
-            None => carved.clone(),
-            Some(prev) => {
+        let resumed = resume.take();
+        let mut g = match (&resumed, &grid) {
+            (Some(ck), _) => {
+                if ck.grid.dims != dims || ck.grid.values.len() != ck.adam_m.len() {
+                    return Err(ReconError::Resume(
+                        "the checkpoint's grid does not match this capture".into(),
+                    ));
+                }
+                ck.grid.clone()
+            }
+            (None, None) => carved.clone(),
+            (None, Some(prev)) => {
                 // Finer level: the optimised coarse field, but never outside the finer hull.
                 let mut r = resample(prev, origin, voxel, dims, band);
                 let stored = r.stored_blocks();
@@ -552,15 +694,50 @@ pub fn reconstruct(
             }
         };
         // Per stored value of `g`, the hull's signed distance at that sample (the floor).
-        let floor: Vec<f32> = if cfg.hull_constraint { hull_floor(&g, &carved_dense, band) } else { Vec::new() };
+        let floor: Vec<f32> =
+            if cfg.hull_constraint { hull_floor(&g, &carved_dense, band) } else { Vec::new() };
         carved_finest = Some(carved);
         let mut adam = Adam::new(g.values.len());
+        let mut first_step = 0;
+        if let Some(ck) = &resumed {
+            adam.m.clone_from(&ck.adam_m);
+            adam.v.clone_from(&ck.adam_v);
+            adam.t = ck.adam_t;
+            first_step = ck.step_in_level;
+        }
         let mut hit_list: Vec<Hit> = Vec::new();
         let mut pairs: Vec<(u32, u16)> = Vec::new();
         let op_step = (voxel as f32) / cfg.samples_per_voxel;
-        for step in 0..steps {
-            if step % cfg.rehit_every.max(1) == 0 {
+        let mut hidden: Vec<bool> = Vec::new();
+        for step in first_step..steps {
+            if step % rehit == 0 {
+                let cancel = control.cancel.is_some_and(|c| c.load(std::sync::atomic::Ordering::Relaxed));
+                let due = ckpt_every > 0 && step > first_step && global_step % ckpt_every == 0;
+                if cancel || due {
+                    let ck = checkpoint::Checkpoint {
+                        level,
+                        step_in_level: step,
+                        global_step,
+                        seconds: clock_offset + start.elapsed().as_secs_f64(),
+                        config: cfg.clone(),
+                        rng: rng.0,
+                        adam_t: adam.t,
+                        adam_m: adam.m.clone(),
+                        adam_v: adam.v.clone(),
+                        grid: g.clone(),
+                        log: log.clone(),
+                    };
+                    if let Some(cb) = control.on_checkpoint.as_mut() {
+                        cb(&ck);
+                    }
+                    if cancel {
+                        return Ok(Outcome::Cancelled(Box::new(ck)));
+                    }
+                }
                 hit_list = hits(&g, input, &cam, &rays);
+                if cfg.w_shrink > 0.0 {
+                    hidden = hidden_samples(&g, input, &cam, &hit_list, cfg.hidden_margin_voxels * voxel);
+                }
                 pairs.clear();
                 for (hi, h) in hit_list.iter().enumerate() {
                     let x = Vector3::from(h.x);
@@ -663,6 +840,16 @@ pub fn reconstruct(
             let shadow_loss = (loss / wsum.max(1e-12)) as f32;
             let eik = eikonal(&g, &mut rng, 4096, cfg.w_eikonal, &mut grad);
             let smooth = smoothness(&g, cfg.w_smooth, &mut grad);
+            if cfg.w_shrink > 0.0 {
+                let (lo, w) = (-0.5 * band, cfg.w_shrink / g.values.len() as f32);
+                grad.par_iter_mut().zip(g.values.par_iter()).zip(hidden.par_iter()).for_each(
+                    |((gr, &v), &hid)| {
+                        if hid && v < 0.0 && v > lo {
+                            *gr -= w;
+                        }
+                    },
+                );
+            }
             for (term, v) in
                 [("shadow loss", shadow_loss), ("eikonal loss", eik), ("smoothness loss", smooth)]
             {
@@ -683,7 +870,7 @@ pub fn reconstruct(
             let row = LogRow {
                 level,
                 step: global_step,
-                seconds: start.elapsed().as_secs_f64(),
+                seconds: clock_offset + start.elapsed().as_secs_f64(),
                 shadow: shadow_loss,
                 eikonal: eik,
                 smooth,
@@ -697,5 +884,5 @@ pub fn reconstruct(
     }
     let grid = grid.ok_or_else(|| ReconError::Input("no level ran".into()))?;
     let carved = carved_finest.unwrap_or_else(|| grid.clone());
-    Ok(ReconOutput { grid, carved, log })
+    Ok(Outcome::Done(Box::new(ReconOutput { grid, carved, log })))
 }

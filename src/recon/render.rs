@@ -289,41 +289,6 @@ pub fn first_hit(grid: &SdfGrid, o: [f64; 3], d: [f64; 3], step: f64, t_limit: f
     None
 }
 
-/// Camera z-depth (metres, 0 where no object surface) and camera-frame unit normals
-/// (facing the camera; zero where no surface) of the fixed view, from the SDF alone.
-pub fn view_maps(grid: &SdfGrid, rig: &crate::rig::Rig) -> (Vec<f32>, Vec<[f32; 3]>) {
-    use nalgebra::{Point3, Vector3};
-    use rayon::prelude::*;
-    let cam = &rig.camera;
-    let world_from_cam = rig.cam_from_world.inverse();
-    let o = world_from_cam * Point3::origin();
-    let w = cam.width as usize;
-    let step = grid.voxel * 0.5;
-    let px: Vec<(f32, [f32; 3])> = (0..w * cam.height as usize)
-        .into_par_iter()
-        .map(|p| {
-            let Some(d_cam) = cam.pixel_ray((p % w) as f64, (p / w) as f64) else { return (0.0, [0.0; 3]) };
-            let d = world_from_cam.rotation * d_cam;
-            let Some(t) = first_hit(grid, [o.x, o.y, o.z], [d.x, d.y, d.z], step, f64::INFINITY) else {
-                return (0.0, [0.0; 3]);
-            };
-            let x = o.coords + d * t;
-            let (_, g) = grid.eval_grad([x.x, x.y, x.z]);
-            let n_world = Vector3::new(g[0] as f64, g[1] as f64, g[2] as f64);
-            let mut n_cam = rig.cam_from_world.rotation * n_world;
-            let len = n_cam.norm();
-            if len > 1e-12 {
-                n_cam /= len;
-            }
-            if n_cam.dot(&d_cam) > 0.0 {
-                n_cam = -n_cam;
-            }
-            ((d_cam.z * t) as f32, [n_cam.x as f32, n_cam.y as f32, n_cam.z as f32])
-        })
-        .collect();
-    px.into_iter().unzip()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

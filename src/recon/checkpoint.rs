@@ -1,0 +1,140 @@
+//! Checkpoints of the optimisation, so an interrupted reconstruction resumes where it stopped
+//! and ends with the same result as an uninterrupted one.
+//!
+//! A checkpoint is taken only at steps where the camera hits are recomputed, so the state it
+//! holds (grid values, Adam moments, generator state, level and step) is all a resumed run
+//! needs to repeat exactly the steps the first run would have taken.
+//!
+//! File (`checkpoint.bin`, little endian): 8 bytes `UMBRACKP`, u32 version (1), u32 length N
+//! of a JSON header ([`CheckpointHeader`]), the header, u64 length of the grid's `sdf.bin`
+//! bytes, those bytes, then the Adam first and second moments (one f32 per grid value each).
+
+use serde::{Deserialize, Serialize};
+
+use super::{LogRow, ReconConfig, SdfGrid};
+
+const MAGIC: &[u8; 8] = b"UMBRACKP";
+const VERSION: u32 = 1;
+
+/// The optimisation state between two steps.
+#[derive(Clone, Debug)]
+pub struct Checkpoint {
+    /// Level being optimised.
+    pub level: usize,
+    /// Next step within the level.
+    pub step_in_level: usize,
+    /// Next global step.
+    pub global_step: usize,
+    /// Seconds of optimisation before this checkpoint (added to the resumed run's clock).
+    pub seconds: f64,
+    /// The settings the run started with; a resume with other settings is refused.
+    pub config: ReconConfig,
+    /// Generator state.
+    pub rng: u64,
+    /// Adam step count.
+    pub adam_t: i32,
+    /// Adam first moments.
+    pub adam_m: Vec<f32>,
+    /// Adam second moments.
+    pub adam_v: Vec<f32>,
+    /// The grid at this level.
+    pub grid: SdfGrid,
+    /// Log rows so far.
+    pub log: Vec<LogRowOwned>,
+}
+
+/// A log row as stored in a checkpoint.
+pub type LogRowOwned = LogRow;
+
+/// JSON header of `checkpoint.bin`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct CheckpointHeader {
+    level: usize,
+    step_in_level: usize,
+    global_step: usize,
+    seconds: f64,
+    config: ReconConfig,
+    rng: u64,
+    adam_t: i32,
+    log: Vec<LogRow>,
+}
+
+impl Checkpoint {
+    /// Serialises to the `checkpoint.bin` format.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let header = CheckpointHeader {
+            level: self.level,
+            step_in_level: self.step_in_level,
+            global_step: self.global_step,
+            seconds: self.seconds,
+            config: self.config.clone(),
+            rng: self.rng,
+            adam_t: self.adam_t,
+            log: self.log.clone(),
+        };
+        let h = serde_json::to_vec(&header).unwrap_or_default();
+        let grid = self.grid.to_bytes();
+        let mut out = Vec::with_capacity(24 + h.len() + grid.len() + 8 * self.adam_m.len());
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&VERSION.to_le_bytes());
+        out.extend_from_slice(&(h.len() as u32).to_le_bytes());
+        out.extend_from_slice(&h);
+        out.extend_from_slice(&(grid.len() as u64).to_le_bytes());
+        out.extend_from_slice(&grid);
+        for v in self.adam_m.iter().chain(&self.adam_v) {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out
+    }
+
+    /// Parses the `checkpoint.bin` format.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, String> {
+        let take = |at: usize, n: usize| -> Result<&[u8], String> {
+            bytes
+                .get(at..at.checked_add(n).ok_or("size overflow")?)
+                .ok_or_else(|| format!("truncated at byte {at}"))
+        };
+        if take(0, 8)? != MAGIC {
+            return Err("not an umbra checkpoint (magic)".into());
+        }
+        let u32_at = |at: usize| -> Result<u32, String> {
+            let b = take(at, 4)?;
+            Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        };
+        if u32_at(8)? != VERSION {
+            return Err("checkpoint version not supported".into());
+        }
+        let hlen = u32_at(12)? as usize;
+        let header: CheckpointHeader =
+            serde_json::from_slice(take(16, hlen)?).map_err(|e| format!("checkpoint header: {e}"))?;
+        let mut at = 16 + hlen;
+        let gl = take(at, 8)?;
+        let glen = u64::from_le_bytes(gl.try_into().map_err(|_| "bad length")?) as usize;
+        at += 8;
+        let grid = SdfGrid::from_bytes(take(at, glen)?)?;
+        at += glen;
+        let n = grid.values.len();
+        let rest = take(at, 8 * n)?;
+        if bytes.len() != at + 8 * n {
+            return Err("checkpoint has trailing bytes".into());
+        }
+        let floats: Vec<f32> =
+            rest.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        if floats.iter().any(|v| !v.is_finite()) {
+            return Err("checkpoint holds a non-finite optimiser state".into());
+        }
+        Ok(Checkpoint {
+            level: header.level,
+            step_in_level: header.step_in_level,
+            global_step: header.global_step,
+            seconds: header.seconds,
+            config: header.config,
+            rng: header.rng,
+            adam_t: header.adam_t,
+            adam_m: floats[..n].to_vec(),
+            adam_v: floats[n..].to_vec(),
+            grid,
+            log: header.log,
+        })
+    }
+}
