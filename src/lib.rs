@@ -16,6 +16,7 @@ pub mod eval;
 pub mod export;
 pub mod geom;
 pub mod mesh;
+pub mod pipeline;
 pub mod recon;
 pub mod rig;
 pub mod synth;

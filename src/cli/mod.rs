@@ -3,10 +3,11 @@
 
 mod calibrate;
 mod eval;
-mod import;
 mod export;
+mod import;
 mod info;
 mod recon;
+mod run;
 mod synth;
 
 use clap::{Parser, Subcommand};
@@ -41,6 +42,8 @@ pub enum Command {
     Import(import::Args),
     /// Mesh (OBJ, PLY, glTF) and depth/normal maps from a reconstruction folder.
     Export(export::Args),
+    /// Everything, capture folder to mesh and report.html, cached per stage.
+    Run(run::Args),
 }
 
 /// Sets up `tracing` on stderr; `RUST_LOG` overrides the level.
@@ -70,5 +73,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Eval(a) => eval::run(a),
         Command::Import(a) => import::run(a),
         Command::Export(a) => export::run(a),
+        Command::Run(a) => run::run(a, cli.quiet),
     }
 }

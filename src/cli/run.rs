@@ -1,0 +1,149 @@
+//! `umbra run CAPTURE -o OUT`: every stage, cached, with progress and a report.
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{bail, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use umbra::pipeline::{self, Progress, Quality, RunOptions, Settings, Stage, StageSummary, Status};
+use umbra::recon::LogRow;
+
+/// Arguments of `umbra run`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The capture folder.
+    pub capture: PathBuf,
+    /// Output folder (outputs and the cache in OUT/.cache).
+    #[arg(short, long)]
+    pub out: PathBuf,
+    /// Preset: draft, default or high (README lists time and error of each).
+    #[arg(long, default_value = "default")]
+    pub quality: String,
+    /// Rerun this stage and the stages after it that use its outputs
+    /// (calibration, masks, reconstruction, export, evaluation, report).
+    #[arg(long, value_name = "STAGE")]
+    pub force: Option<String>,
+    /// Seed of the reconstruction's ray sampler (default: the preset's).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Mesh extraction resolution, samples along the longest axis (default: the preset's).
+    #[arg(long, value_name = "N")]
+    pub resolution: Option<usize>,
+    /// Print a machine-readable summary on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Set by SIGINT; the runner polls it.
+static CANCEL: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_sigint(_: libc::c_int) {
+    // A second Ctrl-C leaves at once; atomic writes keep the outputs whole.
+    if CANCEL.swap(true, Ordering::SeqCst) {
+        unsafe { libc::_exit(130) };
+    }
+}
+
+fn install_sigint() {
+    // SAFETY: the handler only touches an atomic and calls _exit, both async-signal-safe.
+    unsafe {
+        libc::signal(libc::SIGINT, on_sigint as extern "C" fn(libc::c_int) as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_sigint as extern "C" fn(libc::c_int) as libc::sighandler_t);
+    }
+}
+
+/// indicatif progress on stderr: a bar for the reconstruction, a line per stage.
+struct Bars {
+    quiet: bool,
+    bar: Option<ProgressBar>,
+}
+
+impl Progress for Bars {
+    fn stage_start(&mut self, stage: Stage) {
+        if self.quiet {
+            return;
+        }
+        let bar = if stage == Stage::Reconstruction {
+            let b = ProgressBar::new(0);
+            b.set_style(
+                ProgressStyle::with_template("{prefix:>14} {bar:30} {pos}/{len} {msg} eta {eta}")
+                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            );
+            b
+        } else {
+            let b = ProgressBar::new_spinner();
+            b.set_style(
+                ProgressStyle::with_template("{prefix:>14} {spinner} {elapsed}")
+                    .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+            );
+            b.enable_steady_tick(std::time::Duration::from_millis(120));
+            b
+        };
+        if !std::io::stderr().is_terminal() {
+            bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+        }
+        bar.set_prefix(stage.name());
+        self.bar = Some(bar);
+    }
+
+    fn recon_step(&mut self, step: usize, total: usize, row: &LogRow) {
+        if let Some(b) = &self.bar {
+            b.set_length(total as u64);
+            b.set_position(step as u64 + 1);
+            b.set_message(format!("L{} loss {:.4} agree {:.3}", row.level, row.shadow, row.agreement));
+        }
+    }
+
+    fn stage_done(&mut self, s: &StageSummary) {
+        if let Some(b) = self.bar.take() {
+            b.finish_and_clear();
+        }
+        if !self.quiet {
+            let status = match s.status {
+                Status::Cached => "cached",
+                Status::Ran => "ran",
+                Status::Skipped => "skipped",
+            };
+            eprintln!("{:>14} {status:<8} {:>7.2} s", s.stage.name(), s.seconds);
+        }
+    }
+}
+
+pub fn run(a: Args, quiet: bool) -> Result<()> {
+    let Some(quality) = Quality::parse(&a.quality) else {
+        bail!("--quality {}: expected draft, default or high", a.quality)
+    };
+    let force = match &a.force {
+        Some(s) => match Stage::parse(s) {
+            Some(st) => Some(st),
+            None => bail!(
+                "--force {s}: expected one of calibration, masks, reconstruction, export, evaluation, report"
+            ),
+        },
+        None => None,
+    };
+    install_sigint();
+    let settings = Settings { quality, seed: a.seed, export_resolution: a.resolution };
+    let opts = RunOptions { settings, force, cancel: &CANCEL };
+    let mut bars = Bars { quiet, bar: None };
+    let summary = match pipeline::run(&a.capture, &a.out, &opts, &mut bars) {
+        Ok(s) => s,
+        Err(e) => {
+            if let Some(b) = bars.bar.take() {
+                b.abandon();
+            }
+            return Err(e.into());
+        }
+    };
+    if !quiet {
+        for w in &summary.warnings {
+            eprintln!("WARNING: {w}");
+        }
+        eprintln!("done in {:.2} s; report: {}", summary.seconds, a.out.join("report.html").display());
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    }
+    Ok(())
+}

@@ -1,0 +1,1061 @@
+//! The whole job, capture folder to mesh and report: one function per stage, each taking
+//! typed inputs and returning typed outputs, and a runner ([`run`]) that caches, times and
+//! reports them.
+//!
+//! Stages, in order, and what they write into `OUT`:
+//!
+//! | stage | function | inputs | outputs |
+//! |---|---|---|---|
+//! | calibration | [`calibrate`] | `capture.toml`, `calib/`, `lightcal/`, (`gt/truth.json`) | `calibration.json`, `rig.json` |
+//! | masks | [`masks`] | `lights/`, `masks/` or (`gt/shadow/`), silhouette sources | `masks/<name>.png`, `silhouette.png`, `masks_overlay.png`, `masks.json` |
+//! | reconstruction | [`reconstruct`] | rig, masks, [`ReconConfig`] | `sdf.bin`, `sdf_carved.bin`, `recon_log.csv` |
+//! | export | [`export`] | `sdf.bin`, rig, [`ExportOptions`] | `mesh.obj`, `mesh.ply`, `mesh.glb`, `depth.exr`, `normal.exr`, `depth.png`, `normal.png`, `export.json` |
+//! | evaluation | [`evaluate`] | the outputs above, `gt/` | `metrics.json` (skipped without `gt/`) |
+//! | report | [`report::write_report`] | everything | `report.html` |
+//!
+//! **Stand-ins.** Rig calibration (ground plane and lights) and shadow thresholding are not
+//! written yet. Until they are, [`calibrate`] takes the camera from `[camera]` or from
+//! `calib/` (intrinsics calibration), and the ground pose and lights from `[ground] R t` and
+//! `[lights] method = "given"`, else from `gt/truth.json` with a loud warning; [`masks`]
+//! takes `masks/`, else `gt/shadow/` with the same warning. The warnings travel into
+//! `calibration.json`, `masks.json`, the run summary and the report.
+//!
+//! **Caching** ([`cache`]): each stage's hash covers its input files' bytes, its settings
+//! and its upstream stages' hashes; the stage is skipped when `OUT/.cache/<stage>.json`
+//! holds the same hash and its outputs exist. A stage also reruns when a stage it depends
+//! on ran in this run (or is forced). The record is removed before a stage runs and written
+//! after its outputs, and every output is written to a temporary name and renamed, so an
+//! interrupted or failed run leaves no truncated file and the next run redoes only the
+//! stages that did not finish.
+//!
+//! **Interruption.** The runner takes a cancel flag (set by the CLI's Ctrl-C handler). It is
+//! checked between stages and after every reconstruction step. `recon::reconstruct` has no
+//! cancellation or checkpoint yet, so [`reconstruct`] stops it by unwinding out of its
+//! progress callback with a private payload (no panic message, no partial output) and the
+//! next run starts the reconstruction over. What recon needs to resume instead is written
+//! in `docs/pipeline.md`.
+
+pub mod cache;
+pub mod report;
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::calib::{CalibOptions, IntrinsicsReport};
+use crate::capture::config::{Encoding, Frame, GroundKind, LightKind, LightMethod};
+use crate::capture::{image_io, Capture};
+use crate::eval::{CalibrationFile, EvalOptions, Metrics};
+use crate::export::{ExportOptions, ExportReport};
+use crate::geom::{pose_from_rt, Pose};
+use crate::recon::{LogRow, ReconConfig, ReconInput, ReconOutput, SdfGrid};
+use crate::rig::{Bound, Ground, Light, Rig};
+use cache::{CacheRecord, Fnv64};
+
+/// The warning every stand-in stage gives.
+pub const TRUTH_CALIBRATION_WARNING: &str = "calibration taken from ground truth: stage not implemented yet";
+/// The same for the masks.
+pub const TRUTH_MASKS_WARNING: &str = "masks taken from ground truth (gt/shadow): stage not implemented yet";
+
+/// Bumped when a stage's outputs change meaning, so old caches are not reused.
+const CACHE_VERSION: u64 = 1;
+
+/// The stages, in run order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Stage {
+    /// Camera, ground plane, lights.
+    Calibration,
+    /// Shadow masks, silhouette.
+    Masks,
+    /// The SDF.
+    Reconstruction,
+    /// Meshes and maps.
+    Export,
+    /// Metrics against `gt/`.
+    Evaluation,
+    /// `report.html`.
+    Report,
+}
+
+impl Stage {
+    /// Every stage in run order.
+    pub const ALL: [Stage; 6] = [
+        Stage::Calibration,
+        Stage::Masks,
+        Stage::Reconstruction,
+        Stage::Export,
+        Stage::Evaluation,
+        Stage::Report,
+    ];
+
+    /// The name used on the command line, in `.cache/` and in the summary.
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Calibration => "calibration",
+            Stage::Masks => "masks",
+            Stage::Reconstruction => "reconstruction",
+            Stage::Export => "export",
+            Stage::Evaluation => "evaluation",
+            Stage::Report => "report",
+        }
+    }
+
+    /// Parses a stage name (also `recon`, `eval`).
+    pub fn parse(s: &str) -> Option<Stage> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "calibration" | "calib" => Some(Stage::Calibration),
+            "masks" => Some(Stage::Masks),
+            "reconstruction" | "recon" => Some(Stage::Reconstruction),
+            "export" => Some(Stage::Export),
+            "evaluation" | "eval" => Some(Stage::Evaluation),
+            "report" => Some(Stage::Report),
+            _ => None,
+        }
+    }
+
+    /// The stages whose outputs this one reads.
+    pub fn deps(self) -> &'static [Stage] {
+        match self {
+            Stage::Calibration | Stage::Masks => &[],
+            Stage::Reconstruction => &[Stage::Calibration, Stage::Masks],
+            Stage::Export => &[Stage::Calibration, Stage::Reconstruction],
+            Stage::Evaluation => &[Stage::Calibration, Stage::Masks, Stage::Export],
+            Stage::Report => {
+                &[Stage::Calibration, Stage::Masks, Stage::Reconstruction, Stage::Export, Stage::Evaluation]
+            }
+        }
+    }
+
+    /// True when `self` is `other` or reads (directly or not) its outputs.
+    pub fn depends_on(self, other: Stage) -> bool {
+        self == other || self.deps().iter().any(|d| d.depends_on(other))
+    }
+}
+
+impl std::fmt::Display for Stage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Errors of a run. Every one names the stage, and where a file is involved, the file.
+#[derive(Debug, Error)]
+pub enum PipelineError {
+    /// A stage failed.
+    #[error("stage {stage}: {}: {cause}", file.display())]
+    Stage {
+        /// The stage.
+        stage: Stage,
+        /// The file involved (the output folder when none is more precise).
+        file: PathBuf,
+        /// What went wrong.
+        cause: String,
+    },
+    /// Ctrl-C.
+    #[error("stage {stage}: interrupted; finished stages are kept and the next run redoes this one")]
+    Cancelled {
+        /// The stage that was running.
+        stage: Stage,
+    },
+}
+
+fn stage_err(stage: Stage, file: &Path, cause: impl std::fmt::Display) -> PipelineError {
+    PipelineError::Stage { stage, file: file.to_path_buf(), cause: cause.to_string() }
+}
+
+/// Time against accuracy.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Quality {
+    /// Coarse grids, few steps: a look in seconds (the tests use it).
+    Draft,
+    /// The README's command: under 2 minutes on 2 cores.
+    #[default]
+    Default,
+    /// The reconstruction's own defaults and a finer mesh.
+    High,
+}
+
+impl Quality {
+    /// Parses `draft`, `default` or `high`.
+    pub fn parse(s: &str) -> Option<Quality> {
+        match s {
+            "draft" => Some(Quality::Draft),
+            "default" => Some(Quality::Default),
+            "high" => Some(Quality::High),
+            _ => None,
+        }
+    }
+
+    /// The reconstruction settings of the preset (timings in `README.md`).
+    pub fn recon_config(self) -> ReconConfig {
+        let base = ReconConfig::default();
+        match self {
+            Quality::Draft => ReconConfig { levels: vec![32, 64], steps: vec![30, 30], batch: 8192, ..base },
+            Quality::Default => ReconConfig { levels: vec![40, 80], steps: vec![80, 80], ..base },
+            Quality::High => base,
+        }
+    }
+
+    /// Samples along the longest axis the mesh is extracted at (`None`: the grid's own).
+    pub fn export_resolution(self) -> Option<usize> {
+        match self {
+            Quality::Draft | Quality::Default => None,
+            Quality::High => Some(160),
+        }
+    }
+
+    /// Surface samples per mesh for Chamfer and F-score.
+    pub fn eval_samples(self) -> usize {
+        match self {
+            Quality::Draft => 20_000,
+            Quality::Default | Quality::High => 50_000,
+        }
+    }
+}
+
+/// Everything a run can be told, serialised into the stage hashes.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Settings {
+    /// The preset.
+    pub quality: Quality,
+    /// Overrides the preset's seed of the ray sampler.
+    pub seed: Option<u64>,
+    /// Overrides the preset's export resolution.
+    pub export_resolution: Option<usize>,
+}
+
+impl Settings {
+    /// Reconstruction settings.
+    pub fn recon(&self) -> ReconConfig {
+        let mut c = self.quality.recon_config();
+        if let Some(s) = self.seed {
+            c.seed = s;
+        }
+        c
+    }
+
+    /// Export settings.
+    pub fn export(&self) -> ExportOptions {
+        ExportOptions {
+            resolution: self.export_resolution.or(self.quality.export_resolution()),
+            ..ExportOptions::default()
+        }
+    }
+
+    /// Evaluation settings for a capture.
+    pub fn eval(&self, cap: &Capture) -> EvalOptions {
+        EvalOptions {
+            board: cap.config.board.clone(),
+            mesh_samples: self.quality.eval_samples(),
+            ..EvalOptions::default()
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Calibration
+
+/// Where each part of the rig came from.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct CalibSources {
+    /// `[camera]`, `calib/` or `gt/truth.json`.
+    pub camera: String,
+    /// `[ground] R t`, `gt/truth.json` or `none`.
+    pub ground: String,
+    /// `[lights] positions`, `[lights] directions` or `gt/truth.json`.
+    pub lights: String,
+}
+
+/// Output of [`calibrate`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct Calibration {
+    /// The rig every later stage uses.
+    pub rig: Rig,
+    /// The intrinsics calibration when the camera came from `calib/`.
+    pub intrinsics: Option<IntrinsicsReport>,
+    /// Where each part came from.
+    pub sources: CalibSources,
+    /// Stand-ins used and other problems.
+    pub warnings: Vec<String>,
+}
+
+/// `calibration.json`: the facts `eval` reads (camera, ground, lights) and the rest.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct CalibrationJson {
+    #[serde(flatten)]
+    facts: CalibrationFile,
+    sources: CalibSources,
+    warnings: Vec<String>,
+    #[serde(default)]
+    intrinsics: Option<IntrinsicsReport>,
+}
+
+/// Calibration stage: intrinsics, ground plane and lights (see the module doc for the
+/// stand-ins used until the rig calibration lands).
+pub fn calibrate(cap: &Capture) -> Result<Calibration, PipelineError> {
+    let st = Stage::Calibration;
+    let toml = cap.root.join("capture.toml");
+    let mut warnings = Vec::new();
+    let mut sources = CalibSources::default();
+    let truth = cap.ground_truth().map_err(|e| stage_err(st, cap.gt.truth.as_deref().unwrap_or(&toml), e))?;
+    let truth_path = cap.gt.truth.clone().unwrap_or_else(|| cap.root.join("gt/truth.json"));
+    let mut used_truth = false;
+
+    let mut intrinsics = None;
+    let camera = if let Some(c) = cap.given_camera() {
+        sources.camera = "[camera]".into();
+        c
+    } else if !cap.calib.is_empty() {
+        let board = cap.config.board.as_ref().ok_or_else(|| {
+            stage_err(st, &toml, "calib/ photos need a [board] to calibrate the camera from")
+        })?;
+        let images = {
+            use rayon::prelude::*;
+            cap.calib
+                .par_iter()
+                .map(|i| {
+                    let name =
+                        i.path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+                    cap.load_grey(&i.path).map(|im| (name, im)).map_err(|e| stage_err(st, &i.path, e))
+                })
+                .collect::<Result<Vec<_>, _>>()?
+        };
+        let report = crate::calib::calibrate(&images, board, &CalibOptions::default())
+            .map_err(|e| stage_err(st, &cap.root.join("calib"), e))?;
+        sources.camera = "calib/".into();
+        let cam = report.camera.clone();
+        intrinsics = Some(report);
+        cam
+    } else if let Some(gt) = &truth {
+        sources.camera = "gt/truth.json".into();
+        used_truth = true;
+        gt.camera()
+    } else {
+        return Err(stage_err(
+            st,
+            &toml,
+            "no camera: give [camera] in capture.toml or checkerboard photos in calib/",
+        ));
+    };
+
+    let has_board = cap.config.board.is_some();
+    let given_pose = match (&cap.config.ground.r, &cap.config.ground.t) {
+        (Some(r), Some(t)) => Some(pose_from_rt(r, t)),
+        _ => None,
+    };
+    let cam_from_world: Pose = if !has_board {
+        sources.ground = "none (no board: world = camera frame)".into();
+        Pose::identity()
+    } else if let Some(p) = given_pose {
+        sources.ground = "[ground] R t".into();
+        p
+    } else if let Some(p) = truth.as_ref().and_then(|g| g.cam_from_board()) {
+        sources.ground = "gt/truth.json".into();
+        used_truth = true;
+        p
+    } else {
+        return Err(stage_err(
+            st,
+            &toml,
+            "no board pose: give [ground] R and t (ground-plane calibration is not implemented yet)",
+        ));
+    };
+    let ground = if has_board && cap.config.ground.kind == GroundKind::Board {
+        let n = cam_from_world.rotation * nalgebra::Vector3::z();
+        Ground::Plane { n_cam: [n.x, n.y, n.z], d: -n.dot(&cam_from_world.translation.vector) }
+    } else {
+        Ground::None
+    };
+
+    let ls = &cap.config.lights;
+    let to_cam_point = |p: &[f64; 3]| match ls.frame {
+        Frame::Camera => *p,
+        Frame::Board => {
+            let q = cam_from_world * nalgebra::Point3::from(*p);
+            [q.x, q.y, q.z]
+        }
+    };
+    let to_cam_dir = |d: &[f64; 3]| match ls.frame {
+        Frame::Camera => *d,
+        Frame::Board => {
+            let q = cam_from_world.rotation * nalgebra::Vector3::from(*d);
+            [q.x, q.y, q.z]
+        }
+    };
+    let lights: Vec<Light> = match (ls.method, &ls.positions, &ls.directions) {
+        (LightMethod::Given, Some(p), _) if ls.kind == LightKind::Point => {
+            sources.lights = "[lights] positions".into();
+            p.iter().map(|p| Light::Point { pos_cam: to_cam_point(p) }).collect()
+        }
+        (LightMethod::Given, _, Some(d)) if ls.kind == LightKind::Directional => {
+            sources.lights = "[lights] directions".into();
+            d.iter().map(|d| Light::Directional { dir_cam: to_cam_dir(d) }).collect()
+        }
+        _ => match &truth {
+            Some(gt) => {
+                sources.lights = "gt/truth.json".into();
+                used_truth = true;
+                gt.lights_camera
+                    .iter()
+                    .map(|p| match gt.light_kind {
+                        LightKind::Point => Light::Point { pos_cam: *p },
+                        LightKind::Directional => Light::Directional { dir_cam: *p },
+                    })
+                    .collect()
+            }
+            None => {
+                return Err(stage_err(
+                    st,
+                    &toml,
+                    format!(
+                        "no light positions: light calibration (method {:?}) is not implemented yet; give [lights] method = \"given\" with positions or directions",
+                        ls.method
+                    ),
+                ))
+            }
+        },
+    };
+    if lights.len() != cap.lights.len() {
+        return Err(stage_err(
+            st,
+            if sources.lights == "gt/truth.json" { &truth_path } else { &toml },
+            format!("{} lights for {} images in lights/", lights.len(), cap.lights.len()),
+        ));
+    }
+    let bound = cap.config.object.as_ref().map(|o| Bound { center: o.center, radius: o.radius }).or(truth
+        .as_ref()
+        .and_then(|g| g.object_bound.as_ref())
+        .map(|b| Bound { center: b.center, radius: b.radius }));
+    if used_truth {
+        tracing::warn!("{TRUTH_CALIBRATION_WARNING}");
+        warnings.push(format!("{TRUTH_CALIBRATION_WARNING} ({})", truth_path.display()));
+    }
+    if let Some(r) = &intrinsics {
+        warnings.extend(r.warnings.iter().map(|w| format!("intrinsics: {w}")));
+    }
+    Ok(Calibration {
+        rig: Rig { camera, cam_from_world, has_board, ground, lights, bound },
+        intrinsics,
+        sources,
+        warnings,
+    })
+}
+
+/// Writes `calibration.json` and `rig.json`; returns their names.
+pub fn write_calibration(c: &Calibration, out: &Path) -> Result<Vec<String>, PipelineError> {
+    let st = Stage::Calibration;
+    let path = out.join("calibration.json");
+    let json = CalibrationJson {
+        facts: CalibrationFile::from_rig(&c.rig),
+        sources: c.sources.clone(),
+        warnings: c.warnings.clone(),
+        intrinsics: c.intrinsics.clone(),
+    };
+    let text = serde_json::to_string_pretty(&json).map_err(|e| stage_err(st, &path, e))?;
+    image_io::write_atomic(&path, text.as_bytes()).map_err(|e| stage_err(st, &path, e))?;
+    let rig = out.join("rig.json");
+    c.rig.write_json(&rig).map_err(|e| stage_err(st, &rig, e))?;
+    Ok(vec!["calibration.json".into(), "rig.json".into()])
+}
+
+/// Reads what [`write_calibration`] wrote.
+pub fn read_calibration(out: &Path) -> Result<Calibration, PipelineError> {
+    let st = Stage::Calibration;
+    let rig_path = out.join("rig.json");
+    let rig = Rig::read_json(&rig_path).map_err(|e| stage_err(st, &rig_path, e))?;
+    let path = out.join("calibration.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| stage_err(st, &path, e))?;
+    let json: CalibrationJson = serde_json::from_str(&text).map_err(|e| stage_err(st, &path, e))?;
+    Ok(Calibration { rig, intrinsics: json.intrinsics, sources: json.sources, warnings: json.warnings })
+}
+
+// ---------------------------------------------------------------------------------------
+// Masks
+
+/// Output of [`masks`]: one mask per light of the fixed view.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MaskSet {
+    /// Light names, `lights/` order.
+    pub names: Vec<String>,
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// Per light, per pixel: 1 lit, 0 shadow.
+    pub masks: Vec<Vec<f32>>,
+    /// Per light, per pixel confidence in [0, 1]; `None`: all 1.
+    pub confidence: Option<Vec<Vec<f32>>>,
+    /// Where the object may be seen (generous); `None`: unknown.
+    pub silhouette: Option<Vec<bool>>,
+    /// `masks/` or `gt/shadow/`.
+    pub source: String,
+    /// Stand-ins used.
+    pub warnings: Vec<String>,
+}
+
+#[derive(Serialize, Deserialize)]
+struct MasksJson {
+    names: Vec<String>,
+    source: String,
+    warnings: Vec<String>,
+    silhouette: bool,
+}
+
+/// Mask stage: `masks/` when the capture gives them, else `gt/shadow/` (stand-in, warned).
+/// The silhouette comes from `object_mask.png` or `ground`/`scene`
+/// ([`crate::recon::input::silhouette`]), else from `gt/mask.png` with truth masks.
+pub fn masks(cap: &Capture) -> Result<MaskSet, PipelineError> {
+    use rayon::prelude::*;
+    let st = Stage::Masks;
+    let mut warnings = Vec::new();
+    let (files, source) = if !cap.masks.is_empty() {
+        (&cap.masks, "masks/")
+    } else if !cap.gt.shadows.is_empty() {
+        tracing::warn!("{TRUTH_MASKS_WARNING}");
+        warnings.push(TRUTH_MASKS_WARNING.to_string());
+        (&cap.gt.shadows, "gt/shadow/")
+    } else {
+        return Err(stage_err(
+            st,
+            &cap.root.join("masks"),
+            "no shadow masks: shadow thresholding is not implemented yet; give masks/ (one PNG per lights/ image)",
+        ));
+    };
+    let masks: Vec<Vec<f32>> = files
+        .par_iter()
+        .map(|f| {
+            image_io::load_linear(&f.path, Encoding::Linear)
+                .map(|m| m.to_grey().data)
+                .map_err(|e| stage_err(st, &f.path, e))
+        })
+        .collect::<Result<_, _>>()?;
+    let silhouette = if cap.object_mask.is_some() || (cap.ground.is_some() && cap.scene.is_some()) {
+        crate::recon::input::silhouette(cap, 2).map_err(|e| stage_err(st, &cap.root, e))?
+    } else if let (true, Some(m)) = (source == "gt/shadow/", &cap.gt.mask) {
+        let img = image_io::load_linear(m, Encoding::Linear).map_err(|e| stage_err(st, m, e))?.to_grey();
+        Some(dilate(&img.data.iter().map(|&v| v > 0.5).collect::<Vec<_>>(), img.width as usize, 1))
+    } else {
+        None
+    };
+    Ok(MaskSet {
+        names: cap.lights.iter().map(|l| l.name.clone()).collect(),
+        width: cap.image_size.0,
+        height: cap.image_size.1,
+        masks,
+        confidence: None,
+        silhouette,
+        source: source.into(),
+        warnings,
+    })
+}
+
+fn dilate(m: &[bool], w: usize, r: usize) -> Vec<bool> {
+    let h = m.len() / w.max(1);
+    let mut out = m.to_vec();
+    for y in 0..h {
+        for x in 0..w {
+            if m[y * w + x] {
+                for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
+                    for xx in x.saturating_sub(r)..(x + r + 1).min(w) {
+                        out[yy * w + xx] = true;
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Writes `masks/<name>.png` (8 bit, 255 lit), `silhouette.png`, `masks.json` and the
+/// contact sheet `masks_overlay.png` (every photo with its shadow tinted); returns the names.
+pub fn write_masks(m: &MaskSet, cap: &Capture, out: &Path) -> Result<Vec<String>, PipelineError> {
+    use rayon::prelude::*;
+    let st = Stage::Masks;
+    let dir = out.join("masks");
+    std::fs::create_dir_all(&dir).map_err(|e| stage_err(st, &dir, e))?;
+    let (w, h) = (m.width, m.height);
+    let mut names: Vec<String> = m
+        .names
+        .par_iter()
+        .zip(&m.masks)
+        .map(|(n, mask)| {
+            let p = dir.join(format!("{n}.png"));
+            let bytes: Vec<u8> = mask.iter().map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+            image_io::write_png8(&p, w, h, 1, &bytes).map_err(|e| stage_err(st, &p, e))?;
+            Ok(format!("masks/{n}.png"))
+        })
+        .collect::<Result<_, PipelineError>>()?;
+    if let Some(s) = &m.silhouette {
+        let p = out.join("silhouette.png");
+        let bytes: Vec<u8> = s.iter().map(|&b| if b { 255 } else { 0 }).collect();
+        image_io::write_png8(&p, w, h, 1, &bytes).map_err(|e| stage_err(st, &p, e))?;
+        names.push("silhouette.png".into());
+    }
+    let sheet = report::overlay_sheet(cap, m).map_err(|(f, e)| stage_err(st, &f, e))?;
+    let p = out.join("masks_overlay.png");
+    image_io::write_png8(&p, sheet.0, sheet.1, 3, &sheet.2).map_err(|e| stage_err(st, &p, e))?;
+    names.push("masks_overlay.png".into());
+    let p = out.join("masks.json");
+    let json = MasksJson {
+        names: m.names.clone(),
+        source: m.source.clone(),
+        warnings: m.warnings.clone(),
+        silhouette: m.silhouette.is_some(),
+    };
+    let text = serde_json::to_string_pretty(&json).map_err(|e| stage_err(st, &p, e))?;
+    image_io::write_atomic(&p, text.as_bytes()).map_err(|e| stage_err(st, &p, e))?;
+    names.push("masks.json".into());
+    Ok(names)
+}
+
+/// Reads what [`write_masks`] wrote.
+pub fn read_masks(out: &Path) -> Result<MaskSet, PipelineError> {
+    use rayon::prelude::*;
+    let st = Stage::Masks;
+    let p = out.join("masks.json");
+    let text = std::fs::read_to_string(&p).map_err(|e| stage_err(st, &p, e))?;
+    let json: MasksJson = serde_json::from_str(&text).map_err(|e| stage_err(st, &p, e))?;
+    let imgs: Vec<image_io::ImageF32> = json
+        .names
+        .par_iter()
+        .map(|n| {
+            let p = out.join("masks").join(format!("{n}.png"));
+            image_io::load_linear(&p, Encoding::Linear).map(|m| m.to_grey()).map_err(|e| stage_err(st, &p, e))
+        })
+        .collect::<Result<_, _>>()?;
+    let (width, height) = imgs.first().map_or((0, 0), |i| (i.width, i.height));
+    let silhouette = if json.silhouette {
+        let p = out.join("silhouette.png");
+        let s = image_io::load_linear(&p, Encoding::Linear).map_err(|e| stage_err(st, &p, e))?.to_grey();
+        Some(s.data.iter().map(|&v| v > 0.5).collect())
+    } else {
+        None
+    };
+    Ok(MaskSet {
+        names: json.names,
+        width,
+        height,
+        masks: imgs.into_iter().map(|i| i.data).collect(),
+        confidence: None,
+        silhouette,
+        source: json.source,
+        warnings: json.warnings,
+    })
+}
+
+// ---------------------------------------------------------------------------------------
+// Reconstruction
+
+/// The payload unwound out of `recon::reconstruct`'s progress callback on cancellation.
+struct CancelUnwind;
+
+/// Reconstruction stage. Stops within one step when `cancel` is set
+/// ([`PipelineError::Cancelled`]; nothing is written).
+pub fn reconstruct(
+    rig: &Rig,
+    masks: &MaskSet,
+    cfg: &ReconConfig,
+    cancel: &AtomicBool,
+    mut progress: impl FnMut(usize, usize, &LogRow),
+) -> Result<ReconOutput, PipelineError> {
+    let st = Stage::Reconstruction;
+    let input = ReconInput {
+        rig: rig.clone(),
+        width: masks.width,
+        height: masks.height,
+        masks: masks.masks.clone(),
+        confidence: masks.confidence.clone(),
+        silhouette: masks.silhouette.clone(),
+    };
+    let run = std::panic::AssertUnwindSafe(|| {
+        crate::recon::reconstruct(&input, cfg, |s, n, row| {
+            progress(s, n, row);
+            if cancel.load(Ordering::Relaxed) {
+                // resume_unwind skips the panic hook: no message, caught just below.
+                std::panic::resume_unwind(Box::new(CancelUnwind));
+            }
+        })
+    });
+    match std::panic::catch_unwind(run) {
+        Ok(r) => r.map_err(|e| stage_err(st, Path::new("sdf.bin"), e)),
+        Err(payload) if payload.is::<CancelUnwind>() => Err(PipelineError::Cancelled { stage: st }),
+        Err(payload) => std::panic::resume_unwind(payload),
+    }
+}
+
+/// Writes `sdf.bin`, `sdf_carved.bin` and `recon_log.csv`; returns their names.
+pub fn write_reconstruction(r: &ReconOutput, out: &Path) -> Result<Vec<String>, PipelineError> {
+    let st = Stage::Reconstruction;
+    for (name, g) in [("sdf.bin", &r.grid), ("sdf_carved.bin", &r.carved)] {
+        let p = out.join(name);
+        g.write(&p).map_err(|e| stage_err(st, &p, e))?;
+    }
+    let mut csv = String::from("level,step,seconds,shadow,eikonal,smooth,agreement\n");
+    for r in &r.log {
+        csv += &format!(
+            "{},{},{:.3},{},{},{},{}\n",
+            r.level, r.step, r.seconds, r.shadow, r.eikonal, r.smooth, r.agreement
+        );
+    }
+    let p = out.join("recon_log.csv");
+    image_io::write_atomic(&p, csv.as_bytes()).map_err(|e| stage_err(st, &p, e))?;
+    Ok(vec!["sdf.bin".into(), "sdf_carved.bin".into(), "recon_log.csv".into()])
+}
+
+// ---------------------------------------------------------------------------------------
+// Export and evaluation
+
+/// Export stage: meshes and maps into `out` (through [`crate::export::write_all`]), plus
+/// `export.json` with the mesh statistics.
+pub fn export(
+    grid: &SdfGrid,
+    rig: &Rig,
+    opts: &ExportOptions,
+    out: &Path,
+) -> Result<ExportReport, PipelineError> {
+    let st = Stage::Export;
+    let r =
+        crate::export::write_all(grid, rig, out, opts).map_err(|e| stage_err(st, &out.join("sdf.bin"), e))?;
+    let p = out.join("export.json");
+    let json = serde_json::json!({
+        "vertices": r.vertices, "triangles": r.triangles, "volume_m3": r.volume_m3,
+        "dims": r.dims, "voxel_m": r.voxel, "bounds": [r.bounds.0, r.bounds.1],
+        "mesh_seconds": r.mesh_seconds, "maps_seconds": r.maps_seconds,
+    });
+    image_io::write_atomic(&p, json.to_string().as_bytes()).map_err(|e| stage_err(st, &p, e))?;
+    Ok(r)
+}
+
+/// Evaluation stage: scores `out` against the capture's `gt/`, writes `metrics.json`.
+pub fn evaluate(cap: &Capture, opts: &EvalOptions, out: &Path) -> Result<Metrics, PipelineError> {
+    let st = Stage::Evaluation;
+    let m = crate::eval::evaluate(out, &cap.gt, opts).map_err(|e| stage_err(st, &cap.root.join("gt"), e))?;
+    let p = out.join("metrics.json");
+    m.write_json(&p).map_err(|e| stage_err(st, &p, e))?;
+    Ok(m)
+}
+
+// ---------------------------------------------------------------------------------------
+// The runner
+
+/// What happened to a stage.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Status {
+    /// Outputs in OUT were valid.
+    Cached,
+    /// Ran now.
+    Ran,
+    /// Not needed for this capture (evaluation without `gt/`).
+    Skipped,
+}
+
+/// One stage in the summary.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct StageSummary {
+    /// The stage.
+    pub stage: Stage,
+    /// Cached, ran or skipped.
+    pub status: Status,
+    /// Seconds this run spent on it (hashing and checking included).
+    pub seconds: f64,
+    /// Seconds it took when its outputs were made (the same as `seconds` when it ran).
+    pub made_seconds: f64,
+    /// Output files, relative to OUT.
+    pub outputs: Vec<String>,
+}
+
+/// The run summary (`--json`).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RunSummary {
+    /// The capture folder.
+    pub capture: PathBuf,
+    /// The output folder.
+    pub out: PathBuf,
+    /// The settings.
+    pub settings: Settings,
+    /// Stages in order.
+    pub stages: Vec<StageSummary>,
+    /// Stand-ins used and other warnings.
+    pub warnings: Vec<String>,
+    /// `metrics.json` when evaluated.
+    pub metrics: Option<serde_json::Value>,
+    /// Wall time of the run, seconds.
+    pub seconds: f64,
+}
+
+/// Progress reporting of the runner; the CLI implements it with indicatif.
+pub trait Progress {
+    /// A stage starts running (not called for cached stages).
+    fn stage_start(&mut self, _stage: Stage) {}
+    /// A reconstruction step finished.
+    fn recon_step(&mut self, _step: usize, _total: usize, _row: &LogRow) {}
+    /// A stage is done.
+    fn stage_done(&mut self, _summary: &StageSummary) {}
+}
+
+/// No progress output.
+pub struct Silent;
+impl Progress for Silent {}
+
+/// Options of [`run`].
+pub struct RunOptions<'a> {
+    /// The settings.
+    pub settings: Settings,
+    /// Rerun this stage and the ones that depend on it.
+    pub force: Option<Stage>,
+    /// Set to stop (Ctrl-C).
+    pub cancel: &'a AtomicBool,
+}
+
+/// The per-stage hashes of a capture under `settings`.
+pub fn stage_hashes(cap: &Capture, settings: &Settings) -> Result<Vec<(Stage, u64)>, PipelineError> {
+    let hash_files = |stage: Stage, h: &mut Fnv64, files: &[PathBuf]| -> Result<(), PipelineError> {
+        for f in files {
+            h.file(f).map_err(|e| stage_err(stage, f, e))?;
+        }
+        Ok(())
+    };
+    let base = || {
+        let mut h = Fnv64::default();
+        h.u64(CACHE_VERSION);
+        h
+    };
+    let toml = cap.root.join("capture.toml");
+    let paths = |v: &[crate::capture::NamedImage]| v.iter().map(|i| i.path.clone()).collect::<Vec<_>>();
+
+    let mut h = base();
+    h.text("calibration");
+    let mut files = vec![toml.clone()];
+    files.extend(paths(&cap.calib));
+    files.extend(paths(&cap.lightcal));
+    files.extend(cap.gt.truth.iter().cloned());
+    hash_files(Stage::Calibration, &mut h, &files)?;
+    let h_cal = h.finish();
+
+    let mut h = base();
+    h.text("masks");
+    let mut files = vec![toml.clone()];
+    files.extend(paths(&cap.lights));
+    files.extend(paths(&cap.masks));
+    if cap.masks.is_empty() {
+        files.extend(paths(&cap.gt.shadows));
+        files.extend(cap.gt.mask.iter().cloned());
+    }
+    files.extend([&cap.ground, &cap.scene, &cap.object_mask].into_iter().flatten().cloned());
+    hash_files(Stage::Masks, &mut h, &files)?;
+    let h_masks = h.finish();
+
+    let json = |v: &dyn ErasedSer| v.text();
+    let h_recon = base().text("recon").u64(h_cal).u64(h_masks).text(&json(&settings.recon())).finish();
+    let h_export =
+        base().text("export").u64(h_cal).u64(h_recon).text(&format!("{:?}", settings.export())).finish();
+    let mut h = base();
+    h.text("evaluation").u64(h_cal).u64(h_masks).u64(h_export).u64(settings.quality.eval_samples() as u64);
+    let mut gt = vec![];
+    gt.extend(
+        [&cap.gt.truth, &cap.gt.depth, &cap.gt.normal, &cap.gt.mask, &cap.gt.mesh]
+            .into_iter()
+            .flatten()
+            .cloned(),
+    );
+    gt.extend(paths(&cap.gt.shadows));
+    hash_files(Stage::Evaluation, &mut h, &gt)?;
+    let h_eval = h.finish();
+    let h_report = base()
+        .text("report")
+        .u64(h_cal)
+        .u64(h_masks)
+        .u64(h_recon)
+        .u64(h_export)
+        .u64(h_eval)
+        .text(&json(settings))
+        .finish();
+    Ok(vec![
+        (Stage::Calibration, h_cal),
+        (Stage::Masks, h_masks),
+        (Stage::Reconstruction, h_recon),
+        (Stage::Export, h_export),
+        (Stage::Evaluation, h_eval),
+        (Stage::Report, h_report),
+    ])
+}
+
+/// Serialised settings for the hashes (a serialisation failure hashes as empty text, which
+/// only costs a rerun).
+trait ErasedSer {
+    fn text(&self) -> String;
+}
+impl<T: Serialize> ErasedSer for T {
+    fn text(&self) -> String {
+        serde_json::to_string(self).unwrap_or_default()
+    }
+}
+
+/// Data handed from stage to stage within a run, loaded from OUT when a stage was cached.
+#[derive(Default)]
+struct Ctx {
+    calibration: Option<Calibration>,
+    masks: Option<MaskSet>,
+    grid: Option<SdfGrid>,
+}
+
+impl Ctx {
+    fn calibration(&mut self, out: &Path) -> Result<&Calibration, PipelineError> {
+        if self.calibration.is_none() {
+            self.calibration = Some(read_calibration(out)?);
+        }
+        self.calibration.as_ref().ok_or_else(|| stage_err(Stage::Calibration, out, "not loaded"))
+    }
+    fn masks(&mut self, out: &Path) -> Result<&MaskSet, PipelineError> {
+        if self.masks.is_none() {
+            self.masks = Some(read_masks(out)?);
+        }
+        self.masks.as_ref().ok_or_else(|| stage_err(Stage::Masks, out, "not loaded"))
+    }
+    fn grid(&mut self, out: &Path) -> Result<&SdfGrid, PipelineError> {
+        if self.grid.is_none() {
+            let p = out.join("sdf.bin");
+            self.grid = Some(SdfGrid::read(&p).map_err(|e| stage_err(Stage::Reconstruction, &p, e))?);
+        }
+        self.grid.as_ref().ok_or_else(|| stage_err(Stage::Reconstruction, out, "not loaded"))
+    }
+}
+
+/// Runs every stage of `capture_dir` into `out`; see the module doc.
+pub fn run(
+    capture_dir: &Path,
+    out: &Path,
+    opts: &RunOptions,
+    progress: &mut dyn Progress,
+) -> Result<RunSummary, PipelineError> {
+    let t_run = Instant::now();
+    let cap = Capture::load(capture_dir).map_err(|e| stage_err(Stage::Calibration, capture_dir, e))?;
+    std::fs::create_dir_all(out).map_err(|e| stage_err(Stage::Calibration, out, e))?;
+    let hashes = stage_hashes(&cap, &opts.settings)?;
+    let mut ctx = Ctx::default();
+    let mut ran: Vec<Stage> = Vec::new();
+    let mut stages = Vec::new();
+    let mut warnings = Vec::new();
+    let has_gt = cap.gt.any();
+    for (stage, hash) in hashes {
+        if opts.cancel.load(Ordering::Relaxed) {
+            return Err(PipelineError::Cancelled { stage });
+        }
+        let t0 = Instant::now();
+        let name = stage.name();
+        if stage == Stage::Evaluation && !has_gt {
+            let s = StageSummary {
+                stage,
+                status: Status::Skipped,
+                seconds: 0.0,
+                made_seconds: 0.0,
+                outputs: vec![],
+            };
+            progress.stage_done(&s);
+            stages.push(s);
+            continue;
+        }
+        let forced = opts.force.is_some_and(|f| stage.depends_on(f));
+        let upstream_ran = stage.deps().iter().any(|d| ran.contains(d));
+        let cached = (!forced && !upstream_ran).then(|| cache::valid_record(out, name, hash)).flatten();
+        if let Some(rec) = cached {
+            let s = StageSummary {
+                stage,
+                status: Status::Cached,
+                seconds: t0.elapsed().as_secs_f64(),
+                made_seconds: rec.seconds,
+                outputs: rec.outputs,
+            };
+            progress.stage_done(&s);
+            stages.push(s);
+            continue;
+        }
+        cache::invalidate(out, name).map_err(|e| stage_err(stage, &cache::record_path(out, name), e))?;
+        progress.stage_start(stage);
+        let outputs = match stage {
+            Stage::Calibration => {
+                let c = calibrate(&cap)?;
+                let o = write_calibration(&c, out)?;
+                ctx.calibration = Some(c);
+                o
+            }
+            Stage::Masks => {
+                let m = masks(&cap)?;
+                let o = write_masks(&m, &cap, out)?;
+                ctx.masks = Some(m);
+                o
+            }
+            Stage::Reconstruction => {
+                let rig = ctx.calibration(out)?.rig.clone();
+                let m = ctx.masks(out)?;
+                let r = reconstruct(&rig, m, &opts.settings.recon(), opts.cancel, |s, n, row| {
+                    progress.recon_step(s, n, row)
+                })?;
+                let o = write_reconstruction(&r, out)?;
+                ctx.grid = Some(r.grid);
+                o
+            }
+            Stage::Export => {
+                let rig = ctx.calibration(out)?.rig.clone();
+                let r = export(ctx.grid(out)?, &rig, &opts.settings.export(), out)?;
+                let mut o: Vec<String> = r
+                    .files
+                    .iter()
+                    .filter_map(|f| f.file_name().map(|n| n.to_string_lossy().into_owned()))
+                    .collect();
+                o.push("export.json".into());
+                o
+            }
+            Stage::Evaluation => {
+                evaluate(&cap, &opts.settings.eval(&cap), out)?;
+                vec!["metrics.json".into()]
+            }
+            Stage::Report => {
+                let mut partial = stages.clone();
+                partial.push(StageSummary {
+                    stage,
+                    status: Status::Ran,
+                    seconds: 0.0,
+                    made_seconds: 0.0,
+                    outputs: vec!["report.html".into()],
+                });
+                let cal = ctx.calibration(out)?.clone();
+                report::write_report(&cap, out, &cal, &partial, &opts.settings)
+                    .map_err(|(f, e)| stage_err(stage, &f, e))?;
+                vec!["report.html".into()]
+            }
+        };
+        let seconds = t0.elapsed().as_secs_f64();
+        let rec = CacheRecord { hash: format!("{hash:016x}"), outputs: outputs.clone(), seconds };
+        cache::store(out, name, &rec).map_err(|e| stage_err(stage, &cache::record_path(out, name), e))?;
+        ran.push(stage);
+        let s = StageSummary { stage, status: Status::Ran, seconds, made_seconds: seconds, outputs };
+        progress.stage_done(&s);
+        stages.push(s);
+    }
+    // Warnings are read back from the stage files, so a cached run reports them too.
+    for (file, key) in [("calibration.json", "warnings"), ("masks.json", "warnings")] {
+        if let Some(v) = read_json(&out.join(file)).and_then(|j| j.get(key).cloned()) {
+            warnings.extend(v.as_array().into_iter().flatten().filter_map(|w| w.as_str().map(String::from)));
+        }
+    }
+    Ok(RunSummary {
+        capture: capture_dir.to_path_buf(),
+        out: out.to_path_buf(),
+        settings: opts.settings.clone(),
+        stages,
+        warnings,
+        metrics: read_json(&out.join("metrics.json")).filter(|_| has_gt),
+        seconds: t_run.elapsed().as_secs_f64(),
+    })
+}
+
+fn read_json(path: &Path) -> Option<serde_json::Value> {
+    serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()
+}
