@@ -665,7 +665,8 @@ mod tests {
             normals: vec![],
             triangles: vec![[0, 1, 2], [0, 2, 3]],
         };
-        let rgb = render_mesh(&mesh, [0.0; 3], 1.0, 0.0, 90.0, 110);
+        // Elevation 89 deg, not 90: straight down the screen axis r = v x z is undefined.
+        let rgb = render_mesh(&mesh, [0.0; 3], 1.0, 0.0, 89.0, 110);
         // Square of side 2 at scale 110 / 2.2 = 50 px per unit: 100 x 100 px of 110 x 110.
         // The background is grey (r = g); the mesh colour has r > g.
         let lit = (0..110 * 110).filter(|&i| rgb[3 * i] != rgb[3 * i + 1]).count();
