@@ -73,8 +73,8 @@ pub const MIN_OUTLIER_PX: f64 = 0.1;
 type Mat9 = SMatrix<f64, 9, 9>;
 type Mat6 = SMatrix<f64, 6, 6>;
 type Mat96 = SMatrix<f64, 9, 6>;
-type Vec9 = SVector<f64, 9>;
-type Vec6 = SVector<f64, 6>;
+pub(crate) type Vec9 = SVector<f64, 9>;
+pub(crate) type Vec6 = SVector<f64, 6>;
 /// One view's share of the normal equations: U, g_a, V, W, g_v, sum of squares, count.
 type ViewNormal = (Mat9, Vec9, Mat6, Mat96, Vec6, f64, usize);
 
@@ -376,7 +376,7 @@ pub fn project_with_jacobians(
     Some((uv, j_intr, j_pose))
 }
 
-fn intr_vec(c: &CameraModel) -> Vec9 {
+pub(crate) fn intr_vec(c: &CameraModel) -> Vec9 {
     Vec9::from_row_slice(&[c.fx, c.fy, c.cx, c.cy, c.dist[0], c.dist[1], c.dist[2], c.dist[3], c.dist[4]])
 }
 
@@ -392,13 +392,13 @@ fn camera_from(intr: &Vec9, w: u32, h: u32) -> CameraModel {
     }
 }
 
-fn pose_vec(p: &Pose) -> Vec6 {
+pub(crate) fn pose_vec(p: &Pose) -> Vec6 {
     let w = p.rotation.scaled_axis();
     let t = p.translation.vector;
     Vec6::from_row_slice(&[w.x, w.y, w.z, t.x, t.y, t.z])
 }
 
-fn pose_from_vec(v: &Vec6) -> Pose {
+pub(crate) fn pose_from_vec(v: &Vec6) -> Pose {
     Pose::new(Vector3::new(v[3], v[4], v[5]), Vector3::new(v[0], v[1], v[2]))
 }
 
@@ -475,7 +475,7 @@ fn centred_focal(hs: &[Matrix3<f64>]) -> Option<(f64, f64)> {
     (s.x > 0.0 && s.y > 0.0).then(|| (1.0 / s.x.sqrt(), 1.0 / s.y.sqrt()))
 }
 
-fn pose_from_homography(k: &Matrix3<f64>, h: &Matrix3<f64>) -> Option<Pose> {
+pub(crate) fn pose_from_homography(k: &Matrix3<f64>, h: &Matrix3<f64>) -> Option<Pose> {
     let m = k.try_inverse()? * h;
     let (m1, m2, m3) = (m.column(0).into_owned(), m.column(1).into_owned(), m.column(2).into_owned());
     let mut lambda = 2.0 / (m1.norm() + m2.norm());

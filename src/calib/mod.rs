@@ -8,15 +8,22 @@
 //! - [`synthetic`]: board views through a known camera, for tests and benchmarks.
 //! - [`export`]: `camera.json`, COLMAP `cameras.txt` and mrcal `.cameramodel` files.
 //!
-//! The ground plane and the lights (the rest of the rig calibration) are separate work.
+//! - [`ground`]: the board pose in the fixed view and the ground plane with its uncertainty.
+//! - [`lights`]: point and directional lights from the shadows of vertical pins.
+//! - [`rig`]: [`calibrate_rig`], the whole rig of a capture (camera, ground, lights).
 
 pub mod corners;
 pub mod export;
+pub mod ground;
 pub mod intrinsics;
+pub mod lights;
+pub mod report;
+pub mod rig;
 pub mod synthetic;
 
 pub use corners::{detect_chessboard, BoardDetection, DetectOptions};
 pub use intrinsics::{calibrate, calibrate_from_corners, CalibOptions, IntrinsicsReport, K3Mode};
+pub use rig::{calibrate_rig, RigCalibration, RigOptions};
 
 /// What can go wrong in calibration.
 #[derive(Debug, thiserror::Error)]

@@ -9,11 +9,19 @@ use umbra::capture::config::{BoardSpec, Encoding};
 use umbra::capture::image_io::load_linear;
 use umbra::geom::natural_cmp;
 
-/// Arguments of `umbra calibrate`.
+/// Arguments of `umbra calibrate`: `umbra calibrate <capture> -o OUT` (the whole rig) or
+/// `umbra calibrate intrinsics ...`.
 #[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct Args {
     #[command(subcommand)]
-    pub what: What,
+    pub what: Option<What>,
+    /// The capture folder (rig calibration: camera, ground plane, lights).
+    #[arg(required = true)]
+    pub capture: Option<PathBuf>,
+    /// Output folder: calibration.json, rig.json, calib/*.png.
+    #[arg(short, long, required = true)]
+    pub output: Option<PathBuf>,
 }
 
 /// What to calibrate.
@@ -78,9 +86,44 @@ fn parse_k3(s: &str) -> Result<K3Mode, String> {
 }
 
 pub fn run(a: Args) -> Result<()> {
-    match a.what {
-        What::Intrinsics(i) => intrinsics(i),
+    match (a.what, a.capture, a.output) {
+        (Some(What::Intrinsics(i)), _, _) => intrinsics(i),
+        (None, Some(c), Some(o)) => rig(&c, &o),
+        _ => bail!("usage: umbra calibrate <capture> -o OUT, or umbra calibrate intrinsics ..."),
     }
+}
+
+fn rig(capture: &std::path::Path, out: &std::path::Path) -> Result<()> {
+    let cap = umbra::capture::Capture::load(capture)?;
+    let t0 = std::time::Instant::now();
+    let cal = umbra::calib::calibrate_rig(&cap, &umbra::calib::RigOptions::default())
+        .with_context(|| format!("calibrating {}", capture.display()))?;
+    let t_cal = t0.elapsed().as_secs_f64();
+    if let Some(g) = &cal.ground {
+        println!(
+            "ground: normal {:.5?} d {:.5} m  sigma {:.4} deg, {:.3} mm  rms {:.3} px over {} corners",
+            g.normal_cam.as_slice(),
+            g.d_m,
+            g.sigma_normal_deg,
+            g.sigma_offset_m * 1e3,
+            g.rms_px,
+            g.corners_px.len()
+        );
+    }
+    for l in &cal.lights {
+        let b = l.board.map(|b| format!("[{:.4}, {:.4}, {:.4}]", b.x, b.y, b.z)).unwrap_or_default();
+        println!(
+            "light {:<8} board {b}  sigma {:.2e}  residual {:.2}  pins {} tips {}",
+            l.name,
+            l.sigma,
+            l.residual,
+            l.shadows.len(),
+            l.shadows.iter().filter(|s| s.s_tip_m.is_some()).count()
+        );
+    }
+    umbra::calib::report::write_outputs(&cal, &cap, out)?;
+    println!("time: {t_cal:.3} s calibration, {:.3} s with outputs", t0.elapsed().as_secs_f64());
+    Ok(())
 }
 
 fn intrinsics(a: IntrinsicsArgs) -> Result<()> {

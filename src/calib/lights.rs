@@ -1,0 +1,610 @@
+//! Point and directional lights from the shadows of vertical pins on the board.
+//!
+//! **Shadow image.** `q = (L - dark) / G`: the `lightcal/` image over a reference of the same
+//! view lit without the pins' shadows (`ground.<ext>`, lit by the room; or, without it, the
+//! per-pixel maximum of all `lightcal/` images). `q` is independent of the albedo, so a
+//! shadow on a black square reads like one on a white square.
+//!
+//! **Shadow line.** A vertical pin of foot `P` (board frame, `z = 0`) and height `h` casts
+//! a straight shadow that starts at `P` and points away from the light's foot
+//! `F = (Lx, Ly, 0)`. The direction is found by a search over board-plane angles `phi`:
+//! samples `P + s u(phi)` projected into the image, darkness `1 - q_c / q_side` against
+//! samples at `+-w` across, summed along `s`. The best angle is refined by fitting the
+//! perpendicular darkness centroid `c(s) = a s` (a line through the foot): `phi += atan a`,
+//! with `sigma_phi` from the weighted least-squares fit.
+//!
+//! **Shadow tip.** Where the centreline darkness falls below half its median value, `s_end`.
+//! The end is the shadow of the top disc (radius `r`, magnified by `M = Lz / (Lz - h)`), so
+//! the axis tip is at `s_tip = s_end - r M`, with `r` half the measured shadow width near the
+//! foot; `M` comes from the previous estimate of the light.
+//!
+//! **Point light** `L` (board frame): residuals, each over its sigma,
+//! - angle: `phi_k - atan2(P_k,y - Ly, P_k,x - Lx)`;
+//! - tip: `s_tip,k - h_k |P_k - F| / (Lz - h_k)` (the tip's shadow is on the ray from `L`
+//!   through the pin tip).
+//!
+//! The lines alone fix `F`; the tips fix the height. Initial `F` from the linear
+//! intersection of the lines, `Lz = h + h |P - F| / s_tip` averaged; then Gauss-Newton with
+//! damping on the numerical Jacobian (three unknowns, a handful of residuals). Covariance
+//! `(J^T J)^-1`, scaled by the reduced chi-square when it exceeds one.
+//!
+//! **Directional light** `d = (cos e cos a, cos e sin a, sin e)` toward the light: angle
+//! residual `phi_k - atan2(-dy, -dx)`, tip residual `s_tip,k - h_k cot e`.
+
+use nalgebra::{Matrix2, Point3, Vector2, Vector3};
+
+use crate::capture::config::{LightKind, PinSpec};
+use crate::geom::{CameraModel, Pose};
+
+use super::corners::Plane;
+use super::CalibError;
+
+/// Start of the shadow search past the foot, metres (the pin's own base hides it there).
+const SEARCH_START_M: f64 = 0.004;
+/// Longest shadow searched, metres.
+const SEARCH_LEN_M: f64 = 0.30;
+/// Coarse angle step, degrees.
+const COARSE_STEP_DEG: f64 = 1.0;
+/// Half-width of the perpendicular profile, metres (a 3 mm pin magnified up to ~2.5x).
+const PROFILE_HALF_M: f64 = 0.006;
+/// Side samples for the lit level, metres from the line.
+const SIDE_M: f64 = 0.009;
+/// Minimum mean darkness along a found line for it to count as a shadow.
+const MIN_DARKNESS: f64 = 0.3;
+/// A priori sigma of the tip position, pixels (edge localisation under noise and blur).
+const TIP_SIGMA_PX: f64 = 0.5;
+
+/// One pin's shadow in one image.
+#[derive(Clone, Debug)]
+pub struct PinShadow {
+    /// Pin index in `[[lights.pins]]`.
+    pub pin: usize,
+    /// Board-plane angle of the shadow direction, radians.
+    pub phi: f64,
+    /// Its sigma, radians.
+    pub sigma_phi: f64,
+    /// Distance of the axis tip's shadow from the foot, metres, when the end is seen.
+    pub s_tip_m: Option<f64>,
+    /// Sigma of `s_tip_m`, metres.
+    pub sigma_s_m: f64,
+    /// Raw end of the dark line (before the disc correction), metres.
+    pub s_end_m: f64,
+    /// Estimated pin radius from the shadow width, metres.
+    pub radius_m: f64,
+    /// Mean darkness along the line (0..1).
+    pub darkness: f64,
+}
+
+/// One light from pins.
+#[derive(Clone, Debug)]
+pub struct PinLight {
+    /// Position (point) or unit direction toward the light (directional), board frame.
+    pub board: Vector3<f64>,
+    /// Covariance of `board` (for directional lights, of the unit vector).
+    pub cov_board: nalgebra::Matrix3<f64>,
+    /// RMS of the whitened residuals.
+    pub residual: f64,
+    /// The shadows used.
+    pub shadows: Vec<PinShadow>,
+}
+
+/// Shadow ratio image `(L - dark) / reference`.
+pub(crate) fn ratio_image(
+    light: &[f32],
+    reference: &[f32],
+    dark: Option<&[f32]>,
+    w: usize,
+    h: usize,
+) -> Plane {
+    let eps = 1e-4f32;
+    let data = (0..w * h)
+        .map(|i| {
+            let l = light[i] - dark.map_or(0.0, |d| d[i]);
+            l.max(0.0) / reference[i].max(eps)
+        })
+        .collect();
+    Plane { w, h, data }
+}
+
+/// Half-width of a pin's own image that is not searched, metres on the pin (a 3 mm pin and
+/// a margin), plus [`PIN_MASK_PX`].
+const PIN_MASK_M: f64 = 0.0025;
+const PIN_MASK_PX: f64 = 1.5;
+
+struct Sampler<'a> {
+    cam: &'a CameraModel,
+    pose: &'a Pose,
+    q: &'a Plane,
+    /// Image segments (foot, tip, half-width px) of the pins, which hide the board.
+    pins_px: Vec<(Vector2<f64>, Vector2<f64>, f64)>,
+}
+
+impl Sampler<'_> {
+    fn hidden(&self, x: f64, y: f64) -> bool {
+        let Some(p) = self.cam.project(&(self.pose * Point3::new(x, y, 0.0))) else { return true };
+        self.pins_px.iter().any(|(a, b, r)| {
+            let ab = b - a;
+            let t = ((p - a).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
+            (p - (a + ab * t)).norm() < *r
+        })
+    }
+    fn px(&self, x: f64, y: f64) -> Option<Vector2<f64>> {
+        let p = self.cam.project(&(self.pose * Point3::new(x, y, 0.0)))?;
+        let inside = p.x >= 1.0 && p.y >= 1.0 && p.x <= self.q.w as f64 - 2.0 && p.y <= self.q.h as f64 - 2.0;
+        inside.then_some(p)
+    }
+    fn at(&self, x: f64, y: f64) -> Option<f64> {
+        self.px(x, y).map(|p| self.q.sample(p.x, p.y) as f64)
+    }
+    /// Darkness across the line at `s` along `u` from `p`, offset `o` along `v`.
+    fn darkness(&self, p: Vector2<f64>, u: Vector2<f64>, s: f64, o: f64) -> Option<f64> {
+        let v = Vector2::new(-u.y, u.x);
+        let c = p + u * s;
+        let a = self.at(c.x + v.x * SIDE_M, c.y + v.y * SIDE_M)?;
+        let b = self.at(c.x - v.x * SIDE_M, c.y - v.y * SIDE_M)?;
+        let m = self.at(c.x + v.x * o, c.y + v.y * o)?;
+        let lit = 0.5 * (a + b);
+        (lit > 1e-6).then(|| (1.0 - m / lit).clamp(-1.0, 1.0))
+    }
+}
+
+/// Metres per pixel on the board near board point `p`.
+fn metres_per_px(cam: &CameraModel, pose: &Pose, p: Vector2<f64>) -> Option<f64> {
+    let step = 0.005;
+    let a = cam.project(&(pose * Point3::new(p.x, p.y, 0.0)))?;
+    let b = cam.project(&(pose * Point3::new(p.x + step, p.y, 0.0)))?;
+    let c = cam.project(&(pose * Point3::new(p.x, p.y + step, 0.0)))?;
+    let px = (b - a).norm().max((c - a).norm());
+    (px > 1e-9).then(|| step / px)
+}
+
+/// Finds the shadow of pin `k` in the ratio image; `None` when no shadow line is seen.
+pub(crate) fn find_pin_shadow(
+    cam: &CameraModel,
+    cam_from_board: &Pose,
+    q: &Plane,
+    all_pins: &[PinSpec],
+    k: usize,
+) -> Option<PinShadow> {
+    let pin = all_pins.get(k)?;
+    let p = Vector2::new(pin.at[0], pin.at[1]);
+    let mpp = metres_per_px(cam, cam_from_board, p)?;
+    let pins_px = all_pins
+        .iter()
+        .filter_map(|pp| {
+            let a = cam.project(&(cam_from_board * Point3::new(pp.at[0], pp.at[1], 0.0)))?;
+            let b = cam.project(&(cam_from_board * Point3::new(pp.at[0], pp.at[1], pp.height)))?;
+            let m = metres_per_px(cam, cam_from_board, Vector2::new(pp.at[0], pp.at[1]))?;
+            Some((a, b, PIN_MASK_M / m + PIN_MASK_PX))
+        })
+        .collect();
+    let sm = Sampler { cam, pose: cam_from_board, q, pins_px };
+    let ds = mpp.max(1e-4);
+    let n_s = ((SEARCH_LEN_M - SEARCH_START_M) / ds) as usize;
+    let dir = |phi: f64| Vector2::new(phi.cos(), phi.sin());
+    // Coarse: mean positive darkness over the first stretch; a shadow is dark from the foot on.
+    let score = |phi: f64| -> f64 {
+        let u = dir(phi);
+        let mut sum = 0.0;
+        let mut n = 0usize;
+        for i in 0..n_s {
+            let s = SEARCH_START_M + i as f64 * ds;
+            let c = p + u * s;
+            if sm.hidden(c.x, c.y) {
+                continue;
+            }
+            match sm.darkness(p, u, s, 0.0) {
+                Some(d) => {
+                    if d < 0.15 && n > 3 && sum / (n as f64) > 0.5 && i > 6 {
+                        break;
+                    }
+                    sum += d.max(0.0);
+                    n += 1;
+                }
+                None => break,
+            }
+        }
+        if n < 3 {
+            0.0
+        } else {
+            sum * (n as f64).sqrt() / n as f64
+        }
+    };
+    let steps = (360.0 / COARSE_STEP_DEG) as usize;
+    let mut best = (0.0, f64::MIN);
+    for i in 0..steps {
+        let phi = (i as f64 * COARSE_STEP_DEG).to_radians();
+        let sc = score(phi);
+        if sc > best.1 {
+            best = (phi, sc);
+        }
+    }
+    let mut phi = best.0;
+    // Refine: darkness centroid across the line, fitted as c(s) = a s.
+    let n_o = ((PROFILE_HALF_M / mpp).ceil() as i32).max(2);
+    let mut sigma_phi = f64::INFINITY;
+    let mut profile: Vec<(f64, f64, f64)> = Vec::new(); // (s, centreline darkness, width)
+    for _ in 0..4 {
+        let u = dir(phi);
+        profile.clear();
+        let (mut sw, mut sws2, mut swsc) = (0.0, 0.0, 0.0);
+        let mut samples: Vec<(f64, f64, f64)> = Vec::new();
+        for i in 0..n_s {
+            let s = SEARCH_START_M + i as f64 * ds;
+            let c = p + u * s;
+            if sm.hidden(c.x, c.y) {
+                continue;
+            }
+            let mut wsum = 0.0;
+            let mut csum = 0.0;
+            let mut peak: f64 = 0.0;
+            let mut ok = true;
+            for j in -n_o..=n_o {
+                let o = j as f64 * PROFILE_HALF_M / n_o as f64;
+                match sm.darkness(p, u, s, o) {
+                    Some(d) => {
+                        let d = d.max(0.0);
+                        wsum += d;
+                        csum += d * o;
+                        peak = peak.max(d);
+                    }
+                    None => ok = false,
+                }
+            }
+            if !ok {
+                break;
+            }
+            let centre = sm.darkness(p, u, s, 0.0).unwrap_or(0.0);
+            let step_o = PROFILE_HALF_M / n_o as f64;
+            let width = if peak > 0.2 { wsum * step_o / peak } else { 0.0 };
+            profile.push((s, centre, width));
+            if peak > 0.3 && wsum > 0.0 {
+                samples.push((s, csum / wsum, peak));
+            }
+        }
+        // Only the stretch before the end of the dark line.
+        let end = shadow_end(&profile);
+        samples.retain(|x| x.0 <= end.0);
+        if samples.len() < 3 {
+            return None;
+        }
+        for &(s, c, w) in &samples {
+            sw += w;
+            sws2 += w * s * s;
+            swsc += w * s * c;
+        }
+        let a = swsc / sws2;
+        let n = samples.len() as f64;
+        let chi: f64 = samples.iter().map(|&(s, c, w)| w * (c - a * s).powi(2)).sum::<f64>() / sw;
+        // Samples are about one pixel apart, so roughly independent.
+        let var_a = chi / (sws2 / sw) / (n - 1.0).max(1.0);
+        phi += a.atan();
+        sigma_phi = var_a.sqrt().max(1e-5);
+        if a.abs() < 1e-6 {
+            break;
+        }
+    }
+    let (s_end, seen_end) = shadow_end(&profile);
+    let in_line: Vec<&(f64, f64, f64)> = profile.iter().filter(|x| x.0 <= s_end).collect();
+    if in_line.len() < 3 {
+        return None;
+    }
+    let darkness = in_line.iter().map(|x| x.1).sum::<f64>() / in_line.len() as f64;
+    if darkness < MIN_DARKNESS {
+        return None;
+    }
+    let mut widths: Vec<f64> =
+        in_line.iter().take((in_line.len() / 2).max(1)).map(|x| x.2).filter(|w| *w > 0.0).collect();
+    widths.sort_by(f64::total_cmp);
+    let radius_m = widths.get(widths.len() / 2).copied().unwrap_or(0.0) * 0.5;
+    let tip_mpp = metres_per_px(cam, cam_from_board, p + dir(phi) * s_end).unwrap_or(mpp);
+    Some(PinShadow {
+        pin: k,
+        phi,
+        sigma_phi,
+        s_tip_m: seen_end.then_some(s_end - radius_m),
+        sigma_s_m: TIP_SIGMA_PX * tip_mpp + 0.3 * radius_m,
+        s_end_m: s_end,
+        radius_m,
+        darkness,
+    })
+}
+
+/// End of the dark line along a centreline profile `(s, darkness, width)`: the first
+/// half-level crossing after which it stays light, linearly interpolated. The flag says
+/// whether the end was seen (false when the line runs out of the image or search range).
+fn shadow_end(profile: &[(f64, f64, f64)]) -> (f64, bool) {
+    if profile.len() < 4 {
+        return (profile.last().map_or(0.0, |x| x.0), false);
+    }
+    let first = &profile[..(profile.len() / 4).clamp(3, 12)];
+    let mut lv: Vec<f64> = first.iter().map(|x| x.1).collect();
+    lv.sort_by(f64::total_cmp);
+    let level = 0.5 * lv[lv.len() / 2];
+    // Walk while dark (allowing gaps of two samples of noise).
+    let mut last_dark = 0usize;
+    for (i, x) in profile.iter().enumerate() {
+        if x.1 >= level {
+            last_dark = i;
+        } else if i > last_dark + 3 {
+            break;
+        }
+    }
+    if last_dark + 1 >= profile.len() {
+        return (profile[last_dark].0, false);
+    }
+    let (a, b) = (profile[last_dark], profile[last_dark + 1]);
+    let t = if (a.1 - b.1).abs() > 1e-9 { ((a.1 - level) / (a.1 - b.1)).clamp(0.0, 1.0) } else { 0.5 };
+    (a.0 + t * (b.0 - a.0), true)
+}
+
+fn wrap(a: f64) -> f64 {
+    let t = std::f64::consts::TAU;
+    (a + std::f64::consts::PI).rem_euclid(t) - std::f64::consts::PI
+}
+
+/// Whitened residuals of a point light `l` (board frame).
+fn point_residuals(l: &Vector3<f64>, pins: &[PinSpec], sh: &[PinShadow]) -> Vec<f64> {
+    let mut r = Vec::with_capacity(2 * sh.len());
+    for s in sh {
+        let pin = &pins[s.pin];
+        let dp = Vector2::new(pin.at[0] - l.x, pin.at[1] - l.y);
+        r.push(wrap(s.phi - dp.y.atan2(dp.x)) / s.sigma_phi);
+        if let Some(st) = s.s_tip_m {
+            let den = (l.z - pin.height).max(1e-6);
+            r.push((st - pin.height * dp.norm() / den) / s.sigma_s_m);
+        }
+    }
+    r
+}
+
+fn dir_from(az: f64, el: f64) -> Vector3<f64> {
+    Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin())
+}
+
+fn dir_residuals(x: &[f64], pins: &[PinSpec], sh: &[PinShadow]) -> Vec<f64> {
+    let d = dir_from(x[0], x[1]);
+    let mut r = Vec::with_capacity(2 * sh.len());
+    for s in sh {
+        r.push(wrap(s.phi - (-d.y).atan2(-d.x)) / s.sigma_phi);
+        if let Some(st) = s.s_tip_m {
+            let cot = d.xy().norm() / d.z.max(1e-6);
+            r.push((st - pins[s.pin].height * cot) / s.sigma_s_m);
+        }
+    }
+    r
+}
+
+/// Damped Gauss-Newton on a numerical Jacobian; returns the solution, `(J^T J)^-1` and the
+/// final residuals.
+fn gauss_newton<const N: usize>(
+    x0: [f64; N],
+    f: impl Fn(&[f64; N]) -> Vec<f64>,
+) -> Option<([f64; N], nalgebra::DMatrix<f64>, Vec<f64>)> {
+    let mut x = x0;
+    let mut r = f(&x);
+    let mut cost: f64 = r.iter().map(|v| v * v).sum();
+    let mut lambda = 1e-4;
+    let jac = |x: &[f64; N]| -> nalgebra::DMatrix<f64> {
+        let m = f(x).len();
+        let mut j = nalgebra::DMatrix::zeros(m, N);
+        for k in 0..N {
+            let h = 1e-7 * x[k].abs().max(1e-2);
+            let (mut a, mut b) = (*x, *x);
+            a[k] += h;
+            b[k] -= h;
+            let (ra, rb) = (f(&a), f(&b));
+            for i in 0..m {
+                j[(i, k)] = (ra[i] - rb[i]) / (2.0 * h);
+            }
+        }
+        j
+    };
+    for _ in 0..60 {
+        let j = jac(&x);
+        let jtj = j.transpose() * &j;
+        let jtr = j.transpose() * nalgebra::DVector::from_vec(r.clone());
+        let mut improved = false;
+        for _ in 0..12 {
+            let mut a = jtj.clone();
+            for k in 0..N {
+                a[(k, k)] += lambda * jtj[(k, k)].max(1e-12);
+            }
+            let Some(step) = a.lu().solve(&(-&jtr)) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let mut xn = x;
+            for k in 0..N {
+                xn[k] += step[k];
+            }
+            let rn = f(&xn);
+            let cn: f64 = rn.iter().map(|v| v * v).sum();
+            if cn.is_finite() && cn <= cost {
+                let small = cost - cn <= 1e-12 * cost.max(1e-30);
+                x = xn;
+                r = rn;
+                cost = cn;
+                lambda = (lambda * 0.3).max(1e-12);
+                improved = !small;
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    let j = jac(&x);
+    let inv = (j.transpose() * &j).try_inverse()?;
+    Some((x, inv, r))
+}
+
+/// Scales `(J^T J)^-1` by the reduced chi-square when it exceeds one.
+fn scaled_cov(inv: &nalgebra::DMatrix<f64>, r: &[f64], n_par: usize) -> (nalgebra::DMatrix<f64>, f64) {
+    let chi2: f64 = r.iter().map(|v| v * v).sum();
+    let rms = (chi2 / r.len().max(1) as f64).sqrt();
+    let dof = r.len().saturating_sub(n_par);
+    let scale = if dof > 0 { (chi2 / dof as f64).max(1.0) } else { 1.0 };
+    (inv * scale, rms)
+}
+
+/// One light from its pin shadows.
+pub fn solve_light(
+    kind: LightKind,
+    pins: &[PinSpec],
+    shadows: Vec<PinShadow>,
+) -> Result<PinLight, CalibError> {
+    let n_tips = shadows.iter().filter(|s| s.s_tip_m.is_some()).count();
+    if shadows.len() < 2 || n_tips < 1 {
+        return Err(CalibError::Underdetermined(format!(
+            "{} pin shadows ({} with a visible tip): need two lines and one tip",
+            shadows.len(),
+            n_tips
+        )));
+    }
+    match kind {
+        LightKind::Point => {
+            // Light foot: least-squares intersection of the shadow lines n_k . (F - P_k) = 0.
+            let (mut a, mut b) = (Matrix2::zeros(), Vector2::zeros());
+            for s in &shadows {
+                let pin = &pins[s.pin];
+                let n = Vector2::new(-s.phi.sin(), s.phi.cos());
+                let w = 1.0 / s.sigma_phi.powi(2);
+                a += n * n.transpose() * w;
+                b += n * n.dot(&Vector2::new(pin.at[0], pin.at[1])) * w;
+            }
+            let f = a.try_inverse().map(|ai| ai * b).ok_or_else(|| {
+                CalibError::Underdetermined("pin shadow lines are parallel: a directional light?".into())
+            })?;
+            let mut hs = Vec::new();
+            for s in &shadows {
+                if let Some(st) = s.s_tip_m {
+                    let pin = &pins[s.pin];
+                    let dist = (Vector2::new(pin.at[0], pin.at[1]) - f).norm();
+                    hs.push(pin.height + pin.height * dist / st.max(1e-4));
+                }
+            }
+            hs.sort_by(f64::total_cmp);
+            let z0 = hs[hs.len() / 2];
+            let mut shadows = shadows;
+            let mut x = [f.x, f.y, z0];
+            let mut out = None;
+            // Two passes: the disc-end correction depends on the light's height.
+            for _ in 0..2 {
+                for s in shadows.iter_mut() {
+                    if s.s_tip_m.is_some() {
+                        let h = pins[s.pin].height;
+                        let m = x[2] / (x[2] - h).max(1e-3);
+                        s.s_tip_m = Some(s.s_end_m - s.radius_m * m);
+                    }
+                }
+                let (sol, inv, r) =
+                    gauss_newton(x, |p| point_residuals(&Vector3::new(p[0], p[1], p[2]), pins, &shadows))
+                        .ok_or_else(|| CalibError::Solve("pin light: singular normal matrix".into()))?;
+                x = sol;
+                out = Some((inv, r));
+            }
+            let (inv, r) = out.ok_or_else(|| CalibError::Solve("pin light: no solution".into()))?;
+            let (cov, rms) = scaled_cov(&inv, &r, 3);
+            let cov_board = nalgebra::Matrix3::from_fn(|i, j| cov[(i, j)]);
+            Ok(PinLight { board: Vector3::new(x[0], x[1], x[2]), cov_board, residual: rms, shadows })
+        }
+        LightKind::Directional => {
+            let mut shadows = shadows;
+            // Shadows point away from the light: average the opposite of their directions.
+            let mut m = Vector2::zeros();
+            for s in &shadows {
+                m -= Vector2::new(s.phi.cos(), s.phi.sin()) / s.sigma_phi;
+            }
+            let az = m.y.atan2(m.x);
+            let mut cots = Vec::new();
+            for s in shadows.iter_mut() {
+                if s.s_tip_m.is_some() {
+                    s.s_tip_m = Some(s.s_end_m - s.radius_m);
+                    cots.push(s.s_tip_m.unwrap_or(0.0) / pins[s.pin].height);
+                }
+            }
+            cots.sort_by(f64::total_cmp);
+            let el = (1.0 / cots[cots.len() / 2].max(1e-3)).atan();
+            let (sol, inv, r) = gauss_newton([az, el], |p| dir_residuals(p, pins, &shadows))
+                .ok_or_else(|| CalibError::Solve("pin light: singular normal matrix".into()))?;
+            let (cov, rms) = scaled_cov(&inv, &r, 2);
+            let d = dir_from(sol[0], sol[1]);
+            // Covariance of the unit vector through d(d)/d(az, el).
+            let j = nalgebra::Matrix3x2::new(
+                -sol[1].cos() * sol[0].sin(),
+                -sol[1].sin() * sol[0].cos(),
+                sol[1].cos() * sol[0].cos(),
+                -sol[1].sin() * sol[0].sin(),
+                0.0,
+                sol[1].cos(),
+            );
+            let c2 = Matrix2::new(cov[(0, 0)], cov[(0, 1)], cov[(1, 0)], cov[(1, 1)]);
+            Ok(PinLight { board: d, cov_board: j * c2 * j.transpose(), residual: rms, shadows })
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shadows_of(l: &Vector3<f64>, pins: &[PinSpec]) -> Vec<PinShadow> {
+        pins.iter()
+            .enumerate()
+            .map(|(k, p)| {
+                let dp = Vector2::new(p.at[0] - l.x, p.at[1] - l.y);
+                let s = p.height * dp.norm() / (l.z - p.height);
+                PinShadow {
+                    pin: k,
+                    phi: dp.y.atan2(dp.x),
+                    sigma_phi: 1e-3,
+                    s_tip_m: Some(s),
+                    sigma_s_m: 1e-4,
+                    s_end_m: s,
+                    radius_m: 0.0,
+                    darkness: 1.0,
+                }
+            })
+            .collect()
+    }
+
+    fn pins() -> Vec<PinSpec> {
+        vec![
+            PinSpec { at: [0.0, 0.0], height: 0.04 },
+            PinSpec { at: [0.16, 0.0], height: 0.04 },
+            PinSpec { at: [0.16, 0.1], height: 0.04 },
+        ]
+    }
+
+    #[test]
+    fn exact_shadows_give_the_light() {
+        let pins = pins();
+        let l = Vector3::new(0.35, 0.11, 0.16);
+        let got = solve_light(LightKind::Point, &pins, shadows_of(&l, &pins)).unwrap();
+        assert!((got.board - l).norm() < 1e-7, "{:?}", got.board);
+    }
+
+    #[test]
+    fn exact_shadows_give_the_direction() {
+        let pins = pins();
+        let d = dir_from(0.7, 0.6);
+        let sh: Vec<PinShadow> = pins
+            .iter()
+            .enumerate()
+            .map(|(k, p)| PinShadow {
+                pin: k,
+                phi: (-d.y).atan2(-d.x),
+                sigma_phi: 1e-3,
+                s_tip_m: Some(p.height * d.xy().norm() / d.z),
+                sigma_s_m: 1e-4,
+                s_end_m: p.height * d.xy().norm() / d.z,
+                radius_m: 0.0,
+                darkness: 1.0,
+            })
+            .collect();
+        let got = solve_light(LightKind::Directional, &pins, sh).unwrap();
+        assert!((got.board - d).norm() < 1e-7);
+    }
+}

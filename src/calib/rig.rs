@@ -1,0 +1,342 @@
+//! The whole rig calibration of a capture: camera, ground plane, lights, as one
+//! [`RigCalibration`] (and the [`crate::rig::Rig`] later stages consume).
+//!
+//! Each stage uses what the capture gives first (`docs/capture-format.md`): `[camera]` over
+//! `calib/`, `[ground] R t` over board detection, given lights over `lightcal/`; an input that
+//! is present but not used is logged with `tracing::info!` and listed in `notes`.
+
+use nalgebra::{Point3, Vector2, Vector3};
+use rayon::prelude::*;
+
+use crate::capture::config::{Frame, GroundKind, LightKind, LightMethod};
+use crate::capture::Capture;
+use crate::geom::{pose_from_rt, CameraModel, Pose};
+use crate::rig::{Bound, Ground, Light, Rig};
+
+use super::ground::{board_pose, plane_of, GroundPose};
+use super::intrinsics::board_points;
+use super::lights::{find_pin_shadow, ratio_image, solve_light, PinShadow};
+use super::{CalibError, CalibOptions, DetectOptions, IntrinsicsReport};
+
+/// Settings of [`calibrate_rig`].
+#[derive(Clone, Debug, Default)]
+pub struct RigOptions {
+    /// Intrinsics calibration (used only when `[camera]` is absent).
+    pub intrinsics: CalibOptions,
+    /// Corner detection of the fixed view.
+    pub detect: DetectOptions,
+}
+
+/// Where the board pose came from.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GroundSource {
+    /// `[ground] R t` in capture.toml.
+    Given,
+    /// Corners detected in `ground.<ext>`.
+    GroundImage,
+    /// Corners detected in the per-pixel maximum of `lights/` (no ground image).
+    LightsImages,
+}
+
+/// One calibrated light.
+#[derive(Clone, Debug)]
+pub struct LightCalibration {
+    /// Name (as in `lights/`).
+    pub name: String,
+    /// The light, camera frame.
+    pub light: Light,
+    /// Position or direction, board frame, when there is a board.
+    pub board: Option<Vector3<f64>>,
+    /// RMS position uncertainty, metres (point) or direction uncertainty, radians
+    /// (directional); 0 for given lights.
+    pub sigma: f64,
+    /// How it was found.
+    pub method: LightMethod,
+    /// RMS of the whitened residuals (0 for given lights).
+    pub residual: f64,
+    /// Pin shadows found (pins only).
+    pub shadows: Vec<PinShadow>,
+}
+
+/// The result of [`calibrate_rig`].
+#[derive(Clone, Debug)]
+pub struct RigCalibration {
+    /// Intrinsics.
+    pub camera: CameraModel,
+    /// The intrinsics report when they came from `calib/`.
+    pub intrinsics: Option<IntrinsicsReport>,
+    /// Board pose, plane and uncertainty, when there is a board.
+    pub ground: Option<GroundPose>,
+    /// Where the ground came from.
+    pub ground_source: Option<GroundSource>,
+    /// One per `lights/` image.
+    pub lights: Vec<LightCalibration>,
+    /// The rig for reconstruction.
+    pub rig: Rig,
+    /// Inputs that were present but not used, and similar remarks.
+    pub notes: Vec<String>,
+}
+
+fn note(notes: &mut Vec<String>, msg: String) {
+    tracing::info!("{msg}");
+    notes.push(msg);
+}
+
+fn cap_err(e: crate::capture::CaptureError) -> CalibError {
+    CalibError::BadImage(e.to_string())
+}
+
+/// Calibrates camera, ground and lights of a capture.
+pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration, CalibError> {
+    let cfg = &cap.config;
+    let mut notes = Vec::new();
+    // Camera.
+    let (camera, intrinsics) = match cap.given_camera() {
+        Some(c) => {
+            if !cap.calib.is_empty() {
+                note(&mut notes, "[camera] is given: calib/ is not used".into());
+            }
+            (c, None)
+        }
+        None => {
+            let board = cfg
+                .board
+                .as_ref()
+                .ok_or_else(|| CalibError::BadBoard("no [camera] and no [board] for calib/".into()))?;
+            if cap.calib.is_empty() {
+                return Err(CalibError::Underdetermined("no [camera] and no calib/ images".into()));
+            }
+            let images = cap
+                .calib
+                .par_iter()
+                .map(|im| cap.load_grey(&im.path).map(|g| (im.name.clone(), g)).map_err(cap_err))
+                .collect::<Result<Vec<_>, _>>()?;
+            let report = super::calibrate(&images, board, &opts.intrinsics)?;
+            (report.camera.clone(), Some(report))
+        }
+    };
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    if (camera.width, camera.height) != cap.image_size {
+        return Err(CalibError::BadImage(format!(
+            "camera is {}x{} but the fixed view is {}x{}",
+            camera.width, camera.height, cap.image_size.0, cap.image_size.1
+        )));
+    }
+    let has_board = cfg.board.is_some() && cfg.ground.kind == GroundKind::Board;
+    // Fixed-view images decoded once, in parallel.
+    let need_lightcal = cfg.lights.method == LightMethod::Pins;
+    let ground_img = cap.ground.as_ref().map(|p| cap.load_grey(p).map_err(cap_err)).transpose()?;
+    let lightcal: Vec<Vec<f32>> = if need_lightcal {
+        cap.lightcal
+            .par_iter()
+            .map(|im| cap.load_grey(&im.path).map(|g| g.data).map_err(cap_err))
+            .collect::<Result<_, _>>()?
+    } else {
+        if !cap.lightcal.is_empty() {
+            note(&mut notes, format!("[lights] method = {:?}: lightcal/ is not used", cfg.lights.method));
+        }
+        Vec::new()
+    };
+    // Ground.
+    let mut ground = None;
+    let mut ground_source = None;
+    if let (true, Some(board)) = (has_board, cfg.board.as_ref()) {
+        if let (Some(r), Some(t)) = (&cfg.ground.r, &cfg.ground.t) {
+            if cap.ground.is_some() {
+                note(&mut notes, "[ground] R and t are given: ground image not used for the pose".into());
+            }
+            let pose = pose_from_rt(r, t);
+            let (n, d) = plane_of(&pose);
+            ground = Some(GroundPose {
+                cam_from_board: pose,
+                normal_cam: n,
+                d_m: d,
+                sigma_normal_deg: 0.0,
+                sigma_offset_m: 0.0,
+                rms_px: 0.0,
+                corners_px: Vec::new(),
+                board_pts: Vec::new(),
+                residuals_px: Vec::new(),
+                pose_cov: Default::default(),
+            });
+            ground_source = Some(GroundSource::Given);
+        } else if let Some(g) = &ground_img {
+            let det = super::detect_chessboard(g, board, &opts.detect)?
+                .ok_or_else(|| CalibError::Solve("no complete board found in ground image".into()))?;
+            ground = Some(board_pose(&camera, &board_points(board), &det.corners_px)?);
+            ground_source = Some(GroundSource::GroundImage);
+        } else {
+            // Without ground.<ext>: the per-pixel maximum over lights/ lifts most cast
+            // shadows; the object may still hide corners.
+            let imgs = cap
+                .lights
+                .par_iter()
+                .map(|im| cap.load_grey(&im.path).map(|g| g.data).map_err(cap_err))
+                .collect::<Result<Vec<_>, _>>()?;
+            let mut mx = vec![0f32; w * h];
+            for im in &imgs {
+                for (m, v) in mx.iter_mut().zip(im) {
+                    *m = m.max(*v);
+                }
+            }
+            let img = crate::capture::ImageF32 { width: w as u32, height: h as u32, channels: 1, data: mx };
+            let det = super::detect_chessboard(&img, board, &opts.detect)?.ok_or_else(|| {
+                CalibError::Solve(
+                    "no ground image and the board is not fully visible in the lights/ images; \
+                     partially occluded boards are not supported yet"
+                        .into(),
+                )
+            })?;
+            ground = Some(board_pose(&camera, &board_points(board), &det.corners_px)?);
+            ground_source = Some(GroundSource::LightsImages);
+        }
+    }
+    let cam_from_world: Pose = ground.as_ref().map_or_else(Pose::identity, |g| g.cam_from_board);
+    // Lights.
+    let l = &cfg.lights;
+    let mut lights = Vec::with_capacity(cap.lights.len());
+    match l.method {
+        LightMethod::Given => {
+            let to_cam = |v: [f64; 3], point: bool| -> Result<Vector3<f64>, CalibError> {
+                let v = Vector3::from(v);
+                match l.frame {
+                    Frame::Camera => Ok(v),
+                    Frame::Board => {
+                        let g = ground.as_ref().ok_or_else(|| {
+                            CalibError::Underdetermined("lights in the board frame but no board pose".into())
+                        })?;
+                        Ok(if point {
+                            (g.cam_from_board * Point3::from(v)).coords
+                        } else {
+                            g.cam_from_board.rotation * v
+                        })
+                    }
+                }
+            };
+            let given: Vec<[f64; 3]> = match l.kind {
+                LightKind::Point => l.positions.clone().unwrap_or_default(),
+                LightKind::Directional => l.directions.clone().unwrap_or_default(),
+            };
+            if given.len() != cap.lights.len() {
+                return Err(CalibError::BadBoard(format!(
+                    "[lights] gives {} lights for {} lights/ images",
+                    given.len(),
+                    cap.lights.len()
+                )));
+            }
+            for (im, v) in cap.lights.iter().zip(given) {
+                let point = l.kind == LightKind::Point;
+                let c = to_cam(v, point)?;
+                let board = ground.as_ref().map(|g| {
+                    if point {
+                        g.cam_from_board.inverse_transform_point(&Point3::from(c)).coords
+                    } else {
+                        g.cam_from_board.inverse_transform_vector(&c)
+                    }
+                });
+                let light = if point {
+                    Light::Point { pos_cam: c.into() }
+                } else {
+                    Light::Directional { dir_cam: c.normalize().into() }
+                };
+                lights.push(LightCalibration {
+                    name: im.name.clone(),
+                    light,
+                    board,
+                    sigma: 0.0,
+                    method: LightMethod::Given,
+                    residual: 0.0,
+                    shadows: Vec::new(),
+                });
+            }
+        }
+        LightMethod::Pins => {
+            let g = ground
+                .as_ref()
+                .ok_or_else(|| CalibError::Underdetermined("pins need the board pose".into()))?;
+            if l.pins.is_empty() {
+                return Err(CalibError::BadBoard("[lights] method = \"pins\" but no [[lights.pins]]".into()));
+            }
+            if lightcal.len() != cap.lights.len() {
+                return Err(CalibError::Underdetermined("[lights] method = \"pins\" needs lightcal/".into()));
+            }
+            let dark =
+                cap.dark.as_ref().map(|p| cap.load_grey(p).map(|g| g.data).map_err(cap_err)).transpose()?;
+            let reference: Vec<f32> = match &ground_img {
+                Some(gi) => gi.data.clone(),
+                None => {
+                    let mut mx = vec![0f32; w * h];
+                    for im in &lightcal {
+                        for (m, v) in mx.iter_mut().zip(im) {
+                            *m = m.max(*v);
+                        }
+                    }
+                    mx
+                }
+            };
+            let solved: Vec<Result<LightCalibration, CalibError>> = cap
+                .lights
+                .par_iter()
+                .zip(lightcal.par_iter())
+                .map(|(im, lc)| {
+                    let q = ratio_image(lc, &reference, dark.as_deref(), w, h);
+                    let shadows: Vec<PinShadow> = l
+                        .pins
+                        .iter()
+                        .enumerate()
+                        .filter_map(|(k, _)| find_pin_shadow(&camera, &g.cam_from_board, &q, &l.pins, k))
+                        .collect();
+                    let pl = solve_light(l.kind, &l.pins, shadows)
+                        .map_err(|e| CalibError::Solve(format!("light {}: {e}", im.name)))?;
+                    let (light, sigma) = match l.kind {
+                        LightKind::Point => (
+                            Light::Point {
+                                pos_cam: (g.cam_from_board * Point3::from(pl.board)).coords.into(),
+                            },
+                            pl.cov_board.trace().max(0.0).sqrt(),
+                        ),
+                        LightKind::Directional => (
+                            Light::Directional { dir_cam: (g.cam_from_board.rotation * pl.board).into() },
+                            pl.cov_board.trace().max(0.0).sqrt(),
+                        ),
+                    };
+                    Ok(LightCalibration {
+                        name: im.name.clone(),
+                        light,
+                        board: Some(pl.board),
+                        sigma,
+                        method: LightMethod::Pins,
+                        residual: pl.residual,
+                        shadows: pl.shadows,
+                    })
+                })
+                .collect();
+            for s in solved {
+                lights.push(s?);
+            }
+        }
+        LightMethod::Shading | LightMethod::Spheres => {
+            return Err(CalibError::Underdetermined(format!(
+                "[lights] method = {:?} is not implemented yet (use \"pins\" or \"given\")",
+                l.method
+            )))
+        }
+    }
+    let rig = Rig {
+        camera: camera.clone(),
+        cam_from_world,
+        has_board: ground.is_some(),
+        ground: ground
+            .as_ref()
+            .map_or(Ground::None, |g| Ground::Plane { n_cam: g.normal_cam.into(), d: g.d_m }),
+        lights: lights.iter().map(|l| l.light).collect(),
+        bound: cfg.object.as_ref().map(|o| Bound { center: o.center, radius: o.radius }),
+    };
+    Ok(RigCalibration { camera, intrinsics, ground, ground_source, lights, rig, notes })
+}
+
+/// Pixel of a board point through the calibrated camera.
+pub fn project_board(cal: &RigCalibration, x_board: &Vector3<f64>) -> Option<Vector2<f64>> {
+    cal.camera.project(&(cal.rig.cam_from_world * Point3::from(*x_board)))
+}
