@@ -43,6 +43,8 @@ use super::CalibError;
 const SEARCH_START_M: f64 = 0.004;
 /// Longest shadow searched, metres.
 const SEARCH_LEN_M: f64 = 0.30;
+/// Length of the coarse direction search, metres.
+const COARSE_LEN_M: f64 = 0.05;
 /// Coarse angle step, degrees.
 const COARSE_STEP_DEG: f64 = 1.0;
 /// Half-width of the perpendicular profile, metres (a 3 mm pin magnified up to ~2.5x).
@@ -182,12 +184,14 @@ pub(crate) fn find_pin_shadow(
     let ds = mpp.max(1e-4);
     let n_s = ((SEARCH_LEN_M - SEARCH_START_M) / ds) as usize;
     let dir = |phi: f64| Vector2::new(phi.cos(), phi.sin());
+    // The direction is plain within the first few centimetres of the line.
+    let n_coarse = (COARSE_LEN_M / ds) as usize;
     // Coarse: mean positive darkness over the first stretch; a shadow is dark from the foot on.
     let score = |phi: f64| -> f64 {
         let u = dir(phi);
         let mut sum = 0.0;
         let mut n = 0usize;
-        for i in 0..n_s {
+        for i in 0..n_s.min(n_coarse) {
             let s = SEARCH_START_M + i as f64 * ds;
             let c = p + u * s;
             if sm.hidden(c.x, c.y) {
