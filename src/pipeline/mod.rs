@@ -29,11 +29,10 @@
 //! stages that did not finish.
 //!
 //! **Interruption.** The runner takes a cancel flag (set by the CLI's Ctrl-C handler). It is
-//! checked between stages and after every reconstruction step. `recon::reconstruct` has no
-//! cancellation or checkpoint yet, so [`reconstruct`] stops it by unwinding out of its
-//! progress callback with a private payload (no panic message, no partial output) and the
-//! next run starts the reconstruction over. What recon needs to resume instead is written
-//! in `docs/pipeline.md`.
+//! checked between stages and by the reconstruction at each checkpointable step (every
+//! camera-hit refresh, 10 steps): it writes `OUT/.cache/recon_checkpoint.bin` and stops; the
+//! next run with the same settings resumes from it and ends with the same result as an
+//! uninterrupted run.
 
 pub mod cache;
 pub mod report;
@@ -651,18 +650,19 @@ pub fn read_masks(out: &Path) -> Result<MaskSet, PipelineError> {
 // ---------------------------------------------------------------------------------------
 // Reconstruction
 
-/// The payload unwound out of `recon::reconstruct`'s progress callback on cancellation.
-struct CancelUnwind;
-
-/// Reconstruction stage. Stops within one step when `cancel` is set
-/// ([`PipelineError::Cancelled`]; nothing is written).
+/// Reconstruction stage. When `cancel` is set it stops at the next checkpointable step,
+/// writes the checkpoint to `checkpoint` and returns [`PipelineError::Cancelled`]; a later
+/// call with the same inputs and settings resumes from that file and ends with the same
+/// result as an uninterrupted run. A checkpoint is also written every 50 steps.
 pub fn reconstruct(
     rig: &Rig,
     masks: &MaskSet,
     cfg: &ReconConfig,
     cancel: &AtomicBool,
+    checkpoint: &Path,
     mut progress: impl FnMut(usize, usize, &LogRow),
 ) -> Result<ReconOutput, PipelineError> {
+    use crate::recon::checkpoint::Checkpoint;
     let st = Stage::Reconstruction;
     let input = ReconInput {
         rig: rig.clone(),
@@ -672,19 +672,38 @@ pub fn reconstruct(
         confidence: masks.confidence.clone(),
         silhouette: masks.silhouette.clone(),
     };
-    let run = std::panic::AssertUnwindSafe(|| {
-        crate::recon::reconstruct(&input, cfg, |s, n, row| {
-            progress(s, n, row);
-            if cancel.load(Ordering::Relaxed) {
-                // resume_unwind skips the panic hook: no message, caught just below.
-                std::panic::resume_unwind(Box::new(CancelUnwind));
-            }
-        })
-    });
-    match std::panic::catch_unwind(run) {
-        Ok(r) => r.map_err(|e| stage_err(st, Path::new("sdf.bin"), e)),
-        Err(payload) if payload.is::<CancelUnwind>() => Err(PipelineError::Cancelled { stage: st }),
-        Err(payload) => std::panic::resume_unwind(payload),
+    // A checkpoint from other settings or inputs is ignored (it fails the config check or the
+    // grid check) rather than trusted.
+    let resume = std::fs::read(checkpoint)
+        .ok()
+        .and_then(|b| Checkpoint::from_bytes(&b).ok())
+        .filter(|ck| ck.config == *cfg);
+    let mut save = |ck: &Checkpoint| {
+        if let Err(e) = image_io::write_atomic(checkpoint, &ck.to_bytes()) {
+            tracing::warn!("could not write {}: {e}", checkpoint.display());
+        }
+    };
+    let control = crate::recon::Control {
+        cancel: Some(cancel),
+        resume: resume.clone(),
+        checkpoint_every: 50,
+        on_checkpoint: Some(&mut save),
+    };
+    let outcome = match crate::recon::reconstruct_with(&input, cfg, control, &mut progress) {
+        Err(crate::recon::ReconError::Resume(_)) if resume.is_some() => {
+            let _ = std::fs::remove_file(checkpoint);
+            let control = crate::recon::Control { cancel: Some(cancel), ..Default::default() };
+            crate::recon::reconstruct_with(&input, cfg, control, &mut progress)
+        }
+        r => r,
+    }
+    .map_err(|e| stage_err(st, Path::new("sdf.bin"), e))?;
+    match outcome {
+        crate::recon::Outcome::Done(out) => {
+            let _ = std::fs::remove_file(checkpoint);
+            Ok(*out)
+        }
+        crate::recon::Outcome::Cancelled(_) => Err(PipelineError::Cancelled { stage: st }),
     }
 }
 
@@ -994,7 +1013,8 @@ pub fn run(
             Stage::Reconstruction => {
                 let rig = ctx.calibration(out)?.rig.clone();
                 let m = ctx.masks(out)?;
-                let r = reconstruct(&rig, m, &opts.settings.recon(), opts.cancel, |s, n, row| {
+                let ckpt = out.join(".cache").join("recon_checkpoint.bin");
+                let r = reconstruct(&rig, m, &opts.settings.recon(), opts.cancel, &ckpt, |s, n, row| {
                     progress.recon_step(s, n, row)
                 })?;
                 let o = write_reconstruction(&r, out)?;

@@ -543,6 +543,65 @@ fn smoothness(grid: &SdfGrid, weight: f32, grad: &mut [f32]) -> f32 {
     (total / n as f64) as f32
 }
 
+/// The lights in the world frame.
+fn lights_in_world(rig: &Rig) -> Vec<crate::rig::Light> {
+    let world_from_cam = rig.cam_from_world.inverse();
+    rig.lights
+        .iter()
+        .map(|l| match l {
+            crate::rig::Light::Point { pos_cam } => {
+                let p = world_from_cam * Point3::from(Vector3::from(*pos_cam));
+                crate::rig::Light::Point { pos_cam: [p.x, p.y, p.z] }
+            }
+            crate::rig::Light::Directional { dir_cam } => {
+                let d = world_from_cam.rotation * Vector3::from(*dir_cam);
+                crate::rig::Light::Directional { dir_cam: [d.x, d.y, d.z] }
+            }
+        })
+        .collect()
+}
+
+/// Unit direction from world point `x` toward a world-frame light, and its distance.
+fn toward(l: &crate::rig::Light, x: &Vector3<f64>) -> (Vector3<f64>, f64) {
+    match l {
+        crate::rig::Light::Point { pos_cam } => {
+            let d = Vector3::from(*pos_cam) - x;
+            let n = d.norm();
+            (d / n.max(1e-300), n)
+        }
+        crate::rig::Light::Directional { dir_cam } => (Vector3::from(*dir_cam).normalize(), f64::INFINITY),
+    }
+}
+
+/// Renders the shadow masks of the fixed view from an SDF: per light, per pixel, the
+/// visibility of the point the pixel sees (object or ground; 1 where the pixel sees
+/// nothing), with the final opacity settings of `cfg`. Used to check a reconstruction
+/// against its input masks.
+pub fn render_shadow_masks(grid: &SdfGrid, input: &ReconInput, cfg: &ReconConfig) -> Vec<Vec<f32>> {
+    let (cam, rays) = camera_rays(input);
+    let hit_list = hits(grid, input, &cam, &rays);
+    let lights = lights_in_world(&input.rig);
+    let op = Opacity {
+        sharpness: cfg.sharpness_voxels.1 / grid.voxel as f32,
+        anneal: 1.0,
+        step: grid.voxel as f32 / cfg.samples_per_voxel,
+    };
+    let npix = (input.width * input.height) as usize;
+    lights
+        .par_iter()
+        .map(|l| {
+            let mut mask = vec![1.0f32; npix];
+            let mut samples = Vec::new();
+            for h in &hit_list {
+                let (dir, dist) = toward(l, &Vector3::from(h.x));
+                mask[h.pixel as usize] =
+                    render::shadow_forward(grid, h.x, [dir.x, dir.y, dir.z], dist, &op, &mut samples);
+            }
+            mask
+        })
+        .collect()
+}
+
 /// Interruption and resumption of a run.
 #[derive(Default)]
 pub struct Control<'a> {
@@ -603,22 +662,7 @@ pub fn reconstruct_with(
     let start = Instant::now();
     let frame = if input.rig.has_board { "board" } else { "camera" };
     let (cam, rays) = camera_rays(input);
-    let world_from_cam = input.rig.cam_from_world.inverse();
-    let lights_world: Vec<crate::rig::Light> = input
-        .rig
-        .lights
-        .iter()
-        .map(|l| match l {
-            crate::rig::Light::Point { pos_cam } => {
-                let p = world_from_cam * Point3::from(Vector3::from(*pos_cam));
-                crate::rig::Light::Point { pos_cam: [p.x, p.y, p.z] }
-            }
-            crate::rig::Light::Directional { dir_cam } => {
-                let d = world_from_cam.rotation * Vector3::from(*dir_cam);
-                crate::rig::Light::Directional { dir_cam: [d.x, d.y, d.z] }
-            }
-        })
-        .collect();
+    let lights_world = lights_in_world(&input.rig);
     let bound = input.rig.bound.ok_or_else(|| ReconError::Input("no bounding sphere".into()))?;
     let total_steps: usize = cfg.steps.iter().sum();
     let mut rng = SplitMix64(cfg.seed);
@@ -742,16 +786,7 @@ pub fn reconstruct_with(
                 for (hi, h) in hit_list.iter().enumerate() {
                     let x = Vector3::from(h.x);
                     for (j, l) in lights_world.iter().enumerate() {
-                        let (dir, dist) = match l {
-                            crate::rig::Light::Point { pos_cam } => {
-                                let d = Vector3::from(*pos_cam) - x;
-                                let n = d.norm();
-                                (d / n, n)
-                            }
-                            crate::rig::Light::Directional { dir_cam } => {
-                                (Vector3::from(*dir_cam), f64::INFINITY)
-                            }
-                        };
+                        let (dir, dist) = toward(l, &x);
                         let ray = crate::geom::Ray { origin: x, dir };
                         let meets = crate::geom::ray_sphere(&ray, &Vector3::from(bound.center), bound.radius)
                             .is_some_and(|(t0, t1)| t1 > 0.0 && t0 < dist);
@@ -783,16 +818,7 @@ pub fn reconstruct_with(
                     for &(hi, j) in part {
                         let h = hit_list[hi as usize];
                         let x = Vector3::from(h.x);
-                        let (dir, dist) = match &lights_world[j as usize] {
-                            crate::rig::Light::Point { pos_cam } => {
-                                let d = Vector3::from(*pos_cam) - x;
-                                let n = d.norm();
-                                (d / n, n)
-                            }
-                            crate::rig::Light::Directional { dir_cam } => {
-                                (Vector3::from(*dir_cam), f64::INFINITY)
-                            }
-                        };
+                        let (dir, dist) = toward(&lights_world[j as usize], &x);
                         let l = [dir.x, dir.y, dir.z];
                         let vis = render::shadow_forward(&g, h.x, l, dist, &op, &mut samples);
                         let m = input.masks[j as usize][h.pixel as usize];

@@ -1,0 +1,139 @@
+//! Reconstruction on the chair fixture (16 lights, 256 x 192, true calibration and masks):
+//! the bars of the reconstruction issue, the carving baseline, re-rendered masks, and an
+//! interrupted-and-resumed run that ends bit for bit like an uninterrupted one.
+
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use umbra::capture::Capture;
+use umbra::eval::{self, EvalOptions, Metrics};
+use umbra::export::{self, ExportOptions};
+use umbra::recon::checkpoint::Checkpoint;
+use umbra::recon::input::{self, MaskSource};
+use umbra::recon::{self as recon, Control, Outcome, ReconConfig, SdfGrid};
+
+fn fixture() -> Capture {
+    Capture::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/chair")).expect("fixture loads")
+}
+
+fn score(cap: &Capture, grid: &SdfGrid, rig: &umbra::rig::Rig, dir: &Path) -> Metrics {
+    export::write_all(grid, rig, dir, &ExportOptions::default()).expect("export");
+    let opts = EvalOptions { board: cap.config.board.clone(), ..EvalOptions::default() };
+    eval::evaluate(dir, &cap.gt, &opts).expect("evaluate")
+}
+
+#[test]
+fn chair_meets_the_bars_and_beats_carving() {
+    let cap = fixture();
+    let inp = input::from_capture(&cap, MaskSource::Truth).unwrap();
+    let cfg = ReconConfig::default();
+    let out = recon::reconstruct(&inp, &cfg, |_, _, _| {}).unwrap();
+    let diameter = 2.0 * inp.rig.bound.unwrap().radius;
+
+    let tmp = tempfile::tempdir().unwrap();
+    let (dir_opt, dir_carved) = (tmp.path().join("opt"), tmp.path().join("carved"));
+    std::fs::create_dir_all(&dir_opt).unwrap();
+    std::fs::create_dir_all(&dir_carved).unwrap();
+    let m = score(&cap, &out.grid, &inp.rig, &dir_opt);
+    let c = score(&cap, &out.carved, &inp.rig, &dir_carved);
+    let depth = |m: &Metrics| m.depth.as_ref().unwrap().l1.l1_m.unwrap();
+    let missing = |m: &Metrics| m.depth.as_ref().unwrap().l1.missing_fraction;
+    let normal = |m: &Metrics| m.normal.as_ref().unwrap().mae_deg.unwrap();
+    let chamfer = |m: &Metrics| m.mesh.as_ref().unwrap().chamfer_m;
+    let fscore = |m: &Metrics| m.mesh.as_ref().unwrap().fscore;
+    eprintln!(
+        "optimised: depth L1 {:.2} mm ({:.2} % of diameter), missing {:.1} %, normal MAE {:.1} deg, \
+         Chamfer {:.2} mm ({:.2} %), F {:.3}",
+        depth(&m) * 1e3,
+        depth(&m) / diameter * 100.0,
+        missing(&m) * 100.0,
+        normal(&m),
+        chamfer(&m) * 1e3,
+        chamfer(&m) / diameter * 100.0,
+        fscore(&m)
+    );
+    eprintln!(
+        "carved:    depth L1 {:.2} mm, normal MAE {:.1} deg, Chamfer {:.2} mm, F {:.3}",
+        depth(&c) * 1e3,
+        normal(&c),
+        chamfer(&c) * 1e3,
+        fscore(&c)
+    );
+    // The issue's bars (2 %, 15 deg, 1.5 %). Measured with the default settings: 0.65 %,
+    // 13.8 deg, 0.95 %; the run is deterministic, so these hold or the method changed.
+    assert!(depth(&m) <= 0.02 * diameter);
+    assert!(normal(&m) <= 15.0);
+    assert!(chamfer(&m) <= 0.015 * diameter);
+    // Holes would flatter the depth error: at most 5 % of object pixels unseen (measured 3 %).
+    assert!(missing(&m) <= 0.05);
+    // The optimisation must beat its carving start on every metric.
+    assert!(
+        depth(&m) < depth(&c)
+            && normal(&m) < normal(&c)
+            && chamfer(&m) < chamfer(&c)
+            && fscore(&m) > fscore(&c)
+    );
+
+    // Re-rendered masks against the input masks, over every pixel and light.
+    let rendered = recon::render_shadow_masks(&out.grid, &inp, &cfg);
+    let (mut agree, mut total) = (0usize, 0usize);
+    for (r, m) in rendered.iter().zip(&inp.masks) {
+        for (a, b) in r.iter().zip(m) {
+            total += 1;
+            agree += usize::from((*a > 0.5) == (*b > 0.5));
+        }
+    }
+    let agreement = agree as f64 / total as f64;
+    eprintln!("re-rendered masks agree on {:.3} % of {total} pixel-lights", agreement * 100.0);
+    assert!(agreement >= 0.98);
+}
+
+#[test]
+fn interrupted_run_resumes_to_the_same_grid() {
+    let cap = fixture();
+    let inp = input::from_capture(&cap, MaskSource::Truth).unwrap();
+    let cfg =
+        ReconConfig { levels: vec![32, 48], steps: vec![20, 20], batch: 2048, ..ReconConfig::default() };
+    let full = recon::reconstruct(&inp, &cfg, |_, _, _| {}).unwrap();
+
+    // Cancel during the second level; the run stops at the next checkpointable step.
+    let cancel = AtomicBool::new(false);
+    let control = Control { cancel: Some(&cancel), ..Control::default() };
+    let outcome = recon::reconstruct_with(&inp, &cfg, control, |step, _, _| {
+        if step == 24 {
+            cancel.store(true, Ordering::Relaxed);
+        }
+    })
+    .unwrap();
+    let Outcome::Cancelled(ck) = outcome else { panic!("the run should have been cancelled") };
+    assert_eq!((ck.level, ck.step_in_level, ck.global_step), (1, 10, 30));
+    // Through the file format, as a real resume would read it.
+    let ck = Checkpoint::from_bytes(&ck.to_bytes()).unwrap();
+    let control = Control { resume: Some(ck), ..Control::default() };
+    let Outcome::Done(resumed) = recon::reconstruct_with(&inp, &cfg, control, |_, _, _| {}).unwrap() else {
+        panic!("the resumed run should finish")
+    };
+    assert_eq!(resumed.grid, full.grid, "resumed grid differs from the uninterrupted one");
+    assert_eq!(resumed.log.len(), full.log.len());
+    for (a, b) in resumed.log.iter().zip(&full.log) {
+        assert_eq!((a.step, a.shadow, a.eikonal, a.smooth), (b.step, b.shadow, b.eikonal, b.smooth));
+    }
+
+    // A checkpoint from other settings is refused, not silently used.
+    let other = ReconConfig { seed: 99, ..cfg.clone() };
+    let ck = Checkpoint::from_bytes(&resumed_checkpoint(&inp, &cfg).to_bytes()).unwrap();
+    let control = Control { resume: Some(ck), ..Control::default() };
+    assert!(matches!(
+        recon::reconstruct_with(&inp, &other, control, |_, _, _| {}),
+        Err(recon::ReconError::Resume(_))
+    ));
+}
+
+fn resumed_checkpoint(inp: &recon::ReconInput, cfg: &ReconConfig) -> Checkpoint {
+    let cancel = AtomicBool::new(true);
+    let control = Control { cancel: Some(&cancel), ..Control::default() };
+    match recon::reconstruct_with(inp, cfg, control, |_, _, _| {}).unwrap() {
+        Outcome::Cancelled(ck) => *ck,
+        Outcome::Done(_) => panic!("a set cancel flag stops at step 0"),
+    }
+}
