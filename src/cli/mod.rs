@@ -1,6 +1,7 @@
 //! Command-line interface: one file per subcommand, each parsing its arguments and calling
 //! the library.
 
+mod bench;
 mod calibrate;
 mod eval;
 mod export;
@@ -44,6 +45,8 @@ pub enum Command {
     Export(export::Args),
     /// Everything, capture folder to mesh and report.html, cached per stage.
     Run(run::Args),
+    /// Benchmarks: error against time.
+    Bench(bench::Args),
 }
 
 /// Sets up `tracing` on stderr; `RUST_LOG` overrides the level.
@@ -67,6 +70,7 @@ pub fn init_logging(verbose: u8, quiet: bool) {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Info(a) => info::run(a),
+        Command::Bench(a) => bench::run(a),
         Command::Recon(a) => recon::run(a, cli.quiet),
         Command::Calibrate(a) => calibrate::run(a),
         Command::Synth(a) => synth::run(a),
