@@ -8,6 +8,7 @@
 
 pub mod config;
 pub mod image_io;
+pub mod masks;
 pub mod truth;
 
 use std::path::{Path, PathBuf};

@@ -3,9 +3,10 @@
 
 mod calibrate;
 mod eval;
-mod import;
 mod export;
+mod import;
 mod info;
+mod masks;
 mod recon;
 mod synth;
 
@@ -41,6 +42,8 @@ pub enum Command {
     Import(import::Args),
     /// Mesh (OBJ, PLY, glTF) and depth/normal maps from a reconstruction folder.
     Export(export::Args),
+    /// Shadow masks, confidences and the silhouette from the lights/ photos.
+    Masks(masks::Args),
 }
 
 /// Sets up `tracing` on stderr; `RUST_LOG` overrides the level.
@@ -70,5 +73,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Eval(a) => eval::run(a),
         Command::Import(a) => import::run(a),
         Command::Export(a) => export::run(a),
+        Command::Masks(a) => masks::run(a),
     }
 }

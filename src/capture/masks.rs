@@ -1,0 +1,841 @@
+//! Shadow masks from the `lights/` photos: for each light, which pixels see a point the light
+//! reaches, and how sure that is.
+//!
+//! A fixed grey threshold fails on photos (a lit black square is darker than a shadowed white
+//! one, ambient light lifts shadows, grazing light makes lit surfaces dark), so each pixel is
+//! compared with what it would show if lit:
+//!
+//! ```text
+//! I_i(p)   = max(L_i(p) - D(p), 0)            linear luminance of light i minus the dark frame
+//! E_i(p)   = max(n . l_i, 0) / r_i^2          ground pixels with a rig: irradiance of the plane
+//!                                             point X(p) (n up, l_i unit toward the light,
+//!                                             r_i = |light - X|; max(n . l_i, 0) if directional)
+//! E_i(p)   = 1                                elsewhere (object, or no rig): unknown, uniform
+//! rho(p)   = U_i { I_i(p) / E_i(p) : E_i(p) > 0 }   robust upper statistic over the lights
+//! r_i(p)   = I_i(p) / (rho(p) E_i(p))         about 1 when lit, about 0 in shadow
+//! ```
+//!
+//! `U` is the second largest value when it is within [`UPPER_STAT_AGREE`] of the largest (one
+//! bright outlier does not set the albedo), else the largest (a pixel lit by one light only).
+//!
+//! Per image the ratio is thresholded automatically: Otsu's two-class split `t` of the histogram
+//! of `r_i` over the pixels with a usable expected signal, with class means `m0 < t < m1`.
+//! Hysteresis: pixels below `t - h (t - m0)` are shadow seeds, pixels below `t + h (m1 - t)`
+//! are shadow when 4-connected to a seed. Then connected regions (shadow or lit) smaller than
+//! `speck_px` are flipped.
+//!
+//! Confidence, in [0, 1]: `min(1, |r - t| / (s (m - t)))` with `m` the mean of the class `r` is
+//! in and `s` = [`CONFIDENCE_SPAN`], times `min(1, rho E / min_signal)` (a tiny expected signal
+//! is noise), capped at [`UNSURE`] for saturated input pixels and pixels whose label the
+//! hysteresis or the speck filter changed.
+//!
+//! Given masks (`masks/`) are used as they are: 1 lit, 0 shadow, soft values between, confidence
+//! `|2 m - 1|` (1 for binary masks).
+//!
+//! The silhouette ([`silhouette`]: where the object may be seen) uses what the capture holds;
+//! see its documentation.
+
+use rayon::prelude::*;
+use thiserror::Error;
+
+use super::config::Encoding;
+use super::{image_io, Capture, CaptureError};
+use crate::rig::{Ground, Rig};
+
+/// The second largest value sets the albedo when it is at least this fraction of the largest.
+pub const UPPER_STAT_AGREE: f32 = 0.7;
+/// Distance from the threshold, as a fraction of the distance to the class mean, at which a
+/// pixel is fully confident.
+pub const CONFIDENCE_SPAN: f32 = 0.5;
+/// Confidence given to pixels that are unsure by nature (saturated, relabelled).
+pub const UNSURE: f32 = 0.3;
+
+/// What can go wrong while making masks.
+#[derive(Debug, Error)]
+pub enum MaskError {
+    /// Reading the capture.
+    #[error(transparent)]
+    Capture(#[from] CaptureError),
+    /// Inputs that do not fit together.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// Settings of the thresholding.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MaskOptions {
+    /// Shadow or lit regions smaller than this many pixels are flipped.
+    pub speck_px: usize,
+    /// Hysteresis band, as a fraction of the distance from the threshold to each class mean.
+    pub hysteresis: f32,
+    /// Expected signal (linear, 1 = white) below which a pixel is unsure; the default is the
+    /// linear value of 8/255 in sRGB, a few 8-bit noise steps.
+    pub min_signal: f32,
+    /// Input values (linear) at or above this are saturated.
+    pub saturation: f32,
+    /// Dilation of the silhouette, pixels (it only has to be generous).
+    pub silhouette_grow_px: usize,
+}
+
+impl Default for MaskOptions {
+    fn default() -> Self {
+        MaskOptions {
+            speck_px: 6,
+            hysteresis: 0.3,
+            min_signal: image_io::srgb_to_linear(8.0 / 255.0),
+            saturation: image_io::srgb_to_linear(254.5 / 255.0),
+            silhouette_grow_px: 2,
+        }
+    }
+}
+
+/// The masks of a capture: what the reconstruction reads.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ShadowObservations {
+    /// Per light, per pixel: 1 lit, 0 shadow (soft values only when given so).
+    pub masks: Vec<Vec<f32>>,
+    /// Per light, per pixel confidence in [0, 1].
+    pub confidence: Vec<Vec<f32>>,
+    /// Per pixel: true where the object may be seen; `None` when the capture cannot tell.
+    pub silhouette: Option<Vec<bool>>,
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// Per light: the ratio threshold used (`None` for given masks).
+    pub thresholds: Vec<Option<f32>>,
+    /// True when the masks came from `masks/`.
+    pub given: bool,
+}
+
+fn load_grey_all(cap: &Capture, paths: &[&std::path::Path]) -> Result<Vec<Vec<f32>>, MaskError> {
+    paths.par_iter().map(|p| cap.load_grey(p).map(|i| i.data).map_err(MaskError::from)).collect()
+}
+
+/// Shadow masks for every light of `cap`: given ones, or thresholded from `lights/`.
+pub fn threshold(
+    cap: &Capture,
+    rig: Option<&Rig>,
+    opts: &MaskOptions,
+) -> Result<ShadowObservations, MaskError> {
+    let (width, height) = cap.image_size;
+    let npix = (width * height) as usize;
+    let n = cap.lights.len();
+    if let Some(r) = rig {
+        if r.lights.len() != n {
+            return Err(MaskError::Invalid(format!(
+                "the rig has {} lights but {} has {n} images in lights/",
+                r.lights.len(),
+                cap.root.display()
+            )));
+        }
+    }
+    let sil = silhouette_with(cap, rig, opts)?;
+    if !cap.masks.is_empty() {
+        let masks: Vec<Vec<f32>> = cap
+            .masks
+            .par_iter()
+            .map(|m| {
+                image_io::load_linear(&m.path, Encoding::Linear)
+                    .map(|i| i.to_grey().data.into_iter().map(|v| v.clamp(0.0, 1.0)).collect::<Vec<f32>>())
+            })
+            .collect::<Result<_, _>>()?;
+        let confidence = masks.iter().map(|m| m.iter().map(|&v| (2.0 * v - 1.0).abs()).collect()).collect();
+        return Ok(ShadowObservations {
+            masks,
+            confidence,
+            silhouette: sil,
+            width,
+            height,
+            thresholds: vec![None; n],
+            given: true,
+        });
+    }
+
+    let paths: Vec<&std::path::Path> = cap.lights.iter().map(|l| l.path.as_path()).collect();
+    let raw = load_grey_all(cap, &paths)?;
+    let dark = match &cap.dark {
+        Some(p) => Some(cap.load_grey(p)?.data),
+        None => None,
+    };
+    let intensity: Vec<Vec<f32>> = raw
+        .par_iter()
+        .map(|l| match &dark {
+            Some(d) => l.iter().zip(d).map(|(&a, &b)| (a - b).max(0.0)).collect(),
+            None => l.clone(),
+        })
+        .collect();
+    let expected = expected_signal(&intensity, cap, rig, sil.as_deref())?;
+
+    let per_light: Vec<(Vec<f32>, Vec<f32>, f32)> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let mut ratio = vec![0f32; npix];
+            let mut signal = vec![0f32; npix];
+            let mut facing = vec![true; npix];
+            for p in 0..npix {
+                let s = expected[p * n + i];
+                signal[p] = s.max(0.0);
+                facing[p] = s > 0.0;
+                ratio[p] = if s > 0.0 { intensity[i][p] / s } else { 0.0 };
+            }
+            let saturated: Vec<bool> = raw[i].iter().map(|&v| v >= opts.saturation).collect();
+            label_image(&ratio, &signal, &saturated, &facing, width as usize, height as usize, opts)
+        })
+        .collect();
+    let mut masks = Vec::with_capacity(n);
+    let mut confidence = Vec::with_capacity(n);
+    let mut thresholds = Vec::with_capacity(n);
+    for (m, c, t) in per_light {
+        masks.push(m);
+        confidence.push(c);
+        thresholds.push(Some(t));
+    }
+    Ok(ShadowObservations { masks, confidence, silhouette: sil, width, height, thresholds, given: false })
+}
+
+/// Where a pixel's point is and how it is lit, before knowing the shadows.
+enum PixelModel {
+    /// On the ground plane: irradiance per light (cosine over squared distance).
+    Ground(Vec<f32>),
+    /// Somewhere near a known camera-frame point, normal unknown: per light the vector
+    /// `g_i = l_i / r_i^2` (or `l_i` for a directional light), for `I_i = max(b . g_i, 0)`.
+    Free(Vec<nalgebra::Vector3<f64>>),
+    /// Nothing known.
+    Unknown,
+}
+
+/// The robust upper statistic `U` of the module doc.
+fn upper_stat(values: impl Iterator<Item = f32>) -> f32 {
+    let (mut a0, mut a1) = (0.0f32, 0.0f32);
+    for a in values {
+        if a > a0 {
+            a1 = a0;
+            a0 = a;
+        } else if a > a1 {
+            a1 = a;
+        }
+    }
+    if a1 >= UPPER_STAT_AGREE * a0 {
+        a1
+    } else {
+        a0
+    }
+}
+
+/// Lights measuring at least this fraction of the brightest start the free-normal fit as lit.
+const FIT_LIT_START: f32 = 0.3;
+/// After a fit, lights measuring at least this fraction of the prediction count as lit.
+const FIT_LIT: f32 = 0.5;
+/// Fits of the free-normal model (each re-selects the lit lights).
+const FIT_ROUNDS: usize = 4;
+
+/// Per pixel, per light (pixel-major, `npix * n`): the intensity the pixel would show if lit;
+/// 0 or less where the surface faces away from the light.
+fn expected_signal(
+    intensity: &[Vec<f32>],
+    cap: &Capture,
+    rig: Option<&Rig>,
+    sil: Option<&[bool]>,
+) -> Result<Vec<f32>, MaskError> {
+    let (w, h) = (cap.image_size.0 as usize, cap.image_size.1 as usize);
+    let npix = w * h;
+    let n = intensity.len();
+    if let Some(r) = rig {
+        if (r.camera.width as usize, r.camera.height as usize) != (w, h) {
+            return Err(MaskError::Invalid(format!(
+                "the rig's camera is {}x{} but the images of {} are {w}x{h}",
+                r.camera.width,
+                r.camera.height,
+                cap.root.display()
+            )));
+        }
+    }
+    let plane = rig.and_then(|r| match r.ground {
+        Ground::Plane { n_cam, d } => Some((nalgebra::Vector3::from(n_cam), d)),
+        Ground::None => None,
+    });
+    let bound_cam =
+        rig.and_then(|r| r.bound.map(|b| (r.cam_from_world * nalgebra::Point3::from(b.center)).coords));
+    let model = |p: usize| -> PixelModel {
+        let Some(rig) = rig else { return PixelModel::Unknown };
+        let Some(dir) = rig.camera.pixel_ray((p % w) as f64, (p / w) as f64) else {
+            return PixelModel::Unknown;
+        };
+        let ray = crate::geom::Ray { origin: nalgebra::Vector3::zeros(), dir };
+        let t_plane = plane.and_then(|(nv, d)| crate::geom::ray_plane(&ray, &nv, d)).filter(|&t| t > 0.0);
+        let on_object = sil.is_some_and(|s| s[p]) || plane.is_none();
+        if !on_object {
+            if let (Some(t), Some((nv, _))) = (t_plane, plane) {
+                let x = dir * t;
+                let e = rig
+                    .lights
+                    .iter()
+                    .map(|l| {
+                        let (lv, r) = l.toward(&x);
+                        let c = nv.dot(&lv).max(0.0);
+                        if r.is_finite() {
+                            (c / (r * r)) as f32
+                        } else {
+                            c as f32
+                        }
+                    })
+                    .collect();
+                return PixelModel::Ground(e);
+            }
+        }
+        // The point: nearest the bound's centre along the ray, not below the plane; a guess
+        // within the bound's radius, which turns the light directions by a few degrees only.
+        let t = match (bound_cam, t_plane) {
+            (Some(c), tp) => {
+                let t = dir.dot(&c).max(0.0);
+                tp.map_or(t, |tp| t.min(tp))
+            }
+            (None, Some(tp)) => tp,
+            (None, None) => return PixelModel::Unknown,
+        };
+        let x = dir * t;
+        PixelModel::Free(
+            rig.lights
+                .iter()
+                .map(|l| {
+                    let (lv, r) = l.toward(&x);
+                    if r.is_finite() {
+                        lv / (r * r)
+                    } else {
+                        lv
+                    }
+                })
+                .collect(),
+        )
+    };
+    let mut out = vec![0f32; npix * n];
+    out.par_chunks_mut(n.max(1)).enumerate().with_min_len(1024).for_each(|(p, row)| {
+        let vals = |i: usize| intensity[i][p];
+        match model(p) {
+            PixelModel::Ground(e) => {
+                let rho = upper_stat((0..n).filter(|&i| e[i] > 0.0).map(|i| vals(i) / e[i]));
+                for i in 0..n {
+                    row[i] = if e[i] > 0.0 { rho * e[i] } else { 0.0 };
+                }
+            }
+            PixelModel::Free(g) => {
+                if !fit_free(&g, &vals, row) {
+                    row.fill(upper_stat((0..n).map(vals)));
+                }
+            }
+            PixelModel::Unknown => row.fill(upper_stat((0..n).map(vals))),
+        }
+    });
+    Ok(out)
+}
+
+/// Lambertian fit with a free normal: `I_i = max(b . g_i, 0)` over the lights taken as lit,
+/// least squares, re-selecting the lit lights from the prediction. Writes the prediction;
+/// false when fewer than three lights are lit or the system is degenerate.
+fn fit_free(g: &[nalgebra::Vector3<f64>], vals: &impl Fn(usize) -> f32, out: &mut [f32]) -> bool {
+    let n = g.len();
+    let top = (0..n).map(vals).fold(0.0f32, f32::max);
+    if top <= 0.0 {
+        return false;
+    }
+    let mut lit: Vec<bool> = (0..n).map(|i| vals(i) >= FIT_LIT_START * top).collect();
+    let mut b = nalgebra::Vector3::zeros();
+    for _ in 0..FIT_ROUNDS {
+        let mut ata = nalgebra::Matrix3::<f64>::zeros();
+        let mut atb = nalgebra::Vector3::<f64>::zeros();
+        let mut k = 0;
+        for i in (0..n).filter(|&i| lit[i]) {
+            ata += g[i] * g[i].transpose();
+            atb += g[i] * vals(i) as f64;
+            k += 1;
+        }
+        if k < 3 {
+            return false;
+        }
+        let Some(inv) = ata.try_inverse() else { return false };
+        b = inv * atb;
+        let next: Vec<bool> = (0..n)
+            .map(|i| {
+                let pred = b.dot(&g[i]) as f32;
+                pred > 0.0 && vals(i) >= FIT_LIT * pred
+            })
+            .collect();
+        if next == lit {
+            break;
+        }
+        lit = next;
+    }
+    for i in 0..n {
+        out[i] = b.dot(&g[i]) as f32;
+    }
+    true
+}
+
+/// Otsu's threshold of `values` (clamped to [0, hi]) over 256 bins; returns (t, m0, m1).
+pub fn otsu(values: impl Iterator<Item = f32>, hi: f32) -> Option<(f32, f32, f32)> {
+    const BINS: usize = 256;
+    let mut hist = [0u64; BINS];
+    let mut total = 0u64;
+    for v in values {
+        let b = ((v.clamp(0.0, hi) / hi) * (BINS as f32 - 1.0)).round() as usize;
+        hist[b] += 1;
+        total += 1;
+    }
+    if total == 0 {
+        return None;
+    }
+    let centre = |b: usize| (b as f64) * hi as f64 / (BINS as f64 - 1.0);
+    let sum_all: f64 = hist.iter().enumerate().map(|(b, &c)| c as f64 * centre(b)).sum();
+    let (mut w0, mut s0) = (0f64, 0f64);
+    let mut best: Option<(f64, usize, f64, f64)> = None;
+    for b in 0..BINS - 1 {
+        w0 += hist[b] as f64;
+        s0 += hist[b] as f64 * centre(b);
+        let w1 = total as f64 - w0;
+        if w0 == 0.0 || w1 == 0.0 {
+            continue;
+        }
+        let (m0, m1) = (s0 / w0, (sum_all - s0) / w1);
+        let between = w0 * w1 * (m0 - m1) * (m0 - m1);
+        if best.is_none_or(|bst| between > bst.0) {
+            best = Some((between, b, m0, m1));
+        }
+    }
+    let (_, b, m0, m1) = best?;
+    // The split lies between bin b and b + 1.
+    let t = (centre(b) + centre(b + 1)) / 2.0;
+    Some((t as f32, m0 as f32, m1 as f32))
+}
+
+/// Thresholds one ratio image; returns (mask, confidence, threshold).
+fn label_image(
+    ratio: &[f32],
+    signal: &[f32],
+    saturated: &[bool],
+    facing: &[bool],
+    w: usize,
+    h: usize,
+    opts: &MaskOptions,
+) -> (Vec<f32>, Vec<f32>, f32) {
+    const HI: f32 = 1.5;
+    let usable = |p: usize| facing[p] && signal[p] >= opts.min_signal && !saturated[p];
+    let (t, m0, m1) =
+        otsu((0..ratio.len()).filter(|&p| usable(p)).map(|p| ratio[p]), HI).unwrap_or((0.5, 0.0, 1.0));
+    let t_lo = t - opts.hysteresis * (t - m0);
+    let t_hi = t + opts.hysteresis * (m1 - t);
+    // Hysteresis: flood shadow from the seeds through the candidates.
+    let mut shadow = vec![false; ratio.len()];
+    let mut stack: Vec<usize> = Vec::new();
+    for p in 0..ratio.len() {
+        if !facing[p] || ratio[p] < t_lo {
+            shadow[p] = true;
+            stack.push(p);
+        }
+    }
+    while let Some(p) = stack.pop() {
+        let (x, y) = (p % w, p / w);
+        let mut visit = |q: usize| {
+            if !shadow[q] && ratio[q] < t_hi {
+                shadow[q] = true;
+                stack.push(q);
+            }
+        };
+        if x > 0 {
+            visit(p - 1);
+        }
+        if x + 1 < w {
+            visit(p + 1);
+        }
+        if y > 0 {
+            visit(p - w);
+        }
+        if y + 1 < h {
+            visit(p + w);
+        }
+    }
+    remove_specks(&mut shadow, w, h, opts.speck_px);
+    let mut mask = vec![0f32; ratio.len()];
+    let mut conf = vec![0f32; ratio.len()];
+    for p in 0..ratio.len() {
+        mask[p] = if shadow[p] { 0.0 } else { 1.0 };
+        if !facing[p] {
+            conf[p] = 1.0;
+            continue;
+        }
+        let r = ratio[p];
+        let raw_shadow = r < t;
+        let span = if raw_shadow { t - m0 } else { m1 - t }.max(1e-6);
+        let mut c = ((r - t).abs() / (CONFIDENCE_SPAN * span)).min(1.0);
+        c *= (signal[p] / opts.min_signal).min(1.0);
+        if saturated[p] || raw_shadow != shadow[p] {
+            c = c.min(UNSURE);
+        }
+        conf[p] = c;
+    }
+    (mask, conf, t)
+}
+
+/// Flips 4-connected regions of either label smaller than `min_px` (shadow first, then lit).
+pub fn remove_specks(label: &mut [bool], w: usize, h: usize, min_px: usize) {
+    if min_px <= 1 {
+        return;
+    }
+    for target in [true, false] {
+        let mut seen = vec![false; label.len()];
+        let mut region = Vec::new();
+        let mut stack = Vec::new();
+        for start in 0..label.len() {
+            if seen[start] || label[start] != target {
+                continue;
+            }
+            region.clear();
+            stack.push(start);
+            seen[start] = true;
+            while let Some(p) = stack.pop() {
+                region.push(p);
+                let (x, y) = (p % w, p / w);
+                let nb = [
+                    (x > 0).then(|| p - 1),
+                    (x + 1 < w).then(|| p + 1),
+                    (y > 0).then(|| p - w),
+                    (y + 1 < h).then(|| p + w),
+                ];
+                for q in nb.into_iter().flatten() {
+                    if !seen[q] && label[q] == target {
+                        seen[q] = true;
+                        stack.push(q);
+                    }
+                }
+            }
+            if region.len() < min_px {
+                for &p in &region {
+                    label[p] = !target;
+                }
+            }
+        }
+    }
+}
+
+/// Square dilation by `r` pixels (separable).
+pub fn dilate(m: &[bool], w: usize, h: usize, r: usize) -> Vec<bool> {
+    if r == 0 {
+        return m.to_vec();
+    }
+    let mut rows = vec![false; m.len()];
+    for y in 0..h {
+        let mut last: Option<usize> = None;
+        for x in 0..w {
+            if m[y * w + x] {
+                last = Some(x);
+            }
+            // Forward pass: within r to the left.
+            if last.is_some_and(|l| x - l <= r) {
+                rows[y * w + x] = true;
+            }
+        }
+        let mut next: Option<usize> = None;
+        for x in (0..w).rev() {
+            if m[y * w + x] {
+                next = Some(x);
+            }
+            if next.is_some_and(|n| n - x <= r) {
+                rows[y * w + x] = true;
+            }
+        }
+    }
+    let mut out = vec![false; m.len()];
+    for x in 0..w {
+        let mut last: Option<usize> = None;
+        for y in 0..h {
+            if rows[y * w + x] {
+                last = Some(y);
+            }
+            if last.is_some_and(|l| y - l <= r) {
+                out[y * w + x] = true;
+            }
+        }
+        let mut next: Option<usize> = None;
+        for y in (0..h).rev() {
+            if rows[y * w + x] {
+                next = Some(y);
+            }
+            if next.is_some_and(|n| n - y <= r) {
+                out[y * w + x] = true;
+            }
+        }
+    }
+    out
+}
+
+/// Where the object may be seen, with the default options. See [`silhouette_with`].
+pub fn silhouette(cap: &Capture, rig: Option<&Rig>) -> Result<Option<Vec<bool>>, MaskError> {
+    silhouette_with(cap, rig, &MaskOptions::default())
+}
+
+/// Where the object may be seen (generous: it must not miss object pixels).
+///
+/// `object_mask.png` when given. Else candidates `C` where `scene` differs from `ground` by more
+/// than [`SCENE_CHANGE`] (relative): the object, and the ground darkened around it by its
+/// occlusion of the ambient light. With `lightcal/` (the same view and lights without the
+/// object) each candidate is tested against the shadow hypothesis: on the ground,
+/// `q_i = (L_i - D) / (C_i - D)` is about 1 (lit) or about 0 (shadow) for every light. A
+/// candidate is object when `q_i > 1 + BRIGHTER` for a light (a shadow never brightens),
+/// when `q_i` lies in the band between shadow and lit for more than [`MIDDLE_LIGHTS`]
+/// lights (a ground pixel is in a penumbra for few lights), when no light lights it as it lights
+/// the ground, or where `scene` is brighter than `ground`. The result is closed over
+/// [`CLOSE_PX`] within `C`, then dilated by `silhouette_grow_px`.
+pub fn silhouette_with(
+    cap: &Capture,
+    rig: Option<&Rig>,
+    opts: &MaskOptions,
+) -> Result<Option<Vec<bool>>, MaskError> {
+    let _ = rig;
+    let (w, h) = (cap.image_size.0 as usize, cap.image_size.1 as usize);
+    let npix = w * h;
+    if let Some(p) = &cap.object_mask {
+        let m = image_io::load_linear(p, Encoding::Linear)?.to_grey();
+        return Ok(Some(m.data.iter().map(|&v| v > 0.5).collect()));
+    }
+    let (Some(g), Some(s)) = (&cap.ground, &cap.scene) else { return Ok(None) };
+    let g = cap.load_grey(g)?.data;
+    let s = cap.load_grey(s)?.data;
+    let cand: Vec<bool> =
+        g.iter().zip(&s).map(|(&a, &b)| (a - b).abs() > SCENE_CHANGE * a.max(b).max(0.02)).collect();
+    if cap.lightcal.is_empty() {
+        return Ok(Some(dilate(&cand, w, h, opts.silhouette_grow_px)));
+    }
+    let lp: Vec<&std::path::Path> = cap.lights.iter().map(|l| l.path.as_path()).collect();
+    let cp: Vec<&std::path::Path> = cap.lightcal.iter().map(|l| l.path.as_path()).collect();
+    let lights = load_grey_all(cap, &lp)?;
+    let cal = load_grey_all(cap, &cp)?;
+    let dark = match &cap.dark {
+        Some(p) => cap.load_grey(p)?.data,
+        None => vec![0.0; npix],
+    };
+    let lights: Vec<Vec<f32>> = lights.par_iter().map(|l| box3(l, &dark, w, h)).collect();
+    let cal: Vec<Vec<f32>> = cal.par_iter().map(|l| box3(l, &dark, w, h)).collect();
+    let floor = opts.min_signal;
+    let evidence: Vec<bool> = (0..npix)
+        .into_par_iter()
+        .with_min_len(4096)
+        .map(|p| {
+            if !cand[p] {
+                return false;
+            }
+            if s[p] > g[p] * (1.0 + SCENE_CHANGE) {
+                return true;
+            }
+            let (mut middle, mut lit, mut usable) = (0usize, 0usize, 0usize);
+            for i in 0..lights.len() {
+                let c = cal[i][p];
+                if c < floor {
+                    continue;
+                }
+                usable += 1;
+                let q = lights[i][p] / c;
+                if q > 1.0 + BRIGHTER {
+                    return true;
+                }
+                if q > 1.0 - LIT_BAND {
+                    lit += 1;
+                } else if q > SHADOW_BAND {
+                    middle += 1;
+                }
+            }
+            usable > 0 && (lit == 0 || middle > MIDDLE_LIGHTS)
+        })
+        .collect();
+    // Close the evidence within the candidates, so object pixels that happen to look like the
+    // ground under every light but sit between evidence pixels are kept.
+    let grown = dilate(&evidence, w, h, CLOSE_PX);
+    let obj: Vec<bool> = (0..npix).map(|p| evidence[p] || (grown[p] && cand[p])).collect();
+    Ok(Some(dilate(&obj, w, h, opts.silhouette_grow_px)))
+}
+
+/// Relative change between `ground` and `scene` that makes a pixel a candidate: far above sensor
+/// noise (sigma 1-3/255 in sRGB, under 2 % relative on lit white squares).
+pub const SCENE_CHANGE: f32 = 0.15;
+/// `q` above `1 + BRIGHTER` under some light: brighter than the empty view, so object.
+pub const BRIGHTER: f32 = 0.25;
+/// `q` within `LIT_BAND` of 1: lit as the empty ground.
+pub const LIT_BAND: f32 = 0.15;
+/// `q` below this: shadow.
+pub const SHADOW_BAND: f32 = 0.3;
+/// More lights than this with `q` between shadow and lit: object.
+pub const MIDDLE_LIGHTS: usize = 2;
+/// Closing radius of the evidence within the candidates, pixels.
+pub const CLOSE_PX: usize = 3;
+
+/// 3x3 box mean of `a - b` (clamped at 0): noise on dark squares matters more than sharpness.
+fn box3(a: &[f32], b: &[f32], w: usize, h: usize) -> Vec<f32> {
+    let mut out = vec![0f32; a.len()];
+    for y in 0..h {
+        for x in 0..w {
+            let (mut s, mut k) = (0f32, 0f32);
+            for yy in y.saturating_sub(1)..(y + 2).min(h) {
+                for xx in x.saturating_sub(1)..(x + 2).min(w) {
+                    let p = yy * w + xx;
+                    s += (a[p] - b[p]).max(0.0);
+                    k += 1.0;
+                }
+            }
+            out[y * w + x] = s / k;
+        }
+    }
+    out
+}
+
+/// Agreement of one estimated mask with the truth, away from true shadow edges.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct LightScore {
+    /// Fraction of the counted pixels where estimate and truth agree.
+    pub agreement: f64,
+    /// Same, over the counted pixels with confidence >= 0.5.
+    pub confident_agreement: f64,
+    /// Fraction of the counted pixels with confidence >= 0.5.
+    pub confident_fraction: f64,
+    /// Pixels counted (farther than `edge_px` from a true shadow edge).
+    pub pixels: usize,
+}
+
+/// Scores `mask` (1 lit) and `confidence` against `truth` (1 lit), skipping pixels within
+/// `edge_px` (Chebyshev) of a true shadow edge, as `eval::metrics::shadow_agreement` does.
+pub fn score_light(
+    mask: &[f32],
+    confidence: &[f32],
+    truth: &[f32],
+    w: u32,
+    h: u32,
+    edge_px: u32,
+) -> LightScore {
+    let lit_true: Vec<bool> = truth.iter().map(|&v| v >= 0.5).collect();
+    let skip = crate::eval::metrics::near_edge(&lit_true, w, h, edge_px);
+    let (mut n, mut same, mut nc, mut same_c) = (0usize, 0usize, 0usize, 0usize);
+    for p in 0..lit_true.len() {
+        if skip[p] {
+            continue;
+        }
+        let ok = (mask[p] >= 0.5) == lit_true[p];
+        n += 1;
+        same += usize::from(ok);
+        if confidence[p] >= 0.5 {
+            nc += 1;
+            same_c += usize::from(ok);
+        }
+    }
+    let frac = |a: usize, b: usize| if b > 0 { a as f64 / b as f64 } else { 0.0 };
+    LightScore {
+        agreement: frac(same, n),
+        confident_agreement: frac(same_c, nc),
+        confident_fraction: frac(nc, n),
+        pixels: n,
+    }
+}
+
+/// Object pixels a silhouette misses and pixels it adds, against a true object mask.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct SilhouetteScore {
+    /// True object pixels.
+    pub object_px: usize,
+    /// Pixels marked.
+    pub marked_px: usize,
+    /// Object pixels not marked, as a fraction of the object pixels.
+    pub missed_fraction: f64,
+    /// Marked pixels that are not object.
+    pub extra_px: usize,
+}
+
+/// Compares a silhouette with the true object mask.
+pub fn score_silhouette(est: &[bool], truth: &[bool]) -> SilhouetteScore {
+    let object_px = truth.iter().filter(|&&t| t).count();
+    let missed = est.iter().zip(truth).filter(|(&e, &t)| t && !e).count();
+    let extra_px = est.iter().zip(truth).filter(|(&e, &t)| e && !t).count();
+    SilhouetteScore {
+        object_px,
+        marked_px: est.iter().filter(|&&e| e).count(),
+        missed_fraction: if object_px > 0 { missed as f64 / object_px as f64 } else { 0.0 },
+        extra_px,
+    }
+}
+
+/// Writes `out/masks/<name>.png` (255 lit, 0 shadow), `out/masks/<name>_confidence.png`,
+/// `out/silhouette.png` (when known) and `out/masks_overview.png`.
+pub fn write_outputs(
+    cap: &Capture,
+    obs: &ShadowObservations,
+    out: &std::path::Path,
+) -> Result<(), MaskError> {
+    let dir = out.join("masks");
+    let io = |path: &std::path::Path| {
+        let path = path.to_path_buf();
+        move |source| MaskError::Capture(CaptureError::Io { path, source })
+    };
+    std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+    let (w, h) = (obs.width, obs.height);
+    let to_u8 = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
+    cap.lights.par_iter().enumerate().try_for_each(|(i, l)| {
+        let p = dir.join(format!("{}.png", l.name));
+        let m: Vec<u8> = obs.masks[i].iter().map(|&v| to_u8(v)).collect();
+        image_io::write_png8(&p, w, h, 1, &m).map_err(io(&p))?;
+        let p = dir.join(format!("{}_confidence.png", l.name));
+        let c: Vec<u8> = obs.confidence[i].iter().map(|&v| to_u8(v)).collect();
+        image_io::write_png8(&p, w, h, 1, &c).map_err(io(&p))
+    })?;
+    if let Some(s) = &obs.silhouette {
+        let p = out.join("silhouette.png");
+        let m: Vec<u8> = s.iter().map(|&v| if v { 255 } else { 0 }).collect();
+        image_io::write_png8(&p, w, h, 1, &m).map_err(io(&p))?;
+    }
+    let p = out.join("masks_overview.png");
+    let (ow, oh, rgb) = overview(cap, obs)?;
+    image_io::write_png8(&p, ow, oh, 3, &rgb).map_err(io(&p))
+}
+
+/// All masks in a grid over their images: lit pixels as the photo, shadow tinted blue, unsure
+/// pixels (confidence < 0.5) yellow, the silhouette outline red.
+pub fn overview(cap: &Capture, obs: &ShadowObservations) -> Result<(u32, u32, Vec<u8>), MaskError> {
+    const MAX_TILE: usize = 320;
+    const GAP: usize = 4;
+    let (w, h) = (obs.width as usize, obs.height as usize);
+    let n = obs.masks.len();
+    let step = w.max(h).div_ceil(MAX_TILE).max(1);
+    let (tw, th) = (w.div_ceil(step), h.div_ceil(step));
+    let cols = (n as f64).sqrt().ceil().max(1.0) as usize;
+    let rows = n.div_ceil(cols).max(1);
+    let (ow, oh) = (cols * (tw + GAP) + GAP, rows * (th + GAP) + GAP);
+    let mut rgb = vec![40u8; ow * oh * 3];
+    let paths: Vec<&std::path::Path> = cap.lights.iter().map(|l| l.path.as_path()).collect();
+    let imgs = load_grey_all(cap, &paths)?;
+    let edge = obs.silhouette.as_ref().map(|s| {
+        let grown = dilate(s, w, h, 1);
+        (0..w * h).map(|p| grown[p] && !s[p]).collect::<Vec<bool>>()
+    });
+    for (i, img) in imgs.iter().enumerate() {
+        let (ox, oy) = (GAP + (i % cols) * (tw + GAP), GAP + (i / cols) * (th + GAP));
+        // Brightness normalised per image so dim lights stay visible.
+        let mut sorted: Vec<f32> = img.iter().step_by(7).copied().collect();
+        sorted.sort_by(f32::total_cmp);
+        let top = sorted.get(sorted.len() * 99 / 100).copied().unwrap_or(1.0).max(1e-6);
+        for ty in 0..th {
+            for tx in 0..tw {
+                let p = (ty * step).min(h - 1) * w + (tx * step).min(w - 1);
+                let g = image_io::linear_to_srgb(img[p] / top) * 255.0;
+                let lit = obs.masks[i][p] >= 0.5;
+                let c = [g, g, g];
+                let mut c = if lit { c } else { [0.45 * g, 0.55 * g, 0.5 * g + 110.0] };
+                if obs.confidence[i][p] < 0.5 {
+                    c = [0.5 * c[0] + 120.0, 0.5 * c[1] + 110.0, 0.5 * c[2]];
+                }
+                if edge.as_ref().is_some_and(|e| e[p]) {
+                    c = [255.0, 30.0, 30.0];
+                }
+                let o = ((oy + ty) * ow + ox + tx) * 3;
+                for k in 0..3 {
+                    rgb[o + k] = c[k].clamp(0.0, 255.0) as u8;
+                }
+            }
+        }
+    }
+    Ok((ow as u32, oh as u32, rgb))
+}

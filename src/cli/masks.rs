@@ -1,0 +1,84 @@
+//! `umbra masks CAPTURE -o OUT`: shadow masks, confidences, silhouette and an overview picture.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use umbra::capture::masks::{score_light, score_silhouette, threshold, write_outputs, MaskOptions};
+use umbra::capture::Capture;
+use umbra::rig::Rig;
+
+/// Arguments of `umbra masks`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The capture folder.
+    pub capture: PathBuf,
+    /// Output folder (masks/, silhouette.png, masks_overview.png go there).
+    #[arg(short, long)]
+    pub out: PathBuf,
+    /// A calibrated rig (rig.json) for the ground irradiance model.
+    #[arg(long, conflicts_with = "truth_rig")]
+    pub rig: Option<PathBuf>,
+    /// Take the rig from the capture's gt/truth.json (to test the masks alone).
+    #[arg(long)]
+    pub truth_rig: bool,
+    /// Regions smaller than this many pixels are flipped.
+    #[arg(long, default_value_t = MaskOptions::default().speck_px)]
+    pub speck_px: usize,
+}
+
+pub fn run(a: Args) -> Result<()> {
+    let cap = Capture::load(&a.capture)?;
+    let rig: Option<Rig> = if let Some(p) = &a.rig {
+        Some(Rig::read_json(p).map_err(anyhow::Error::msg)?)
+    } else if a.truth_rig {
+        Some(umbra::recon::input::rig_from_truth(&cap)?)
+    } else {
+        None
+    };
+    let opts = MaskOptions { speck_px: a.speck_px, ..MaskOptions::default() };
+    let t0 = Instant::now();
+    let obs = threshold(&cap, rig.as_ref(), &opts)?;
+    let secs = t0.elapsed().as_secs_f64();
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    write_outputs(&cap, &obs, &a.out)?;
+    println!(
+        "{} masks ({}) in {secs:.3} s, {} x {}",
+        obs.masks.len(),
+        if obs.given { "given" } else { "thresholded" },
+        obs.width,
+        obs.height
+    );
+    if !cap.gt.shadows.is_empty() {
+        let mut worst = 1.0f64;
+        for (i, s) in cap.gt.shadows.iter().enumerate() {
+            let t = umbra::capture::image_io::load_linear(&s.path, umbra::capture::config::Encoding::Linear)?
+                .to_grey();
+            let sc = score_light(&obs.masks[i], &obs.confidence[i], &t.data, obs.width, obs.height, 1);
+            worst = worst.min(sc.agreement);
+            println!(
+                "{:<12} agreement {:.4}  confident {:.4} of {:.4}  threshold {}",
+                s.name,
+                sc.agreement,
+                sc.confident_agreement,
+                sc.confident_fraction,
+                obs.thresholds[i].map_or("given".into(), |t| format!("{t:.3}"))
+            );
+        }
+        println!("worst light agreement {worst:.4} (pixels > 1 px from a true shadow edge)");
+    }
+    if let (Some(est), Some(m)) = (&obs.silhouette, &cap.gt.mask) {
+        let t = umbra::capture::image_io::load_linear(m, umbra::capture::config::Encoding::Linear)?.to_grey();
+        let truth: Vec<bool> = t.data.iter().map(|&v| v >= 0.5).collect();
+        let s = score_silhouette(est, &truth);
+        println!(
+            "silhouette: {} px marked for {} object px; misses {:.4} %, {} extra px",
+            s.marked_px,
+            s.object_px,
+            100.0 * s.missed_fraction,
+            s.extra_px
+        );
+    }
+    println!("wrote {}", a.out.display());
+    Ok(())
+}
