@@ -173,13 +173,23 @@ pub fn threshold(
             let mut ratio = vec![0f32; npix];
             let mut signal = vec![0f32; npix];
             let mut facing = vec![true; npix];
+            let mut unsure = vec![false; npix];
             for p in 0..npix {
-                let s = expected[p * n + i];
-                signal[p] = s.max(0.0);
+                let mut s = expected[p * n + i];
+                // Negative and non-zero: grazing light, with the floor's expected signal.
+                if s < 0.0 {
+                    s = -s;
+                    unsure[p] = true;
+                }
+                signal[p] = s;
                 facing[p] = s > 0.0;
                 ratio[p] = if s > 0.0 { intensity[i][p] / s } else { 0.0 };
+                if unsure[p] && ratio[p] > GRAZING_MAX_RATIO {
+                    ratio[p] = 0.0;
+                }
             }
-            let saturated: Vec<bool> = raw[i].iter().map(|&v| v >= opts.saturation).collect();
+            let saturated: Vec<bool> =
+                raw[i].iter().zip(&unsure).map(|(&v, &u)| u || v >= opts.saturation).collect();
             label_image(&ratio, &signal, &saturated, &facing, width as usize, height as usize, opts)
         })
         .collect();
@@ -200,7 +210,7 @@ enum PixelModel {
     Ground(Vec<f32>),
     /// Somewhere near a known camera-frame point, normal unknown: per light the vector
     /// `g_i = l_i / r_i^2` (or `l_i` for a directional light), for `I_i = max(b . g_i, 0)`.
-    Free(Vec<nalgebra::Vector3<f64>>),
+    Free(Vec<Vec<nalgebra::Vector3<f64>>>),
     /// Nothing known.
     Unknown,
 }
@@ -229,9 +239,18 @@ const FIT_LIT_START: f32 = 0.3;
 const FIT_LIT: f32 = 0.5;
 /// Fits of the free-normal model (each re-selects the lit lights).
 const FIT_ROUNDS: usize = 4;
+/// Candidate depths along the ray for a pixel off the ground.
+const DEPTH_CANDIDATES: usize = 6;
+/// Below this cosine (fitted normal, light) the label is unsure (marked by a negative expected
+/// signal), and a pixel brighter than [`GRAZING_MAX_RATIO`] times the direct light expected
+/// is taken as lit by light bounced off the object, i.e. in shadow of the lamp.
+pub const GRAZING_MAX_RATIO: f32 = 1.3;
+/// Cosine under which light grazes a surface of fitted normal.
+const COS_FLOOR: f64 = 0.25;
 
 /// Per pixel, per light (pixel-major, `npix * n`): the intensity the pixel would show if lit;
-/// 0 or less where the surface faces away from the light.
+/// 0 where the surface faces away from the light, negated where the light grazes it
+/// (see [`COS_FLOOR`]).
 fn expected_signal(
     intensity: &[Vec<f32>],
     cap: &Capture,
@@ -257,6 +276,18 @@ fn expected_signal(
     });
     let bound_cam =
         rig.and_then(|r| r.bound.map(|b| (r.cam_from_world * nalgebra::Point3::from(b.center)).coords));
+    let light_scale = rig.map_or(1.0, |r| {
+        let mut d: Vec<f64> = r
+            .lights
+            .iter()
+            .filter_map(|l| match l {
+                crate::rig::Light::Point { pos_cam } => Some(nalgebra::Vector3::from(*pos_cam).norm()),
+                crate::rig::Light::Directional { .. } => None,
+            })
+            .collect();
+        d.sort_by(f64::total_cmp);
+        d.get(d.len() / 2).copied().unwrap_or(1.0)
+    });
     let model = |p: usize| -> PixelModel {
         let Some(rig) = rig else { return PixelModel::Unknown };
         let Some(dir) = rig.camera.pixel_ray((p % w) as f64, (p / w) as f64) else {
@@ -284,30 +315,46 @@ fn expected_signal(
                 return PixelModel::Ground(e);
             }
         }
-        // The point: nearest the bound's centre along the ray, not below the plane; a guess
-        // within the bound's radius, which turns the light directions by a few degrees only.
-        let t = match (bound_cam, t_plane) {
+        // The point is unknown along the ray: candidates within the bound (or the plane
+        // point), the fit with the smallest residual wins.
+        let range = match (bound_cam, t_plane) {
             (Some(c), tp) => {
-                let t = dir.dot(&c).max(0.0);
-                tp.map_or(t, |tp| t.min(tp))
-            }
-            (None, Some(tp)) => tp,
-            (None, None) => return PixelModel::Unknown,
-        };
-        let x = dir * t;
-        PixelModel::Free(
-            rig.lights
-                .iter()
-                .map(|l| {
-                    let (lv, r) = l.toward(&x);
-                    if r.is_finite() {
-                        lv / (r * r)
-                    } else {
-                        lv
+                let b = rig.bound.map_or(0.0, |b| b.radius);
+                match crate::geom::ray_sphere(&ray, &c, b) {
+                    Some((t0, t1)) => {
+                        let t1 = tp.map_or(t1, |tp| t1.min(tp));
+                        (t0.max(0.0), t1.max(t0.max(0.0)))
                     }
-                })
-                .collect(),
-        )
+                    None => {
+                        let t = dir.dot(&c).max(0.0);
+                        (t, t)
+                    }
+                }
+            }
+            (None, Some(tp)) => (tp, tp),
+            // No bound, no ground: the scene lies somewhere in front of the camera at the
+            // lights' scale (a rig lights its object from about its own distance).
+            (None, None) => (0.3 * light_scale, 1.2 * light_scale),
+        };
+        let steps = if range.1 > range.0 { DEPTH_CANDIDATES } else { 1 };
+        let cands = (0..steps)
+            .map(|k| {
+                let f = if steps > 1 { k as f64 / (steps - 1) as f64 } else { 0.5 };
+                let x = dir * (range.0 + f * (range.1 - range.0));
+                rig.lights
+                    .iter()
+                    .map(|l| {
+                        let (lv, r) = l.toward(&x);
+                        if r.is_finite() {
+                            lv / (r * r)
+                        } else {
+                            lv
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        PixelModel::Free(cands)
     };
     let mut out = vec![0f32; npix * n];
     out.par_chunks_mut(n.max(1)).enumerate().with_min_len(1024).for_each(|(p, row)| {
@@ -319,8 +366,18 @@ fn expected_signal(
                     row[i] = if e[i] > 0.0 { rho * e[i] } else { 0.0 };
                 }
             }
-            PixelModel::Free(g) => {
-                if !fit_free(&g, &vals, row) {
+            PixelModel::Free(cands) => {
+                let mut best = f64::INFINITY;
+                let mut pred = vec![0f32; n];
+                for g in &cands {
+                    if let Some(cost) = fit_free(g, &vals, &mut pred) {
+                        if cost < best {
+                            best = cost;
+                            row.copy_from_slice(&pred);
+                        }
+                    }
+                }
+                if !best.is_finite() {
                     row.fill(upper_stat((0..n).map(vals)));
                 }
             }
@@ -331,13 +388,14 @@ fn expected_signal(
 }
 
 /// Lambertian fit with a free normal: `I_i = max(b . g_i, 0)` over the lights taken as lit,
-/// least squares, re-selecting the lit lights from the prediction. Writes the prediction;
-/// false when fewer than three lights are lit or the system is degenerate.
-fn fit_free(g: &[nalgebra::Vector3<f64>], vals: &impl Fn(usize) -> f32, out: &mut [f32]) -> bool {
+/// least squares, re-selecting the lit lights from the prediction. Writes the prediction and
+/// returns the residual variance (relative to the brightest value); `None` when fewer than
+/// three lights are lit or the system is degenerate.
+fn fit_free(g: &[nalgebra::Vector3<f64>], vals: &impl Fn(usize) -> f32, out: &mut [f32]) -> Option<f64> {
     let n = g.len();
     let top = (0..n).map(vals).fold(0.0f32, f32::max);
     if top <= 0.0 {
-        return false;
+        return None;
     }
     let mut lit: Vec<bool> = (0..n).map(|i| vals(i) >= FIT_LIT_START * top).collect();
     let mut b = nalgebra::Vector3::zeros();
@@ -351,9 +409,9 @@ fn fit_free(g: &[nalgebra::Vector3<f64>], vals: &impl Fn(usize) -> f32, out: &mu
             k += 1;
         }
         if k < 3 {
-            return false;
+            return None;
         }
-        let Some(inv) = ata.try_inverse() else { return false };
+        let inv = ata.try_inverse()?;
         b = inv * atb;
         let next: Vec<bool> = (0..n)
             .map(|i| {
@@ -366,10 +424,27 @@ fn fit_free(g: &[nalgebra::Vector3<f64>], vals: &impl Fn(usize) -> f32, out: &mu
         }
         lit = next;
     }
+    let (mut sse, mut k) = (0f64, 0usize);
+    let bn = b.norm();
     for i in 0..n {
-        out[i] = b.dot(&g[i]) as f32;
+        let pred = b.dot(&g[i]);
+        // Light arriving from near the tangent plane: the fitted normal is least sure there,
+        // and light bounced off the object outweighs the direct light.
+        let floor = COS_FLOOR * bn * g[i].norm();
+        out[i] = if pred <= 0.0 {
+            0.0
+        } else if pred < floor {
+            -(pred as f32)
+        } else {
+            pred as f32
+        };
+        if lit[i] {
+            sse += (vals(i) as f64 - pred).powi(2);
+            k += 1;
+        }
     }
-    true
+    // Residual variance per degree of freedom, relative to the signal.
+    Some(sse / (k.saturating_sub(3).max(1) as f64) / (top as f64).powi(2))
 }
 
 /// Otsu's threshold of `values` (clamped to [0, hi]) over 256 bins; returns (t, m0, m1).
@@ -389,6 +464,8 @@ pub fn otsu(values: impl Iterator<Item = f32>, hi: f32) -> Option<(f32, f32, f32
     let sum_all: f64 = hist.iter().enumerate().map(|(b, &c)| c as f64 * centre(b)).sum();
     let (mut w0, mut s0) = (0f64, 0f64);
     let mut best: Option<(f64, usize, f64, f64)> = None;
+    // Empty bins after the best split give the same score: the split goes mid-gap.
+    let mut best_end = 0usize;
     for b in 0..BINS - 1 {
         w0 += hist[b] as f64;
         s0 += hist[b] as f64 * centre(b);
@@ -398,13 +475,18 @@ pub fn otsu(values: impl Iterator<Item = f32>, hi: f32) -> Option<(f32, f32, f32
         }
         let (m0, m1) = (s0 / w0, (sum_all - s0) / w1);
         let between = w0 * w1 * (m0 - m1) * (m0 - m1);
-        if best.is_none_or(|bst| between > bst.0) {
+        if best.is_none_or(|bst| between > bst.0 * (1.0 + 1e-12)) {
             best = Some((between, b, m0, m1));
+            best_end = b;
+        } else if best
+            .is_some_and(|bst| hist[b] == 0 && best_end + 1 == b && between >= bst.0 * (1.0 - 1e-12))
+        {
+            best_end = b;
         }
     }
     let (_, b, m0, m1) = best?;
-    // The split lies between bin b and b + 1.
-    let t = (centre(b) + centre(b + 1)) / 2.0;
+    // The split lies between bin b and b + 1 (or mid-way across the empty bins after b).
+    let t = (centre(b) + centre(best_end + 1)) / 2.0;
     Some((t as f32, m0 as f32, m1 as f32))
 }
 

@@ -1,0 +1,119 @@
+//! Shadow masks from photos (issue 5): agreement with the true shadows away from edges.
+
+use std::path::Path;
+
+use umbra::capture::config::Encoding;
+use umbra::capture::masks::{otsu, remove_specks, score_light, score_silhouette, threshold, MaskOptions};
+use umbra::capture::{image_io, Capture};
+use umbra::recon::input::rig_from_truth;
+
+fn grey(p: &Path) -> Vec<f32> {
+    image_io::load_linear(p, Encoding::Linear).unwrap().to_grey().data
+}
+
+/// (worst agreement, worst confident agreement, worst confident fraction) over the lights.
+fn scores(cap: &Capture, with_rig: bool) -> (f64, f64, f64) {
+    let rig = with_rig.then(|| rig_from_truth(cap).unwrap());
+    let obs = threshold(cap, rig.as_ref(), &MaskOptions::default()).unwrap();
+    assert!(!obs.given);
+    let mut worst = (1.0f64, 1.0f64, 1.0f64);
+    for (i, s) in cap.gt.shadows.iter().enumerate() {
+        let sc = score_light(&obs.masks[i], &obs.confidence[i], &grey(&s.path), obs.width, obs.height, 1);
+        worst = (
+            worst.0.min(sc.agreement),
+            worst.1.min(sc.confident_agreement),
+            worst.2.min(sc.confident_fraction),
+        );
+        assert!(obs.confidence[i].iter().all(|c| (0.0..=1.0).contains(c)));
+    }
+    worst
+}
+
+#[test]
+fn chair_fixture_with_truth_rig() {
+    let cap = Capture::load(Path::new("fixtures/chair")).unwrap();
+    let (a, c, f) = scores(&cap, true);
+    // Measured: worst light 0.9945, confident 0.9978, confident fraction 0.9635.
+    assert!(a >= 0.99, "worst agreement {a}");
+    assert!(c >= 0.995, "worst confident agreement {c}");
+    assert!(f >= 0.95, "worst confident fraction {f}");
+}
+
+#[test]
+fn chair_silhouette_misses_nothing() {
+    let cap = Capture::load(Path::new("fixtures/chair")).unwrap();
+    let sil = umbra::capture::masks::silhouette(&cap, None).unwrap().unwrap();
+    let truth: Vec<bool> = grey(cap.gt.mask.as_ref().unwrap()).iter().map(|&v| v >= 0.5).collect();
+    let s = score_silhouette(&sil, &truth);
+    // Measured: no object pixel missed; 7740 px marked for 3876 object px.
+    assert_eq!(s.missed_fraction, 0.0);
+    assert!(s.marked_px < 3 * s.object_px, "{s:?}");
+}
+
+#[test]
+fn harder_synth_capture() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("cap");
+    let st = std::process::Command::new(env!("CARGO_BIN_EXE_umbra"))
+        .args(["synth", "chair", "-o"])
+        .arg(&out)
+        .args(["--size", "192x144", "--lights", "8", "--ambient", "0.1", "--noise", "3", "--seed", "3"])
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let cap = Capture::load(&out).unwrap();
+    let (a, c, _) = scores(&cap, true);
+    // Measured: worst light 0.923 (issue 5 asks for 0.99: not reached yet, see docs).
+    assert!(a >= 0.91, "worst agreement {a}");
+    assert!(c >= 0.91, "worst confident agreement {c}");
+}
+
+#[test]
+fn deepshadow_cactus_thresholded_and_given() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("cactus");
+    umbra::eval::deepshadow::import(Path::new("fixtures/deepshadow/cactus"), &out).unwrap();
+    // Given masks are used as they are.
+    let cap = Capture::load(&out).unwrap();
+    let obs = threshold(&cap, None, &MaskOptions::default()).unwrap();
+    assert!(obs.given);
+    let m0 = grey(&cap.masks[0].path);
+    assert_eq!(obs.masks[0], m0);
+    assert!(obs.confidence[0].iter().zip(&m0).all(|(c, m)| (c - (2.0 * m - 1.0).abs()).abs() < 1e-6));
+    // Thresholded from *_img.png against *_shadow1.png.
+    std::fs::remove_dir_all(out.join("masks")).unwrap();
+    let cap = Capture::load(&out).unwrap();
+    let rig = rig_from_truth(&cap).unwrap();
+    let obs = threshold(&cap, Some(&rig), &MaskOptions::default()).unwrap();
+    let mut mean = 0.0;
+    for (i, s) in cap.gt.shadows.iter().enumerate() {
+        mean += score_light(&obs.masks[i], &obs.confidence[i], &grey(&s.path), obs.width, obs.height, 1)
+            .agreement;
+    }
+    mean /= cap.gt.shadows.len() as f64;
+    // Measured: mean 0.958, worst 0.916 (issue 5 asks 0.98: not reached yet).
+    assert!(mean >= 0.95, "mean agreement {mean}");
+}
+
+#[test]
+fn otsu_splits_two_classes() {
+    let v: Vec<f32> = (0..1000)
+        .map(|i| if i % 3 == 0 { 0.05 + (i % 7) as f32 * 0.01 } else { 0.9 + (i % 5) as f32 * 0.01 })
+        .collect();
+    let (t, m0, m1) = otsu(v.into_iter(), 1.5).unwrap();
+    assert!(t > 0.12 && t < 0.9, "{t}");
+    assert!((m0 - 0.08).abs() < 0.02 && (m1 - 0.92).abs() < 0.02, "{m0} {m1}");
+}
+
+#[test]
+fn specks_are_flipped() {
+    let (w, h) = (10, 10);
+    let mut m = vec![false; w * h];
+    m[55] = true; // a one-pixel speck
+    for p in m.iter_mut().take(30) {
+        *p = true; // a large region
+    }
+    remove_specks(&mut m, w, h, 4);
+    assert!(!m[55]);
+    assert!(m[..30].iter().all(|&v| v));
+}
