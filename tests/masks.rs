@@ -45,9 +45,10 @@ fn chair_silhouette_misses_nothing() {
     let sil = umbra::capture::masks::silhouette(&cap, None).unwrap().unwrap();
     let truth: Vec<bool> = grey(cap.gt.mask.as_ref().unwrap()).iter().map(|&v| v >= 0.5).collect();
     let s = score_silhouette(&sil, &truth);
-    // Measured: no object pixel missed; 7740 px marked for 3876 object px.
+    // Measured: no object pixel missed; 6961 px marked for 3876 object px (the |scene - ground|
+    // outline of recon::input marks 7740 before its own dilation).
     assert_eq!(s.missed_fraction, 0.0);
-    assert!(s.marked_px < 3 * s.object_px, "{s:?}");
+    assert!(s.marked_px < 2 * s.object_px, "{s:?}");
 }
 
 #[test]

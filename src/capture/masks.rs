@@ -665,8 +665,8 @@ pub fn silhouette(cap: &Capture, rig: Option<&Rig>) -> Result<Option<Vec<bool>>,
 /// candidate is object when `q_i > 1 + BRIGHTER` for a light (a shadow never brightens),
 /// when `q_i` lies in the band between shadow and lit for more than [`MIDDLE_LIGHTS`]
 /// lights (a ground pixel is in a penumbra for few lights), when no light lights it as it lights
-/// the ground, or where `scene` is brighter than `ground`. The result is closed over
-/// [`CLOSE_PX`] within `C`, then dilated by `silhouette_grow_px`.
+/// the ground, or where `scene` is brighter than `ground`. The result is grown by [`CLOSE_PX`]
+/// within `C`, its holes are filled, then it is dilated by `silhouette_grow_px`.
 pub fn silhouette_with(
     cap: &Capture,
     rig: Option<&Rig>,
@@ -732,7 +732,7 @@ pub fn silhouette_with(
     // ground under every light but sit between evidence pixels are kept.
     let grown = dilate(&evidence, w, h, CLOSE_PX);
     let obj: Vec<bool> = (0..npix).map(|p| evidence[p] || (grown[p] && cand[p])).collect();
-    Ok(Some(dilate(&obj, w, h, opts.silhouette_grow_px)))
+    Ok(Some(dilate(&fill_holes(&obj, w, h), w, h, opts.silhouette_grow_px)))
 }
 
 /// Relative change between `ground` and `scene` that makes a pixel a candidate: far above sensor
@@ -747,7 +747,7 @@ pub const SHADOW_BAND: f32 = 0.3;
 /// More lights than this with `q` between shadow and lit: object.
 pub const MIDDLE_LIGHTS: usize = 2;
 /// Closing radius of the evidence within the candidates, pixels.
-pub const CLOSE_PX: usize = 3;
+pub const CLOSE_PX: usize = 1;
 
 /// 3x3 box mean of `a - b` (clamped at 0): noise on dark squares matters more than sharpness.
 fn box3(a: &[f32], b: &[f32], w: usize, h: usize) -> Vec<f32> {
@@ -920,4 +920,33 @@ pub fn overview(cap: &Capture, obs: &ShadowObservations) -> Result<(u32, u32, Ve
         }
     }
     Ok((ow as u32, oh as u32, rgb))
+}
+
+/// Fills the holes of `m`: pixels not 4-connected to the image border through `false` pixels.
+pub fn fill_holes(m: &[bool], w: usize, h: usize) -> Vec<bool> {
+    let mut outside = vec![false; m.len()];
+    let mut stack: Vec<usize> = Vec::new();
+    for p in 0..m.len() {
+        let (x, y) = (p % w, p / w);
+        if (x == 0 || y == 0 || x + 1 == w || y + 1 == h) && !m[p] {
+            outside[p] = true;
+            stack.push(p);
+        }
+    }
+    while let Some(p) = stack.pop() {
+        let (x, y) = (p % w, p / w);
+        let nb = [
+            (x > 0).then(|| p - 1),
+            (x + 1 < w).then(|| p + 1),
+            (y > 0).then(|| p - w),
+            (y + 1 < h).then(|| p + w),
+        ];
+        for q in nb.into_iter().flatten() {
+            if !outside[q] && !m[q] {
+                outside[q] = true;
+                stack.push(q);
+            }
+        }
+    }
+    outside.iter().map(|&o| !o).collect()
 }
