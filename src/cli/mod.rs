@@ -7,6 +7,7 @@ mod eval;
 mod export;
 mod import;
 mod info;
+mod masks;
 mod recon;
 mod run;
 mod synth;
@@ -47,6 +48,8 @@ pub enum Command {
     Run(run::Args),
     /// Benchmarks: error against time.
     Bench(bench::Args),
+    /// Shadow masks, confidences and the silhouette from the lights/ photos.
+    Masks(masks::Args),
 }
 
 /// Sets up `tracing` on stderr; `RUST_LOG` overrides the level.
@@ -78,5 +81,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Import(a) => import::run(a),
         Command::Export(a) => export::run(a),
         Command::Run(a) => run::run(a, cli.quiet),
+        Command::Masks(a) => masks::run(a),
     }
 }
