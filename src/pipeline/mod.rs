@@ -119,7 +119,8 @@ impl Stage {
     /// The stages whose outputs this one reads.
     pub fn deps(self) -> &'static [Stage] {
         match self {
-            Stage::Calibration | Stage::Masks => &[],
+            Stage::Calibration => &[],
+            Stage::Masks => &[Stage::Calibration],
             Stage::Reconstruction => &[Stage::Calibration, Stage::Masks],
             Stage::Export => &[Stage::Calibration, Stage::Reconstruction],
             Stage::Evaluation => &[Stage::Calibration, Stage::Masks, Stage::Export],
@@ -195,8 +196,8 @@ impl Quality {
         let base = ReconConfig::default();
         match self {
             Quality::Draft => ReconConfig { levels: vec![32, 64], steps: vec![30, 30], batch: 8192, ..base },
-            Quality::Default => ReconConfig { levels: vec![40, 80], steps: vec![80, 80], ..base },
-            Quality::High => base,
+            Quality::Default => base,
+            Quality::High => ReconConfig { steps: vec![200, 300], ..base },
         }
     }
 
@@ -503,71 +504,29 @@ struct MasksJson {
     source: String,
     warnings: Vec<String>,
     silhouette: bool,
+    #[serde(default)]
+    confidence: bool,
 }
 
-/// Mask stage: `masks/` when the capture gives them, else `gt/shadow/` (stand-in, warned).
-/// The silhouette comes from `object_mask.png` or `ground`/`scene`
-/// ([`crate::recon::input::silhouette`]), else from `gt/mask.png` with truth masks.
-pub fn masks(cap: &Capture) -> Result<MaskSet, PipelineError> {
-    use rayon::prelude::*;
+/// Mask stage: `masks/` when the capture gives them (used as they are), else the lights/
+/// images thresholded against the calibrated rig's expected irradiance
+/// ([`crate::capture::masks::threshold`]), with a confidence per pixel. The silhouette comes
+/// from [`crate::capture::masks::silhouette`].
+pub fn masks(cap: &Capture, rig: Option<&Rig>) -> Result<MaskSet, PipelineError> {
     let st = Stage::Masks;
-    let mut warnings = Vec::new();
-    let (files, source) = if !cap.masks.is_empty() {
-        (&cap.masks, "masks/")
-    } else if !cap.gt.shadows.is_empty() {
-        tracing::warn!("{TRUTH_MASKS_WARNING}");
-        warnings.push(TRUTH_MASKS_WARNING.to_string());
-        (&cap.gt.shadows, "gt/shadow/")
-    } else {
-        return Err(stage_err(
-            st,
-            &cap.root.join("masks"),
-            "no shadow masks: shadow thresholding is not implemented yet; give masks/ (one PNG per lights/ image)",
-        ));
-    };
-    let masks: Vec<Vec<f32>> = files
-        .par_iter()
-        .map(|f| {
-            image_io::load_linear(&f.path, Encoding::Linear)
-                .map(|m| m.to_grey().data)
-                .map_err(|e| stage_err(st, &f.path, e))
-        })
-        .collect::<Result<_, _>>()?;
-    let silhouette = if cap.object_mask.is_some() || (cap.ground.is_some() && cap.scene.is_some()) {
-        crate::recon::input::silhouette(cap, 2).map_err(|e| stage_err(st, &cap.root, e))?
-    } else if let (true, Some(m)) = (source == "gt/shadow/", &cap.gt.mask) {
-        let img = image_io::load_linear(m, Encoding::Linear).map_err(|e| stage_err(st, m, e))?.to_grey();
-        Some(dilate(&img.data.iter().map(|&v| v > 0.5).collect::<Vec<_>>(), img.width as usize, 1))
-    } else {
-        None
-    };
+    let obs = crate::capture::masks::threshold(cap, rig, &crate::capture::masks::MaskOptions::default())
+        .map_err(|e| stage_err(st, &cap.root.join("lights"), e))?;
+    let source = if cap.masks.is_empty() { "thresholded" } else { "masks/" };
     Ok(MaskSet {
         names: cap.lights.iter().map(|l| l.name.clone()).collect(),
-        width: cap.image_size.0,
-        height: cap.image_size.1,
-        masks,
-        confidence: None,
-        silhouette,
+        width: obs.width,
+        height: obs.height,
+        masks: obs.masks,
+        confidence: Some(obs.confidence),
+        silhouette: obs.silhouette,
         source: source.into(),
-        warnings,
+        warnings: Vec::new(),
     })
-}
-
-fn dilate(m: &[bool], w: usize, r: usize) -> Vec<bool> {
-    let h = m.len() / w.max(1);
-    let mut out = m.to_vec();
-    for y in 0..h {
-        for x in 0..w {
-            if m[y * w + x] {
-                for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
-                    for xx in x.saturating_sub(r)..(x + r + 1).min(w) {
-                        out[yy * w + xx] = true;
-                    }
-                }
-            }
-        }
-    }
-    out
 }
 
 /// Writes `masks/<name>.png` (8 bit, 255 lit), `silhouette.png`, `masks.json` and the
@@ -589,6 +548,20 @@ pub fn write_masks(m: &MaskSet, cap: &Capture, out: &Path) -> Result<Vec<String>
             Ok(format!("masks/{n}.png"))
         })
         .collect::<Result<_, PipelineError>>()?;
+    if let Some(conf) = &m.confidence {
+        let more: Vec<String> = m
+            .names
+            .par_iter()
+            .zip(conf)
+            .map(|(n, c)| {
+                let p = dir.join(format!("{n}_confidence.png"));
+                let bytes: Vec<u8> = c.iter().map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+                image_io::write_png8(&p, w, h, 1, &bytes).map_err(|e| stage_err(st, &p, e))?;
+                Ok(format!("masks/{n}_confidence.png"))
+            })
+            .collect::<Result<_, PipelineError>>()?;
+        names.extend(more);
+    }
     if let Some(s) = &m.silhouette {
         let p = out.join("silhouette.png");
         let bytes: Vec<u8> = s.iter().map(|&b| if b { 255 } else { 0 }).collect();
@@ -605,6 +578,7 @@ pub fn write_masks(m: &MaskSet, cap: &Capture, out: &Path) -> Result<Vec<String>
         source: m.source.clone(),
         warnings: m.warnings.clone(),
         silhouette: m.silhouette.is_some(),
+        confidence: m.confidence.is_some(),
     };
     let text = serde_json::to_string_pretty(&json).map_err(|e| stage_err(st, &p, e))?;
     image_io::write_atomic(&p, text.as_bytes()).map_err(|e| stage_err(st, &p, e))?;
@@ -635,12 +609,27 @@ pub fn read_masks(out: &Path) -> Result<MaskSet, PipelineError> {
     } else {
         None
     };
+    let confidence = if json.confidence {
+        let c: Vec<Vec<f32>> = json
+            .names
+            .par_iter()
+            .map(|n| {
+                let p = out.join("masks").join(format!("{n}_confidence.png"));
+                image_io::load_linear(&p, Encoding::Linear)
+                    .map(|m| m.to_grey().data)
+                    .map_err(|e| stage_err(st, &p, e))
+            })
+            .collect::<Result<_, _>>()?;
+        Some(c)
+    } else {
+        None
+    };
     Ok(MaskSet {
         names: json.names,
         width,
         height,
         masks: imgs.into_iter().map(|i| i.data).collect(),
-        confidence: None,
+        confidence,
         silhouette,
         source: json.source,
         warnings: json.warnings,
@@ -1005,9 +994,11 @@ pub fn run(
                 o
             }
             Stage::Masks => {
-                let m = masks(&cap)?;
+                let rig = ctx.calibration(out)?.rig.clone();
+                let m = masks(&cap, Some(&rig))?;
                 let o = write_masks(&m, &cap, out)?;
-                ctx.masks = Some(m);
+                // What the reconstruction reads is what is on disk (8-bit), cached or not.
+                ctx.masks = Some(read_masks(out)?);
                 o
             }
             Stage::Reconstruction => {
