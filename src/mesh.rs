@@ -115,6 +115,9 @@ impl Mesh {
         let with_n = self.normals.len() == self.positions.len() && !self.normals.is_empty();
         if with_n {
             for n in &self.normals {
+                // A NaN normal (zero gradient) would make the file unreadable, here and in
+                // other tools; a zero normal says "unknown" and keeps `v//vn` indexing intact.
+                let n = n.map(|c| if c.is_finite() { c } else { 0.0 });
                 let _ = writeln!(s, "vn {:.6} {:.6} {:.6}", n[0], n[1], n[2]);
             }
         }

@@ -3,8 +3,8 @@
 
 mod calibrate;
 mod eval;
-mod import;
 mod export;
+mod import;
 mod info;
 mod recon;
 mod synth;
