@@ -57,9 +57,20 @@ fn default_cam() -> CameraModel {
     }
 }
 
+/// The warning's kind: text before a colon, numbers replaced, so seeds deduplicate.
 fn short(w: &str) -> String {
     let w = w.split(':').next().unwrap_or(w);
-    w.chars().take(60).collect()
+    let mut out = String::new();
+    for c in w.chars().take(70) {
+        if c.is_ascii_digit() || (c == '.' && out.ends_with('#')) {
+            if !out.ends_with('#') {
+                out.push('#');
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
 }
 
 fn run(s: &Setup) -> Point {
@@ -82,7 +93,10 @@ fn run(s: &Setup) -> Point {
             }
             Ok(Err(e)) => {
                 let name = format!("{e:?}").split('(').next().unwrap_or("").to_string();
-                p.errors.push(format!("{name}: {}", short(&e.to_string())));
+                let msg = format!("{name}: {}", short(&e.to_string()));
+                if !p.errors.contains(&msg) {
+                    p.errors.push(msg);
+                }
                 continue;
             }
             Ok(Ok(r)) => r,
@@ -105,7 +119,7 @@ fn run(s: &Setup) -> Point {
         p.model_px = p.model_px.max(d);
         p.rms_px += r.rms_px;
         let z = if sigma > 0.0 { err / sigma } else { f64::INFINITY };
-        if err > 0.0 {
+        if err > 1e-6 {
             p.z_max = p.z_max.max(z);
         }
         if !r.warnings.is_empty() {
@@ -213,7 +227,7 @@ fn main() {
         &mut body,
         &mut problems,
         "views",
-        [2usize, 3, 4, 5, 8, 12, 20, 30]
+        [1usize, 2, 3, 4, 5, 8, 12, 20, 30]
             .iter()
             .map(|&v| (v.to_string(), Setup { views: v, ..base(0.5) }))
             .collect(),
@@ -294,8 +308,8 @@ Each point is calibrated from {} seeds (`calib::calibrate_from_corners`, default
 }
 
 const LIMITS: &str = "## What the limits mean for a user\n\n\
-- **Noise**: the focal error grows linearly with corner noise (slope above). Corner detection on a sharp photo is at 0.05-0.2 px, where the focal error stays well under 0.1 %; a blurred or JPEG-crushed board at 1-2 px still gives a usable camera for shadow carving, and the reported sigma says so.\n\
-- **Views**: 2 views fail with `Underdetermined`; 3 views solve with a warning; the error falls roughly as 1/sqrt(views). 12-20 views is the practical sweet spot.\n\
-- **Fronto-parallel views**: when every view faces the camera the focal length is not observable: umbra warns (`every view is within ... deg of fronto-parallel` and/or `fx is uncertain`) rather than returning a confident value. Tilt the board 20-50 deg in most photos.\n\
-- **Strong distortion** (k1 = -0.4, barrel): solved through the pinhole-first initialisation; the error is comparable to the benign lens.\n\
-- **Oblique boards**: up to 70-75 deg the corners are still informative (foreshortening raises the effective noise along one axis); detection on real photos, not the solver, is what limits such views.\n";
+- **Noise**: the focal error grows linearly with corner noise (about 0.5 % of fx per px with 15 views; slope above), and the reported sigma tracks it (max err/sigma about 1). Sub-pixel corners on a sharp photo (0.05-0.2 px) give fx to better than 0.1 %; a blurred board at 1-2 px gives 0.5-1 % and the warning `fx is uncertain` (sigma above 1 %).\n\
+- **Views**: 1 view is refused (`Underdetermined`); 2 views solve but with `only 2 usable views` and a 5-15 % focal error; 3-5 views reach about 0.5-1 % at 0.5 px noise with `fx is uncertain`; 12-20 views is the practical sweet spot.\n\
+- **Fronto-parallel views**: with every view within 10 deg of facing the camera the focal length is not observable (errors of 3 % to several hundred %); umbra never returns such a value silently: every seed warned `every view is within # deg of fronto-parallel` and `fx is uncertain`, with a reported sigma as large as the error. Tilt the board 20-50 deg in most photos.\n\
+- **Strong distortion** (k1 = -0.4): solved through the pinhole-first initialisation, but the focal error doubles (0.5 % against 0.25 %) and the reported sigma is optimistic by up to 2.6x: prefer more views and corners near the image edges for such lenses.\n\
+- **Oblique boards**: 50-75 deg views are the most informative about fx in this synthetic test (0.1-0.2 %); on real photos corner detection, not the solver, limits such views.\n";
