@@ -576,9 +576,19 @@ fn regressions() {
         ("mesh_writers", "75b23afb59ea84e39b13ffa38cbebd31579ffe5f5215c0d26ea48b9d49dd841ff06d627269"),
         ("mesh_writers", "0042d62388fba9e8c7eddd7c77000039a5"),
     ];
-    for (name, hex) in cases {
-        let input: Vec<u8> =
-            (0..hex.len() / 2).map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).unwrap()).collect();
+    let mut inputs: Vec<(&str, Vec<u8>)> = cases
+        .iter()
+        .map(|(name, hex)| {
+            (
+                *name,
+                (0..hex.len() / 2).map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).unwrap()).collect(),
+            )
+        })
+        .collect();
+    // exr: a 439-byte file whose header made the exr crate allocate over 1 GiB (and, in a
+    // sibling case, abort on 9 GB); `load_exr` now checks the header sizes first.
+    inputs.push(("exr", include_bytes!("../fixtures/stress/exr-huge-alloc.exr").to_vec()));
+    for (name, input) in inputs {
         let t = targets().into_iter().find(|t| t.name == name).unwrap();
         let run = t.run;
         match run_case(move || run(input)) {

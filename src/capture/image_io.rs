@@ -128,9 +128,44 @@ pub fn load_linear(path: &Path, encoding: Encoding) -> Result<ImageF32, CaptureE
     Ok(ImageF32 { width, height, channels, data })
 }
 
+/// Largest EXR layer read (samples over all channels): 128 M samples is 512 MB of f32, far
+/// beyond any rig photo; a corrupt header claiming more would otherwise be allocated as is.
+const MAX_EXR_SAMPLES: usize = 1 << 27;
+
+/// Refuses EXR headers whose sizes a decoder would allocate blindly (fuzzing found a
+/// 9 GB allocation, then an abort, from a 439-byte file).
+fn check_exr_header(path: &Path) -> Result<(), CaptureError> {
+    let file_len = std::fs::metadata(path).map_err(|e| image_err(path, e))?.len();
+    let meta = exr::meta::MetaData::read_from_file(path, false).map_err(|e| image_err(path, e))?;
+    for h in meta.headers.iter() {
+        let s = h.layer_size;
+        let n = s.width().saturating_mul(s.height()).saturating_mul(h.channels.list.len().max(1));
+        if n > MAX_EXR_SAMPLES {
+            return Err(image_err(
+                path,
+                format!(
+                    "EXR layer of {} x {} x {} samples is too large",
+                    s.width(),
+                    s.height(),
+                    h.channels.list.len()
+                ),
+            ));
+        }
+        // Every chunk has an 8-byte entry in the offset table, so a real file is at least that long.
+        if (h.chunk_count as u64).saturating_mul(8) > file_len {
+            return Err(image_err(
+                path,
+                format!("EXR header claims {} chunks in a {file_len}-byte file", h.chunk_count),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Reads the first layer of an EXR: `Y`, `Z` or one channel as grey; `R G B` as colour.
 pub fn load_exr(path: &Path) -> Result<ImageF32, CaptureError> {
     use exr::prelude::*;
+    check_exr_header(path)?;
     let image = read()
         .no_deep_data()
         .largest_resolution_level()
