@@ -318,8 +318,12 @@ fn sdf_case(bytes: Vec<u8>) -> Result<(), String> {
                 return Err(format!("non-finite value at {p:?}"));
             }
         }
-        if g.to_bytes() != bytes {
-            return Err("to_bytes differs from the bytes read".into());
+        // The JSON header may be spelled differently (whitespace, number forms), so compare
+        // what the written bytes read back as, not the bytes.
+        match SdfGrid::from_bytes(&g.to_bytes()) {
+            Ok(back) if back == g => {}
+            Ok(_) => return Err("the grid changed in a write/read round trip".into()),
+            Err(e) => return Err(format!("the grid as written does not read back: {e}")),
         }
     }
     Ok(())
@@ -588,6 +592,9 @@ fn regressions() {
     // exr: a 439-byte file whose header made the exr crate allocate over 1 GiB (and, in a
     // sibling case, abort on 9 GB); `load_exr` now checks the header sizes first.
     inputs.push(("exr", include_bytes!("../fixtures/stress/exr-huge-alloc.exr").to_vec()));
+    // sdf_bin: a stored value of about 1e38 (a flipped exponent bit) made `eval_grad` return
+    // inf; `from_bytes` now refuses values above 1e6 m and voxels below 1e-9 m.
+    inputs.push(("sdf_bin", include_bytes!("../fixtures/stress/sdf-huge-value.bin").to_vec()));
     for (name, input) in inputs {
         let t = targets().into_iter().find(|t| t.name == name).unwrap();
         let run = t.run;

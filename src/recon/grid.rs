@@ -39,6 +39,10 @@ const VERSION: u32 = 1;
 /// Refuses headers that would allocate absurd amounts (hostile or corrupt files).
 const MAX_SAMPLES_PER_AXIS: usize = 4096;
 const MAX_HEADER_BYTES: u32 = 1 << 20;
+/// Largest |value| (and truncation) accepted, metres: no tabletop SDF comes near it, and it keeps
+/// trilinear sums and gradients (divided by a voxel of at least [`MIN_VOXEL`]) finite in f32.
+const MAX_ABS_VALUE: f32 = 1e6;
+const MIN_VOXEL: f64 = 1e-9;
 
 /// Errors reading or building a grid.
 #[derive(Debug, Error)]
@@ -445,11 +449,13 @@ impl SdfGrid {
                 header.dims
             ));
         }
-        if !(header.voxel.is_finite() && header.voxel > 0.0) || header.origin.iter().any(|v| !v.is_finite()) {
+        if !(header.voxel.is_finite() && header.voxel >= MIN_VOXEL)
+            || header.origin.iter().any(|v| !v.is_finite())
+        {
             return Err("voxel must be positive and origin finite".into());
         }
-        if !(header.truncation.is_finite() && header.truncation > 0.0) {
-            return Err("truncation must be positive".into());
+        if !(header.truncation.is_finite() && header.truncation > 0.0 && header.truncation <= MAX_ABS_VALUE) {
+            return Err(format!("truncation must be positive and at most {MAX_ABS_VALUE} m"));
         }
         let total = header.dims.iter().map(|d| d / BLOCK).product::<usize>();
         if header.stored_blocks > total {
@@ -480,8 +486,9 @@ impl SdfGrid {
         }
         let values: Vec<f32> =
             vb.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
-        if values.iter().any(|v| !v.is_finite()) {
-            return Err("a stored value is NaN or infinite".into());
+        // Fuzzing found finite but huge values (1e38) whose interpolation overflows to inf.
+        if values.iter().any(|v| !v.is_finite() || v.abs() > MAX_ABS_VALUE) {
+            return Err(format!("a stored value is NaN, infinite or above {MAX_ABS_VALUE} m"));
         }
         Ok(SdfGrid {
             origin: header.origin,
