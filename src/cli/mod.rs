@@ -3,8 +3,8 @@
 
 mod calibrate;
 mod eval;
-mod export;
 mod import;
+mod export;
 mod info;
 mod recon;
 mod synth;

@@ -136,11 +136,7 @@ pub fn quick_truth_check(
 
 /// `OUT/depth.exr` (channel `Z`, camera z-depth in metres, 0 where no surface) and
 /// `OUT/normal.exr` (`R G B` = camera-frame unit normal) of the fixed view.
-pub fn write_view_maps(
-    grid: &umbra::recon::SdfGrid,
-    rig: &umbra::rig::Rig,
-    out: &std::path::Path,
-) -> Result<()> {
+pub fn write_view_maps(grid: &umbra::recon::SdfGrid, rig: &umbra::rig::Rig, out: &std::path::Path) -> Result<()> {
     let (depth, normal) = umbra::recon::render::view_maps(grid, rig);
     let (w, h) = (rig.camera.width, rig.camera.height);
     umbra::capture::image_io::write_exr(&out.join("depth.exr"), w, h, &["Z"], &[&depth])?;

@@ -227,12 +227,8 @@ fn hits(grid: &SdfGrid, input: &ReconInput, cam: &Vector3<f64>, rays: &[Option<V
             let dd = [d.x, d.y, d.z];
             // Only rays that meet the bound can see the object.
             let meets = bound.is_none_or(|b| {
-                crate::geom::ray_sphere(
-                    &crate::geom::Ray { origin: *cam, dir: d },
-                    &Vector3::from(b.center),
-                    b.radius,
-                )
-                .is_some_and(|(_, t1)| t1 > 0.0)
+                crate::geom::ray_sphere(&crate::geom::Ray { origin: *cam, dir: d }, &Vector3::from(b.center), b.radius)
+                    .is_some_and(|(_, t1)| t1 > 0.0)
             });
             if let Some(t) = meets.then(|| render::first_hit(grid, o, dd, step, limit)).flatten() {
                 let x = cam + d * t;
@@ -330,8 +326,7 @@ fn hull_floor(g: &SdfGrid, dense: &[f32], band: f32) -> Vec<f32> {
         }
         let (bx, by, bz) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
         for l in 0..BLOCK3 {
-            let (i, j, k) =
-                (bx * BLOCK + l % BLOCK, by * BLOCK + (l / BLOCK) % BLOCK, bz * BLOCK + l / (BLOCK * BLOCK));
+            let (i, j, k) = (bx * BLOCK + l % BLOCK, by * BLOCK + (l / BLOCK) % BLOCK, bz * BLOCK + l / (BLOCK * BLOCK));
             floor[s * BLOCK3 + l] = dense[i + g.dims[0] * (j + g.dims[1] * k)].min(band);
         }
     }
@@ -557,8 +552,7 @@ pub fn reconstruct(
             }
         };
         // Per stored value of `g`, the hull's signed distance at that sample (the floor).
-        let floor: Vec<f32> =
-            if cfg.hull_constraint { hull_floor(&g, &carved_dense, band) } else { Vec::new() };
+        let floor: Vec<f32> = if cfg.hull_constraint { hull_floor(&g, &carved_dense, band) } else { Vec::new() };
         carved_finest = Some(carved);
         let mut adam = Adam::new(g.values.len());
         let mut hit_list: Vec<Hit> = Vec::new();
