@@ -193,6 +193,24 @@ pub fn ray_sphere(ray: &Ray, center: &Vector3<f64>, radius: f64) -> Option<(f64,
     Some((-b - s, -b + s))
 }
 
+/// Entry and exit parameters of the line `origin + t dir` through the axis-aligned box
+/// `[lo, hi]` (slab method, unclamped: `t0` may be negative); `None` when it misses.
+pub fn ray_box(o: [f64; 3], d: [f64; 3], lo: [f64; 3], hi: [f64; 3]) -> Option<(f64, f64)> {
+    let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
+    for a in 0..3 {
+        if d[a].abs() < 1e-300 {
+            if o[a] < lo[a] || o[a] > hi[a] {
+                return None;
+            }
+            continue;
+        }
+        let (ta, tb) = ((lo[a] - o[a]) / d[a], (hi[a] - o[a]) / d[a]);
+        t0 = t0.max(ta.min(tb));
+        t1 = t1.min(ta.max(tb));
+    }
+    (t0 <= t1).then_some((t0, t1))
+}
+
 /// Natural order of file names: digit runs compare by value (`2.png` before `10.png`).
 pub fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
     use std::cmp::Ordering;

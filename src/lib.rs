@@ -19,4 +19,5 @@ pub mod mesh;
 pub mod pipeline;
 pub mod recon;
 pub mod rig;
+pub mod rng;
 pub mod synth;

@@ -260,30 +260,7 @@ pub fn normal_mae(est: &NormalMap, gt: &NormalMap, mask: Option<&[bool]>) -> Res
     Ok(NormalMae { mae_deg: Some(mae), median_deg: Some(angles[angles.len() / 2]), pixels: angles.len() })
 }
 
-/// SplitMix64: a tiny seeded generator, so sampled metrics are reproducible bit for bit.
-#[derive(Clone, Debug)]
-pub struct SplitMix64(u64);
-
-impl SplitMix64 {
-    /// A generator from a seed.
-    pub fn new(seed: u64) -> Self {
-        SplitMix64(seed)
-    }
-
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1).
-    pub fn next_f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
-    }
-}
+pub use crate::rng::SplitMix64;
 
 /// `n` points uniformly distributed over the surface of `mesh` (area-weighted choice of the
 /// triangle, then uniform barycentric coordinates by the square-root method).

@@ -91,21 +91,12 @@ pub fn render_maps(field: &Field, rig: &Rig) -> Maps {
     }
 }
 
-/// Parameters where the ray enters and leaves the box (slab method); `None` when it misses.
+/// Parameters where the ray enters and leaves the box, from the origin on; `None` when it
+/// misses.
 fn ray_box(o: &Vector3<f64>, d: &Vector3<f64>, lo: [f64; 3], hi: [f64; 3]) -> Option<(f64, f64)> {
-    let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
-    for a in 0..3 {
-        if d[a].abs() < 1e-300 {
-            if o[a] < lo[a] || o[a] > hi[a] {
-                return None;
-            }
-            continue;
-        }
-        let (ta, tb) = ((lo[a] - o[a]) / d[a], (hi[a] - o[a]) / d[a]);
-        t0 = t0.max(ta.min(tb));
-        t1 = t1.min(ta.max(tb));
-    }
-    (t0 <= t1).then_some((t0, t1))
+    crate::geom::ray_box([o.x, o.y, o.z], [d.x, d.y, d.z], lo, hi)
+        .map(|(t0, t1)| (t0.max(0.0), t1))
+        .filter(|(t0, t1)| t0 <= t1)
 }
 
 /// Blocks where the field is `+truncation` throughout: the block and its seven neighbours

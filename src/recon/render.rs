@@ -64,19 +64,7 @@ pub struct RaySample {
 /// Intersection `[t0, t1]` of a ray with the grid's sampled box; `None` when it misses.
 pub fn clip_to_box(grid: &SdfGrid, o: [f64; 3], d: [f64; 3]) -> Option<(f64, f64)> {
     let (lo, hi) = grid.extent();
-    let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
-    for a in 0..3 {
-        if d[a].abs() < 1e-15 {
-            if o[a] < lo[a] || o[a] > hi[a] {
-                return None;
-            }
-            continue;
-        }
-        let (ta, tb) = ((lo[a] - o[a]) / d[a], (hi[a] - o[a]) / d[a]);
-        t0 = t0.max(ta.min(tb));
-        t1 = t1.min(ta.max(tb));
-    }
-    (t1 > t0).then_some((t0, t1))
+    crate::geom::ray_box(o, d, lo, hi).filter(|(t0, t1)| t1 > t0)
 }
 
 /// Visibility along a shadow ray from `x` in unit direction `l` up to `t_max` (the light's
