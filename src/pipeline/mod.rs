@@ -7,18 +7,18 @@
 //! | stage | function | inputs | outputs |
 //! |---|---|---|---|
 //! | calibration | [`calibrate`] | `capture.toml`, `calib/`, `lightcal/`, (`gt/truth.json`) | `calibration.json`, `rig.json` |
-//! | masks | [`masks`] | `lights/`, `masks/` or (`gt/shadow/`), silhouette sources | `masks/<name>.png`, `silhouette.png`, `masks_overlay.png`, `masks.json` |
+//! | masks | [`masks`] | `lights/` or `masks/`, the rig, silhouette sources | `masks/<name>.png`, `silhouette.png`, `masks_overlay.png`, `masks.json` |
 //! | reconstruction | [`reconstruct`] | rig, masks, [`ReconConfig`] | `sdf.bin`, `sdf_carved.bin`, `recon_log.csv` |
 //! | export | [`export`] | `sdf.bin`, rig, [`ExportOptions`] | `mesh.obj`, `mesh.ply`, `mesh.glb`, `depth.exr`, `normal.exr`, `depth.png`, `normal.png`, `export.json` |
 //! | evaluation | [`evaluate`] | the outputs above, `gt/` | `metrics.json` (skipped without `gt/`) |
 //! | report | [`report::write_report`] | everything | `report.html` |
 //!
-//! **Stand-ins.** Rig calibration (ground plane and lights) and shadow thresholding are not
-//! written yet. Until they are, [`calibrate`] takes the camera from `[camera]` or from
-//! `calib/` (intrinsics calibration), and the ground pose and lights from `[ground] R t` and
-//! `[lights] method = "given"`, else from `gt/truth.json` with a loud warning; [`masks`]
-//! takes `masks/`, else `gt/shadow/` with the same warning. The warnings travel into
-//! `calibration.json`, `masks.json`, the run summary and the report.
+//! **Fallbacks.** [`calibrate`] runs [`crate::calib::calibrate_rig`] (camera from `[camera]`
+//! or `calib/`, board pose from `[ground] R t` or the ground image, lights given or from the
+//! `lightcal/` pins). When that fails and the capture has `gt/truth.json`, the board pose and
+//! lights come from the truth with a loud warning that travels into `calibration.json`, the
+//! run summary and the report; without truth the failure is the stage's error. [`masks`]
+//! uses `masks/` when given, else thresholds `lights/` ([`crate::capture::masks`]).
 //!
 //! **Caching** ([`cache`]): each stage's hash covers its input files' bytes, its settings
 //! and its upstream stages' hashes; the stage is skipped when `OUT/.cache/<stage>.json`
@@ -55,9 +55,8 @@ use crate::rig::{Bound, Ground, Light, Rig};
 use cache::{CacheRecord, Fnv64};
 
 /// The warning every stand-in stage gives.
-pub const TRUTH_CALIBRATION_WARNING: &str = "calibration taken from ground truth: stage not implemented yet";
-/// The same for the masks.
-pub const TRUTH_MASKS_WARNING: &str = "masks taken from ground truth (gt/shadow): stage not implemented yet";
+pub const TRUTH_CALIBRATION_WARNING: &str =
+    "calibration taken from ground truth: the rig calibration did not succeed on this capture";
 
 /// Bumped when a stage's outputs change meaning, so old caches are not reused.
 const CACHE_VERSION: u64 = 1;
@@ -306,6 +305,43 @@ pub fn calibrate(cap: &Capture) -> Result<Calibration, PipelineError> {
     let truth_path = cap.gt.truth.clone().unwrap_or_else(|| cap.root.join("gt/truth.json"));
     let mut used_truth = false;
 
+    // The rig calibration proper (board pose from ground.<ext>, lights from lightcal/ pins)
+    // whenever the capture does not give both; ground truth is only a fallback when it fails.
+    let gives_pose = cap.config.ground.r.is_some() || cap.config.board.is_none();
+    let gives_lights = cap.config.lights.method == LightMethod::Given;
+    if !(gives_pose && gives_lights) {
+        match crate::calib::calibrate_rig(cap, &crate::calib::RigOptions::default()) {
+            Ok(rc) => {
+                let sources = CalibSources {
+                    camera: if rc.intrinsics.is_some() { "calib/".into() } else { "[camera]".into() },
+                    ground: match rc.ground_source {
+                        Some(crate::calib::rig::GroundSource::Given) => "[ground] R t".into(),
+                        Some(crate::calib::rig::GroundSource::GroundImage) => {
+                            "board corners in ground image".into()
+                        }
+                        Some(crate::calib::rig::GroundSource::LightsImages) => {
+                            "board corners in lights/".into()
+                        }
+                        None => "none".into(),
+                    },
+                    lights: format!("{:?}", cap.config.lights.method).to_lowercase(),
+                };
+                return Ok(Calibration {
+                    rig: rc.rig,
+                    intrinsics: rc.intrinsics,
+                    sources,
+                    warnings: rc.notes,
+                });
+            }
+            Err(e) if truth.is_some() => {
+                let msg = format!("rig calibration failed ({e}); falling back to gt/truth.json");
+                tracing::warn!("{msg}");
+                warnings.push(msg);
+            }
+            Err(e) => return Err(stage_err(st, &cap.root, e)),
+        }
+    }
+
     let mut intrinsics = None;
     let camera = if let Some(c) = cap.given_camera() {
         sources.camera = "[camera]".into();
@@ -362,7 +398,7 @@ pub fn calibrate(cap: &Capture) -> Result<Calibration, PipelineError> {
         return Err(stage_err(
             st,
             &toml,
-            "no board pose: give [ground] R and t (ground-plane calibration is not implemented yet)",
+            "no board pose: give [ground] R and t, or a ground.<ext> with the board fully visible",
         ));
     };
     let ground = if has_board && cap.config.ground.kind == GroundKind::Board {
@@ -413,7 +449,7 @@ pub fn calibrate(cap: &Capture) -> Result<Calibration, PipelineError> {
                     st,
                     &toml,
                     format!(
-                        "no light positions: light calibration (method {:?}) is not implemented yet; give [lights] method = \"given\" with positions or directions",
+                        "no light positions: light calibration (method {:?}) found none; give [lights] method = \"given\" with positions or directions",
                         ls.method
                     ),
                 ))
