@@ -179,6 +179,26 @@ impl SdfGrid {
         self.values.len() / BLOCK3
     }
 
+    /// (block-table index, stored index) of every stored block, in table order.
+    pub fn stored_block_list(&self) -> Vec<(usize, usize)> {
+        let stored = self.stored_blocks();
+        (0..self.block_table.len())
+            .filter_map(|b| {
+                let s = self.block_table[b] as usize;
+                (s < stored).then_some((b, s))
+            })
+            .collect()
+    }
+
+    /// Grid coordinates (i, j, k) of sample `l` (x fastest, `l < BLOCK3`) of the block at
+    /// table index `b`.
+    #[inline]
+    pub fn block_sample_ijk(&self, b: usize, l: usize) -> [usize; 3] {
+        let nb = self.blocks();
+        let (bx, by, bz) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
+        [bx * BLOCK + l % BLOCK, by * BLOCK + (l / BLOCK) % BLOCK, bz * BLOCK + l / (BLOCK * BLOCK)]
+    }
+
     /// World position of sample (i, j, k).
     pub fn sample_pos(&self, i: usize, j: usize, k: usize) -> [f64; 3] {
         [

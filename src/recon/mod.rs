@@ -324,26 +324,15 @@ fn hidden_samples(
         t_vis[h.pixel as usize] = (Vector3::from(h.x) - cam).norm();
     }
     let (w, hgt) = (input.width as f64, input.height as f64);
-    let nb = g.blocks();
-    let stored = g.stored_blocks();
     let mut hidden = vec![false; g.values.len()];
-    let blocks: Vec<(usize, usize)> = (0..g.block_table.len())
-        .filter_map(|b| {
-            let s = g.block_table[b] as usize;
-            (s < stored).then_some((b, s))
-        })
-        .collect();
-    let per_block: Vec<(usize, Vec<bool>)> = blocks
+    let per_block: Vec<(usize, Vec<bool>)> = g
+        .stored_block_list()
         .par_iter()
         .map(|&(b, s)| {
-            let (bx, by, bz) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
             let flags = (0..BLOCK3)
                 .map(|l| {
-                    let p = g.sample_pos(
-                        bx * BLOCK + l % BLOCK,
-                        by * BLOCK + (l / BLOCK) % BLOCK,
-                        bz * BLOCK + l / (BLOCK * BLOCK),
-                    );
+                    let [i, j, k] = g.block_sample_ijk(b, l);
+                    let p = g.sample_pos(i, j, k);
                     let pc = input.rig.cam_from_world * Point3::from(Vector3::from(p));
                     let Some(uv) = input.rig.camera.project(&pc) else { return false };
                     let (u, v) = (uv.x.round(), uv.y.round());
@@ -366,18 +355,10 @@ fn hidden_samples(
 
 /// The dense hull distance (clamped to the band) at every stored sample of `g`.
 fn hull_floor(g: &SdfGrid, dense: &[f32], band: f32) -> Vec<f32> {
-    let nb = g.blocks();
-    let stored = g.stored_blocks();
     let mut floor = vec![f32::NEG_INFINITY; g.values.len()];
-    for b in 0..g.block_table.len() {
-        let s = g.block_table[b] as usize;
-        if s >= stored {
-            continue;
-        }
-        let (bx, by, bz) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
+    for (b, s) in g.stored_block_list() {
         for l in 0..BLOCK3 {
-            let (i, j, k) =
-                (bx * BLOCK + l % BLOCK, by * BLOCK + (l / BLOCK) % BLOCK, bz * BLOCK + l / (BLOCK * BLOCK));
+            let [i, j, k] = g.block_sample_ijk(b, l);
             floor[s * BLOCK3 + l] = dense[i + g.dims[0] * (j + g.dims[1] * k)].min(band);
         }
     }
@@ -433,8 +414,7 @@ fn eikonal(grid: &SdfGrid, rng: &mut SplitMix64, count: usize, weight: f32, grad
         return 0.0;
     }
     let nb = grid.blocks();
-    let blocks: Vec<usize> =
-        (0..grid.block_table.len()).filter(|&b| (grid.block_table[b] as usize) < stored).collect();
+    let blocks: Vec<usize> = grid.stored_block_list().into_iter().map(|(b, _)| b).collect();
     let inv = (1.0 / grid.voxel) as f32;
     let mut total = 0.0;
     let mut used = 0usize;
@@ -480,21 +460,14 @@ fn smoothness(grid: &SdfGrid, weight: f32, grad: &mut [f32]) -> f32 {
     if weight == 0.0 {
         return 0.0;
     }
-    let nb = grid.blocks();
     let stored = grid.stored_blocks();
     let h = grid.voxel as f32;
     let n = (stored * BLOCK3) as f32;
     let mut total = 0.0f64;
-    for b in 0..grid.block_table.len() {
-        let s = grid.block_table[b] as usize;
-        if s >= stored {
-            continue;
-        }
-        let (bx, by, bz) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
+    for (b, _) in grid.stored_block_list() {
         for l in 0..BLOCK3 {
-            let (i, j, k) =
-                (bx * BLOCK + l % BLOCK, by * BLOCK + (l / BLOCK) % BLOCK, bz * BLOCK + l / (BLOCK * BLOCK));
-            let ijk = [i, j, k];
+            let ijk = grid.block_sample_ijk(b, l);
+            let [i, j, k] = ijk;
             for a in 0..3 {
                 if ijk[a] == 0 || ijk[a] + 1 >= grid.dims[a] {
                     continue;
@@ -692,25 +665,8 @@ pub fn reconstruct_with(
             (None, Some(prev)) => {
                 // Finer level: the optimised coarse field, but never outside the finer hull.
                 let mut r = resample(prev, origin, voxel, dims, band);
-                let stored = r.stored_blocks();
-                let nbk = r.blocks();
-                for b in 0..r.block_table.len() {
-                    let s = r.block_table[b] as usize;
-                    if s >= stored {
-                        continue;
-                    }
-                    let (bx, by, bz) = (b % nbk[0], (b / nbk[0]) % nbk[1], b / (nbk[0] * nbk[1]));
-                    for l in 0..BLOCK3 {
-                        let (i, j, k) = (
-                            bx * BLOCK + l % BLOCK,
-                            by * BLOCK + (l / BLOCK) % BLOCK,
-                            bz * BLOCK + l / (BLOCK * BLOCK),
-                        );
-                        let hull = carved_dense[i + dims[0] * (j + dims[1] * k)];
-                        let v = &mut r.values[s * BLOCK3 + l];
-                        *v = v.max(hull.min(band));
-                    }
-                }
+                let floor = hull_floor(&r, &carved_dense, band);
+                r.values.iter_mut().zip(&floor).for_each(|(v, f)| *v = v.max(*f));
                 r
             }
         };
