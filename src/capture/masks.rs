@@ -599,55 +599,44 @@ pub fn remove_specks(label: &mut [bool], w: usize, h: usize, min_px: usize) {
     }
 }
 
-/// Square dilation by `r` pixels (separable).
+/// Square dilation by `r` pixels (separable: rows, then columns).
 pub fn dilate(m: &[bool], w: usize, h: usize, r: usize) -> Vec<bool> {
     if r == 0 {
         return m.to_vec();
     }
     let mut rows = vec![false; m.len()];
     for y in 0..h {
-        let mut last: Option<usize> = None;
-        for x in 0..w {
-            if m[y * w + x] {
-                last = Some(x);
-            }
-            // Forward pass: within r to the left.
-            if last.is_some_and(|l| x - l <= r) {
-                rows[y * w + x] = true;
-            }
-        }
-        let mut next: Option<usize> = None;
-        for x in (0..w).rev() {
-            if m[y * w + x] {
-                next = Some(x);
-            }
-            if next.is_some_and(|n| n - x <= r) {
-                rows[y * w + x] = true;
-            }
-        }
+        dilate_line(m, &mut rows, y * w, 1, w, r);
     }
     let mut out = vec![false; m.len()];
     for x in 0..w {
-        let mut last: Option<usize> = None;
-        for y in 0..h {
-            if rows[y * w + x] {
-                last = Some(y);
-            }
-            if last.is_some_and(|l| y - l <= r) {
-                out[y * w + x] = true;
-            }
-        }
-        let mut next: Option<usize> = None;
-        for y in (0..h).rev() {
-            if rows[y * w + x] {
-                next = Some(y);
-            }
-            if next.is_some_and(|n| n - y <= r) {
-                out[y * w + x] = true;
-            }
-        }
+        dilate_line(&rows, &mut out, x, w, h, r);
     }
     out
+}
+
+/// 1-D dilation by `r` of the `len` samples at `start + k * stride`: a sample is set when a
+/// set input lies within `r` before it (forward pass) or after it (backward pass).
+fn dilate_line(input: &[bool], out: &mut [bool], start: usize, stride: usize, len: usize, r: usize) {
+    let at = |k: usize| start + k * stride;
+    let mut last: Option<usize> = None;
+    for k in 0..len {
+        if input[at(k)] {
+            last = Some(k);
+        }
+        if last.is_some_and(|l| k - l <= r) {
+            out[at(k)] = true;
+        }
+    }
+    let mut next: Option<usize> = None;
+    for k in (0..len).rev() {
+        if input[at(k)] {
+            next = Some(k);
+        }
+        if next.is_some_and(|n| n - k <= r) {
+            out[at(k)] = true;
+        }
+    }
 }
 
 /// Where the object may be seen, with the default options. See [`silhouette_with`].

@@ -89,18 +89,12 @@ impl Checkpoint {
 
     /// Parses the `checkpoint.bin` format.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, String> {
-        let take = |at: usize, n: usize| -> Result<&[u8], String> {
-            bytes
-                .get(at..at.checked_add(n).ok_or("size overflow")?)
-                .ok_or_else(|| format!("truncated at byte {at}"))
-        };
+        let rd = super::grid::ByteReader(bytes);
+        let take = |at: usize, n: usize| rd.take(at, n);
         if take(0, 8)? != MAGIC {
             return Err("not an umbra checkpoint (magic)".into());
         }
-        let u32_at = |at: usize| -> Result<u32, String> {
-            let b = take(at, 4)?;
-            Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        };
+        let u32_at = |at: usize| rd.u32_at(at);
         if u32_at(8)? != VERSION {
             return Err("checkpoint version not supported".into());
         }
@@ -114,12 +108,10 @@ impl Checkpoint {
         let grid = SdfGrid::from_bytes(take(at, glen)?)?;
         at += glen;
         let n = grid.values.len();
-        let rest = take(at, 8 * n)?;
+        let floats = rd.f32s(at, 2 * n)?;
         if bytes.len() != at + 8 * n {
             return Err("checkpoint has trailing bytes".into());
         }
-        let floats: Vec<f32> =
-            rest.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
         if floats.iter().any(|v| !v.is_finite()) {
             return Err("checkpoint holds a non-finite optimiser state".into());
         }

@@ -65,6 +65,31 @@ pub enum GridError {
     },
 }
 
+/// Bounds-checked little-endian reads from a byte slice (the `sdf.bin` and checkpoint
+/// parsers): every read names the offset where the data ran out.
+pub(crate) struct ByteReader<'a>(pub &'a [u8]);
+
+impl<'a> ByteReader<'a> {
+    /// `n` bytes at `at`.
+    pub fn take(&self, at: usize, n: usize) -> Result<&'a [u8], String> {
+        self.0
+            .get(at..at.checked_add(n).ok_or("size overflow")?)
+            .ok_or_else(|| format!("truncated at byte {at}"))
+    }
+
+    /// A u32 at `at`.
+    pub fn u32_at(&self, at: usize) -> Result<u32, String> {
+        let b = self.take(at, 4)?;
+        Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+    }
+
+    /// `n` f32 values at `at`.
+    pub fn f32s(&self, at: usize, n: usize) -> Result<Vec<f32>, String> {
+        let b = self.take(at, n.checked_mul(4).ok_or("size overflow")?)?;
+        Ok(b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+    }
+}
+
 /// The JSON header of `sdf.bin`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SdfHeader {
@@ -439,17 +464,12 @@ impl SdfGrid {
 
     /// Parses the `sdf.bin` format, checking every size and value.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, String> {
-        let take = |at: usize, n: usize| -> Result<&[u8], String> {
-            bytes
-                .get(at..at.checked_add(n).ok_or("size overflow")?)
-                .ok_or_else(|| format!("truncated at byte {at}"))
-        };
+        let rd = ByteReader(bytes);
+        let take = |at: usize, n: usize| rd.take(at, n);
         if take(0, 8)? != MAGIC {
             return Err("missing UMBRASDF magic".into());
         }
-        let u32_at = |at: usize| -> Result<u32, String> {
-            Ok(u32::from_le_bytes(take(at, 4)?.try_into().map_err(|_| "bad u32")?))
-        };
+        let u32_at = |at: usize| rd.u32_at(at);
         let version = u32_at(8)?;
         if version != VERSION {
             return Err(format!("format version {version}, this umbra reads {VERSION}"));
@@ -500,12 +520,10 @@ impl SdfGrid {
             return Err("a stored block is not referenced".into());
         }
         let n = header.stored_blocks * BLOCK3;
-        let vb = take(at, n * 4)?;
+        let values = rd.f32s(at, n)?;
         if bytes.len() != at + n * 4 {
             return Err(format!("{} trailing bytes", bytes.len() - at - n * 4));
         }
-        let values: Vec<f32> =
-            vb.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
         // Fuzzing found finite but huge values (1e38) whose interpolation overflows to inf.
         if values.iter().any(|v| !v.is_finite() || v.abs() > MAX_ABS_VALUE) {
             return Err(format!("a stored value is NaN, infinite or above {MAX_ABS_VALUE} m"));

@@ -93,23 +93,7 @@ fn silhouette_from(
     } else {
         return Ok(None);
     };
-    let mut out = base.clone();
-    let r = grow_px as i64;
-    for y in 0..h as i64 {
-        for x in 0..w as i64 {
-            if !base[(y as usize) * w + x as usize] {
-                continue;
-            }
-            for dy in -r..=r {
-                for dx in -r..=r {
-                    let (xx, yy) = (x + dx, y + dy);
-                    if xx >= 0 && yy >= 0 && xx < w as i64 && yy < h as i64 {
-                        out[yy as usize * w + xx as usize] = true;
-                    }
-                }
-            }
-        }
-    }
+    let out = crate::capture::masks::dilate(&base, w, h, grow_px);
     Ok(Some(out))
 }
 
