@@ -35,19 +35,43 @@ pub struct Args {
     /// Resume from OUT/checkpoint.bin.
     #[arg(long)]
     pub resume: bool,
+    /// Override one reconstruction setting, `key=value` (JSON value; keys as in
+    /// `umbra::recon::ReconConfig`, e.g. `w_smooth=0.05`); repeatable
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+/// `cfg` with `key=value` overrides applied through its JSON form, so every setting is
+/// reachable without a flag of its own and unknown keys are refused by name.
+pub fn apply_overrides(cfg: &ReconConfig, sets: &[String]) -> Result<ReconConfig> {
+    let mut v = serde_json::to_value(cfg)?;
+    for kv in sets {
+        let (k, val) = kv.split_once('=').with_context(|| format!("--set {kv}: expected KEY=VALUE"))?;
+        let obj = v.as_object_mut().context("settings are not an object")?;
+        if !obj.contains_key(k) {
+            let keys: Vec<&String> = obj.keys().collect();
+            anyhow::bail!("--set {kv}: no setting `{k}` (known: {keys:?})");
+        }
+        let parsed: serde_json::Value =
+            serde_json::from_str(val).with_context(|| format!("--set {kv}: `{val}` is not a JSON value"))?;
+        obj.insert(k.to_string(), parsed);
+    }
+    serde_json::from_value(v).context("--set: a value has the wrong type")
 }
 
 pub fn run(a: Args, quiet: bool) -> Result<()> {
     let cap = Capture::load(&a.capture)?;
     let source = if a.gt_masks { MaskSource::Truth } else { MaskSource::Given };
     let inp = input::from_capture(&cap, source)?;
-    let mut cfg = ReconConfig { seed: a.seed, ..ReconConfig::default() };
+    let ground = matches!(inp.rig.ground, umbra::rig::Ground::Plane { .. });
+    let mut cfg = ReconConfig { seed: a.seed, ..umbra::pipeline::Quality::Default.recon_config(ground) };
     if let Some(l) = a.levels {
         cfg.levels = l;
     }
     if let Some(s) = a.steps {
         cfg.steps = s;
     }
+    let cfg = apply_overrides(&cfg, &a.set)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let ckpt_path = a.out.join("checkpoint.bin");
     let resume = if a.resume {

@@ -42,6 +42,7 @@ use super::metrics::{depth_valid, Map, NormalMap};
 use super::{read_depth, EvalError};
 use crate::capture::config::{
     CameraSpec, CaptureConfig, Encoding, Frame, GroundKind, GroundSpec, LightKind, LightMethod, LightsSpec,
+    ObjectSpec,
 };
 use crate::capture::{image_io, GroundTruth};
 use crate::geom::{natural_cmp, CameraModel};
@@ -340,6 +341,33 @@ fn to_u8(v: f32) -> u8 {
     (v.clamp(0.0, 1.0) * 255.0).round() as u8
 }
 
+/// The bounding sphere of the back-projected depth map, 5 % larger: ShadowNeuS's loader
+/// likewise scales each DeepShadow scene by its depth point cloud (to a sphere of radius 0.7
+/// inside its unit bound), since the dataset ships no other bound.
+fn depth_bound(depth: &[f32], w: u32, camera: &CameraModel) -> Option<ObjectSpec> {
+    let pts: Vec<Vector3<f64>> = depth
+        .iter()
+        .enumerate()
+        .filter(|(_, &z)| z.is_finite() && z > 0.0)
+        .map(|(i, &z)| {
+            let (u, v) = ((i % w as usize) as f64, (i / w as usize) as f64);
+            let z = z as f64;
+            Vector3::new((u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z)
+        })
+        .collect();
+    if pts.is_empty() {
+        return None;
+    }
+    let (mut lo, mut hi) = (Vector3::repeat(f64::INFINITY), Vector3::repeat(f64::NEG_INFINITY));
+    for p in &pts {
+        lo = lo.inf(p);
+        hi = hi.sup(p);
+    }
+    let c = (lo + hi) / 2.0;
+    let r = pts.iter().map(|p| (p - c).norm()).fold(0.0, f64::max);
+    Some(ObjectSpec { center: [c.x, c.y, c.z], radius: 1.05 * r })
+}
+
 /// Writes the capture folder `out` from the scene folder `scene_dir`.
 pub fn import(scene_dir: &Path, out: &Path) -> Result<ImportReport, EvalError> {
     let scene = DeepShadowScene::read(scene_dir)?;
@@ -350,6 +378,9 @@ pub fn import(scene_dir: &Path, out: &Path) -> Result<ImportReport, EvalError> {
         std::fs::create_dir_all(&d).map_err(io_err(&d))?;
     }
     let lights_cam = scene.lights_camera();
+    let depth = scene.read_depth()?;
+    let bound =
+        depth_bound(&depth.data, w, &camera).ok_or_else(|| bad(&scene.depth, "has no valid depth"))?;
     let config = CaptureConfig {
         encoding: Encoding::Srgb,
         board: None,
@@ -370,7 +401,7 @@ pub fn import(scene_dir: &Path, out: &Path) -> Result<ImportReport, EvalError> {
             directions: None,
             pins: vec![],
         },
-        object: None,
+        object: Some(bound),
         ground: GroundSpec { kind: GroundKind::None, r: None, t: None },
     };
     let toml_path = out.join("capture.toml");
@@ -401,7 +432,6 @@ pub fn import(scene_dir: &Path, out: &Path) -> Result<ImportReport, EvalError> {
         }
     }
 
-    let depth = scene.read_depth()?;
     let p = out.join("gt/depth.exr");
     image_io::write_exr(&p, w, h, &["Y"], &[&depth.data]).map_err(io_err(&p))?;
 

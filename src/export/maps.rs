@@ -65,8 +65,7 @@ pub fn render_maps(field: &Field, rig: &Rig) -> Maps {
             match trace(field, &skip, &origin_w, &d_w, lo, hi) {
                 Some(x_w) => {
                     let x_cam = rig.cam_from_world * Point3::from(x_w);
-                    let (_, g) = field.eval_grad([x_w.x, x_w.y, x_w.z]);
-                    let g_w = Vector3::new(g[0] as f64, g[1] as f64, g[2] as f64);
+                    let g_w = smooth_gradient(field, &x_w);
                     let mut n_cam = rig.cam_from_world.rotation * g_w;
                     let len = n_cam.norm();
                     if len > 0.0 && len.is_finite() {
@@ -88,6 +87,29 @@ pub fn render_maps(field: &Field, rig: &Rig) -> Maps {
         height: h,
         depth_m: pixels.iter().map(|p| p.0).collect(),
         normal_cam: pixels.iter().map(|p| p.1).collect(),
+    }
+}
+
+/// The field's gradient by central differences one voxel either side. The trilinear
+/// gradient is constant per cell face and jumps between cells, which shows as voxel-sized
+/// facets in the normal map; the two-cell difference is continuous and, where the field is
+/// smooth, agrees with it to second order. Measured normal MAE, trilinear -> this: DeepShadow
+/// sine_surface 10.1 -> 7.4 deg, fixtures/chair 16.1 -> 15.3 deg (1.5 or 2 voxels smooth the
+/// sine further but cost the chair's thin legs: 17.7 / 20.9 deg).
+fn smooth_gradient(field: &Field, x: &Vector3<f64>) -> Vector3<f64> {
+    let h = field.grid.voxel;
+    let mut g = Vector3::zeros();
+    for a in 0..3 {
+        let (mut p, mut q) = ([x.x, x.y, x.z], [x.x, x.y, x.z]);
+        p[a] += h;
+        q[a] -= h;
+        g[a] = (field.eval(p) as f64 - field.eval(q) as f64) / (2.0 * h);
+    }
+    if g.iter().all(|v| v.is_finite()) && g.norm() > 0.0 {
+        g
+    } else {
+        let (_, gr) = field.eval_grad([x.x, x.y, x.z]);
+        Vector3::new(gr[0] as f64, gr[1] as f64, gr[2] as f64)
     }
 }
 

@@ -191,8 +191,20 @@ impl Quality {
     }
 
     /// The reconstruction settings of the preset (timings in `README.md`).
-    pub fn recon_config(self) -> ReconConfig {
+    pub fn recon_config(self, ground: bool) -> ReconConfig {
         let base = ReconConfig::default();
+        if !ground {
+            // Everything seen is learned: a coarser start (the initial surface is far from the
+            // shape), a finer end (the whole view is surface) and more smoothing. Measured on
+            // DeepShadow's two scenes (docs/recon.md).
+            let base =
+                ReconConfig { levels: vec![32, 64, 128], steps: vec![150, 150, 150], w_smooth: 0.1, ..base };
+            return match self {
+                Quality::Draft => ReconConfig { levels: vec![32, 64], steps: vec![40, 40], ..base },
+                Quality::Default => base,
+                Quality::High => ReconConfig { steps: vec![200, 200, 250], ..base },
+            };
+        }
         match self {
             Quality::Draft => ReconConfig { levels: vec![32, 64], steps: vec![30, 30], batch: 8192, ..base },
             Quality::Default => base,
@@ -229,9 +241,9 @@ pub struct Settings {
 }
 
 impl Settings {
-    /// Reconstruction settings.
-    pub fn recon(&self) -> ReconConfig {
-        let mut c = self.quality.recon_config();
+    /// Reconstruction settings for a rig with (`ground`) or without a ground plane.
+    pub fn recon(&self, ground: bool) -> ReconConfig {
+        let mut c = self.quality.recon_config(ground);
         if let Some(s) = self.seed {
             c.seed = s;
         }
@@ -896,7 +908,12 @@ pub fn stage_hashes(cap: &Capture, settings: &Settings) -> Result<Vec<(Stage, u6
     let h_masks = h.finish();
 
     let json = |v: &dyn ErasedSer| v.text();
-    let h_recon = base().text("recon").u64(h_cal).u64(h_masks).text(&json(&settings.recon())).finish();
+    let h_recon = base()
+        .text("recon")
+        .u64(h_cal)
+        .u64(h_masks)
+        .text(&json(&settings.recon(cap.config.ground.kind == GroundKind::Board)))
+        .finish();
     let h_export =
         base().text("export").u64(h_cal).u64(h_recon).text(&format!("{:?}", settings.export())).finish();
     let mut h = base();
@@ -1041,9 +1058,11 @@ pub fn run(
                 let rig = ctx.calibration(out)?.rig.clone();
                 let m = ctx.masks(out)?;
                 let ckpt = out.join(".cache").join("recon_checkpoint.bin");
-                let r = reconstruct(&rig, m, &opts.settings.recon(), opts.cancel, &ckpt, |s, n, row| {
-                    progress.recon_step(s, n, row)
-                })?;
+                let ground = matches!(rig.ground, crate::rig::Ground::Plane { .. });
+                let r =
+                    reconstruct(&rig, m, &opts.settings.recon(ground), opts.cancel, &ckpt, |s, n, row| {
+                        progress.recon_step(s, n, row)
+                    })?;
                 let o = write_reconstruction(&r, out)?;
                 ctx.grid = Some(r.grid);
                 o

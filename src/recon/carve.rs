@@ -82,14 +82,27 @@ fn pixel_at(w: usize, h: usize, u: f64, v: f64) -> Option<usize> {
 }
 
 /// Carves the grid `origin + voxel * (i, j, k)` (`dims` points) with the silhouette and the
-/// masks of `input`. Needs a ground plane (the carving facts are about ground points).
-pub fn carve(input: &ReconInput, origin: [f64; 3], voxel: f64, dims: [usize; 3]) -> Occupancy {
+/// masks of `input`. Without a ground plane (no carving fact holds) the start is the part of
+/// the bound behind the plane facing the camera at `start_offset` bound radii behind its
+/// centre.
+pub fn carve(
+    input: &ReconInput,
+    origin: [f64; 3],
+    voxel: f64,
+    dims: [usize; 3],
+    start_offset: f64,
+) -> Occupancy {
     let rig = &input.rig;
     let (w, h) = (input.width as usize, input.height as usize);
     let world_from_cam = rig.cam_from_world.inverse();
     let has_ground = matches!(rig.ground, Ground::Plane { .. }) && rig.has_board;
     let n = dims[0] * dims[1] * dims[2];
     let bound = rig.bound;
+    // Without a ground plane no carving fact applies (they are about lit ground points): the
+    // start is the half of the bound behind its centre as the camera sees it, a surface that
+    // covers every pixel and that the shadows then reshape (see `docs/recon.md`).
+    let z_mid = bound
+        .map(|b| (rig.cam_from_world * Point3::from(Vector3::from(b.center))).z + start_offset * b.radius);
     let occupied: Vec<bool> = (0..n)
         .into_par_iter()
         .map(|idx| {
@@ -106,17 +119,17 @@ pub fn carve(input: &ReconInput, origin: [f64; 3], voxel: f64, dims: [usize; 3])
                 // Below the board nothing is seen; keep a thin layer so the base is closed.
                 return p[2] > -2.0 * voxel;
             }
-            // Camera evidence: outside the silhouette the ray sees only ground (behind p).
             let pc = rig.cam_from_world * Point3::from(pw);
+            if !has_ground {
+                return z_mid.is_none_or(|z| pc.z >= z);
+            }
+            // Camera evidence: outside the silhouette the ray sees only ground (behind p).
             if let (Some(sil), Some(uv)) = (&input.silhouette, rig.camera.project(&pc)) {
                 if let Some(q) = pixel_at(w, h, uv.x, uv.y) {
                     if !sil[q] {
                         return false;
                     }
                 }
-            }
-            if !has_ground {
-                return true;
             }
             for (j, light) in rig.lights.iter().enumerate() {
                 // Ground shadow of p from light j (world frame, plane z = 0).

@@ -115,6 +115,9 @@ pub struct ReconConfig {
     /// Keep the field at or above the carved hull's signed distance. The hull contains the
     /// object, so the object's SDF is at least the hull's everywhere: a hard constraint.
     pub hull_constraint: bool,
+    /// Without a ground plane: the initial surface faces the camera this many bound radii
+    /// behind the bound's centre (negative: in front).
+    pub start_offset: f64,
 }
 
 impl Default for ReconConfig {
@@ -136,6 +139,7 @@ impl Default for ReconConfig {
             hull_constraint: true,
             w_shrink: 200.0,
             hidden_margin_voxels: 3.0,
+            start_offset: 0.0,
         }
     }
 }
@@ -282,14 +286,56 @@ fn level_box(input: &ReconInput, n: usize) -> Result<([f64; 3], f64, [usize; 3])
         .rig
         .bound
         .ok_or_else(|| ReconError::Input("no bounding sphere ([object] in capture.toml)".into()))?;
-    let mut lo = [b.center[0] - b.radius, b.center[1] - b.radius, b.center[2] - b.radius];
-    let hi = [b.center[0] + b.radius, b.center[1] + b.radius, b.center[2] + b.radius];
-    let voxel = 2.0 * b.radius / (n as f64 - 1.0);
+    let (mut lo, mut hi) = ([0.0; 3], [0.0; 3]);
+    for a in 0..3 {
+        lo[a] = b.center[a] - b.radius;
+        hi[a] = b.center[a] + b.radius;
+    }
+    if !world_ground(&input.rig) {
+        // Everything seen is learned, so only the part of the bound inside the view matters:
+        // its box is far smaller than the sphere's for a scene that fills the view.
+        (lo, hi) = visible_box(input, &b).unwrap_or((lo, hi));
+    }
+    let extent = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max);
+    let voxel = extent / (n as f64 - 1.0);
     if world_ground(&input.rig) {
         lo[2] = lo[2].max(-3.0 * voxel);
     }
     let dims = [0, 1, 2].map(|a| (((hi[a] - lo[a]) / voxel).ceil() as usize + 1).div_ceil(BLOCK) * BLOCK);
     Ok((lo, voxel, dims))
+}
+
+/// The box around the points of the bound that project into the image, padded by one
+/// lattice step; `None` when none does.
+fn visible_box(input: &ReconInput, b: &crate::rig::Bound) -> Option<([f64; 3], [f64; 3])> {
+    const N: usize = 48;
+    let step = 2.0 * b.radius / N as f64;
+    let (w, h) = (input.width as f64, input.height as f64);
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for k in 0..=N {
+        for j in 0..=N {
+            for i in 0..=N {
+                let p = Vector3::new(
+                    b.center[0] - b.radius + step * i as f64,
+                    b.center[1] - b.radius + step * j as f64,
+                    b.center[2] - b.radius + step * k as f64,
+                );
+                if (p - Vector3::from(b.center)).norm() > b.radius {
+                    continue;
+                }
+                let pc = input.rig.cam_from_world * Point3::from(p);
+                let Some(uv) = input.rig.camera.project(&pc) else { continue };
+                if pc.z <= 0.0 || uv.x < -1.0 || uv.y < -1.0 || uv.x > w || uv.y > h {
+                    continue;
+                }
+                for a in 0..3 {
+                    lo[a] = lo[a].min(p[a] - step);
+                    hi[a] = hi[a].max(p[a] + step);
+                }
+            }
+        }
+    }
+    (lo[0] <= hi[0]).then_some((lo, hi))
 }
 
 /// Resamples `src` trilinearly onto a new box (coarse to fine).
@@ -645,7 +691,7 @@ pub fn reconstruct_with(
         }
         let (origin, voxel, dims) = level_box(input, res)?;
         let band = (4.0 * voxel) as f32;
-        let occ = carve::carve(input, origin, voxel, dims);
+        let occ = carve::carve(input, origin, voxel, dims, cfg.start_offset);
         if occ.count() == 0 {
             return Err(ReconError::EmptyHull);
         }
@@ -665,14 +711,19 @@ pub fn reconstruct_with(
             (None, Some(prev)) => {
                 // Finer level: the optimised coarse field, but never outside the finer hull.
                 let mut r = resample(prev, origin, voxel, dims, band);
-                let floor = hull_floor(&r, &carved_dense, band);
-                r.values.iter_mut().zip(&floor).for_each(|(v, f)| *v = v.max(*f));
+                if world_ground(&input.rig) {
+                    let floor = hull_floor(&r, &carved_dense, band);
+                    r.values.iter_mut().zip(&floor).for_each(|(v, f)| *v = v.max(*f));
+                }
                 r
             }
         };
         // Per stored value of `g`, the hull's signed distance at that sample (the floor).
+        // Without ground the start is no hull, so neither the floor nor the shrink prior holds.
+        let ground = world_ground(&input.rig);
         let floor: Vec<f32> =
-            if cfg.hull_constraint { hull_floor(&g, &carved_dense, band) } else { Vec::new() };
+            if cfg.hull_constraint && ground { hull_floor(&g, &carved_dense, band) } else { Vec::new() };
+        let w_shrink = if ground { cfg.w_shrink } else { 0.0 };
         carved_finest = Some(carved);
         let mut adam = Adam::new(g.values.len());
         let mut first_step = 0;
@@ -712,7 +763,7 @@ pub fn reconstruct_with(
                     }
                 }
                 hit_list = hits(&g, input, &cam, &rays);
-                if cfg.w_shrink > 0.0 {
+                if w_shrink > 0.0 {
                     hidden = hidden_samples(&g, input, &cam, &hit_list, cfg.hidden_margin_voxels * voxel);
                 }
                 pairs.clear();
@@ -799,8 +850,8 @@ pub fn reconstruct_with(
             let shadow_loss = (loss / wsum.max(1e-12)) as f32;
             let eik = eikonal(&g, &mut rng, 4096, cfg.w_eikonal, &mut grad);
             let smooth = smoothness(&g, cfg.w_smooth, &mut grad);
-            if cfg.w_shrink > 0.0 {
-                let (lo, w) = (-0.5 * band, cfg.w_shrink / g.values.len() as f32);
+            if w_shrink > 0.0 {
+                let (lo, w) = (-0.5 * band, w_shrink / g.values.len() as f32);
                 grad.par_iter_mut().zip(g.values.par_iter()).zip(hidden.par_iter()).for_each(
                     |((gr, &v), &hid)| {
                         if hid && v < 0.0 && v > lo {
