@@ -45,21 +45,74 @@ fn rig_chair_ground_and_pin_lights() {
     let offset_mm = (g.d_m + nt.dot(&tp.translation.vector)).abs() * 1e3;
     // Measured: 0.0054 deg, 0.039 mm (targets 0.1 deg, 0.5 mm).
     assert!(angle_deg < 0.1 && offset_mm < 0.5, "plane {angle_deg} deg {offset_mm} mm");
+    let (median, worst, within) = light_errors("rig-chair", &cal, &truth);
+    eprintln!("rig-chair: plane {angle_deg:.4} deg {offset_mm:.4} mm; {wall:.3} s");
+    // Measured: median 0.36 %, worst 1.26 % (light 011, whose short shadow beside its pin
+    // was hidden by too wide a pin mask before), 16/16 within 3 sigma; targets 1 %, 3 %, 14.
+    assert!(median <= 1.0, "median {median} %");
+    assert!(worst <= 3.0, "worst {worst} %");
+    assert!(within >= 14, "{within} of 16 within 3 sigma");
+}
+
+/// Per-light errors in % of the light's distance to the board centre (median, worst) and
+/// how many lights are within 3 reported sigmas; prints each light and each pin shadow's
+/// whitened errors (direction, tip) against the truth.
+fn light_errors(what: &str, cal: &umbra::calib::RigCalibration, truth: &GroundTruth) -> (f64, f64, usize) {
+    let tp = truth.cam_from_board().unwrap();
     let centre = (tp * Point3::new(0.08, 0.05, 0.0)).coords;
+    let lights_board = truth.lights_board.as_ref().unwrap();
     let mut errs = Vec::new();
     let mut within = 0;
-    for (l, t) in cal.lights.iter().zip(&truth.lights_camera) {
+    for ((l, t), lb) in cal.lights.iter().zip(&truth.lights_camera).zip(lights_board) {
         let Light::Point { pos_cam } = l.light else { panic!("point light expected") };
         let e = (Vector3::from(pos_cam) - Vector3::from(*t)).norm();
-        errs.push(100.0 * e / (Vector3::from(*t) - centre).norm());
+        let pct = 100.0 * e / (Vector3::from(*t) - centre).norm();
+        errs.push(pct);
         within += usize::from(e <= 3.0 * l.sigma);
+        let mut pins = String::new();
+        for s in &l.shadows {
+            let p = truth.pins[s.pin].at;
+            let h = truth.pins[s.pin].height;
+            let (dx, dy) = (p[0] - lb[0], p[1] - lb[1]);
+            let dphi = (s.phi - dy.atan2(dx) + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                - std::f64::consts::PI;
+            let s_true = h * dx.hypot(dy) / (lb[2] - h);
+            let tip =
+                s.s_tip_m.map_or(String::from("-"), |st| format!("{:+.2}", (st - s_true) / s.sigma_s_m));
+            pins.push_str(&format!(" pin{} phi {:+.2} tip {tip};", s.pin, dphi / s.sigma_phi));
+        }
+        eprintln!(
+            "{what} light {}: {:.2} mm {pct:.3} % sigma {:.2} mm ({:.2} sigma);{pins}",
+            l.name,
+            e * 1e3,
+            l.sigma * 1e3,
+            e / l.sigma
+        );
     }
     errs.sort_by(f64::total_cmp);
     let median = errs[errs.len() / 2];
-    eprintln!("rig-chair: plane {angle_deg:.4} deg {offset_mm:.4} mm; lights median {median:.3} % worst {:.3} %; {within}/16 within 3 sigma; {wall:.3} s", errs[errs.len() - 1]);
-    // Measured: median 0.55 %; within 3 sigma 16/16. The worst (light 011, pins rotated
-    // by -20 deg, two pins found) is 25 %, over the 3 % target: not yet met.
-    assert!(median <= 1.0, "median {median} %");
+    let worst = errs[errs.len() - 1];
+    eprintln!(
+        "{what}: lights median {median:.3} % worst {worst:.3} %; {within}/{} within 3 sigma",
+        errs.len()
+    );
+    (median, worst, within)
+}
+
+/// fixtures/chair (the rig renderer at 256x192, pin shadows one to two pixels wide):
+/// intrinsics from calib/, board pose from ground.png, lights from lightcal/ pins.
+#[test]
+fn chair_fixture_pin_lights() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/chair");
+    let cap = Capture::load(&root).unwrap();
+    let truth = cap.ground_truth().unwrap().unwrap();
+    let cal = calibrate_rig(&cap, &RigOptions::default()).unwrap();
+    assert_eq!(cal.lights.len(), 16);
+    let (median, worst, within) = light_errors("chair", &cal, &truth);
+    // Measured: median 1.41 %, worst 7.3 % (light 009, 75 degrees up: 2 pins, short
+    // shadows of 8 px), 16/16 within 3 sigma. A quarter of rig-chair's resolution, so
+    // looser bounds than the 1 % / 3 % (which are for rig-chair).
+    assert!(median <= 2.0, "median {median} %");
+    assert!(worst <= 9.0, "worst {worst} %");
     assert!(within >= 14, "{within} of 16 within 3 sigma");
-    assert!(errs.iter().filter(|e| **e > 3.0).count() <= 2, "{errs:?}");
 }

@@ -108,45 +108,100 @@ pub(crate) fn ratio_image(
     Plane { w, h, data }
 }
 
-/// Half-width of a pin's own image that is not searched, metres on the pin (a 3 mm pin and
-/// a margin), plus [`PIN_MASK_PX`].
-const PIN_MASK_M: f64 = 0.0025;
-const PIN_MASK_PX: f64 = 1.5;
+/// Radius of a pin's own image that is not searched, metres on the pin (the 3 mm pins and
+/// a margin), plus [`PIN_MASK_PX`]. It must stay close to the real pin: a wider mask hides
+/// the whole of a short shadow that falls beside its pin in the image (rig-chair light 011,
+/// a 10 mm shadow 30 degrees from its pin's image).
+const PIN_MASK_M: f64 = 0.0017;
+const PIN_MASK_PX: f64 = 1.0;
+/// Half-width of the window searched around a predicted direction, degrees.
+const HINT_HALF_DEG: f64 = 8.0;
+/// Step of the search around a predicted direction, degrees.
+const HINT_STEP_DEG: f64 = 0.25;
+/// Where the line strength (darkness integrated across the line) falls to half at the end
+/// of a shadow, in units of the top disc's shadow radius `r M`: the chord of a disc of
+/// radius `rho` is half its diameter at `rho sqrt(3) / 2` past the centre.
+const TIP_HALF_CHORD: f64 = 0.866_025_403_784_438_6;
+/// Floor of the direction noise, pixels across the line at its far end (centroid noise of a
+/// blurred edge under 8-bit noise; see tests/calib_rig.rs for the measured spread).
+const PHI_FLOOR_PX: f64 = 0.15;
+/// Darkness below which a sample past the line counts as lit (stops the walk).
+const LIT_DARKNESS: f64 = 0.15;
 
 struct Sampler<'a> {
     cam: &'a CameraModel,
-    pose: &'a Pose,
     q: &'a Plane,
+    /// Board x and y axes and origin in the camera frame: `X_cam = x rx + y ry + t`.
+    rx: Vector3<f64>,
+    ry: Vector3<f64>,
+    t: Vector3<f64>,
     /// Image segments (foot, tip, half-width px) of the pins, which hide the board.
     pins_px: Vec<(Vector2<f64>, Vector2<f64>, f64)>,
 }
 
+/// What the camera sees at a board point.
+enum Look {
+    /// Outside the image (or behind the camera).
+    Outside,
+    /// Hidden by a pin's own image.
+    Hidden,
+    /// The shadow ratio there.
+    Seen(f64),
+}
+
 impl Sampler<'_> {
-    fn hidden(&self, x: f64, y: f64) -> bool {
-        let Some(p) = self.cam.project(&(self.pose * Point3::new(x, y, 0.0))) else { return true };
-        self.pins_px.iter().any(|(a, b, r)| {
+    fn new<'a>(cam: &'a CameraModel, pose: &Pose, q: &'a Plane, all_pins: &[PinSpec]) -> Sampler<'a> {
+        let r = pose.rotation.to_rotation_matrix();
+        let pins_px = all_pins
+            .iter()
+            .filter_map(|pp| {
+                let a = cam.project(&(pose * Point3::new(pp.at[0], pp.at[1], 0.0)))?;
+                let b = cam.project(&(pose * Point3::new(pp.at[0], pp.at[1], pp.height)))?;
+                let m = metres_per_px(cam, pose, Vector2::new(pp.at[0], pp.at[1]))?;
+                Some((a, b, PIN_MASK_M / m + PIN_MASK_PX))
+            })
+            .collect();
+        Sampler {
+            cam,
+            q,
+            rx: r.matrix().column(0).into_owned(),
+            ry: r.matrix().column(1).into_owned(),
+            t: pose.translation.vector,
+            pins_px,
+        }
+    }
+    fn look(&self, b: Vector2<f64>) -> Look {
+        let pc = self.rx * b.x + self.ry * b.y + self.t;
+        let Some(p) = self.cam.project(&Point3::from(pc)) else { return Look::Outside };
+        let inside = p.x >= 1.0 && p.y >= 1.0 && p.x <= self.q.w as f64 - 2.0 && p.y <= self.q.h as f64 - 2.0;
+        if !inside {
+            return Look::Outside;
+        }
+        let hidden = self.pins_px.iter().any(|(a, b, r)| {
             let ab = b - a;
             let t = ((p - a).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
             (p - (a + ab * t)).norm() < *r
-        })
+        });
+        if hidden {
+            Look::Hidden
+        } else {
+            Look::Seen(self.q.sample(p.x, p.y) as f64)
+        }
     }
-    fn px(&self, x: f64, y: f64) -> Option<Vector2<f64>> {
-        let p = self.cam.project(&(self.pose * Point3::new(x, y, 0.0)))?;
-        let inside = p.x >= 1.0 && p.y >= 1.0 && p.x <= self.q.w as f64 - 2.0 && p.y <= self.q.h as f64 - 2.0;
-        inside.then_some(p)
+    fn seen(&self, b: Vector2<f64>) -> Option<f64> {
+        match self.look(b) {
+            Look::Seen(v) => Some(v),
+            _ => None,
+        }
     }
-    fn at(&self, x: f64, y: f64) -> Option<f64> {
-        self.px(x, y).map(|p| self.q.sample(p.x, p.y) as f64)
-    }
-    /// Darkness across the line at `s` along `u` from `p`, offset `o` along `v`.
-    fn darkness(&self, p: Vector2<f64>, u: Vector2<f64>, s: f64, o: f64) -> Option<f64> {
-        let v = Vector2::new(-u.y, u.x);
-        let c = p + u * s;
-        let a = self.at(c.x + v.x * SIDE_M, c.y + v.y * SIDE_M)?;
-        let b = self.at(c.x - v.x * SIDE_M, c.y - v.y * SIDE_M)?;
-        let m = self.at(c.x + v.x * o, c.y + v.y * o)?;
-        let lit = 0.5 * (a + b);
-        (lit > 1e-6).then(|| (1.0 - m / lit).clamp(-1.0, 1.0))
+    /// Lit level beside the line at `c` (unit normal `v`): the mean of the side samples seen.
+    fn lit(&self, c: Vector2<f64>, v: Vector2<f64>) -> Option<f64> {
+        let l = match (self.seen(c + v * SIDE_M), self.seen(c - v * SIDE_M)) {
+            (Some(a), Some(b)) => 0.5 * (a + b),
+            (Some(a), None) | (None, Some(a)) => a,
+            (None, None) => return None,
+        };
+        (l > 1e-6).then_some(l)
     }
 }
 
@@ -160,53 +215,60 @@ fn metres_per_px(cam: &CameraModel, pose: &Pose, p: Vector2<f64>) -> Option<f64>
     (px > 1e-9).then(|| step / px)
 }
 
+/// One step along a candidate line: the perpendicular darkness profile at `s`.
+struct ProfileSample {
+    s: f64,
+    /// Darkness integrated across the line, metres (unclamped, so noise averages out).
+    strength: f64,
+    /// Darkness-weighted perpendicular centroid, metres (None when too faint).
+    centroid: Option<f64>,
+    /// Largest darkness across the line.
+    peak: f64,
+}
+
 /// Finds the shadow of pin `k` in the ratio image; `None` when no shadow line is seen.
+/// `hint`: a predicted board-plane direction (radians) to search around instead of all
+/// directions, e.g. from the other pins of the same light.
 pub(crate) fn find_pin_shadow(
     cam: &CameraModel,
     cam_from_board: &Pose,
     q: &Plane,
     all_pins: &[PinSpec],
     k: usize,
+    hint: Option<f64>,
 ) -> Option<PinShadow> {
     let pin = all_pins.get(k)?;
     let p = Vector2::new(pin.at[0], pin.at[1]);
     let mpp = metres_per_px(cam, cam_from_board, p)?;
-    let pins_px = all_pins
-        .iter()
-        .filter_map(|pp| {
-            let a = cam.project(&(cam_from_board * Point3::new(pp.at[0], pp.at[1], 0.0)))?;
-            let b = cam.project(&(cam_from_board * Point3::new(pp.at[0], pp.at[1], pp.height)))?;
-            let m = metres_per_px(cam, cam_from_board, Vector2::new(pp.at[0], pp.at[1]))?;
-            Some((a, b, PIN_MASK_M / m + PIN_MASK_PX))
-        })
-        .collect();
-    let sm = Sampler { cam, pose: cam_from_board, q, pins_px };
+    let sm = Sampler::new(cam, cam_from_board, q, all_pins);
     let ds = mpp.max(1e-4);
     let n_s = ((SEARCH_LEN_M - SEARCH_START_M) / ds) as usize;
     let dir = |phi: f64| Vector2::new(phi.cos(), phi.sin());
-    // The direction is plain within the first few centimetres of the line.
-    let n_coarse = (COARSE_LEN_M / ds) as usize;
+    // The direction is plain within the first few centimetres of the line; the coarse walk
+    // steps 1.5 px (the line is long along s, thin across).
+    let ds_coarse = 1.5 * ds;
+    let n_coarse = (COARSE_LEN_M / ds_coarse) as usize;
     // Coarse: mean positive darkness over the first stretch; a shadow is dark from the foot on.
     let score = |phi: f64| -> f64 {
         let u = dir(phi);
+        let v = Vector2::new(-u.y, u.x);
         let mut sum = 0.0;
         let mut n = 0usize;
-        for i in 0..n_s.min(n_coarse) {
-            let s = SEARCH_START_M + i as f64 * ds;
+        for i in 0..n_coarse {
+            let s = SEARCH_START_M + i as f64 * ds_coarse;
             let c = p + u * s;
-            if sm.hidden(c.x, c.y) {
-                continue;
+            let m = match sm.look(c) {
+                Look::Outside => break,
+                Look::Hidden => continue,
+                Look::Seen(m) => m,
+            };
+            let Some(lit) = sm.lit(c, v) else { continue };
+            let d = (1.0 - m / lit).clamp(-1.0, 1.0);
+            if d < LIT_DARKNESS && n > 3 && sum / (n as f64) > 0.5 && i > 4 {
+                break;
             }
-            match sm.darkness(p, u, s, 0.0) {
-                Some(d) => {
-                    if d < 0.15 && n > 3 && sum / (n as f64) > 0.5 && i > 6 {
-                        break;
-                    }
-                    sum += d.max(0.0);
-                    n += 1;
-                }
-                None => break,
-            }
+            sum += d.max(0.0);
+            n += 1;
         }
         if n < 3 {
             0.0
@@ -214,64 +276,99 @@ pub(crate) fn find_pin_shadow(
             sum * (n as f64).sqrt() / n as f64
         }
     };
-    let steps = (360.0 / COARSE_STEP_DEG) as usize;
+    let angles: Vec<f64> = match hint {
+        None => {
+            let steps = (360.0 / COARSE_STEP_DEG) as usize;
+            (0..steps).map(|i| (i as f64 * COARSE_STEP_DEG).to_radians()).collect()
+        }
+        Some(h) => {
+            let n = (HINT_HALF_DEG / HINT_STEP_DEG) as i32;
+            (-n..=n).map(|i| h + (i as f64 * HINT_STEP_DEG).to_radians()).collect()
+        }
+    };
     let mut best = (0.0, f64::MIN);
-    for i in 0..steps {
-        let phi = (i as f64 * COARSE_STEP_DEG).to_radians();
+    for phi in angles {
         let sc = score(phi);
         if sc > best.1 {
             best = (phi, sc);
         }
     }
+    if best.1 <= 0.0 {
+        return None;
+    }
     let mut phi = best.0;
     // Refine: darkness centroid across the line, fitted as c(s) = a s.
     let n_o = ((PROFILE_HALF_M / mpp).ceil() as i32).max(2);
+    let step_o = PROFILE_HALF_M / n_o as f64;
     let mut sigma_phi = f64::INFINITY;
-    let mut profile: Vec<(f64, f64, f64)> = Vec::new(); // (s, centreline darkness, width)
-    for _ in 0..4 {
+    let mut profile: Vec<ProfileSample> = Vec::new();
+    let mut ds_vals = vec![0.0f64; (2 * n_o + 1) as usize];
+    for _ in 0..3 {
         let u = dir(phi);
+        let v = Vector2::new(-u.y, u.x);
         profile.clear();
-        let (mut sw, mut sws2, mut swsc) = (0.0, 0.0, 0.0);
-        let mut samples: Vec<(f64, f64, f64)> = Vec::new();
+        let mut n_dark = 0usize;
+        let mut run_lit = 0usize;
+        // Past the end of the line by this much (samples) the walk stops.
+        let stop_after = ((0.004 / ds).ceil() as usize).max(10);
         for i in 0..n_s {
             let s = SEARCH_START_M + i as f64 * ds;
             let c = p + u * s;
-            if sm.hidden(c.x, c.y) {
-                continue;
+            match sm.look(c) {
+                Look::Outside => break,
+                Look::Hidden => continue,
+                Look::Seen(_) => {}
             }
-            let mut wsum = 0.0;
-            let mut csum = 0.0;
-            let mut peak: f64 = 0.0;
-            let mut ok = true;
-            for j in -n_o..=n_o {
-                let o = j as f64 * PROFILE_HALF_M / n_o as f64;
-                match sm.darkness(p, u, s, o) {
-                    Some(d) => {
-                        let d = d.max(0.0);
-                        wsum += d;
-                        csum += d * o;
-                        peak = peak.max(d);
+            let Some(lit) = sm.lit(c, v) else { continue };
+            let (mut strength, mut wsum, mut csum, mut peak) = (0.0, 0.0, 0.0, 0.0f64);
+            let mut outside = false;
+            for (jj, j) in (-n_o..=n_o).enumerate() {
+                let o = j as f64 * step_o;
+                let d = match sm.look(c + v * o) {
+                    Look::Outside => {
+                        outside = true;
+                        break;
                     }
-                    None => ok = false,
-                }
+                    Look::Hidden => 0.0,
+                    Look::Seen(m) => (1.0 - m / lit).clamp(-1.0, 1.0),
+                };
+                ds_vals[jj] = d;
+                strength += d * step_o;
+                peak = peak.max(d);
             }
-            if !ok {
+            if outside {
                 break;
             }
-            let centre = sm.darkness(p, u, s, 0.0).unwrap_or(0.0);
-            let step_o = PROFILE_HALF_M / n_o as f64;
-            let width = if peak > 0.2 { wsum * step_o / peak } else { 0.0 };
-            profile.push((s, centre, width));
-            if peak > 0.3 && wsum > 0.0 {
-                samples.push((s, csum / wsum, peak));
+            // Centroid of the darkness above a fifth of the peak: noise far from the line
+            // does not pull it.
+            let floor = 0.2 * peak;
+            for (jj, d) in ds_vals.iter().enumerate() {
+                let w = (d - floor).max(0.0);
+                wsum += w;
+                csum += w * (jj as f64 - n_o as f64) * step_o;
+            }
+            let centroid = (peak > 0.3 && wsum > 0.0).then(|| csum / wsum);
+            profile.push(ProfileSample { s, strength, centroid, peak });
+            if peak > 0.4 {
+                n_dark += 1;
+                run_lit = 0;
+            } else if peak < 2.0 * LIT_DARKNESS {
+                run_lit += 1;
+            }
+            if n_dark >= 3 && run_lit > stop_after {
+                break;
             }
         }
-        // Only the stretch before the end of the dark line.
-        let end = shadow_end(&profile);
-        samples.retain(|x| x.0 <= end.0);
+        let end = shadow_end(&profile, ds);
+        let samples: Vec<(f64, f64, f64)> = profile
+            .iter()
+            .filter(|x| x.s <= end.0)
+            .filter_map(|x| x.centroid.map(|c| (x.s, c, x.peak)))
+            .collect();
         if samples.len() < 3 {
             return None;
         }
+        let (mut sw, mut sws2, mut swsc) = (0.0, 0.0, 0.0);
         for &(s, c, w) in &samples {
             sw += w;
             sws2 += w * s * s;
@@ -283,30 +380,37 @@ pub(crate) fn find_pin_shadow(
         // Samples are about one pixel apart, so roughly independent.
         let var_a = chi / (sws2 / sw) / (n - 1.0).max(1.0);
         phi += a.atan();
-        sigma_phi = var_a.sqrt().max(1e-5);
+        let s_far = samples.iter().map(|x| x.0).fold(0.0, f64::max).max(ds);
+        sigma_phi = var_a.sqrt().max(PHI_FLOOR_PX * mpp / s_far);
         if a.abs() < 1e-6 {
             break;
         }
     }
-    let (s_end, seen_end) = shadow_end(&profile);
-    let in_line: Vec<&(f64, f64, f64)> = profile.iter().filter(|x| x.0 <= s_end).collect();
+    let (s_end, seen_end) = shadow_end(&profile, ds);
+    let in_line: Vec<&ProfileSample> = profile.iter().filter(|x| x.s <= s_end).collect();
     if in_line.len() < 3 {
         return None;
     }
-    let darkness = in_line.iter().map(|x| x.1).sum::<f64>() / in_line.len() as f64;
+    let darkness = in_line.iter().map(|x| x.peak).sum::<f64>() / in_line.len() as f64;
     if darkness < MIN_DARKNESS {
         return None;
     }
-    let mut widths: Vec<f64> =
-        in_line.iter().take((in_line.len() / 2).max(1)).map(|x| x.2).filter(|w| *w > 0.0).collect();
+    // Width = strength / depth near the foot, where the shadow is that of the pin's base
+    // (magnification about one).
+    let mut widths: Vec<f64> = in_line
+        .iter()
+        .take((in_line.len() / 2).max(1))
+        .filter(|x| x.peak > 0.3)
+        .map(|x| x.strength / x.peak)
+        .collect();
     widths.sort_by(f64::total_cmp);
-    let radius_m = widths.get(widths.len() / 2).copied().unwrap_or(0.0) * 0.5;
+    let radius_m = widths.get(widths.len() / 2).copied().unwrap_or(0.0).max(0.0) * 0.5;
     let tip_mpp = metres_per_px(cam, cam_from_board, p + dir(phi) * s_end).unwrap_or(mpp);
     Some(PinShadow {
         pin: k,
         phi,
         sigma_phi,
-        s_tip_m: seen_end.then_some(s_end - radius_m),
+        s_tip_m: seen_end.then_some(s_end - TIP_HALF_CHORD * radius_m),
         sigma_s_m: TIP_SIGMA_PX * tip_mpp + 0.3 * radius_m,
         s_end_m: s_end,
         radius_m,
@@ -314,32 +418,41 @@ pub(crate) fn find_pin_shadow(
     })
 }
 
-/// End of the dark line along a centreline profile `(s, darkness, width)`: the first
-/// half-level crossing after which it stays light, linearly interpolated. The flag says
-/// whether the end was seen (false when the line runs out of the image or search range).
-fn shadow_end(profile: &[(f64, f64, f64)]) -> (f64, bool) {
+/// End of the dark line along a strength profile: the first half-level crossing after
+/// which it stays light, linearly interpolated. The flag says whether the end was seen
+/// (false when the line runs out of the image or search range, or when the crossing falls
+/// in a gap hidden by a pin, where it cannot be located).
+fn shadow_end(profile: &[ProfileSample], ds: f64) -> (f64, bool) {
     if profile.len() < 4 {
-        return (profile.last().map_or(0.0, |x| x.0), false);
+        return (profile.last().map_or(0.0, |x| x.s), false);
     }
     let first = &profile[..(profile.len() / 4).clamp(3, 12)];
-    let mut lv: Vec<f64> = first.iter().map(|x| x.1).collect();
+    let mut lv: Vec<f64> = first.iter().map(|x| x.strength).collect();
     lv.sort_by(f64::total_cmp);
     let level = 0.5 * lv[lv.len() / 2];
-    // Walk while dark (allowing gaps of two samples of noise).
+    if level <= 0.0 {
+        return (profile[0].s, false);
+    }
+    // Walk while dark (allowing gaps of three samples of noise).
     let mut last_dark = 0usize;
     for (i, x) in profile.iter().enumerate() {
-        if x.1 >= level {
+        if x.strength >= level {
             last_dark = i;
         } else if i > last_dark + 3 {
             break;
         }
     }
     if last_dark + 1 >= profile.len() {
-        return (profile[last_dark].0, false);
+        return (profile[last_dark].s, false);
     }
-    let (a, b) = (profile[last_dark], profile[last_dark + 1]);
-    let t = if (a.1 - b.1).abs() > 1e-9 { ((a.1 - level) / (a.1 - b.1)).clamp(0.0, 1.0) } else { 0.5 };
-    (a.0 + t * (b.0 - a.0), true)
+    let (a, b) = (&profile[last_dark], &profile[last_dark + 1]);
+    let t = if (a.strength - b.strength).abs() > 1e-12 {
+        ((a.strength - level) / (a.strength - b.strength)).clamp(0.0, 1.0)
+    } else {
+        0.5
+    };
+    let gap = b.s - a.s > 2.5 * ds;
+    (a.s + t * (b.s - a.s), !gap)
 }
 
 fn wrap(a: f64) -> f64 {
@@ -500,7 +613,7 @@ pub fn solve_light(
                     if s.s_tip_m.is_some() {
                         let h = pins[s.pin].height;
                         let m = x[2] / (x[2] - h).max(1e-3);
-                        s.s_tip_m = Some(s.s_end_m - s.radius_m * m);
+                        s.s_tip_m = Some(s.s_end_m - TIP_HALF_CHORD * s.radius_m * m);
                     }
                 }
                 let (sol, inv, r) =
@@ -525,7 +638,7 @@ pub fn solve_light(
             let mut cots = Vec::new();
             for s in shadows.iter_mut() {
                 if s.s_tip_m.is_some() {
-                    s.s_tip_m = Some(s.s_end_m - s.radius_m);
+                    s.s_tip_m = Some(s.s_end_m - TIP_HALF_CHORD * s.radius_m);
                     cots.push(s.s_tip_m.unwrap_or(0.0) / pins[s.pin].height);
                 }
             }
@@ -547,6 +660,75 @@ pub fn solve_light(
             let c2 = Matrix2::new(cov[(0, 0)], cov[(0, 1)], cov[(1, 0)], cov[(1, 1)]);
             Ok(PinLight { board: d, cov_board: j * c2 * j.transpose(), residual: rms, shadows })
         }
+    }
+}
+
+/// Board-plane direction of pin `pin`'s shadow under light `board` (position or direction).
+fn predicted_phi(kind: LightKind, board: &Vector3<f64>, pin: &PinSpec) -> f64 {
+    match kind {
+        LightKind::Point => (pin.at[1] - board.y).atan2(pin.at[0] - board.x),
+        LightKind::Directional => (-board.y).atan2(-board.x),
+    }
+}
+
+/// Largest whitened angle residual of a solved light, and its pin.
+fn worst_angle(kind: LightKind, pl: &PinLight, pins: &[PinSpec]) -> Option<(usize, f64)> {
+    pl.shadows
+        .iter()
+        .map(|s| (s.pin, (wrap(s.phi - predicted_phi(kind, &pl.board, &pins[s.pin])) / s.sigma_phi).abs()))
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+}
+
+/// Whitened angle residual above which a pin's line is taken for a wrong detection (another
+/// shadow, an edge) when the remaining pins still fix the light.
+const OUTLIER_SIGMAS: f64 = 8.0;
+
+/// Finds the pin shadows of one light in its ratio image `q` and solves for the light:
+/// every pin is searched in all directions; a line that disagrees with the others by more
+/// than [`OUTLIER_SIGMAS`] is dropped; then each pin without a line is searched again
+/// around the direction the others predict (a short or faint shadow loses to noise in the
+/// all-direction search, not in a narrow one).
+pub(crate) fn calibrate_pin_light(
+    kind: LightKind,
+    cam: &CameraModel,
+    cam_from_board: &Pose,
+    q: &Plane,
+    pins: &[PinSpec],
+) -> Result<PinLight, CalibError> {
+    let shadows: Vec<PinShadow> =
+        (0..pins.len()).filter_map(|k| find_pin_shadow(cam, cam_from_board, q, pins, k, None)).collect();
+    let found: Vec<usize> = shadows.iter().map(|s| s.pin).collect();
+    let mut pl = solve_light(kind, pins, shadows).map_err(|e| {
+        CalibError::Underdetermined(format!("pin shadows found for pins {found:?} of {}: {e}", pins.len()))
+    })?;
+    if pl.shadows.len() > 2 {
+        if let Some((k, r)) = worst_angle(kind, &pl, pins) {
+            if r > OUTLIER_SIGMAS {
+                let rest: Vec<PinShadow> = pl.shadows.iter().filter(|s| s.pin != k).cloned().collect();
+                if let Ok(p2) = solve_light(kind, pins, rest) {
+                    pl = p2;
+                }
+            }
+        }
+    }
+    let missing: Vec<usize> = (0..pins.len()).filter(|k| !pl.shadows.iter().any(|s| s.pin == *k)).collect();
+    if missing.is_empty() {
+        return Ok(pl);
+    }
+    let mut shadows = pl.shadows.clone();
+    for k in missing {
+        let hint = predicted_phi(kind, &pl.board, &pins[k]);
+        if let Some(s) = find_pin_shadow(cam, cam_from_board, q, pins, k, Some(hint)) {
+            shadows.push(s);
+        }
+    }
+    if shadows.len() == pl.shadows.len() {
+        return Ok(pl);
+    }
+    shadows.sort_by_key(|s| s.pin);
+    match solve_light(kind, pins, shadows) {
+        Ok(p2) if worst_angle(kind, &p2, pins).is_none_or(|(_, r)| r <= OUTLIER_SIGMAS) => Ok(p2),
+        _ => Ok(pl),
     }
 }
 

@@ -15,7 +15,7 @@ use crate::rig::{Bound, Ground, Light, Rig};
 
 use super::ground::{board_pose, plane_of, GroundPose};
 use super::intrinsics::board_points;
-use super::lights::{find_pin_shadow, ratio_image, solve_light, PinShadow};
+use super::lights::{calibrate_pin_light, ratio_image, PinShadow};
 use super::{CalibError, CalibOptions, DetectOptions, IntrinsicsReport};
 
 /// Settings of [`calibrate_rig`].
@@ -275,20 +275,15 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                     mx
                 }
             };
-            let solved: Vec<Result<LightCalibration, CalibError>> = cap
+            let solved: Vec<Result<LightCalibration, String>> = cap
                 .lights
                 .par_iter()
                 .zip(lightcal.par_iter())
-                .map(|(im, lc)| {
+                .zip(cap.lightcal.par_iter())
+                .map(|((im, lc), lc_im)| {
                     let q = ratio_image(lc, &reference, dark.as_deref(), w, h);
-                    let shadows: Vec<PinShadow> = l
-                        .pins
-                        .iter()
-                        .enumerate()
-                        .filter_map(|(k, _)| find_pin_shadow(&camera, &g.cam_from_board, &q, &l.pins, k))
-                        .collect();
-                    let pl = solve_light(l.kind, &l.pins, shadows)
-                        .map_err(|e| CalibError::Solve(format!("light {}: {e}", im.name)))?;
+                    let pl = calibrate_pin_light(l.kind, &camera, &g.cam_from_board, &q, &l.pins)
+                        .map_err(|e| format!("{}: {e}", lc_im.path.display()))?;
                     let (light, sigma) = match l.kind {
                         LightKind::Point => (
                             Light::Point {
@@ -312,8 +307,35 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                     })
                 })
                 .collect();
-            for s in solved {
-                lights.push(s?);
+            // Every light is tried; the ones that fail are named together, with their reasons.
+            let mut failed = Vec::new();
+            for (s, lc_im) in solved.into_iter().zip(&cap.lightcal) {
+                match s {
+                    Ok(lc) => {
+                        if lc.shadows.len() < l.pins.len() {
+                            let seen: Vec<usize> = lc.shadows.iter().map(|s| s.pin).collect();
+                            note(
+                                &mut notes,
+                                format!(
+                                    "{}: {} of {} pin shadows used (pins {seen:?})",
+                                    lc_im.path.display(),
+                                    lc.shadows.len(),
+                                    l.pins.len()
+                                ),
+                            );
+                        }
+                        lights.push(lc);
+                    }
+                    Err(e) => failed.push(e),
+                }
+            }
+            if !failed.is_empty() {
+                return Err(CalibError::Solve(format!(
+                    "{} of {} pin lights could not be calibrated: {}",
+                    failed.len(),
+                    cap.lights.len(),
+                    failed.join("; ")
+                )));
             }
         }
         LightMethod::Shading | LightMethod::Spheres => {
