@@ -47,8 +47,9 @@ fn rig_chair_ground_and_pin_lights() {
     assert!(angle_deg < 0.1 && offset_mm < 0.5, "plane {angle_deg} deg {offset_mm} mm");
     let (median, worst, within) = light_errors("rig-chair", &cal, &truth);
     eprintln!("rig-chair: plane {angle_deg:.4} deg {offset_mm:.4} mm; {wall:.3} s");
-    // Measured: median 0.36 %, worst 1.26 % (light 011, whose short shadow beside its pin
-    // was hidden by too wide a pin mask before), 16/16 within 3 sigma; targets 1 %, 3 %, 14.
+    // Measured: median 0.37 %, worst 1.49 % (light 011, whose short shadow beside its pin
+    // was hidden by too wide a pin mask before), 16/16 within 3 sigma (errors 0.2-0.8
+    // sigma); targets 1 %, 3 %, 14.
     assert!(median <= 1.0, "median {median} %");
     assert!(worst <= 3.0, "worst {worst} %");
     assert!(within >= 14, "{within} of 16 within 3 sigma");
@@ -109,10 +110,32 @@ fn chair_fixture_pin_lights() {
     let cal = calibrate_rig(&cap, &RigOptions::default()).unwrap();
     assert_eq!(cal.lights.len(), 16);
     let (median, worst, within) = light_errors("chair", &cal, &truth);
-    // Measured: median 1.41 %, worst 7.3 % (light 009, 75 degrees up: 2 pins, short
-    // shadows of 8 px), 16/16 within 3 sigma. A quarter of rig-chair's resolution, so
+    // Measured: median 1.51 %, worst 7.3 % (light 009, 75 degrees up: pin 0's 3.7 mm
+    // shadow is under its base, 2 pins left with shadows of about 8 px), 16/16 within 3
+    // sigma (errors 0.3-1.05 sigma). A quarter of rig-chair's resolution, so
     // looser bounds than the 1 % / 3 % (which are for rig-chair).
     assert!(median <= 2.0, "median {median} %");
     assert!(worst <= 9.0, "worst {worst} %");
     assert!(within >= 14, "{within} of 16 within 3 sigma");
+}
+
+/// A light whose lightcal/ image shows no pin shadow is named in the error, with the reason,
+/// after every other light was tried.
+#[test]
+fn a_light_without_pin_shadows_is_named() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/chair");
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path();
+    for f in ["capture.toml", "ground.png"] {
+        std::fs::copy(src.join(f), root.join(f)).unwrap();
+    }
+    for d in ["calib", "lightcal", "lights"] {
+        copy_dir(&src.join(d), &root.join(d));
+    }
+    // Lit by the room only: no shadow anywhere.
+    std::fs::copy(src.join("ground.png"), root.join("lightcal/005.png")).unwrap();
+    let cap = Capture::load(root).unwrap();
+    let err = calibrate_rig(&cap, &RigOptions::default()).unwrap_err().to_string();
+    assert!(err.contains("1 of 16 pin lights"), "{err}");
+    assert!(err.contains("005.png"), "{err}");
 }

@@ -53,8 +53,11 @@ const PROFILE_HALF_M: f64 = 0.006;
 const SIDE_M: f64 = 0.009;
 /// Minimum mean darkness along a found line for it to count as a shadow.
 const MIN_DARKNESS: f64 = 0.3;
-/// A priori sigma of the tip position, pixels (edge localisation under noise and blur).
+/// A priori sigma of the tip position, pixels (edge localisation under noise and blur), plus
+/// [`TIP_SIGMA_RADII`] pin radii (the disc correction). Measured (tests/calib_rig.rs): tips
+/// scatter by about 0.4 px on rig-chair (512 px, 8-bit noise) and on fixtures/chair (256 px).
 const TIP_SIGMA_PX: f64 = 0.5;
+const TIP_SIGMA_RADII: f64 = 0.1;
 
 /// One pin's shadow in one image.
 #[derive(Clone, Debug)]
@@ -276,21 +279,77 @@ pub(crate) fn find_pin_shadow(
             sum * (n as f64).sqrt() / n as f64
         }
     };
-    let angles: Vec<f64> = match hint {
+    let mut best = (0.0, f64::MIN);
+    match hint {
         None => {
+            // All directions: the ratio is sampled once on a polar grid (angle x distance),
+            // and the lit level of a cell is the mean of the cells an arc of SIDE_M to either
+            // side, instead of two more samples per cell (a third of the work).
             let steps = (360.0 / COARSE_STEP_DEG) as usize;
-            (0..steps).map(|i| (i as f64 * COARSE_STEP_DEG).to_radians()).collect()
+            let step_rad = COARSE_STEP_DEG.to_radians();
+            let mut grid = vec![f64::NAN; steps * n_coarse];
+            // First cell outside the image along each direction.
+            let mut lim = vec![n_coarse; steps];
+            for a in 0..steps {
+                let u = dir(a as f64 * step_rad);
+                for i in 0..n_coarse {
+                    match sm.look(p + u * (SEARCH_START_M + i as f64 * ds_coarse)) {
+                        Look::Outside => {
+                            lim[a] = i;
+                            break;
+                        }
+                        Look::Hidden => {}
+                        Look::Seen(m) => grid[a * n_coarse + i] = m,
+                    }
+                }
+            }
+            let side_bins: Vec<usize> = (0..n_coarse)
+                .map(|i| {
+                    let s = SEARCH_START_M + i as f64 * ds_coarse;
+                    ((SIDE_M / s / step_rad).round() as usize).clamp(1, steps / 6)
+                })
+                .collect();
+            for a in 0..steps {
+                let (mut sum, mut n) = (0.0, 0usize);
+                for i in 0..lim[a] {
+                    let m = grid[a * n_coarse + i];
+                    if m.is_nan() {
+                        continue;
+                    }
+                    let k = side_bins[i];
+                    let l1 = grid[((a + k) % steps) * n_coarse + i];
+                    let l2 = grid[((a + steps - k) % steps) * n_coarse + i];
+                    let lit = match (l1.is_nan(), l2.is_nan()) {
+                        (false, false) => 0.5 * (l1 + l2),
+                        (false, true) => l1,
+                        (true, false) => l2,
+                        (true, true) => continue,
+                    };
+                    if lit <= 1e-6 {
+                        continue;
+                    }
+                    let d = (1.0 - m / lit).clamp(-1.0, 1.0);
+                    if d < LIT_DARKNESS && n > 3 && sum / (n as f64) > 0.5 && i > 4 {
+                        break;
+                    }
+                    sum += d.max(0.0);
+                    n += 1;
+                }
+                let sc = if n < 3 { 0.0 } else { sum / (n as f64).sqrt() };
+                if sc > best.1 {
+                    best = (a as f64 * step_rad, sc);
+                }
+            }
         }
         Some(h) => {
             let n = (HINT_HALF_DEG / HINT_STEP_DEG) as i32;
-            (-n..=n).map(|i| h + (i as f64 * HINT_STEP_DEG).to_radians()).collect()
-        }
-    };
-    let mut best = (0.0, f64::MIN);
-    for phi in angles {
-        let sc = score(phi);
-        if sc > best.1 {
-            best = (phi, sc);
+            for i in -n..=n {
+                let phi = h + (i as f64 * HINT_STEP_DEG).to_radians();
+                let sc = score(phi);
+                if sc > best.1 {
+                    best = (phi, sc);
+                }
+            }
         }
     }
     if best.1 <= 0.0 {
@@ -382,7 +441,8 @@ pub(crate) fn find_pin_shadow(
         phi += a.atan();
         let s_far = samples.iter().map(|x| x.0).fold(0.0, f64::max).max(ds);
         sigma_phi = var_a.sqrt().max(PHI_FLOOR_PX * mpp / s_far);
-        if a.abs() < 1e-6 {
+        // Converged when the far end of the line moves by under a fiftieth of a pixel.
+        if (a * s_far).abs() < 0.02 * mpp {
             break;
         }
     }
@@ -411,7 +471,7 @@ pub(crate) fn find_pin_shadow(
         phi,
         sigma_phi,
         s_tip_m: seen_end.then_some(s_end - TIP_HALF_CHORD * radius_m),
-        sigma_s_m: TIP_SIGMA_PX * tip_mpp + 0.3 * radius_m,
+        sigma_s_m: TIP_SIGMA_PX * tip_mpp + TIP_SIGMA_RADII * radius_m,
         s_end_m: s_end,
         radius_m,
         darkness,
@@ -770,6 +830,25 @@ mod tests {
         let l = Vector3::new(0.35, 0.11, 0.16);
         let got = solve_light(LightKind::Point, &pins, shadows_of(&l, &pins)).unwrap();
         assert!((got.board - l).norm() < 1e-7, "{:?}", got.board);
+    }
+
+    #[test]
+    fn two_pins_give_the_light() {
+        // The lines of two feet meet at the light's foot; the tips give the height.
+        let pins = pins();
+        let l = Vector3::new(-0.04, -0.13, 0.6);
+        let sh: Vec<PinShadow> = shadows_of(&l, &pins).into_iter().skip(1).collect();
+        let got = solve_light(LightKind::Point, &pins, sh).unwrap();
+        assert!((got.board - l).norm() < 1e-7, "{:?}", got.board);
+        assert!(got.cov_board.trace().is_finite());
+    }
+
+    #[test]
+    fn one_pin_is_an_error() {
+        let pins = pins();
+        let l = Vector3::new(0.35, 0.11, 0.16);
+        let sh: Vec<PinShadow> = shadows_of(&l, &pins).into_iter().take(1).collect();
+        assert!(solve_light(LightKind::Point, &pins, sh).is_err());
     }
 
     #[test]
