@@ -77,7 +77,8 @@ fn run_cache_rerun_and_failure() {
         assert!(out.join(f).is_file(), "{f} missing");
     }
     no_tmp_files(&out);
-    assert!(s1.warnings.iter().any(|w| w.contains("calibration taken from ground truth")));
+    // The rig calibration (board pose, pin lights) succeeds on chair: no ground-truth stand-in.
+    assert!(!s1.warnings.iter().any(|w| w.contains("ground truth")), "{:?}", s1.warnings);
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("data:image/png;base64,") && html.contains("<svg"));
     assert!(!html.contains("src=\"http"), "report must not load from the network");
