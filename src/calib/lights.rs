@@ -7,16 +7,28 @@
 //!
 //! **Shadow line.** A vertical pin of foot `P` (board frame, `z = 0`) and height `h` casts
 //! a straight shadow that starts at `P` and points away from the light's foot
-//! `F = (Lx, Ly, 0)`. The direction is found by a search over board-plane angles `phi`:
-//! samples `P + s u(phi)` projected into the image, darkness `1 - q_c / q_side` against
-//! samples at `+-w` across, summed along `s`. The best angle is refined by fitting the
-//! perpendicular darkness centroid `c(s) = a s` (a line through the foot): `phi += atan a`,
-//! with `sigma_phi` from the weighted least-squares fit.
+//! `F = (Lx, Ly, 0)`. The direction is found by a search over board-plane angles `phi`
+//! (1 degree steps): the ratio sampled on a polar grid `P + s u(phi)` projected into the
+//! image, darkness `1 - q / q_side` against the cells an arc of 9 mm to either side, averaged
+//! along `s` from the foot until the line turns light. Only the pins' own images are masked
+//! (radius 1.7 mm and a pixel): a short shadow beside its pin in the image stays visible.
+//! The best angle is refined by fitting the perpendicular darkness centroid `c(s) = a s` (a
+//! line through the foot): `phi += atan a`, with `sigma_phi` from the weighted least-squares
+//! fit, floored at 0.15 px across the line at its far end.
 //!
-//! **Shadow tip.** Where the centreline darkness falls below half its median value, `s_end`.
-//! The end is the shadow of the top disc (radius `r`, magnified by `M = Lz / (Lz - h)`), so
-//! the axis tip is at `s_tip = s_end - r M`, with `r` half the measured shadow width near the
-//! foot; `M` comes from the previous estimate of the light.
+//! **Shadow tip.** Along the line, the strength `S(s)` (darkness integrated across it, so
+//! a line one pixel wide or less reads as well as a wide one) falls to half its level near the
+//! foot at `s_end`. The end is the shadow of the top disc (radius `r`, magnified by
+//! `M = Lz / (Lz - h)`), a disc whose chord is half its diameter `sqrt(3)/2 r M` past its
+//! centre, so the axis tip is at `s_tip = s_end - sqrt(3)/2 r M`, with `r` half the measured
+//! width `S / peak` near the foot; `M` comes from the previous estimate of the light. A tip
+//! whose half crossing falls in a gap hidden by a pin is not used.
+//!
+//! **Second look.** A pin whose line was not found (a short or faint shadow loses to noise in
+//! the all-direction search) is searched again within 8 degrees of the direction the other
+//! pins' solution predicts; a line more than 8 sigma off the others' solution is dropped.
+//! Two lines and one tip fix a point light (the lines meet at its foot, the tip gives the
+//! height); fewer is an error naming the pins found.
 //!
 //! **Point light** `L` (board frame): residuals, each over its sigma,
 //! - angle: `phi_k - atan2(P_k,y - Ly, P_k,x - Lx)`;
