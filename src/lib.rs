@@ -10,6 +10,7 @@
 //! [`synth`] renders capture folders with exact ground truth; [`eval`] scores results.
 //! Frames and units: `docs/conventions.md`.
 
+pub mod bench;
 pub mod calib;
 pub mod capture;
 pub mod eval;

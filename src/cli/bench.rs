@@ -1,26 +1,57 @@
-//! `umbra bench recon [CAPTURES...]`: reconstruction error against wall time.
+//! `umbra bench [CAPTURES...]`: the whole pipeline on each capture, timed, its memory and its
+//! error at each checkpoint measured ([`umbra::bench`]); writes `bench/results.csv`,
+//! `bench/report.md` and a plot per scene.
 //!
-//! Each capture is reconstructed with its true calibration and masks (the reconstruction
-//! alone is measured); at every checkpoint (50 steps) the current grid is exported and scored
-//! against `gt/`. Evaluation time is kept off the clock. Writes `bench/recon.csv` and prints
-//! a table.
+//! `umbra bench recon [CAPTURES...]`: reconstruction error against wall time. Each capture is
+//! reconstructed with its true calibration and masks (the reconstruction alone is measured);
+//! at every checkpoint (50 steps) the current grid is exported and scored against `gt/`.
+//! Evaluation time is kept off the clock. Writes `bench/recon.csv` and prints a table.
 
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Result};
+use umbra::bench::{score_grid, BenchOptions};
 use umbra::capture::Capture;
-use umbra::eval::{self, EvalOptions};
+use umbra::eval::EvalOptions;
 use umbra::export::{self, ExportOptions};
+use umbra::pipeline::{Quality, Settings};
 use umbra::recon::checkpoint::Checkpoint;
 use umbra::recon::input::{self, MaskSource};
 use umbra::recon::{reconstruct_with, Control, Outcome, ReconConfig, SdfGrid};
 
+/// What `umbra bench` runs when given no capture.
+const DEFAULT_CAPTURES: [&str; 4] =
+    ["fixtures/chair", "fixtures/knot", "fixtures/deepshadow/cactus", "fixtures/deepshadow/sine_surface"];
+
 /// Arguments of `umbra bench`.
 #[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct Args {
     #[command(subcommand)]
-    pub what: What,
+    pub what: Option<What>,
+    #[command(flatten)]
+    pub run: RunArgs,
+}
+
+/// `umbra bench [CAPTURES...]`.
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    /// Capture folders, or DeepShadow scene folders (imported into OUT/captures/ first).
+    /// Default: fixtures/chair, fixtures/knot and the two DeepShadow scenes in fixtures/.
+    pub captures: Vec<PathBuf>,
+    /// Output folder: results.csv, report.md, <scene>_error.svg and each run's outputs.
+    #[arg(short, long, default_value = "bench")]
+    pub out: PathBuf,
+    /// Reconstruction steps between scored checkpoints.
+    #[arg(long, default_value_t = 50)]
+    pub every: usize,
+    /// Quality preset of the runs: draft, default or high.
+    #[arg(long, default_value = "default")]
+    pub quality: String,
+    /// Seed of the reconstruction's ray sampler (default: the preset's).
+    #[arg(long)]
+    pub seed: Option<u64>,
 }
 
 /// What to benchmark.
@@ -55,30 +86,68 @@ fn score(
     rig: &umbra::rig::Rig,
     diameter: f64,
 ) -> Result<(f64, f64, f64, f64)> {
-    let dir = tempfile_dir()?;
+    let scratch = std::env::temp_dir().join(format!("umbra-bench-{}", std::process::id()));
     let opts = ExportOptions { formats: vec![export::MeshFormat::Obj], ..ExportOptions::default() };
-    export::write_all(grid, rig, &dir, &opts)?;
     let eo = EvalOptions { board: cap.config.board.clone(), mesh_samples: 20_000, ..EvalOptions::default() };
-    let m = eval::evaluate(&dir, &cap.gt, &eo)?;
-    let _ = std::fs::remove_dir_all(&dir);
-    let d = m.depth.as_ref().and_then(|d| d.l1.l1_m).map_or(f64::NAN, |v| v / diameter * 100.0);
-    let n = m.normal.as_ref().and_then(|n| n.mae_deg).unwrap_or(f64::NAN);
-    let (c, f) = m.mesh.as_ref().map_or((f64::NAN, f64::NAN), |m| (m.chamfer_m / diameter * 100.0, m.fscore));
-    Ok((d, n, c, f))
+    let s = score_grid(grid, rig, &cap.gt, &opts, &eo, &scratch)?;
+    let pct = |v: Option<f64>| v.map_or(f64::NAN, |v| v / diameter * 100.0);
+    Ok((
+        pct(s.depth_l1_m),
+        s.normal_mae_deg.unwrap_or(f64::NAN),
+        pct(s.chamfer_m),
+        s.fscore.unwrap_or(f64::NAN),
+    ))
 }
 
-fn tempfile_dir() -> Result<PathBuf> {
-    let dir = std::env::temp_dir().join(format!(
-        "umbra-bench-{}-{}",
-        std::process::id(),
-        Instant::now().elapsed().as_nanos()
-    ));
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    Ok(dir)
+fn run_bench(a: RunArgs) -> Result<()> {
+    let Some(quality) = Quality::parse(&a.quality) else {
+        bail!("--quality {}: expected draft, default or high", a.quality);
+    };
+    let mut captures = a.captures;
+    if captures.is_empty() {
+        captures = DEFAULT_CAPTURES.iter().map(PathBuf::from).collect();
+    }
+    let opts = BenchOptions {
+        settings: Settings { quality, seed: a.seed, export_resolution: None },
+        out: a.out,
+        every: a.every,
+    };
+    let results = umbra::bench::run(&captures, &opts)?;
+    println!("{:<16} {:<15} {:>8} {:>9}  error", "scene", "stage", "wall s", "peak MiB");
+    for r in &results {
+        for s in &r.stages {
+            println!(
+                "{:<16} {:<15} {:>8} {:>9}  {}",
+                r.name,
+                format!("{} {}", s.stage, if s.status == "ran" { "" } else { &s.status }),
+                s.seconds.map_or("-".into(), |v| format!("{v:.2}")),
+                s.peak_rss_mib.map_or("-".into(), |v| format!("{v:.0}")),
+                s.error.as_deref().unwrap_or("")
+            );
+        }
+        if let Some(f) = r.checkpoints.iter().find(|c| c.label == "final") {
+            let e = &f.scores;
+            let show = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.6}"));
+            println!(
+                "{:<16} final at {:.1} s: depth L1 ICP {} m, nMZE {}, normal MAE {} deg, Chamfer {} m, F {}",
+                r.name,
+                f.seconds,
+                show(e.depth_l1_icp_m),
+                show(e.nmze),
+                show(e.normal_mae_deg),
+                show(e.chamfer_m),
+                show(e.fscore)
+            );
+        }
+    }
+    println!("wrote {} and {}", opts.out.join("results.csv").display(), opts.out.join("report.md").display());
+    Ok(())
 }
 
 pub fn run(a: Args) -> Result<()> {
-    let What::Recon { mut captures, out, every } = a.what;
+    let Some(What::Recon { mut captures, out, every }) = a.what else {
+        return run_bench(a.run);
+    };
     if captures.is_empty() {
         captures.push(PathBuf::from("fixtures/chair"));
     }

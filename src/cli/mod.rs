@@ -46,7 +46,7 @@ pub enum Command {
     Export(export::Args),
     /// Everything, capture folder to mesh and report.html, cached per stage.
     Run(run::Args),
-    /// Benchmarks: error against time.
+    /// Benchmarks: the whole pipeline timed and scored per capture (`bench recon`: recon alone).
     Bench(bench::Args),
     /// Shadow masks, confidences and the silhouette from the lights/ photos.
     Masks(masks::Args),

@@ -678,14 +678,16 @@ pub fn read_masks(out: &Path) -> Result<MaskSet, PipelineError> {
 /// Reconstruction stage. When `cancel` is set it stops at the next checkpointable step,
 /// writes the checkpoint to `checkpoint` and returns [`PipelineError::Cancelled`]; a later
 /// call with the same inputs and settings resumes from that file and ends with the same
-/// result as an uninterrupted run. A checkpoint is also written every 50 steps.
+/// result as an uninterrupted run. A checkpoint is also written every
+/// [`Progress::checkpoint_every`] steps (50 unless the progress says otherwise) and handed to
+/// [`Progress::recon_checkpoint`].
 pub fn reconstruct(
     rig: &Rig,
     masks: &MaskSet,
     cfg: &ReconConfig,
     cancel: &AtomicBool,
     checkpoint: &Path,
-    mut progress: impl FnMut(usize, usize, &LogRow),
+    progress: &mut dyn Progress,
 ) -> Result<ReconOutput, PipelineError> {
     use crate::recon::checkpoint::Checkpoint;
     let st = Stage::Reconstruction;
@@ -703,21 +705,31 @@ pub fn reconstruct(
         .ok()
         .and_then(|b| Checkpoint::from_bytes(&b).ok())
         .filter(|ck| ck.config == *cfg);
+    let every = progress.checkpoint_every();
+    // Both callbacks report to `progress`, never at the same time.
+    let progress = std::cell::RefCell::new(progress);
     let mut save = |ck: &Checkpoint| {
         if let Err(e) = image_io::write_atomic(checkpoint, &ck.to_bytes()) {
             tracing::warn!("could not write {}: {e}", checkpoint.display());
         }
+        progress.borrow_mut().recon_checkpoint(ck);
     };
+    let mut progress = |s: usize, n: usize, row: &LogRow| progress.borrow_mut().recon_step(s, n, row);
     let control = crate::recon::Control {
         cancel: Some(cancel),
         resume: resume.clone(),
-        checkpoint_every: 50,
+        checkpoint_every: every,
         on_checkpoint: Some(&mut save),
     };
     let outcome = match crate::recon::reconstruct_with(&input, cfg, control, &mut progress) {
         Err(crate::recon::ReconError::Resume(_)) if resume.is_some() => {
             let _ = std::fs::remove_file(checkpoint);
-            let control = crate::recon::Control { cancel: Some(cancel), ..Default::default() };
+            let control = crate::recon::Control {
+                cancel: Some(cancel),
+                checkpoint_every: every,
+                on_checkpoint: Some(&mut save),
+                ..Default::default()
+            };
             crate::recon::reconstruct_with(&input, cfg, control, &mut progress)
         }
         r => r,
@@ -841,6 +853,15 @@ pub trait Progress {
     fn recon_step(&mut self, _step: usize, _total: usize, _row: &LogRow) {}
     /// A stage is done.
     fn stage_done(&mut self, _summary: &StageSummary) {}
+    /// Reconstruction steps between checkpoints (rounded up by the reconstruction to its
+    /// camera-hit refresh interval); each is written for resuming and handed to
+    /// [`Progress::recon_checkpoint`].
+    fn checkpoint_every(&self) -> usize {
+        50
+    }
+    /// A reconstruction checkpoint was taken (after it was written for resuming); `umbra
+    /// bench` scores it. Its time counts in the stage's wall time.
+    fn recon_checkpoint(&mut self, _ck: &crate::recon::checkpoint::Checkpoint) {}
 }
 
 /// No progress output.
@@ -1041,9 +1062,7 @@ pub fn run(
                 let rig = ctx.calibration(out)?.rig.clone();
                 let m = ctx.masks(out)?;
                 let ckpt = out.join(".cache").join("recon_checkpoint.bin");
-                let r = reconstruct(&rig, m, &opts.settings.recon(), opts.cancel, &ckpt, |s, n, row| {
-                    progress.recon_step(s, n, row)
-                })?;
+                let r = reconstruct(&rig, m, &opts.settings.recon(), opts.cancel, &ckpt, progress)?;
                 let o = write_reconstruction(&r, out)?;
                 ctx.grid = Some(r.grid);
                 o

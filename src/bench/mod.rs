@@ -1,0 +1,834 @@
+//! `umbra bench CAPTURES...`: the whole pipeline ([`crate::pipeline::run`], exactly what
+//! `umbra run` does) on each capture, with every stage forced to run, timed, its peak memory
+//! measured, and the reconstruction scored at its checkpoints. Writes `OUT/results.csv`,
+//! `OUT/report.md` and one `OUT/<scene>_error.svg` per scene; the run's own outputs go to
+//! `OUT/<scene>/`, so `umbra eval OUT/<scene> --gt CAPTURE/gt` reproduces the final numbers.
+//!
+//! **Time.** A stage's wall time is the runner's own (`StageSummary::seconds`) minus the time
+//! the bench itself spent inside it: at each reconstruction checkpoint the grid is written to
+//! `OUT/<scene>/.bench/` (scored after the run, so neither the export nor the evaluation of a
+//! checkpoint is on the clock nor in the stage's memory). A checkpoint's time is the run's
+//! time until then: calibration + masks + the reconstruction's own clock at the checkpoint,
+//! less the bench's time before it. The final point is calibration + masks + reconstruction +
+//! export, i.e. until the mesh and maps are on disk; evaluation and report are not counted.
+//!
+//! **Peak memory.** Before a stage starts the bench writes `5` to `/proc/self/clear_refs`,
+//! which resets the kernel's resident-set high-water mark (`VmHWM`) to the current resident
+//! size (Linux 4.0+); `VmHWM` read when the stage ends is then the peak resident memory of
+//! the whole process *during that stage* (all threads; it includes what earlier stages still
+//! hold, which is also given: `VmRSS` at the stage's start). Where the reset is refused, the
+//! peak is `getrusage(RUSAGE_SELF).ru_maxrss`, the process's peak so far: an upper bound for
+//! the stage, and the CSV says which method gave each number.
+//!
+//! **Errors** (`ErrorScores`) come from [`crate::eval::evaluate`] on exported checkpoints, read
+//! back through the same JSON paths `umbra eval` prints; the final row is the run's own
+//! `metrics.json`.
+//!
+//! **Failures.** A stage that fails becomes a row with its error message and the later stages
+//! rows marked `not run`; the bench goes on with the next capture.
+//!
+//! **DeepShadow.** A capture written by `umbra import deepshadow` (its `capture.toml` starts
+//! with that comment) is compared with the published DeepShadow and ShadowNeuS numbers
+//! ([`PUBLISHED`]); a DeepShadow scene folder (`params.json`, `all_object_lights.txt`) given
+//! directly is imported into `OUT/captures/<scene>/` first.
+
+pub mod svg;
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+use thiserror::Error;
+
+use crate::capture::{Capture, GroundTruthFiles};
+use crate::eval::EvalOptions;
+use crate::export::ExportOptions;
+use crate::pipeline::{self, Progress, RunOptions, Settings, Stage, StageSummary, Status};
+use crate::recon::checkpoint::Checkpoint;
+use crate::recon::SdfGrid;
+use crate::rig::Rig;
+
+/// Errors of the bench itself (a failing pipeline stage is a result, not an error).
+#[derive(Debug, Error)]
+pub enum BenchError {
+    /// Reading or writing a file.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// Scoring a grid failed.
+    #[error("scoring: {0}")]
+    Score(String),
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> BenchError + '_ {
+    move |source| BenchError::Io { path: path.to_path_buf(), source }
+}
+
+/// Published results on the two shared DeepShadow scenes (ShadowNeuS supplementary, Tables 2
+/// and 4): scene, then (DeepShadow, ShadowNeuS) for depth L1, normal MAE (degrees), nMZE.
+pub const PUBLISHED: [(&str, [(f64, f64); 3]); 2] = [
+    ("cactus", [(0.0091, 0.0063), (20.79, 20.02), (0.1001, 0.0392)]),
+    ("sine_surface", [(0.0078, 0.0036), (12.15, 7.04), (0.0952, 0.0381)]),
+];
+
+/// Settings of [`run`].
+#[derive(Clone, Debug)]
+pub struct BenchOptions {
+    /// The pipeline settings (as `umbra run --quality ...`).
+    pub settings: Settings,
+    /// Output folder (`bench/`).
+    pub out: PathBuf,
+    /// Reconstruction steps between scored checkpoints.
+    pub every: usize,
+}
+
+// ---------------------------------------------------------------------------------------
+// Scores
+
+/// The error metrics of one result, as `umbra eval` prints them (`None`: not computed).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ErrorScores {
+    /// Depth L1 inside the true mask, metres (scene units for DeepShadow).
+    pub depth_l1_m: Option<f64>,
+    /// Depth L1 after ICP alignment, metres.
+    pub depth_l1_icp_m: Option<f64>,
+    /// Normalised mean depth error over all pixels.
+    pub nmze: Option<f64>,
+    /// Normal MAE inside the mask, degrees.
+    pub normal_mae_deg: Option<f64>,
+    /// Chamfer distance, metres.
+    pub chamfer_m: Option<f64>,
+    /// F-score at 1 % of the bound diameter.
+    pub fscore: Option<f64>,
+}
+
+impl ErrorScores {
+    /// From `metrics.json` (or the serialised [`crate::eval::Metrics`]), with the JSON paths
+    /// `umbra eval` prints.
+    pub fn from_json(v: &serde_json::Value) -> Self {
+        let get = |p: &str| v.pointer(p).and_then(serde_json::Value::as_f64);
+        ErrorScores {
+            depth_l1_m: get("/depth/l1/l1_m"),
+            depth_l1_icp_m: get("/depth/l1_icp/l1_m"),
+            nmze: get("/depth/nmze"),
+            normal_mae_deg: get("/normal/mae_deg"),
+            chamfer_m: get("/mesh/chamfer_m"),
+            fscore: get("/mesh/fscore"),
+        }
+    }
+
+    /// Name, value, unit of each metric, in CSV column order.
+    pub fn fields(&self) -> [(&'static str, Option<f64>); 6] {
+        [
+            ("depth_l1_m", self.depth_l1_m),
+            ("depth_l1_icp_m", self.depth_l1_icp_m),
+            ("nmze", self.nmze),
+            ("normal_mae_deg", self.normal_mae_deg),
+            ("chamfer_m", self.chamfer_m),
+            ("fscore", self.fscore),
+        ]
+    }
+}
+
+/// Exports `grid` into `scratch` (emptied first and removed after) and scores it against
+/// `gt`: the error of an intermediate grid as `umbra export` + `umbra eval` would give it.
+pub fn score_grid(
+    grid: &SdfGrid,
+    rig: &Rig,
+    gt: &GroundTruthFiles,
+    export: &ExportOptions,
+    eval: &EvalOptions,
+    scratch: &Path,
+) -> Result<ErrorScores, BenchError> {
+    let _ = std::fs::remove_dir_all(scratch);
+    std::fs::create_dir_all(scratch).map_err(io_err(scratch))?;
+    let r = crate::export::write_all(grid, rig, scratch, export)
+        .map_err(|e| BenchError::Score(e.to_string()))
+        .and_then(|_| crate::eval::evaluate(scratch, gt, eval).map_err(|e| BenchError::Score(e.to_string())))
+        .and_then(|m| serde_json::to_value(&m).map_err(|e| BenchError::Score(e.to_string())));
+    let _ = std::fs::remove_dir_all(scratch);
+    Ok(ErrorScores::from_json(&r?))
+}
+
+// ---------------------------------------------------------------------------------------
+// Memory
+
+/// How a peak was measured.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MemMethod {
+    /// `VmHWM` after resetting it at the stage's start: the peak during the stage.
+    HwmReset,
+    /// `ru_maxrss`: the process's peak so far (an upper bound for the stage).
+    MaxRssSoFar,
+    /// Not available on this system.
+    Unavailable,
+}
+
+impl MemMethod {
+    /// The CSV value.
+    pub fn name(self) -> &'static str {
+        match self {
+            MemMethod::HwmReset => "vmhwm_reset",
+            MemMethod::MaxRssSoFar => "ru_maxrss_so_far",
+            MemMethod::Unavailable => "unavailable",
+        }
+    }
+}
+
+fn status_kib(key: &str) -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = text.lines().find(|l| l.starts_with(key))?;
+    line[key.len()..].trim_start_matches(':').split_whitespace().next()?.parse().ok()
+}
+
+fn reset_hwm() -> bool {
+    std::fs::write("/proc/self/clear_refs", b"5").is_ok() && status_kib("VmHWM").is_some()
+}
+
+fn maxrss_kib() -> Option<f64> {
+    // SAFETY: getrusage writes into the zeroed struct we own and reads nothing else.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    let rc = unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) };
+    // Linux reports ru_maxrss in KiB.
+    (rc == 0).then_some(ru.ru_maxrss as f64)
+}
+
+struct MemStart {
+    rss_kib: Option<f64>,
+    reset: bool,
+}
+
+impl MemStart {
+    fn now() -> Self {
+        let rss_kib = status_kib("VmRSS");
+        MemStart { rss_kib, reset: reset_hwm() }
+    }
+    fn peak(&self) -> (Option<f64>, MemMethod) {
+        if self.reset {
+            if let Some(v) = status_kib("VmHWM") {
+                return (Some(v), MemMethod::HwmReset);
+            }
+        }
+        match maxrss_kib() {
+            Some(v) => (Some(v), MemMethod::MaxRssSoFar),
+            None => (None, MemMethod::Unavailable),
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Results
+
+/// One stage of one scene.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StageRow {
+    /// The stage.
+    pub stage: Stage,
+    /// `ran`, `skipped`, `cached`, `failed` or `not run`.
+    pub status: String,
+    /// Wall time without the bench's own work, seconds.
+    pub seconds: Option<f64>,
+    /// The bench's own work inside the stage (writing checkpoint grids), seconds.
+    pub bench_seconds: f64,
+    /// Peak resident memory, MiB (see [`MemMethod`]).
+    pub peak_rss_mib: Option<f64>,
+    /// Resident memory when the stage started, MiB.
+    pub start_rss_mib: Option<f64>,
+    /// How the peak was measured.
+    pub mem_method: MemMethod,
+    /// The error of a failed stage.
+    pub error: Option<String>,
+}
+
+/// One scored point of the reconstruction.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CheckpointRow {
+    /// `hull` (the carved visual hull), `checkpoint` or `final`.
+    pub label: String,
+    /// Level of the grid (`None` for the final result).
+    pub level: Option<usize>,
+    /// Reconstruction steps done.
+    pub step: usize,
+    /// Seconds of the reconstruction's own clock (without the bench's work).
+    pub recon_seconds: f64,
+    /// Seconds of the run until this result (see the module doc).
+    pub seconds: f64,
+    /// Its errors.
+    pub scores: ErrorScores,
+}
+
+/// Everything measured on one capture.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SceneResult {
+    /// Name in the tables (the capture folder's name).
+    pub name: String,
+    /// The capture folder.
+    pub capture: PathBuf,
+    /// The run's output folder.
+    pub out: PathBuf,
+    /// The DeepShadow scene name when the capture was imported from DeepShadow.
+    pub deepshadow: Option<String>,
+    /// Per stage.
+    pub stages: Vec<StageRow>,
+    /// Per checkpoint, in time order, the final result last.
+    pub checkpoints: Vec<CheckpointRow>,
+    /// Surface samples per mesh of the Chamfer distance (for `umbra eval --samples`).
+    pub mesh_samples: usize,
+    /// Problems that did not stop the bench (a failed stage, a checkpoint not scored).
+    pub errors: Vec<String>,
+    /// For DeepShadow scenes: 0.7 / radius of the true depth cloud's bounding sphere about
+    /// its centroid, the rescaling ShadowNeuS's loader applies (see the report).
+    pub shadowneus_scale: Option<f64>,
+}
+
+/// The DeepShadow scene name of a capture written by `umbra import deepshadow`.
+pub fn deepshadow_scene(capture: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(capture.join("capture.toml")).ok()?;
+    let first = text.lines().next()?;
+    let from = first.strip_prefix("# Imported by `umbra import deepshadow` from ")?;
+    let name = Path::new(from.trim()).file_name()?.to_string_lossy().into_owned();
+    Some(name)
+}
+
+/// True for a DeepShadow scene folder (not yet imported).
+pub fn is_deepshadow_dir(dir: &Path) -> bool {
+    dir.join("params.json").is_file() && dir.join("all_object_lights.txt").is_file()
+}
+
+struct SavedCheckpoint {
+    level: usize,
+    step: usize,
+    recon_seconds: f64,
+    path: PathBuf,
+}
+
+/// The [`Progress`] of a bench run: times and memory per stage, checkpoint grids to disk.
+struct Recorder {
+    every: usize,
+    ck_dir: PathBuf,
+    current: Option<(Stage, MemStart)>,
+    stages: Vec<StageRow>,
+    saved: Vec<SavedCheckpoint>,
+    /// Bench time inside the reconstruction so far.
+    overhead_s: f64,
+    errors: Vec<String>,
+}
+
+impl Progress for Recorder {
+    fn stage_start(&mut self, stage: Stage) {
+        self.current = Some((stage, MemStart::now()));
+    }
+    fn stage_done(&mut self, s: &StageSummary) {
+        let mem = self.current.take().filter(|(st, _)| *st == s.stage).map(|(_, m)| m);
+        let (peak, method) = mem.as_ref().map_or((None, MemMethod::Unavailable), MemStart::peak);
+        let bench_seconds = if s.stage == Stage::Reconstruction { self.overhead_s } else { 0.0 };
+        let status = match s.status {
+            Status::Ran => "ran",
+            Status::Cached => "cached",
+            Status::Skipped => "skipped",
+        };
+        self.stages.push(StageRow {
+            stage: s.stage,
+            status: status.into(),
+            seconds: (s.status != Status::Skipped).then_some(s.seconds - bench_seconds),
+            bench_seconds,
+            peak_rss_mib: peak.map(|k| k / 1024.0),
+            start_rss_mib: mem.and_then(|m| m.rss_kib).map(|k| k / 1024.0),
+            mem_method: method,
+            error: None,
+        });
+    }
+    fn checkpoint_every(&self) -> usize {
+        self.every
+    }
+    fn recon_checkpoint(&mut self, ck: &Checkpoint) {
+        let t = Instant::now();
+        let path = self.ck_dir.join(format!("step{:06}.bin", ck.global_step));
+        match ck.grid.write(&path) {
+            Ok(()) => self.saved.push(SavedCheckpoint {
+                level: ck.level,
+                step: ck.global_step,
+                recon_seconds: ck.seconds - self.overhead_s,
+                path,
+            }),
+            Err(e) => self.errors.push(format!("checkpoint at step {}: {e}", ck.global_step)),
+        }
+        self.overhead_s += t.elapsed().as_secs_f64();
+    }
+}
+
+fn scene_name(path: &Path) -> String {
+    path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned())
+}
+
+/// Benchmarks one capture folder into `out` (its run output folder).
+pub fn bench_capture(
+    name: &str,
+    capture: &Path,
+    out: &Path,
+    opts: &BenchOptions,
+) -> Result<SceneResult, BenchError> {
+    std::fs::create_dir_all(out).map_err(io_err(out))?;
+    // A fresh run: no stage cache and no resume file, so nothing is skipped or resumed.
+    let cache = out.join(".cache");
+    if cache.exists() {
+        std::fs::remove_dir_all(&cache).map_err(io_err(&cache))?;
+    }
+    let ck_dir = out.join(".bench");
+    let _ = std::fs::remove_dir_all(&ck_dir);
+    std::fs::create_dir_all(&ck_dir).map_err(io_err(&ck_dir))?;
+    let never = AtomicBool::new(false);
+    let run_opts =
+        RunOptions { settings: opts.settings.clone(), force: Some(Stage::Calibration), cancel: &never };
+    let mut rec = Recorder {
+        every: opts.every.max(1),
+        ck_dir: ck_dir.clone(),
+        current: None,
+        stages: Vec::new(),
+        saved: Vec::new(),
+        overhead_s: 0.0,
+        errors: Vec::new(),
+    };
+    tracing::info!("bench {name}: {}", capture.display());
+    let outcome = pipeline::run(capture, out, &run_opts, &mut rec);
+    if let Err(e) = outcome {
+        let failed = match (&rec.current, &e) {
+            (Some((s, _)), _) => *s,
+            (None, pipeline::PipelineError::Stage { stage, .. }) => *stage,
+            (None, pipeline::PipelineError::Cancelled { stage }) => *stage,
+        };
+        let mem = rec.current.take().map(|(_, m)| m);
+        let (peak, method) = mem.as_ref().map_or((None, MemMethod::Unavailable), MemStart::peak);
+        rec.stages.push(StageRow {
+            stage: failed,
+            status: "failed".into(),
+            seconds: None,
+            bench_seconds: 0.0,
+            peak_rss_mib: peak.map(|k| k / 1024.0),
+            start_rss_mib: mem.and_then(|m| m.rss_kib).map(|k| k / 1024.0),
+            mem_method: method,
+            error: Some(e.to_string()),
+        });
+        rec.errors.push(e.to_string());
+        for s in Stage::ALL {
+            if !rec.stages.iter().any(|r| r.stage == s) {
+                rec.stages.push(StageRow {
+                    stage: s,
+                    status: "not run".into(),
+                    seconds: None,
+                    bench_seconds: 0.0,
+                    peak_rss_mib: None,
+                    start_rss_mib: None,
+                    mem_method: MemMethod::Unavailable,
+                    error: None,
+                });
+            }
+        }
+    }
+    let secs = |s: Stage| {
+        rec.stages.iter().find(|r| r.stage == s && r.status == "ran").and_then(|r| r.seconds).unwrap_or(0.0)
+    };
+    let before_recon = secs(Stage::Calibration) + secs(Stage::Masks);
+    let mut checkpoints = Vec::new();
+    let mut errors = std::mem::take(&mut rec.errors);
+    let mesh_samples = opts.settings.quality.eval_samples();
+
+    // Score after the run: the stages' time and memory do not include it.
+    let cap = Capture::load(capture).ok();
+    let rig = pipeline::read_calibration(out).ok().map(|c| c.rig);
+    if let (Some(cap), Some(rig)) = (&cap, &rig) {
+        if cap.gt.any() {
+            let export =
+                ExportOptions { formats: vec![crate::export::MeshFormat::Obj], ..opts.settings.export() };
+            let eval = opts.settings.eval(cap);
+            let scratch = ck_dir.join("score");
+            let mut score = |label: &str, level: Option<usize>, step: usize, recon_s: f64, path: &Path| {
+                let r = SdfGrid::read(path)
+                    .map_err(|e| BenchError::Score(format!("{}: {e}", path.display())))
+                    .and_then(|g| score_grid(&g, rig, &cap.gt, &export, &eval, &scratch));
+                match r {
+                    Ok(scores) => checkpoints.push(CheckpointRow {
+                        label: label.into(),
+                        level,
+                        step,
+                        recon_seconds: recon_s,
+                        seconds: before_recon + recon_s,
+                        scores,
+                    }),
+                    Err(e) => errors.push(format!("{label} at step {step}: {e}")),
+                }
+            };
+            let carved = out.join("sdf_carved.bin");
+            if carved.is_file() {
+                score("hull", None, 0, 0.0, &carved);
+            }
+            for ck in &rec.saved {
+                score("checkpoint", Some(ck.level), ck.step, ck.recon_seconds, &ck.path);
+            }
+        }
+    }
+    let metrics = std::fs::read_to_string(out.join("metrics.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+    let recon_done = rec.stages.iter().any(|r| r.stage == Stage::Export && r.status == "ran");
+    if let (Some(m), true) = (metrics, recon_done) {
+        let steps: usize = opts.settings.recon().steps.iter().sum();
+        checkpoints.push(CheckpointRow {
+            label: "final".into(),
+            level: None,
+            step: steps,
+            recon_seconds: secs(Stage::Reconstruction),
+            seconds: before_recon + secs(Stage::Reconstruction) + secs(Stage::Export),
+            scores: ErrorScores::from_json(&m),
+        });
+    }
+    let _ = std::fs::remove_dir_all(&ck_dir);
+    let deepshadow = deepshadow_scene(capture);
+    let shadowneus_scale = deepshadow.as_ref().and(cap.as_ref()).and_then(|c| cloud_scale(&c.gt));
+    Ok(SceneResult {
+        name: name.into(),
+        capture: capture.to_path_buf(),
+        out: out.to_path_buf(),
+        deepshadow,
+        stages: rec.stages,
+        checkpoints,
+        mesh_samples,
+        errors,
+        shadowneus_scale,
+    })
+}
+
+/// 0.7 / (largest distance of the true depth cloud, inside the true mask, from its centroid).
+fn cloud_scale(gt: &GroundTruthFiles) -> Option<f64> {
+    let truth = crate::capture::GroundTruth::read(gt.truth.as_deref()?).ok()?;
+    let cam = truth.camera();
+    let depth = crate::eval::read_depth(gt.depth.as_deref()?).ok()?;
+    let mask = gt.mask.as_deref().and_then(|p| crate::eval::read_mask(p).ok()).map(|m| m.to_mask(0.5));
+    let w = depth.width as usize;
+    let pts: Vec<nalgebra::Vector3<f64>> = (0..depth.data.len())
+        .filter(|&i| mask.as_ref().is_none_or(|m| m[i]))
+        .filter(|&i| crate::eval::metrics::depth_valid(depth.data[i]))
+        .filter_map(|i| {
+            let n = cam.pixel_to_normalized((i % w) as f64, (i / w) as f64)?;
+            let z = f64::from(depth.data[i]);
+            Some(nalgebra::Vector3::new(n.x * z, n.y * z, z))
+        })
+        .collect();
+    if pts.is_empty() {
+        return None;
+    }
+    let c = pts.iter().sum::<nalgebra::Vector3<f64>>() / pts.len() as f64;
+    let r = pts.iter().map(|p| (p - c).norm()).fold(0.0, f64::max);
+    (r > 0.0).then(|| 0.7 / r)
+}
+
+/// Benchmarks every capture (DeepShadow scene folders are imported first) and writes
+/// `results.csv`, `report.md` and the plots into `opts.out`.
+pub fn run(captures: &[PathBuf], opts: &BenchOptions) -> Result<Vec<SceneResult>, BenchError> {
+    std::fs::create_dir_all(&opts.out).map_err(io_err(&opts.out))?;
+    let mut results: Vec<SceneResult> = Vec::new();
+    for path in captures {
+        let mut name = scene_name(path);
+        while results.iter().any(|r| r.name == name) || name == "captures" {
+            name.push('_');
+        }
+        let capture = if is_deepshadow_dir(path) {
+            let dst = opts.out.join("captures").join(&name);
+            match crate::eval::deepshadow::import(path, &dst) {
+                Ok(_) => dst,
+                Err(e) => {
+                    results.push(failed_import(&name, path, &opts.out.join(&name), e.to_string()));
+                    continue;
+                }
+            }
+        } else {
+            path.clone()
+        };
+        let r = bench_capture(&name, &capture, &opts.out.join(&name), opts)?;
+        let svg_path = opts.out.join(format!("{name}_error.svg"));
+        crate::capture::image_io::write_atomic(&svg_path, svg::error_plot(&r).as_bytes())
+            .map_err(io_err(&svg_path))?;
+        results.push(r);
+        // Written after every scene, so a long bench leaves its results so far.
+        write_outputs(&results, opts)?;
+    }
+    write_outputs(&results, opts)?;
+    Ok(results)
+}
+
+fn failed_import(name: &str, path: &Path, out: &Path, msg: String) -> SceneResult {
+    let mut stages: Vec<StageRow> = Stage::ALL
+        .iter()
+        .map(|&s| StageRow {
+            stage: s,
+            status: "not run".into(),
+            seconds: None,
+            bench_seconds: 0.0,
+            peak_rss_mib: None,
+            start_rss_mib: None,
+            mem_method: MemMethod::Unavailable,
+            error: None,
+        })
+        .collect();
+    stages[0].status = "failed".into();
+    stages[0].error = Some(format!("import deepshadow: {msg}"));
+    SceneResult {
+        name: name.into(),
+        capture: path.to_path_buf(),
+        out: out.to_path_buf(),
+        deepshadow: Some(scene_name(path)),
+        stages,
+        checkpoints: Vec::new(),
+        mesh_samples: 0,
+        errors: vec![msg],
+        shadowneus_scale: None,
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Writers
+
+/// The columns of `results.csv`.
+pub const CSV_COLUMNS: [&str; 20] = [
+    "scene",
+    "kind",
+    "stage",
+    "status",
+    "seconds",
+    "bench_seconds",
+    "peak_rss_mib",
+    "start_rss_mib",
+    "mem_method",
+    "label",
+    "level",
+    "step",
+    "recon_seconds",
+    "depth_l1_m",
+    "depth_l1_icp_m",
+    "nmze",
+    "normal_mae_deg",
+    "chamfer_m",
+    "fscore",
+    "error",
+];
+
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", s.replace('"', "\"\"").replace(['\n', '\r'], " "))
+    } else {
+        s.to_string()
+    }
+}
+
+fn opt(v: Option<f64>, prec: usize) -> String {
+    v.filter(|x| x.is_finite()).map_or_else(String::new, |x| format!("{x:.prec$}"))
+}
+
+/// `results.csv`: one `stage` row per stage and one `checkpoint` row per scored point.
+pub fn results_csv(results: &[SceneResult]) -> String {
+    let mut csv = CSV_COLUMNS.join(",") + "\n";
+    for r in results {
+        for s in &r.stages {
+            let row = [
+                csv_field(&r.name),
+                "stage".into(),
+                s.stage.name().into(),
+                s.status.clone(),
+                opt(s.seconds, 4),
+                format!("{:.4}", s.bench_seconds),
+                opt(s.peak_rss_mib, 1),
+                opt(s.start_rss_mib, 1),
+                s.mem_method.name().into(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                csv_field(s.error.as_deref().unwrap_or("")),
+            ];
+            csv += &(row.join(",") + "\n");
+        }
+        for c in &r.checkpoints {
+            let mut row = vec![
+                csv_field(&r.name),
+                "checkpoint".into(),
+                "reconstruction".into(),
+                String::new(),
+                format!("{:.4}", c.seconds),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                c.label.clone(),
+                c.level.map_or_else(String::new, |l| l.to_string()),
+                c.step.to_string(),
+                format!("{:.4}", c.recon_seconds),
+            ];
+            row.extend(c.scores.fields().iter().map(|(_, v)| opt(*v, 6)));
+            row.push(String::new());
+            csv += &(row.join(",") + "\n");
+        }
+    }
+    csv
+}
+
+fn md(v: Option<f64>, prec: usize) -> String {
+    v.filter(|x| x.is_finite()).map_or_else(|| "–".into(), |x| format!("{x:.prec$}"))
+}
+
+fn md_cell(s: &str) -> String {
+    s.replace('|', "\\|").replace(['\n', '\r'], " ")
+}
+
+/// `report.md`.
+pub fn report_md(results: &[SceneResult], opts: &BenchOptions) -> String {
+    let mut s = String::from("# umbra bench\n\n");
+    s += &format!(
+        "Quality preset `{}`, checkpoints every {} reconstruction steps, {} threads. Every stage of \
+         `umbra run` is forced to run. Times exclude the bench's own work (see the notes at the end); \
+         errors are `umbra eval`'s metrics.\n\n",
+        format!("{:?}", opts.settings.quality).to_lowercase(),
+        opts.every,
+        rayon::current_num_threads()
+    );
+    let ds: Vec<&SceneResult> = results.iter().filter(|r| r.deepshadow.is_some()).collect();
+    if !ds.is_empty() {
+        s += "## DeepShadow scenes beside the published numbers\n\n";
+        s += "Published: ShadowNeuS supplementary, Tables 2 and 4 (lower is better). umbra's depth L1 is \
+              after ICP alignment, in the scene's own units, and also rescaled as ShadowNeuS's loader does \
+              (true depth cloud into a sphere of radius 0.7; scale computed here, so approximate).\n\n";
+        s += "| scene | metric | DeepShadow | ShadowNeuS | umbra |\n|---|---|---|---|---|\n";
+        for r in &ds {
+            let key = r.deepshadow.as_deref().unwrap_or("");
+            let pubd = PUBLISHED.iter().find(|(n, _)| *n == key).map(|(_, v)| *v);
+            let fin = r.checkpoints.iter().find(|c| c.label == "final").map(|c| c.scores);
+            let failed = r.stages.iter().find(|x| x.status == "failed").and_then(|x| x.error.clone());
+            let umbra = |v: Option<f64>, prec: usize| match (&fin, &failed) {
+                (Some(_), _) => md(v, prec),
+                (None, Some(e)) => format!("failed: {}", md_cell(e)),
+                (None, None) => "–".into(),
+            };
+            let p = |i: usize, j: usize| {
+                pubd.map_or("–".into(), |v| format!("{}", if j == 0 { v[i].0 } else { v[i].1 }))
+            };
+            let l1 = fin.and_then(|f| f.depth_l1_icp_m);
+            let l1_scaled = match (l1, r.shadowneus_scale) {
+                (Some(v), Some(k)) => Some(v * k),
+                _ => None,
+            };
+            s += &format!(
+                "| {} | depth L1 (ICP), scene units | {} | {} | {} |\n",
+                r.name,
+                p(0, 0),
+                p(0, 1),
+                umbra(l1, 4)
+            );
+            s += &format!(
+                "| {} | depth L1 (ICP), ×{} | | | {} |\n",
+                r.name,
+                md(r.shadowneus_scale, 4),
+                umbra(l1_scaled, 4)
+            );
+            s += &format!(
+                "| {} | normal MAE (deg) | {} | {} | {} |\n",
+                r.name,
+                p(1, 0),
+                p(1, 1),
+                umbra(fin.and_then(|f| f.normal_mae_deg), 2)
+            );
+            s += &format!(
+                "| {} | nMZE | {} | {} | {} |\n",
+                r.name,
+                p(2, 0),
+                p(2, 1),
+                umbra(fin.and_then(|f| f.nmze), 4)
+            );
+        }
+        s += "\n";
+    }
+    for r in results {
+        s += &format!("## {}\n\nCapture `{}`, outputs `{}`", r.name, r.capture.display(), r.out.display());
+        if let Some(d) = &r.deepshadow {
+            s += &format!(" (DeepShadow scene `{d}`)");
+        }
+        s +=
+            ".\n\n| stage | status | wall s | peak RSS MiB | RSS at start MiB | bench s excluded | error |\n\
+               |---|---|---|---|---|---|---|\n";
+        for st in &r.stages {
+            s += &format!(
+                "| {} | {} | {} | {} | {} | {} | {} |\n",
+                st.stage,
+                st.status,
+                md(st.seconds, 2),
+                md(st.peak_rss_mib, 1),
+                md(st.start_rss_mib, 1),
+                if st.bench_seconds > 0.0 { format!("{:.3}", st.bench_seconds) } else { String::new() },
+                md_cell(st.error.as_deref().unwrap_or(""))
+            );
+        }
+        if !r.checkpoints.is_empty() {
+            s += "\n| point | level | step | run s | recon s | depth L1 m | depth L1 ICP m | nMZE | normal MAE deg | Chamfer m | F-score |\n\
+                   |---|---|---|---|---|---|---|---|---|---|---|\n";
+            for c in &r.checkpoints {
+                let e = &c.scores;
+                s += &format!(
+                    "| {} | {} | {} | {:.2} | {:.2} | {} | {} | {} | {} | {} | {} |\n",
+                    c.label,
+                    c.level.map_or_else(String::new, |l| l.to_string()),
+                    c.step,
+                    c.seconds,
+                    c.recon_seconds,
+                    md(e.depth_l1_m, 6),
+                    md(e.depth_l1_icp_m, 6),
+                    md(e.nmze, 6),
+                    md(e.normal_mae_deg, 6),
+                    md(e.chamfer_m, 6),
+                    md(e.fscore, 6)
+                );
+            }
+            s += &format!(
+                "\nThe `final` row is `{}/metrics.json`; `umbra eval {} --gt {}/gt --samples {}` gives the same \
+                 numbers.\n",
+                r.out.display(),
+                r.out.display(),
+                r.capture.display(),
+                r.mesh_samples
+            );
+            s += &format!("\n![error against time]({}_error.svg)\n", r.name);
+        }
+        for e in &r.errors {
+            s += &format!("\n- problem: {}\n", md_cell(e));
+        }
+        s += "\n";
+    }
+    s += "## Notes\n\n\
+          - **Wall time** per stage is `umbra run`'s own timing of the stage minus the bench's work inside it \
+          (writing each checkpoint grid to disk, the `bench s excluded` column). Checkpoints and the hull are \
+          exported and scored after the run. `run s` of a point is calibration + masks + the reconstruction's \
+          clock at that point; for `final` also the export. `hull` is the carved visual hull of the finest level \
+          (shown at the start of the reconstruction; its carving time is not separated).\n\
+          - **Peak memory**: `/proc/self/clear_refs` is written `5` as a stage starts, resetting the kernel's \
+          high-water mark of the resident set to the current size; `VmHWM` at the stage's end is the peak \
+          resident memory of the whole process during the stage (it includes what earlier stages still hold: \
+          `RSS at start`). Where the reset is refused the value is `ru_maxrss`, the peak so far (an upper \
+          bound); `results.csv` column `mem_method` says which.\n\
+          - A failed stage is a row with its error; the stages after it are `not run`.\n";
+    s
+}
+
+fn write_outputs(results: &[SceneResult], opts: &BenchOptions) -> Result<(), BenchError> {
+    let p = opts.out.join("results.csv");
+    crate::capture::image_io::write_atomic(&p, results_csv(results).as_bytes()).map_err(io_err(&p))?;
+    let p = opts.out.join("report.md");
+    crate::capture::image_io::write_atomic(&p, report_md(results, opts).as_bytes()).map_err(io_err(&p))?;
+    Ok(())
+}
