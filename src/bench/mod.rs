@@ -189,6 +189,15 @@ fn reset_hwm() -> bool {
     std::fs::write("/proc/self/clear_refs", b"5").is_ok() && status_kib("VmHWM").is_some()
 }
 
+/// User + system CPU seconds of the whole process so far (all threads).
+fn cpu_seconds() -> Option<f64> {
+    // SAFETY: as in `maxrss_kib`.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    let rc = unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) };
+    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    (rc == 0).then(|| tv(ru.ru_utime) + tv(ru.ru_stime))
+}
+
 fn maxrss_kib() -> Option<f64> {
     // SAFETY: getrusage writes into the zeroed struct we own and reads nothing else.
     let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
@@ -200,12 +209,16 @@ fn maxrss_kib() -> Option<f64> {
 struct MemStart {
     rss_kib: Option<f64>,
     reset: bool,
+    cpu_s: Option<f64>,
 }
 
 impl MemStart {
     fn now() -> Self {
         let rss_kib = status_kib("VmRSS");
-        MemStart { rss_kib, reset: reset_hwm() }
+        MemStart { rss_kib, reset: reset_hwm(), cpu_s: cpu_seconds() }
+    }
+    fn cpu_since(&self) -> Option<f64> {
+        Some(cpu_seconds()? - self.cpu_s?)
     }
     fn peak(&self) -> (Option<f64>, MemMethod) {
         if self.reset {
@@ -232,6 +245,9 @@ pub struct StageRow {
     pub status: String,
     /// Wall time without the bench's own work, seconds.
     pub seconds: Option<f64>,
+    /// CPU time of the process during the stage (user + system, all threads), seconds;
+    /// includes the bench's own work. On a loaded machine this is steadier than wall time.
+    pub cpu_seconds: Option<f64>,
     /// The bench's own work inside the stage (writing checkpoint grids), seconds.
     pub bench_seconds: f64,
     /// Peak resident memory, MiB (see [`MemMethod`]).
@@ -335,6 +351,7 @@ impl Progress for Recorder {
             stage: s.stage,
             status: status.into(),
             seconds: (s.status != Status::Skipped).then_some(s.seconds - bench_seconds),
+            cpu_seconds: mem.as_ref().and_then(MemStart::cpu_since),
             bench_seconds,
             peak_rss_mib: peak.map(|k| k / 1024.0),
             start_rss_mib: mem.and_then(|m| m.rss_kib).map(|k| k / 1024.0),
@@ -407,6 +424,7 @@ pub fn bench_capture(
             stage: failed,
             status: "failed".into(),
             seconds: None,
+            cpu_seconds: mem.as_ref().and_then(MemStart::cpu_since),
             bench_seconds: 0.0,
             peak_rss_mib: peak.map(|k| k / 1024.0),
             start_rss_mib: mem.and_then(|m| m.rss_kib).map(|k| k / 1024.0),
@@ -420,6 +438,7 @@ pub fn bench_capture(
                     stage: s,
                     status: "not run".into(),
                     seconds: None,
+                    cpu_seconds: None,
                     bench_seconds: 0.0,
                     peak_rss_mib: None,
                     start_rss_mib: None,
@@ -567,6 +586,7 @@ fn failed_import(name: &str, path: &Path, out: &Path, msg: String) -> SceneResul
             stage: s,
             status: "not run".into(),
             seconds: None,
+            cpu_seconds: None,
             bench_seconds: 0.0,
             peak_rss_mib: None,
             start_rss_mib: None,
@@ -593,12 +613,13 @@ fn failed_import(name: &str, path: &Path, out: &Path, msg: String) -> SceneResul
 // Writers
 
 /// The columns of `results.csv`.
-pub const CSV_COLUMNS: [&str; 20] = [
+pub const CSV_COLUMNS: [&str; 21] = [
     "scene",
     "kind",
     "stage",
     "status",
     "seconds",
+    "cpu_seconds",
     "bench_seconds",
     "peak_rss_mib",
     "start_rss_mib",
@@ -639,6 +660,7 @@ pub fn results_csv(results: &[SceneResult]) -> String {
                 s.stage.name().into(),
                 s.status.clone(),
                 opt(s.seconds, 4),
+                opt(s.cpu_seconds, 4),
                 format!("{:.4}", s.bench_seconds),
                 opt(s.peak_rss_mib, 1),
                 opt(s.start_rss_mib, 1),
@@ -664,6 +686,7 @@ pub fn results_csv(results: &[SceneResult]) -> String {
                 "reconstruction".into(),
                 String::new(),
                 format!("{:.4}", c.seconds),
+                String::new(),
                 String::new(),
                 String::new(),
                 String::new(),
@@ -712,9 +735,11 @@ pub fn report_md(results: &[SceneResult], opts: &BenchOptions) -> String {
             let pubd = PUBLISHED.iter().find(|(n, _)| *n == key).map(|(_, v)| *v);
             let fin = r.checkpoints.iter().find(|c| c.label == "final").map(|c| c.scores);
             let failed = r.stages.iter().find(|x| x.status == "failed").and_then(|x| x.error.clone());
+            let first = std::cell::Cell::new(true);
             let umbra = |v: Option<f64>, prec: usize| match (&fin, &failed) {
                 (Some(_), _) => md(v, prec),
-                (None, Some(e)) => format!("failed: {}", md_cell(e)),
+                (None, Some(e)) if first.replace(false) => format!("failed: {}", md_cell(e)),
+                (None, Some(_)) => "failed".into(),
                 (None, None) => "–".into(),
             };
             let p = |i: usize, j: usize| {
@@ -765,10 +790,11 @@ pub fn report_md(results: &[SceneResult], opts: &BenchOptions) -> String {
                |---|---|---|---|---|---|---|\n";
         for st in &r.stages {
             s += &format!(
-                "| {} | {} | {} | {} | {} | {} | {} |\n",
+                "| {} | {} | {} | {} | {} | {} | {} | {} |\n",
                 st.stage,
                 st.status,
                 md(st.seconds, 2),
+                md(st.cpu_seconds, 2),
                 md(st.peak_rss_mib, 1),
                 md(st.start_rss_mib, 1),
                 if st.bench_seconds > 0.0 { format!("{:.3}", st.bench_seconds) } else { String::new() },
@@ -816,6 +842,8 @@ pub fn report_md(results: &[SceneResult], opts: &BenchOptions) -> String {
           exported and scored after the run. `run s` of a point is calibration + masks + the reconstruction's \
           clock at that point; for `final` also the export. `hull` is the carved visual hull of the finest level \
           (shown at the start of the reconstruction; its carving time is not separated).\n\
+          - **CPU s** is the process's user + system time during the stage (all threads, the bench's \
+          work included); where other work shares the machine it is steadier than wall time.\n\
           - **Peak memory**: `/proc/self/clear_refs` is written `5` as a stage starts, resetting the kernel's \
           high-water mark of the resident set to the current size; `VmHWM` at the stage's end is the peak \
           resident memory of the whole process during the stage (it includes what earlier stages still hold: \
