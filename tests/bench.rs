@@ -111,6 +111,19 @@ fn bench_tiny_capture_and_a_broken_one() {
     assert!(md.contains("tiny_error.svg") && out.join("tiny_error.svg").is_file());
     let svg = std::fs::read_to_string(out.join("tiny_error.svg")).unwrap();
     assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>") && svg.contains("<polyline"));
+    // Every table's rows have as many cells as its header.
+    let mut width: Option<usize> = None;
+    for l in md.lines() {
+        if !l.starts_with('|') {
+            width = None;
+            continue;
+        }
+        let n = l.replace("\\|", "").matches('|').count();
+        match width {
+            None => width = Some(n),
+            Some(w) => assert_eq!(n, w, "row {l}"),
+        }
+    }
     let final_row: Vec<String> = md
         .lines()
         .find(|l| l.starts_with("| final |"))

@@ -786,8 +786,8 @@ pub fn report_md(results: &[SceneResult], opts: &BenchOptions) -> String {
             s += &format!(" (DeepShadow scene `{d}`)");
         }
         s +=
-            ".\n\n| stage | status | wall s | peak RSS MiB | RSS at start MiB | bench s excluded | error |\n\
-               |---|---|---|---|---|---|---|\n";
+            ".\n\n| stage | status | wall s | CPU s | peak RSS MiB | RSS at start MiB | bench s excluded | error |\n\
+               |---|---|---|---|---|---|---|---|\n";
         for st in &r.stages {
             s += &format!(
                 "| {} | {} | {} | {} | {} | {} | {} | {} |\n",
