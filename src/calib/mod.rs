@@ -10,6 +10,7 @@
 //!
 //! - [`ground`]: the board pose in the fixed view and the ground plane with its uncertainty.
 //! - [`lights`]: point and directional lights from the shadows of vertical pins.
+//! - [`shading`]: point lights from the irradiance falloff on the board's white squares.
 //! - [`rig`]: [`calibrate_rig`], the whole rig of a capture (camera, ground, lights).
 
 pub mod corners;
@@ -19,6 +20,7 @@ pub mod intrinsics;
 pub mod lights;
 pub mod report;
 pub mod rig;
+pub mod shading;
 pub mod synthetic;
 
 pub use corners::{detect_chessboard, BoardDetection, DetectOptions};

@@ -25,6 +25,8 @@ pub struct RigOptions {
     pub intrinsics: CalibOptions,
     /// Corner detection of the fixed view.
     pub detect: DetectOptions,
+    /// The shading fit (`method = "shading"`, and the cross-check of pins).
+    pub shading: super::shading::ShadingOptions,
 }
 
 /// Where the board pose came from.
@@ -125,7 +127,7 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
     }
     let has_board = cfg.board.is_some() && cfg.ground.kind == GroundKind::Board;
     // Fixed-view images decoded once, in parallel.
-    let need_lightcal = cfg.lights.method == LightMethod::Pins;
+    let need_lightcal = matches!(cfg.lights.method, LightMethod::Pins | LightMethod::Shading);
     let ground_img = cap.ground.as_ref().map(|p| cap.load_grey(p).map_err(cap_err)).transpose()?;
     let lightcal: Vec<Vec<f32>> = if need_lightcal {
         cap.lightcal
@@ -316,7 +318,35 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                 lights.push(s?);
             }
         }
-        LightMethod::Shading | LightMethod::Spheres => {
+        LightMethod::Shading => {
+            let (Some(g), Some(board)) = (ground.as_ref(), cfg.board.as_ref()) else {
+                return Err(CalibError::Underdetermined("shading needs the board pose".into()));
+            };
+            if l.kind == LightKind::Directional {
+                return Err(CalibError::Underdetermined(
+                    "shading cannot find directional lights: their irradiance on a flat board is \
+                     the same everywhere (use \"pins\" or \"given\")"
+                        .into(),
+                ));
+            }
+            let (fits, source) =
+                super::shading::fit_capture(cap, &camera, &g.cam_from_board, board, &opts.shading)?;
+            note(&mut notes, format!("shading lights fitted on {source:?} images"));
+            for (im, f) in cap.lights.iter().zip(fits) {
+                lights.push(LightCalibration {
+                    name: im.name.clone(),
+                    light: Light::Point {
+                        pos_cam: (g.cam_from_board * Point3::from(f.pos_board)).coords.into(),
+                    },
+                    board: Some(f.pos_board),
+                    sigma: f.cov_board.trace().max(0.0).sqrt(),
+                    method: LightMethod::Shading,
+                    residual: f.residual,
+                    shadows: Vec::new(),
+                });
+            }
+        }
+        LightMethod::Spheres => {
             return Err(CalibError::Underdetermined(format!(
                 "[lights] method = {:?} is not implemented yet (use \"pins\" or \"given\")",
                 l.method

@@ -1,0 +1,716 @@
+//! Point lights from the shading of the board's white squares (`[lights] method = "shading"`).
+//!
+//! **Model.** A Lambertian board point `X = (x, y, 0)` (board frame) lit by an isotropic point
+//! light at `L` is seen with the linear value
+//!
+//! ```text
+//! I(X) = s * cos(theta) / r^2 = s * Lz / r^3,     r^2 = (Lx - x)^2 + (Ly - y)^2 + Lz^2
+//! ```
+//!
+//! where `s` folds together albedo / pi, the light's intensity and the exposure. `s` is one
+//! unknown per light: lamps, exposures and white balance differ between light settings in real
+//! captures, and a shared `s` would let one mis-exposed photo bias every light. What fixes `L`
+//! is the shape of the falloff across the board, not its level.
+//!
+//! **Samples.** Every pixel whose ray meets the board inside a white square (square
+//! `(a, b) = [a s, (a+1) s] x [b s, (b+1) s]`, `a + b` odd, `docs/conventions.md`), with the
+//! white mask eroded by [`ShadingOptions::erode_px`] pixels (edges blur black into white), not
+//! excluded by the caller (object outline, given shadow masks), and not saturated. The
+//! observation is `I - dark` when `dark.<ext>` exists (the room light's share).
+//!
+//! **Fit.** Residuals in the log domain, `e_i = ln I_i - ln s - ln Lz + 1.5 ln r_i^2`, over the
+//! parameters `p = (Lx, Ly, Lz, ln s)`: relative errors, so bright and dim parts of the board
+//! count alike, and `ln s` enters linearly. Jacobian:
+//!
+//! ```text
+//! de/dLx = 3 (Lx - x) / r^2,  de/dLy = 3 (Ly - y) / r^2,  de/dLz = 3 Lz / r^2 - 1 / Lz,
+//! de/dln s = -1
+//! ```
+//!
+//! (finite-difference tested below). Shadows of the object, the object itself and its
+//! interreflections are outliers: iteratively reweighted least squares with Cauchy weights
+//! `w = 1 / (1 + (e / (c sigma))^2)`, `sigma` = 1.4826 MAD of the residuals, `c` = 2.385, each
+//! round a Levenberg-Marquardt solve with the weights fixed. The start is the best of a coarse
+//! grid of positions around the board (distance, elevation, azimuth) under a truncated L1 cost
+//! with `ln s` at the median.
+//!
+//! **Uncertainty.** Residuals of neighbouring pixels are correlated (an unmodelled bounce of
+//! light lifts a whole patch), so the textbook `sigma^2 (J^T W J)^-1` is far too optimistic.
+//! The covariance is the cluster-robust sandwich with one cluster per white square:
+//! `H^-1 (sum_c g_c g_c^T) H^-1 * C / (C - 1)`, `H = sum w J^T J`, `g_c = sum_{i in c} w J^T e`;
+//! the larger (by trace) of it and the textbook one is reported.
+//!
+//! **Directional lights** cannot be calibrated this way: on a plane their irradiance is the
+//! same everywhere, so the shading carries no direction at all; [`fit_point_light`] is the only
+//! fit and `calibrate_rig` reports directional shading as underdetermined.
+
+use nalgebra::{Matrix3, Matrix4, Point3, Vector3, Vector4};
+
+use crate::capture::config::BoardSpec;
+use crate::capture::masks::dilate;
+use crate::geom::{CameraModel, Pose};
+
+use super::CalibError;
+
+/// Cauchy constant (95 % efficiency under Gaussian noise).
+const CAUCHY_C: f64 = 2.385;
+/// MAD to Gaussian sigma.
+const MAD_TO_SIGMA: f64 = 1.4826;
+/// Truncation of the start search's L1 cost, in log units (10 % relative error).
+const INIT_TRUNCATION: f64 = 0.1;
+/// Samples used by the start search.
+const INIT_SAMPLES: usize = 1500;
+/// Rounds of reweighting.
+const IRLS_ROUNDS: usize = 12;
+/// Levenberg-Marquardt iterations per round.
+const LM_ITERS: usize = 30;
+/// Observations below this linear value are taken as fully shadowed (log undefined).
+const MIN_VALUE: f32 = 1e-4;
+/// Lowest light height accepted, metres (a light in the board plane gives it no shading).
+const MIN_HEIGHT_M: f64 = 1e-3;
+
+/// Settings of the shading fit.
+#[derive(Clone, Debug)]
+pub struct ShadingOptions {
+    /// Erosion of the white-square mask, pixels.
+    pub erode_px: usize,
+    /// Raw linear values at or above this count as saturated.
+    pub saturated: f32,
+    /// At most this many samples per light (an even stride over all of them): the error is
+    /// systematic long before the pixel count matters, and the fit's time is linear in it.
+    pub max_samples: usize,
+    /// One scale `s` for all lights (one lamp, one exposure), refined jointly after the
+    /// per-light fits; `false` keeps one scale per light.
+    pub shared_scale: bool,
+}
+
+impl Default for ShadingOptions {
+    fn default() -> Self {
+        Self { erode_px: 2, saturated: 0.98, max_samples: 5_000, shared_scale: true }
+    }
+}
+
+/// A pixel that sees a white square of the board.
+#[derive(Clone, Copy, Debug)]
+pub struct WhiteSample {
+    /// Pixel index `v * width + u`.
+    pub pixel: usize,
+    /// Board point seen, board frame, metres (z = 0).
+    pub x_m: f64,
+    /// Board point seen, board frame, metres.
+    pub y_m: f64,
+    /// Index of the white square (the uncertainty's cluster).
+    pub square: u32,
+}
+
+/// One light from shading.
+#[derive(Clone, Debug)]
+pub struct ShadingFit {
+    /// Position, board frame, metres.
+    pub pos_board: Vector3<f64>,
+    /// Covariance of `pos_board`, m^2.
+    pub cov_board: Matrix3<f64>,
+    /// The scale `s` (linear value of a white square at unit `cos / r^2`).
+    pub scale: f64,
+    /// Robust sigma (1.4826 MAD) of the log residuals: the model's relative misfit.
+    pub residual: f64,
+    /// Samples with a weight above one half (not shadow, not object).
+    pub inliers: usize,
+    /// Samples fitted.
+    pub samples: usize,
+}
+
+/// Board point seen at pixel `(u, v)`; `None` when the ray misses the board's front.
+fn board_point(cam: &CameraModel, board_from_cam: &Pose, u: f64, v: f64) -> Option<(f64, f64)> {
+    let ray_cam = cam.pixel_ray(u, v)?;
+    let o = board_from_cam * Point3::origin();
+    let d = board_from_cam.rotation * ray_cam;
+    if d.z >= -1e-12 || o.z <= 0.0 {
+        return None;
+    }
+    let t = -o.z / d.z;
+    Some((o.x + t * d.x, o.y + t * d.y))
+}
+
+/// White-square pixels of the fixed view, eroded, minus `exclude` (true = not usable).
+pub fn white_samples(
+    cam: &CameraModel,
+    cam_from_board: &Pose,
+    board: &BoardSpec,
+    exclude: Option<&[bool]>,
+    opts: &ShadingOptions,
+) -> Result<Vec<WhiteSample>, CalibError> {
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    if exclude.is_some_and(|e| e.len() != w * h) {
+        return Err(CalibError::BadImage("exclusion mask size differs from the camera".into()));
+    }
+    if board.square.is_nan() || board.square <= 0.0 {
+        return Err(CalibError::BadBoard("square must be positive".into()));
+    }
+    let board_from_cam = cam_from_board.inverse();
+    let (n0, n1) = (board.inner_corners[0] as i64, board.inner_corners[1] as i64);
+    let n_sq_x = (n0 + 1) as u32;
+    let mut square = vec![u32::MAX; w * h];
+    for v in 0..h {
+        for u in 0..w {
+            let Some((x, y)) = board_point(cam, &board_from_cam, u as f64, v as f64) else { continue };
+            let (a, b) = ((x / board.square).floor() as i64, (y / board.square).floor() as i64);
+            if a < -1 || b < -1 || a > n0 - 1 || b > n1 - 1 || (a + b).rem_euclid(2) != 1 {
+                continue;
+            }
+            square[v * w + u] = (b + 1) as u32 * n_sq_x + (a + 1) as u32;
+        }
+    }
+    // Erosion of the white set = dilation of its complement.
+    let not_white: Vec<bool> = square.iter().map(|&s| s == u32::MAX).collect();
+    let not_white = dilate(&not_white, w, h, opts.erode_px);
+    let mut out = Vec::new();
+    for (i, (&sq, &nw)) in square.iter().zip(&not_white).enumerate() {
+        if nw || exclude.is_some_and(|e| e[i]) {
+            continue;
+        }
+        let Some((x, y)) = board_point(cam, &board_from_cam, (i % w) as f64, (i / w) as f64) else {
+            continue;
+        };
+        out.push(WhiteSample { pixel: i, x_m: x, y_m: y, square: sq });
+    }
+    if out.len() > opts.max_samples.max(1) {
+        let stride = out.len().div_ceil(opts.max_samples.max(1));
+        out = out.into_iter().step_by(stride).collect();
+    }
+    Ok(out)
+}
+
+#[derive(Clone, Copy)]
+struct Obs {
+    x: f64,
+    y: f64,
+    ln_i: f64,
+    square: u32,
+}
+
+/// Log residual `ln I - ln s - ln f(L)` and its gradient over `(Lx, Ly, Lz, ln s)`.
+#[inline]
+fn residual_and_grad(p: &Vector4<f64>, o: &Obs) -> (f64, Vector4<f64>) {
+    let (dx, dy, lz) = (p[0] - o.x, p[1] - o.y, p[2]);
+    let r2 = dx * dx + dy * dy + lz * lz;
+    let e = o.ln_i - p[3] - lz.ln() + 1.5 * r2.ln();
+    (e, Vector4::new(3.0 * dx / r2, 3.0 * dy / r2, 3.0 * lz / r2 - 1.0 / lz, -1.0))
+}
+
+#[inline]
+fn residual(p: &Vector4<f64>, o: &Obs) -> f64 {
+    let (dx, dy, lz) = (p[0] - o.x, p[1] - o.y, p[2]);
+    o.ln_i - p[3] - lz.ln() + 1.5 * (dx * dx + dy * dy + lz * lz).ln()
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let m = v.len() / 2;
+    *v.select_nth_unstable_by(m, f64::total_cmp).1
+}
+
+/// Robust sigma of the residuals at `p`.
+fn robust_sigma(p: &Vector4<f64>, obs: &[Obs]) -> f64 {
+    let mut a: Vec<f64> = obs.iter().map(|o| residual(p, o).abs()).collect();
+    (MAD_TO_SIGMA * median(&mut a)).max(1e-6)
+}
+
+/// Best start on a coarse grid of positions around `centre` (board frame).
+fn initial_guess(obs: &[Obs], centre: (f64, f64)) -> Option<Vector4<f64>> {
+    let stride = obs.len().div_ceil(INIT_SAMPLES).max(1);
+    let sub: Vec<Obs> = obs.iter().step_by(stride).copied().collect();
+    let mut best: Option<(f64, Vector4<f64>)> = None;
+    let mut l = vec![0.0; sub.len()];
+    for &rho in &[0.15, 0.25, 0.4, 0.6, 0.9, 1.4, 2.2] {
+        for ie in 0..9 {
+            let elev = (5.0 + 10.0 * ie as f64).to_radians();
+            let n_az = if ie == 8 { 1 } else { 24 };
+            for ia in 0..n_az {
+                let az = (ia as f64 * 360.0 / n_az as f64).to_radians();
+                let mut p = Vector4::new(
+                    centre.0 + rho * elev.cos() * az.cos(),
+                    centre.1 + rho * elev.cos() * az.sin(),
+                    rho * elev.sin(),
+                    0.0,
+                );
+                for (li, o) in l.iter_mut().zip(&sub) {
+                    *li = residual(&p, o);
+                }
+                let mut tmp = l.clone();
+                let off = median(&mut tmp);
+                let cost: f64 = l.iter().map(|e| (e - off).abs().min(INIT_TRUNCATION)).sum();
+                p[3] = off;
+                if best.as_ref().is_none_or(|(c, _)| cost < *c) {
+                    best = Some((cost, p));
+                }
+            }
+        }
+    }
+    best.map(|(_, p)| p)
+}
+
+fn weighted_cost(p: &Vector4<f64>, obs: &[Obs], w: &[f64]) -> Option<f64> {
+    if p[2] < MIN_HEIGHT_M {
+        return None;
+    }
+    Some(obs.iter().zip(w).map(|(o, wi)| wi * residual(p, o).powi(2)).sum())
+}
+
+fn normal_equations(p: &Vector4<f64>, obs: &[Obs], w: &[f64]) -> (Matrix4<f64>, Vector4<f64>) {
+    let mut jtj = Matrix4::zeros();
+    let mut jte = Vector4::zeros();
+    for (o, wi) in obs.iter().zip(w) {
+        let (e, g) = residual_and_grad(p, o);
+        jtj += g * g.transpose() * *wi;
+        jte += g * (e * wi);
+    }
+    (jtj, jte)
+}
+
+/// Levenberg-Marquardt on the weighted log residuals, weights fixed.
+fn lm(mut p: Vector4<f64>, obs: &[Obs], w: &[f64]) -> Vector4<f64> {
+    let Some(mut cost) = weighted_cost(&p, obs, w) else { return p };
+    let mut lambda = 1e-3;
+    for _ in 0..LM_ITERS {
+        let (jtj, jte) = normal_equations(&p, obs, w);
+        let mut improved = false;
+        for _ in 0..10 {
+            let mut a = jtj;
+            for k in 0..4 {
+                a[(k, k)] *= 1.0 + lambda;
+            }
+            let Some(step) = a.cholesky().map(|c| c.solve(&(-jte))) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let pn = p + step;
+            match weighted_cost(&pn, obs, w) {
+                Some(c) if c <= cost => {
+                    let done = cost - c < 1e-12 * cost.max(1e-30) || step.norm() < 1e-12;
+                    p = pn;
+                    cost = c;
+                    lambda = (lambda * 0.3).max(1e-9);
+                    improved = !done;
+                    break;
+                }
+                _ => lambda *= 10.0,
+            }
+        }
+        if !improved {
+            break;
+        }
+    }
+    p
+}
+
+fn cauchy_weights(p: &Vector4<f64>, obs: &[Obs], sigma: f64) -> Vec<f64> {
+    let c = CAUCHY_C * sigma;
+    obs.iter().map(|o| 1.0 / (1.0 + (residual(p, o) / c).powi(2))).collect()
+}
+
+/// Fits one point light to the board samples of one image.
+///
+/// `image` is the linear grey image (dark frame already subtracted), `raw` the same before
+/// the subtraction (for the saturation test); both `width * height`.
+pub fn fit_point_light(
+    samples: &[WhiteSample],
+    image: &[f32],
+    raw: &[f32],
+    opts: &ShadingOptions,
+) -> Result<ShadingFit, CalibError> {
+    fit_obs(&observations(samples, image, raw, opts)?)
+}
+
+/// The usable samples of one image: finite, not saturated, logarithm taken.
+fn observations(
+    samples: &[WhiteSample],
+    image: &[f32],
+    raw: &[f32],
+    opts: &ShadingOptions,
+) -> Result<Vec<Obs>, CalibError> {
+    let obs: Vec<Obs> = samples
+        .iter()
+        .filter_map(|s| {
+            let (v, r) = (*image.get(s.pixel)?, *raw.get(s.pixel)?);
+            (r < opts.saturated && v.is_finite()).then(|| Obs {
+                x: s.x_m,
+                y: s.y_m,
+                ln_i: (v.max(MIN_VALUE) as f64).ln(),
+                square: s.square,
+            })
+        })
+        .collect();
+    if obs.len() < 50 {
+        return Err(CalibError::Underdetermined(format!(
+            "shading needs white-square pixels, only {} usable",
+            obs.len()
+        )));
+    }
+    Ok(obs)
+}
+
+fn fit_obs(obs: &[Obs]) -> Result<ShadingFit, CalibError> {
+    let n = obs.len() as f64;
+    let centre = (obs.iter().map(|o| o.x).sum::<f64>() / n, obs.iter().map(|o| o.y).sum::<f64>() / n);
+    let mut p =
+        initial_guess(obs, centre).ok_or_else(|| CalibError::Solve("shading: no start position".into()))?;
+    let mut sigma = robust_sigma(&p, obs);
+    let mut w = cauchy_weights(&p, obs, sigma);
+    for _ in 0..IRLS_ROUNDS {
+        let pn = lm(p, obs, &w);
+        let moved = (pn.fixed_rows::<3>(0) - p.fixed_rows::<3>(0)).norm();
+        p = pn;
+        sigma = robust_sigma(&p, obs);
+        w = cauchy_weights(&p, obs, sigma);
+        if moved < 1e-7 {
+            break;
+        }
+    }
+    if !p.iter().all(|v| v.is_finite()) || p[2] < MIN_HEIGHT_M {
+        return Err(CalibError::Solve("shading fit left the half-space above the board".into()));
+    }
+    // Covariances: textbook and cluster-robust (one cluster per white square).
+    let (h, _) = normal_equations(&p, obs, &w);
+    let h_inv = h
+        .try_inverse()
+        .ok_or_else(|| CalibError::Solve("shading: light position not determined (singular)".into()))?;
+    let wsum: f64 = w.iter().sum();
+    let ssr: f64 = obs.iter().zip(&w).map(|(o, wi)| wi * residual(&p, o).powi(2)).sum();
+    let textbook = h_inv * (ssr / (wsum - 4.0).max(1.0));
+    let mut g: std::collections::BTreeMap<u32, Vector4<f64>> = Default::default();
+    for (o, wi) in obs.iter().zip(&w) {
+        let (e, j) = residual_and_grad(&p, o);
+        *g.entry(o.square).or_insert_with(Vector4::zeros) += j * (wi * e);
+    }
+    let n_c = g.len() as f64;
+    let meat: Matrix4<f64> = g.values().map(|gc| gc * gc.transpose()).sum();
+    let sandwich = h_inv * meat * h_inv * (n_c / (n_c - 1.0).max(1.0));
+    let pos = |m: &Matrix4<f64>| -> Matrix3<f64> { m.fixed_view::<3, 3>(0, 0).into_owned() };
+    let (a, b) = (pos(&textbook), pos(&sandwich));
+    let cov_board = if b.trace() >= a.trace() { b } else { a };
+    Ok(ShadingFit {
+        pos_board: Vector3::new(p[0], p[1], p[2]),
+        cov_board,
+        scale: p[3].exp(),
+        residual: sigma,
+        inliers: w.iter().filter(|&&x| x > 0.5).count(),
+        samples: obs.len(),
+    })
+}
+
+/// Per-light sums of the joint normal equations: `A` (3 x 3 over the position), `b` (position
+/// by `ln s`), `c` (`ln s` by itself), and the gradients over the position and `ln s`.
+struct JointBlock {
+    a: Matrix3<f64>,
+    b: Vector3<f64>,
+    c: f64,
+    g_pos: Vector3<f64>,
+    g_s: f64,
+}
+
+fn joint_block(pos: &Vector3<f64>, ln_s: f64, obs: &[Obs], w: &[f64]) -> JointBlock {
+    let p = Vector4::new(pos.x, pos.y, pos.z, ln_s);
+    let (h, g) = normal_equations(&p, obs, w);
+    JointBlock {
+        a: h.fixed_view::<3, 3>(0, 0).into_owned(),
+        b: h.fixed_view::<3, 1>(0, 3).into_owned(),
+        c: h[(3, 3)],
+        g_pos: g.fixed_rows::<3>(0).into_owned(),
+        g_s: g[3],
+    }
+}
+
+fn joint_cost(pos: &[Vector3<f64>], ln_s: f64, obs: &[Vec<Obs>], w: &[Vec<f64>]) -> Option<f64> {
+    let mut sum = 0.0;
+    for ((q, o), wk) in pos.iter().zip(obs).zip(w) {
+        sum += weighted_cost(&Vector4::new(q.x, q.y, q.z, ln_s), o, wk)?;
+    }
+    Some(sum)
+}
+
+/// Damped Gauss-Newton step of the joint problem through the Schur complement of `ln s`.
+fn joint_step(blocks: &[JointBlock], lambda: f64) -> Option<(Vec<Vector3<f64>>, f64)> {
+    let mut inv = Vec::with_capacity(blocks.len());
+    let (mut s_c, mut s_r) = (0.0, 0.0);
+    let mut c_total = 0.0;
+    let mut g_s_total = 0.0;
+    for bl in blocks {
+        let mut a = bl.a;
+        for k in 0..3 {
+            a[(k, k)] *= 1.0 + lambda;
+        }
+        let ai = a.try_inverse()?;
+        s_c += bl.b.dot(&(ai * bl.b));
+        s_r += bl.b.dot(&(ai * bl.g_pos));
+        c_total += bl.c;
+        g_s_total += bl.g_s;
+        inv.push(ai);
+    }
+    let schur = c_total * (1.0 + lambda) - s_c;
+    if schur.abs() < 1e-300 {
+        return None;
+    }
+    let d_s = (-g_s_total + s_r) / schur;
+    let d_pos = blocks.iter().zip(&inv).map(|(bl, ai)| ai * (-bl.g_pos - bl.b * d_s)).collect();
+    Some((d_pos, d_s))
+}
+
+/// Refines every light together with one scale `s` shared by all of them (one lamp, one
+/// exposure): the falloff's level then fixes each light's distance, which the shape of the
+/// falloff over a small board leaves loose. Starts from the per-light fits.
+fn fit_shared(obs: &[Vec<Obs>], start: &[ShadingFit]) -> Result<Vec<ShadingFit>, CalibError> {
+    use rayon::prelude::*;
+    let mut pos: Vec<Vector3<f64>> = start.iter().map(|f| f.pos_board).collect();
+    let mut ln_scales: Vec<f64> = start.iter().map(|f| f.scale.ln()).collect();
+    let mut ln_s = median(&mut ln_scales);
+    let weights_of = |pos: &[Vector3<f64>], ln_s: f64| -> (Vec<Vec<f64>>, Vec<f64>) {
+        obs.par_iter()
+            .zip(pos)
+            .map(|(o, q)| {
+                let p = Vector4::new(q.x, q.y, q.z, ln_s);
+                let sigma = robust_sigma(&p, o);
+                (cauchy_weights(&p, o, sigma), sigma)
+            })
+            .unzip()
+    };
+    let (mut w, mut sigmas) = weights_of(&pos, ln_s);
+    for _ in 0..IRLS_ROUNDS {
+        let (pos0, s0) = (pos.clone(), ln_s);
+        let mut cost = joint_cost(&pos, ln_s, obs, &w)
+            .ok_or_else(|| CalibError::Solve("shading: a light below the board".into()))?;
+        let mut lambda = 1e-3;
+        for _ in 0..LM_ITERS {
+            let blocks: Vec<JointBlock> =
+                obs.par_iter().zip(&pos).zip(&w).map(|((o, q), wk)| joint_block(q, ln_s, o, wk)).collect();
+            let mut improved = false;
+            for _ in 0..10 {
+                let Some((d_pos, d_s)) = joint_step(&blocks, lambda) else {
+                    lambda *= 10.0;
+                    continue;
+                };
+                let pos_n: Vec<Vector3<f64>> = pos.iter().zip(&d_pos).map(|(q, d)| q + d).collect();
+                let step = d_pos.iter().map(|d| d.norm_squared()).sum::<f64>() + d_s * d_s;
+                match joint_cost(&pos_n, ln_s + d_s, obs, &w) {
+                    Some(c) if c <= cost => {
+                        let done = cost - c < 1e-12 * cost.max(1e-30) || step.sqrt() < 1e-12;
+                        pos = pos_n;
+                        ln_s += d_s;
+                        cost = c;
+                        lambda = (lambda * 0.3).max(1e-9);
+                        improved = !done;
+                        break;
+                    }
+                    _ => lambda *= 10.0,
+                }
+            }
+            if !improved {
+                break;
+            }
+        }
+        (w, sigmas) = weights_of(&pos, ln_s);
+        let moved = pos.iter().zip(&pos0).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
+        if moved < 1e-7 && (ln_s - s0).abs() < 1e-9 {
+            break;
+        }
+    }
+    // Joint covariance: dense over the 3 N + 1 parameters (N is a few dozen at most).
+    let n = obs.len();
+    let dim = 3 * n + 1;
+    let mut h = nalgebra::DMatrix::<f64>::zeros(dim, dim);
+    let mut h_textbook = nalgebra::DMatrix::<f64>::zeros(dim, dim);
+    let mut meat = nalgebra::DMatrix::<f64>::zeros(dim, dim);
+    let mut n_clusters = 0usize;
+    for k in 0..n {
+        let bl = joint_block(&pos[k], ln_s, &obs[k], &w[k]);
+        let wsum: f64 = w[k].iter().sum();
+        let p = Vector4::new(pos[k].x, pos[k].y, pos[k].z, ln_s);
+        let ssr = weighted_cost(&p, &obs[k], &w[k]).unwrap_or(0.0);
+        let s2 = ssr / (wsum - 3.0).max(1.0);
+        let mut blk = Matrix4::zeros();
+        blk.fixed_view_mut::<3, 3>(0, 0).copy_from(&bl.a);
+        blk.fixed_view_mut::<3, 1>(0, 3).copy_from(&bl.b);
+        blk.fixed_view_mut::<1, 3>(3, 0).copy_from(&bl.b.transpose());
+        blk[(3, 3)] = bl.c;
+        let idx = [3 * k, 3 * k + 1, 3 * k + 2, dim - 1];
+        for (r, &ir) in idx.iter().enumerate() {
+            for (c, &ic) in idx.iter().enumerate() {
+                h[(ir, ic)] += blk[(r, c)];
+                h_textbook[(ir, ic)] += blk[(r, c)] / s2.max(1e-300);
+            }
+        }
+        let mut g: std::collections::BTreeMap<u32, Vector4<f64>> = Default::default();
+        for (o, wi) in obs[k].iter().zip(&w[k]) {
+            let (e, j) = residual_and_grad(&p, o);
+            *g.entry(o.square).or_insert_with(Vector4::zeros) += j * (wi * e);
+        }
+        n_clusters += g.len();
+        for gc in g.values() {
+            for (r, &ir) in idx.iter().enumerate() {
+                for (c, &ic) in idx.iter().enumerate() {
+                    meat[(ir, ic)] += gc[r] * gc[c];
+                }
+            }
+        }
+    }
+    let singular = || CalibError::Solve("shading: lights not determined (singular)".into());
+    let h_inv = h.try_inverse().ok_or_else(singular)?;
+    let textbook = h_textbook.try_inverse().ok_or_else(singular)?;
+    let nc = n_clusters as f64;
+    let sandwich = &h_inv * meat * &h_inv * (nc / (nc - dim as f64).max(1.0));
+    let scale = ln_s.exp();
+    (0..n)
+        .map(|k| {
+            if !pos[k].iter().all(|v| v.is_finite()) || pos[k].z < MIN_HEIGHT_M {
+                return Err(CalibError::Solve("shading fit left the half-space above the board".into()));
+            }
+            let a: Matrix3<f64> = textbook.fixed_view::<3, 3>(3 * k, 3 * k).into_owned();
+            let b: Matrix3<f64> = sandwich.fixed_view::<3, 3>(3 * k, 3 * k).into_owned();
+            Ok(ShadingFit {
+                pos_board: pos[k],
+                cov_board: if b.trace() >= a.trace() { b } else { a },
+                scale,
+                residual: sigmas[k],
+                inliers: w[k].iter().filter(|&&x| x > 0.5).count(),
+                samples: obs[k].len(),
+            })
+        })
+        .collect()
+}
+
+/// Dilation of the silhouette before it is excluded, pixels (its edge and the contact shadow).
+const SILHOUETTE_MARGIN_PX: usize = 3;
+
+/// Which photos a shading fit used.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ShadingSource {
+    /// `lightcal/`: the same lights without the object.
+    Lightcal,
+    /// `lights/`, the object's silhouette (and given shadow masks) excluded.
+    Lights,
+}
+
+/// Shading fits of every light of a capture, in light order, and the photos used.
+///
+/// `lightcal/` is preferred when present: the same lights with no object, so no light
+/// bounces off the object onto the board (on rig-chair that bounce lifts the white squares
+/// next to the chair by up to 8 % and moves the fitted lights by 10 cm; the 3 mm pins
+/// bounce next to nothing and their shadows are outliers like any other). Otherwise
+/// `lights/` with the object's silhouette (`object_mask.png`, or `scene` against `ground`,
+/// dilated) and, when `masks/` is given, its shadow pixels (below one half) excluded.
+/// `dark.<ext>` is subtracted when present.
+pub fn fit_capture(
+    cap: &crate::capture::Capture,
+    cam: &CameraModel,
+    cam_from_board: &Pose,
+    board: &BoardSpec,
+    opts: &ShadingOptions,
+) -> Result<(Vec<ShadingFit>, ShadingSource), CalibError> {
+    use rayon::prelude::*;
+    let cap_err = |e: crate::capture::CaptureError| CalibError::BadImage(e.to_string());
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let source = if !cap.lightcal.is_empty() && cap.lightcal.len() == cap.lights.len() {
+        ShadingSource::Lightcal
+    } else {
+        ShadingSource::Lights
+    };
+    let sil = match source {
+        ShadingSource::Lightcal => None,
+        ShadingSource::Lights => crate::capture::masks::silhouette(cap, None)
+            .map_err(|e| CalibError::BadImage(format!("silhouette: {e}")))?
+            .map(|s| dilate(&s, w, h, SILHOUETTE_MARGIN_PX)),
+    };
+    let samples = white_samples(cam, cam_from_board, board, sil.as_deref(), opts)?;
+    let dark = cap.dark.as_ref().map(|p| cap.load_grey(p).map(|g| g.data).map_err(cap_err)).transpose()?;
+    let images = match source {
+        ShadingSource::Lightcal => &cap.lightcal,
+        ShadingSource::Lights => &cap.lights,
+    };
+    let obs = images
+        .par_iter()
+        .enumerate()
+        .map(|(k, im)| {
+            let raw = cap.load_grey(&im.path).map_err(cap_err)?.data;
+            if raw.len() != w * h {
+                return Err(CalibError::BadImage(format!("light {}: size differs from the camera", im.name)));
+            }
+            let mut img: Vec<f32> = match &dark {
+                Some(d) => raw.iter().zip(d).map(|(a, b)| a - b).collect(),
+                None => raw.clone(),
+            };
+            if let (ShadingSource::Lights, Some(m)) = (source, cap.masks.get(k)) {
+                let m =
+                    crate::capture::image_io::load_linear(&m.path, crate::capture::config::Encoding::Linear)
+                        .map_err(cap_err)?
+                        .to_grey();
+                for (v, s) in img.iter_mut().zip(&m.data) {
+                    if *s < 0.5 {
+                        *v = f32::NAN;
+                    }
+                }
+            }
+            observations(&samples, &img, &raw, opts)
+                .map_err(|e| CalibError::Solve(format!("light {}: {e}", im.name)))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let fits = obs
+        .par_iter()
+        .zip(images)
+        .map(|(o, im)| fit_obs(o).map_err(|e| CalibError::Solve(format!("light {}: {e}", im.name))))
+        .collect::<Result<Vec<_>, _>>()?;
+    let fits = if opts.shared_scale && fits.len() > 1 { fit_shared(&obs, &fits)? } else { fits };
+    Ok((fits, source))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gradient_matches_finite_differences() {
+        let p = Vector4::new(0.21, -0.13, 0.37, -1.2);
+        let o = Obs { x: 0.05, y: 0.08, ln_i: -0.7, square: 0 };
+        let (_, g) = residual_and_grad(&p, &o);
+        for k in 0..4 {
+            let h = 1e-6;
+            let (mut a, mut b) = (p, p);
+            a[k] += h;
+            b[k] -= h;
+            let fd = (residual(&a, &o) - residual(&b, &o)) / (2.0 * h);
+            // Central differences of a smooth function at h = 1e-6: error ~1e-9.
+            assert!((fd - g[k]).abs() < 1e-7, "d/dp{k}: {fd} vs {}", g[k]);
+        }
+    }
+
+    #[test]
+    fn recovers_light_from_exact_shading_with_a_shadow() {
+        let light = Vector3::new(0.3, -0.1, 0.45);
+        let scale = 0.05;
+        let mut samples = Vec::new();
+        let mut img = Vec::new();
+        for j in 0..60 {
+            for i in 0..90 {
+                let (x, y) = (i as f64 * 0.002, j as f64 * 0.002);
+                let r2 = (light.x - x).powi(2) + (light.y - y).powi(2) + light.z.powi(2);
+                let mut v = scale * light.z / r2.powf(1.5);
+                // A cast shadow over a fifth of the samples.
+                if (0.05..0.09).contains(&x) {
+                    v *= 0.03;
+                }
+                samples.push(WhiteSample {
+                    pixel: img.len(),
+                    x_m: x,
+                    y_m: y,
+                    square: (i / 10 + 9 * (j / 10)) as u32,
+                });
+                img.push(v as f32);
+            }
+        }
+        let fit = fit_point_light(&samples, &img, &img, &ShadingOptions::default()).unwrap();
+        // f32 storage limits the values to ~1e-7 relative; the position error measured is ~1e-6 m.
+        assert!((fit.pos_board - light).norm() < 1e-4, "{:?}", fit.pos_board);
+        assert!((fit.scale / scale - 1.0).abs() < 1e-3);
+    }
+}
