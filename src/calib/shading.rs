@@ -466,6 +466,7 @@ fn fit_shared(obs: &[Vec<Obs>], start: &[ShadingFit]) -> Result<Vec<ShadingFit>,
     let mut pos: Vec<Vector3<f64>> = start.iter().map(|f| f.pos_board).collect();
     let mut ln_scales: Vec<f64> = start.iter().map(|f| f.scale.ln()).collect();
     let mut ln_s = median(&mut ln_scales);
+    tracing::debug!("shading joint start: scales {:?}", start.iter().map(|f| f.scale).collect::<Vec<_>>());
     let weights_of = |pos: &[Vector3<f64>], ln_s: f64| -> (Vec<Vec<f64>>, Vec<f64>) {
         obs.par_iter()
             .zip(pos)
@@ -511,6 +512,7 @@ fn fit_shared(obs: &[Vec<Obs>], start: &[ShadingFit]) -> Result<Vec<ShadingFit>,
             }
         }
         (w, sigmas) = weights_of(&pos, ln_s);
+        tracing::debug!("shading joint round: scale {:.5} cost {cost:.4}", ln_s.exp());
         let moved = pos.iter().zip(&pos0).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
         if moved < 1e-7 && (ln_s - s0).abs() < 1e-9 {
             break;
