@@ -9,10 +9,8 @@ use umbra::geom::{pose_from_rt, CameraModel};
 #[test]
 fn shading_recovers_a_point_light_on_a_rendered_board() {
     let cam = CameraModel::pinhole(320, 320, 440.0, 440.0, 160.0, 158.0);
-    let cam_from_board = pose_from_rt(
-        &[[1.0, 0.0, 0.0], [0.0, -0.7071, -0.7071], [0.0, 0.7071, -0.7071]],
-        &[-0.08, 0.04, 0.4],
-    );
+    let cam_from_board =
+        pose_from_rt(&[[1.0, 0.0, 0.0], [0.0, -0.8, -0.6], [0.0, 0.6, -0.8]], &[-0.08, 0.04, 0.4]);
     let board = BoardSpec { inner_corners: [9, 6], square: 0.02 };
     let light = Vector3::new(0.25, 0.12, 0.3);
     let scale = 0.08;
@@ -59,7 +57,7 @@ fn shading_recovers_a_point_light_on_a_rendered_board() {
         err * 1e3,
         fit.cov_board.trace().sqrt() * 1e3
     );
-    // Measured: error 1.5 mm at 0.35 m (0.4 %), reported sigma 1.9 mm; 1 % of the distance
+    // Measured: error 0.28 mm at 0.35 m (0.08 %), reported sigma 1.7 mm; 1 % of the distance
     // leaves room without hiding a broken fit (a wrong model is off by centimetres).
     assert!(err < 0.01 * dist, "error {err} m at {dist} m, fit {:?}", fit.pos_board);
     assert!(fit.cov_board.trace().sqrt() > 0.0);

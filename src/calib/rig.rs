@@ -353,6 +353,11 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
             )))
         }
     }
+    if let (LightMethod::Pins, LightKind::Point, Some(g), Some(board)) =
+        (l.method, l.kind, ground.as_ref(), cfg.board.as_ref())
+    {
+        shading_cross_check(cap, &camera, g, board, &opts.shading, &lights, &mut notes);
+    }
     let rig = Rig {
         camera: camera.clone(),
         cam_from_world,
@@ -364,6 +369,51 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
         bound: cfg.object.as_ref().map(|o| Bound { center: o.center, radius: o.radius }),
     };
     Ok(RigCalibration { camera, intrinsics, ground, ground_source, lights, rig, notes })
+}
+
+/// Notes how far the shading fit of each light lies from its pin fit, as a share of the
+/// light's distance to the board centre (the two methods share no input but the board pose).
+fn shading_cross_check(
+    cap: &Capture,
+    camera: &CameraModel,
+    g: &GroundPose,
+    board: &crate::capture::config::BoardSpec,
+    opts: &super::shading::ShadingOptions,
+    lights: &[LightCalibration],
+    notes: &mut Vec<String>,
+) {
+    match super::shading::fit_capture(cap, camera, &g.cam_from_board, board, opts) {
+        Ok((fits, source)) => {
+            let centre = Vector3::new(
+                (board.inner_corners[0] as f64 - 1.0) * board.square / 2.0,
+                (board.inner_corners[1] as f64 - 1.0) * board.square / 2.0,
+                0.0,
+            );
+            let mut parts = Vec::new();
+            let mut rel = Vec::new();
+            for (lc, f) in lights.iter().zip(&fits) {
+                let Some(p) = lc.board else { continue };
+                let d = (f.pos_board - p).norm();
+                let r = d / (p - centre).norm().max(1e-9);
+                rel.push(r);
+                parts.push(format!("{} {:.1} mm", lc.name, d * 1e3));
+            }
+            rel.sort_by(f64::total_cmp);
+            if let (Some(med), Some(worst)) = (rel.get(rel.len() / 2), rel.last()) {
+                note(
+                    notes,
+                    format!(
+                        "cross-check: shading ({source:?} images) vs pins: median {:.1} %, worst {:.1} % of \
+                         the light distance ({})",
+                        med * 100.0,
+                        worst * 100.0,
+                        parts.join(", ")
+                    ),
+                );
+            }
+        }
+        Err(e) => note(notes, format!("cross-check: shading not possible: {e}")),
+    }
 }
 
 /// Pixel of a board point through the calibrated camera.
