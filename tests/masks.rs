@@ -64,9 +64,11 @@ fn harder_synth_capture() {
     assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
     let cap = Capture::load(&out).unwrap();
     let (a, c, _) = scores(&cap, true);
-    // Measured: worst light 0.923 (issue 5 asks for 0.99: not reached yet, see docs).
-    assert!(a >= 0.91, "worst agreement {a}");
-    assert!(c >= 0.91, "worst confident agreement {c}");
+    // Measured: worst light 0.9721, confident 0.9728 (8 lights at 192 x 144; the same scene at
+    // 512 x 512 with 16 lights, seed 1: worst 0.9936). Before the silhouette dropped noise
+    // clumps: 0.923.
+    assert!(a >= 0.965, "worst agreement {a}");
+    assert!(c >= 0.965, "worst confident agreement {c}");
 }
 
 #[test]
@@ -86,14 +88,39 @@ fn deepshadow_cactus_thresholded_and_given() {
     let cap = Capture::load(&out).unwrap();
     let rig = rig_from_truth(&cap).unwrap();
     let obs = threshold(&cap, Some(&rig), &MaskOptions::default()).unwrap();
-    let mut mean = 0.0;
-    for (i, s) in cap.gt.shadows.iter().enumerate() {
-        mean += score_light(&obs.masks[i], &obs.confidence[i], &grey(&s.path), obs.width, obs.height, 1)
-            .agreement;
-    }
-    mean /= cap.gt.shadows.len() as f64;
-    // Measured: mean 0.958, worst 0.916 (issue 5 asks 0.98: not reached yet).
-    assert!(mean >= 0.95, "mean agreement {mean}");
+    let worst = cap
+        .gt
+        .shadows
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            score_light(&obs.masks[i], &obs.confidence[i], &grey(&s.path), obs.width, obs.height, 1).agreement
+        })
+        .fold(1.0f64, f64::min);
+    // Measured: worst 0.9960 (log-Otsu floor split; the free-normal fit gave 0.916).
+    assert!(worst >= 0.99, "worst agreement {worst}");
+}
+
+#[test]
+fn deepshadow_sine_surface_thresholded() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sine");
+    umbra::eval::deepshadow::import(Path::new("fixtures/deepshadow/sine_surface"), &out).unwrap();
+    std::fs::remove_dir_all(out.join("masks")).unwrap();
+    let cap = Capture::load(&out).unwrap();
+    let rig = rig_from_truth(&cap).unwrap();
+    let obs = threshold(&cap, Some(&rig), &MaskOptions::default()).unwrap();
+    let worst = cap
+        .gt
+        .shadows
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            score_light(&obs.masks[i], &obs.confidence[i], &grey(&s.path), obs.width, obs.height, 1).agreement
+        })
+        .fold(1.0f64, f64::min);
+    // Measured: worst 0.9864 (issue 5 asks 0.98; the free-normal fit gave 0.750).
+    assert!(worst >= 0.98, "worst agreement {worst}");
 }
 
 #[test]

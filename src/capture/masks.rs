@@ -130,8 +130,8 @@ pub fn threshold(
             )));
         }
     }
-    let sil = silhouette_with(cap, rig, opts)?;
     if !cap.masks.is_empty() {
+        let sil = silhouette_from(cap, opts, None)?;
         let masks: Vec<Vec<f32>> = cap
             .masks
             .par_iter()
@@ -158,6 +158,8 @@ pub fn threshold(
         Some(p) => Some(cap.load_grey(p)?.data),
         None => None,
     };
+    // The silhouette reuses the decoded photos (decoding is most of the time).
+    let sil = silhouette_from(cap, opts, Some((&raw, dark.as_deref())))?;
     let intensity: Vec<Vec<f32>> = raw
         .par_iter()
         .map(|l| match &dark {
@@ -165,7 +167,34 @@ pub fn threshold(
             None => l.clone(),
         })
         .collect();
-    let expected = expected_signal(&intensity, cap, rig, sil.as_deref())?;
+    let (w, h) = (width as usize, height as usize);
+    // No plane and no bound: the geometry says nothing about where the surface is, so the
+    // expected signal is unknown; the photo itself is split into its dark (shadow) and bright
+    // classes (see `floor_split`).
+    let no_geometry = match rig {
+        Some(r) => matches!(r.ground, Ground::None) && r.bound.is_none(),
+        None => cap.config.board.is_none(),
+    };
+    if no_geometry {
+        let speck = opts.speck_px.max(npix / FLOOR_SPECK_DIV);
+        let per_light: Vec<(Vec<f32>, Vec<f32>, f32)> = intensity
+            .par_iter()
+            .zip(&raw)
+            .map(|(img, raw_i)| {
+                let floor = floor_split(img);
+                let ratio: Vec<f32> = img.iter().map(|&v| v / (2.0 * floor)).collect();
+                let signal = vec![2.0 * floor; npix];
+                let saturated: Vec<bool> = raw_i.iter().map(|&v| v >= opts.saturation).collect();
+                let facing = vec![true; npix];
+                let split = class_means(&ratio, 0.5);
+                let o = MaskOptions { speck_px: speck, hysteresis: 0.0, ..opts.clone() };
+                let (m, c, _) = label_image(&ratio, &signal, &saturated, &facing, w, h, &o, Some(split));
+                (m, c, floor)
+            })
+            .collect();
+        return Ok(collect_labels(per_light, sil, width, height));
+    }
+    let (expected, ambient) = expected_signal(&intensity, cap, rig, sil.as_deref())?;
 
     let per_light: Vec<(Vec<f32>, Vec<f32>, f32)> = (0..n)
         .into_par_iter()
@@ -183,25 +212,72 @@ pub fn threshold(
                 }
                 signal[p] = s;
                 facing[p] = s > 0.0;
-                ratio[p] = if s > 0.0 { intensity[i][p] / s } else { 0.0 };
+                ratio[p] = if s > 0.0 { (intensity[i][p] - ambient[p]) / s } else { 0.0 };
                 if unsure[p] && ratio[p] > GRAZING_MAX_RATIO {
                     ratio[p] = 0.0;
                 }
             }
             let saturated: Vec<bool> =
                 raw[i].iter().zip(&unsure).map(|(&v, &u)| u || v >= opts.saturation).collect();
-            label_image(&ratio, &signal, &saturated, &facing, width as usize, height as usize, opts)
+            label_image(&ratio, &signal, &saturated, &facing, w, h, opts, None)
         })
         .collect();
-    let mut masks = Vec::with_capacity(n);
-    let mut confidence = Vec::with_capacity(n);
-    let mut thresholds = Vec::with_capacity(n);
+    Ok(collect_labels(per_light, sil, width, height))
+}
+
+fn collect_labels(
+    per_light: Vec<(Vec<f32>, Vec<f32>, f32)>,
+    sil: Option<Vec<bool>>,
+    width: u32,
+    height: u32,
+) -> ShadowObservations {
+    let mut masks = Vec::with_capacity(per_light.len());
+    let mut confidence = Vec::with_capacity(per_light.len());
+    let mut thresholds = Vec::with_capacity(per_light.len());
     for (m, c, t) in per_light {
         masks.push(m);
         confidence.push(c);
         thresholds.push(Some(t));
     }
-    Ok(ShadowObservations { masks, confidence, silhouette: sil, width, height, thresholds, given: false })
+    ShadowObservations { masks, confidence, silhouette: sil, width, height, thresholds, given: false }
+}
+
+/// Offset added to the intensity before its logarithm in [`floor_split`] (linear; about the
+/// 8-bit sRGB quantum near black).
+pub const FLOOR_LOG_EPS: f32 = 1e-3;
+/// Fraction of the log-Otsu split taken as the shadow ceiling in [`floor_split`].
+pub const FLOOR_FRACTION: f32 = 0.5;
+/// Without geometry, regions smaller than the image's pixel count over this are flipped.
+pub const FLOOR_SPECK_DIV: usize = 800;
+
+/// Without an expected signal: the intensity under which a pixel is taken as shadow. Otsu's
+/// split `t` of `ln(I + eps)` separates the dark class (shadow: ambient and bounced light only)
+/// from the lit class, whose shading spreads it over decades; the split lies inside the
+/// lit class's long dark tail (grazing light), so the shadow ceiling is `FLOOR_FRACTION` of it.
+pub fn floor_split(img: &[f32]) -> f32 {
+    let eps = FLOOR_LOG_EPS;
+    let lo = eps.ln();
+    let hi = (1.0 + eps).ln() - lo;
+    let t = otsu(img.iter().map(|&v| (v.max(0.0) + eps).ln() - lo), hi).map_or(0.5 * hi, |s| s.0);
+    (FLOOR_FRACTION * ((t + lo).exp() - eps)).max(1e-6)
+}
+
+/// (t, mean below t, mean above t) of `ratio` clamped to [0, 1.5].
+fn class_means(ratio: &[f32], t: f32) -> (f32, f32, f32) {
+    let (mut s0, mut n0, mut s1, mut n1) = (0f64, 0usize, 0f64, 0usize);
+    for &r in ratio {
+        let r = r.clamp(0.0, 1.5) as f64;
+        if r < t as f64 {
+            s0 += r;
+            n0 += 1;
+        } else {
+            s1 += r;
+            n1 += 1;
+        }
+    }
+    let m0 = if n0 > 0 { (s0 / n0 as f64) as f32 } else { 0.0 };
+    let m1 = if n1 > 0 { (s1 / n1 as f64) as f32 } else { 1.0 };
+    (t, m0, m1)
 }
 
 /// Where a pixel's point is and how it is lit, before knowing the shadows.
@@ -256,7 +332,7 @@ fn expected_signal(
     cap: &Capture,
     rig: Option<&Rig>,
     sil: Option<&[bool]>,
-) -> Result<Vec<f32>, MaskError> {
+) -> Result<(Vec<f32>, Vec<f32>), MaskError> {
     let (w, h) = (cap.image_size.0 as usize, cap.image_size.1 as usize);
     let npix = w * h;
     let n = intensity.len();
@@ -357,34 +433,82 @@ fn expected_signal(
         PixelModel::Free(cands)
     };
     let mut out = vec![0f32; npix * n];
-    out.par_chunks_mut(n.max(1)).enumerate().with_min_len(1024).for_each(|(p, row)| {
-        let vals = |i: usize| intensity[i][p];
-        match model(p) {
-            PixelModel::Ground(e) => {
-                let rho = upper_stat((0..n).filter(|&i| e[i] > 0.0).map(|i| vals(i) / e[i]));
-                for i in 0..n {
-                    row[i] = if e[i] > 0.0 { rho * e[i] } else { 0.0 };
-                }
-            }
-            PixelModel::Free(cands) => {
-                let mut best = f64::INFINITY;
-                let mut pred = vec![0f32; n];
-                for g in &cands {
-                    if let Some(cost) = fit_free(g, &vals, &mut pred) {
-                        if cost < best {
-                            best = cost;
-                            row.copy_from_slice(&pred);
-                        }
+    let mut ambient = vec![0f32; npix];
+    out.par_chunks_mut(n.max(1)).zip(ambient.par_iter_mut()).enumerate().with_min_len(1024).for_each(
+        |(p, (row, amb))| {
+            let vals = |i: usize| intensity[i][p];
+            match model(p) {
+                PixelModel::Ground(e) => {
+                    let (rho, a) = fit_ground(&e, &vals);
+                    *amb = a;
+                    for i in 0..n {
+                        row[i] = if e[i] > 0.0 { rho * e[i] } else { 0.0 };
                     }
                 }
-                if !best.is_finite() {
-                    row.fill(upper_stat((0..n).map(vals)));
+                PixelModel::Free(cands) => {
+                    let mut best = f64::INFINITY;
+                    let mut pred = vec![0f32; n];
+                    for g in &cands {
+                        if let Some(cost) = fit_free(g, &vals, &mut pred) {
+                            if cost < best {
+                                best = cost;
+                                row.copy_from_slice(&pred);
+                            }
+                        }
+                    }
+                    if !best.is_finite() {
+                        row.fill(upper_stat((0..n).map(vals)));
+                    }
                 }
+                PixelModel::Unknown => row.fill(upper_stat((0..n).map(vals))),
             }
-            PixelModel::Unknown => row.fill(upper_stat((0..n).map(vals))),
+        },
+    );
+    Ok((out, ambient))
+}
+
+/// Rounds of the ground pixel's (albedo, ambient) fit.
+const GROUND_ROUNDS: usize = 3;
+
+/// Albedo-times-scale `rho` and ambient `a` of a ground pixel from `I_i = rho E_i + a` (lit
+/// lights) and `I_i = a` (shadowed ones): starting from the upper statistic and no ambient, the
+/// lights under `a + rho E_i / 2` are shadowed, `a` is their median (0 when the pixel is never
+/// shadowed: then every light is lit and no offset is needed to split), and `rho` the least
+/// squares slope of `I_i - a` over `E_i` on the lit ones (noise is about uniform in `I`, so
+/// bright lights weigh most, which a ratio statistic does not do).
+fn fit_ground(e: &[f32], vals: &impl Fn(usize) -> f32) -> (f32, f32) {
+    let n = e.len();
+    let mut rho = upper_stat((0..n).filter(|&i| e[i] > 0.0).map(|i| vals(i) / e[i]));
+    let mut a = 0f32;
+    let mut dark: Vec<f32> = Vec::with_capacity(n);
+    for _ in 0..GROUND_ROUNDS {
+        dark.clear();
+        let (mut sxy, mut sxx) = (0f64, 0f64);
+        for i in 0..n {
+            let v = vals(i);
+            if e[i] <= 0.0 || v < a + 0.5 * rho * e[i] {
+                dark.push(v);
+            }
         }
-    });
-    Ok(out)
+        let a_next = if dark.is_empty() {
+            0.0
+        } else {
+            let k = (dark.len() - 1) / 2;
+            *dark.select_nth_unstable_by(k, f32::total_cmp).1
+        };
+        for i in 0..n {
+            let v = vals(i);
+            if e[i] > 0.0 && v >= a + 0.5 * rho * e[i] {
+                sxy += (e[i] * (v - a_next)) as f64;
+                sxx += (e[i] * e[i]) as f64;
+            }
+        }
+        a = a_next;
+        if sxx > 0.0 && sxy > 0.0 {
+            rho = (sxy / sxx) as f32;
+        }
+    }
+    (rho, a)
 }
 
 /// Lambertian fit with a free normal: `I_i = max(b . g_i, 0)` over the lights taken as lit,
@@ -499,11 +623,13 @@ fn label_image(
     w: usize,
     h: usize,
     opts: &MaskOptions,
+    split: Option<(f32, f32, f32)>,
 ) -> (Vec<f32>, Vec<f32>, f32) {
     const HI: f32 = 1.5;
     let usable = |p: usize| facing[p] && signal[p] >= opts.min_signal && !saturated[p];
-    let (t, m0, m1) =
-        otsu((0..ratio.len()).filter(|&p| usable(p)).map(|p| ratio[p]), HI).unwrap_or((0.5, 0.0, 1.0));
+    let (t, m0, m1) = split.unwrap_or_else(|| {
+        otsu((0..ratio.len()).filter(|&p| usable(p)).map(|p| ratio[p]), HI).unwrap_or((0.5, 0.0, 1.0))
+    });
     let t_lo = t - opts.hysteresis * (t - m0);
     let t_hi = t + opts.hysteresis * (m1 - t);
     // Hysteresis: flood shadow from the seeds through the candidates.
@@ -560,10 +686,15 @@ fn label_image(
 
 /// Flips 4-connected regions of either label smaller than `min_px` (shadow first, then lit).
 pub fn remove_specks(label: &mut [bool], w: usize, h: usize, min_px: usize) {
+    remove_regions(label, w, h, min_px, &[true, false]);
+}
+
+/// Flips the 4-connected regions of the labels in `targets` smaller than `min_px`.
+fn remove_regions(label: &mut [bool], w: usize, h: usize, min_px: usize, targets: &[bool]) {
     if min_px <= 1 {
         return;
     }
-    for target in [true, false] {
+    for &target in targets {
         let mut seen = vec![false; label.len()];
         let mut region = Vec::new();
         let mut stack = Vec::new();
@@ -662,6 +793,18 @@ pub fn silhouette_with(
     opts: &MaskOptions,
 ) -> Result<Option<Vec<bool>>, MaskError> {
     let _ = rig;
+    silhouette_from(cap, opts, None)
+}
+
+/// Decoded `lights/` photos and dark frame, linear grey, when already at hand.
+type Decoded<'a> = (&'a [Vec<f32>], Option<&'a [f32]>);
+
+/// [`silhouette_with`], reusing decoded photos when given.
+fn silhouette_from(
+    cap: &Capture,
+    opts: &MaskOptions,
+    decoded: Option<Decoded<'_>>,
+) -> Result<Option<Vec<bool>>, MaskError> {
     let (w, h) = (cap.image_size.0 as usize, cap.image_size.1 as usize);
     let npix = w * h;
     if let Some(p) = &cap.object_mask {
@@ -676,16 +819,31 @@ pub fn silhouette_with(
     if cap.lightcal.is_empty() {
         return Ok(Some(dilate(&cand, w, h, opts.silhouette_grow_px)));
     }
-    let lp: Vec<&std::path::Path> = cap.lights.iter().map(|l| l.path.as_path()).collect();
     let cp: Vec<&std::path::Path> = cap.lightcal.iter().map(|l| l.path.as_path()).collect();
-    let lights = load_grey_all(cap, &lp)?;
     let cal = load_grey_all(cap, &cp)?;
-    let dark = match &cap.dark {
-        Some(p) => cap.load_grey(p)?.data,
-        None => vec![0.0; npix],
+    let loaded;
+    let (lights, dark_given) = match decoded {
+        Some(d) => d,
+        None => {
+            let lp: Vec<&std::path::Path> = cap.lights.iter().map(|l| l.path.as_path()).collect();
+            loaded = load_grey_all(cap, &lp)?;
+            (loaded.as_slice(), None)
+        }
     };
-    let lights: Vec<Vec<f32>> = lights.par_iter().map(|l| box3(l, &dark, w, h)).collect();
-    let cal: Vec<Vec<f32>> = cal.par_iter().map(|l| box3(l, &dark, w, h)).collect();
+    let dark_loaded;
+    let dark: &[f32] = match (dark_given, &cap.dark) {
+        (Some(d), _) => d,
+        (None, Some(p)) => {
+            dark_loaded = cap.load_grey(p)?.data;
+            &dark_loaded
+        }
+        (None, None) => {
+            dark_loaded = vec![0.0; npix];
+            &dark_loaded
+        }
+    };
+    let lights: Vec<Vec<f32>> = lights.par_iter().map(|l| box3(l, dark, w, h)).collect();
+    let cal: Vec<Vec<f32>> = cal.par_iter().map(|l| box3(l, dark, w, h)).collect();
     let floor = opts.min_signal;
     let evidence: Vec<bool> = (0..npix)
         .into_par_iter()
@@ -720,7 +878,16 @@ pub fn silhouette_with(
     // Close the evidence within the candidates, so object pixels that happen to look like the
     // ground under every light but sit between evidence pixels are kept.
     let grown = dilate(&evidence, w, h, CLOSE_PX);
-    let obj: Vec<bool> = (0..npix).map(|p| evidence[p] || (grown[p] && cand[p])).collect();
+    let mut obj: Vec<bool> = (0..npix).map(|p| evidence[p] || (grown[p] && cand[p])).collect();
+    // Sensor noise on dark, weakly lit ground passes the tests above here and there, in
+    // isolated clumps; the object is one large region.
+    // The object's parts may be apart in the evidence (thin legs): regions are measured after a
+    // dilation by SIL_JOIN_PX.
+    let mut joined = dilate(&obj, w, h, SIL_JOIN_PX);
+    remove_regions(&mut joined, w, h, (npix / SIL_SPECK_DIV).max(1), &[true]);
+    for (o, j) in obj.iter_mut().zip(&joined) {
+        *o &= *j;
+    }
     Ok(Some(dilate(&fill_holes(&obj, w, h), w, h, opts.silhouette_grow_px)))
 }
 
@@ -735,23 +902,32 @@ pub const LIT_BAND: f32 = 0.15;
 pub const SHADOW_BAND: f32 = 0.3;
 /// More lights than this with `q` between shadow and lit: object.
 pub const MIDDLE_LIGHTS: usize = 2;
+/// Object regions smaller than the image's pixel count over this are dropped (noise).
+pub const SIL_SPECK_DIV: usize = 1000;
+/// Dilation, pixels, joining parts of the object before small regions are dropped.
+pub const SIL_JOIN_PX: usize = 1;
 /// Closing radius of the evidence within the candidates, pixels.
 pub const CLOSE_PX: usize = 1;
 
 /// 3x3 box mean of `a - b` (clamped at 0): noise on dark squares matters more than sharpness.
 fn box3(a: &[f32], b: &[f32], w: usize, h: usize) -> Vec<f32> {
-    let mut out = vec![0f32; a.len()];
+    let d: Vec<f32> = a.iter().zip(b).map(|(&x, &y)| (x - y).max(0.0)).collect();
+    // Separable: sums along rows, then along columns, divided by the window's pixel count.
+    let mut rows = vec![0f32; d.len()];
     for y in 0..h {
+        let r = &d[y * w..(y + 1) * w];
         for x in 0..w {
-            let (mut s, mut k) = (0f32, 0f32);
-            for yy in y.saturating_sub(1)..(y + 2).min(h) {
-                for xx in x.saturating_sub(1)..(x + 2).min(w) {
-                    let p = yy * w + xx;
-                    s += (a[p] - b[p]).max(0.0);
-                    k += 1.0;
-                }
-            }
-            out[y * w + x] = s / k;
+            let (lo, hi) = (x.saturating_sub(1), (x + 2).min(w));
+            rows[y * w + x] = r[lo..hi].iter().sum();
+        }
+    }
+    let mut out = vec![0f32; d.len()];
+    for y in 0..h {
+        let (lo, hi) = (y.saturating_sub(1), (y + 2).min(h));
+        for x in 0..w {
+            let cols = (x + 2).min(w) - x.saturating_sub(1);
+            let s: f32 = (lo..hi).map(|yy| rows[yy * w + x]).sum();
+            out[y * w + x] = s / ((hi - lo) * cols) as f32;
         }
     }
     out
