@@ -17,6 +17,14 @@
 //!
 //! `U` is the second largest value when it is within [`UPPER_STAT_AGREE`] of the largest (one
 //! bright outlier does not set the albedo), else the largest (a pixel lit by one light only).
+//! On the ground `U` only starts a fit of `I_i = rho E_i + a` with an ambient offset `a` (see
+//! `fit_ground`), and the ratio is `(I_i - a) / (rho E_i)`.
+//!
+//! Without any geometry (no ground plane and no object bound, e.g. DeepShadow imports) the
+//! expected signal is unknown and a ratio to the upper statistic fails (grazing light makes lit
+//! pixels darker than shadows lifted by bounced light); each photo is then split by intensity:
+//! shadow under `FLOOR_FRACTION` of the Otsu split of `ln(I + eps)` ([`floor_split`]), no
+//! hysteresis, specks under `npix / FLOOR_SPECK_DIV` flipped.
 //!
 //! Per image the ratio is thresholded automatically: Otsu's two-class split `t` of the histogram
 //! of `r_i` over the pixels with a usable expected signal, with class means `m0 < t < m1`.
