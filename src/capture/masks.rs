@@ -20,7 +20,7 @@
 //! On the ground `U` only starts a fit of `I_i = rho E_i + a` with an ambient offset `a` (see
 //! `fit_ground`), and the ratio is `(I_i - a) / (rho E_i)`.
 //!
-//! Without any geometry (no ground plane and no object bound, e.g. DeepShadow imports) the
+//! Without a ground plane (e.g. DeepShadow imports, bound or not) the
 //! expected signal is unknown and a ratio to the upper statistic fails (grazing light makes lit
 //! pixels darker than shadows lifted by bounced light); each photo is then split by intensity:
 //! shadow under `FLOOR_FRACTION` of the Otsu split of `ln(I + eps)` ([`floor_split`]), no
@@ -176,11 +176,13 @@ pub fn threshold(
         })
         .collect();
     let (w, h) = (width as usize, height as usize);
-    // No plane and no bound: the geometry says nothing about where the surface is, so the
-    // expected signal is unknown; the photo itself is split into its dark (shadow) and bright
-    // classes (see `floor_split`).
+    // No ground plane: nothing known has a known normal (a bound says where the surface may
+    // be, not how it faces the light), so the expected signal is unknown; the photo itself is
+    // split into its dark (shadow) and bright classes (see `floor_split`). DeepShadow imports
+    // carry a bound: the bound-based candidates gave 0.75 / 0.93 worst agreement there
+    // against 0.986 / 0.996 for the split.
     let no_geometry = match rig {
-        Some(r) => matches!(r.ground, Ground::None) && r.bound.is_none(),
+        Some(r) => matches!(r.ground, Ground::None),
         None => cap.config.board.is_none(),
     };
     if no_geometry {

@@ -1,0 +1,55 @@
+//! Reconstruction without a ground plane (`[ground] kind = "none"`): DeepShadow's sine surface
+//! (fixtures/deepshadow, Apache-2.0), imported as umbra imports it, at the draft preset so the
+//! test stays short. Everything the camera sees is learned; the metrics are the paper's.
+
+use std::path::Path;
+
+use umbra::capture::Capture;
+use umbra::eval::{self, EvalOptions, Metrics};
+use umbra::export::{self, ExportOptions};
+use umbra::pipeline::Quality;
+use umbra::recon::input::{self, MaskSource};
+use umbra::recon::{self as recon, SdfGrid};
+
+fn score(cap: &Capture, grid: &SdfGrid, rig: &umbra::rig::Rig, dir: &Path) -> Metrics {
+    std::fs::create_dir_all(dir).unwrap();
+    export::write_all(grid, rig, dir, &ExportOptions::default()).expect("export");
+    eval::evaluate(dir, &cap.gt, &EvalOptions::default()).expect("evaluate")
+}
+
+#[test]
+fn sine_surface_without_ground_beats_its_start() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("sine");
+    let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/deepshadow/sine_surface");
+    eval::deepshadow::import(&scene, &root).expect("import");
+    let cap = Capture::load(&root).expect("imported capture loads");
+    let inp = input::from_capture(&cap, MaskSource::Given).unwrap();
+    assert!(matches!(inp.rig.ground, umbra::rig::Ground::None));
+    let cfg = Quality::Draft.recon_config(false);
+    let out = recon::reconstruct(&inp, &cfg, |_, _, _| {}).unwrap();
+    let m = score(&cap, &out.grid, &inp.rig, &tmp.path().join("opt"));
+    let s = score(&cap, &out.carved, &inp.rig, &tmp.path().join("start"));
+    let nmze = |m: &Metrics| m.depth.as_ref().unwrap().nmze;
+    let normal = |m: &Metrics| m.normal.as_ref().unwrap().mae_deg.unwrap();
+    let missing = |m: &Metrics| m.depth.as_ref().unwrap().l1.missing_fraction;
+    eprintln!(
+        "draft: nMZE {:.4}, normal MAE {:.2} deg, missing {:.3}; start: nMZE {:.4}, normal {:.2} deg",
+        nmze(&m),
+        normal(&m),
+        missing(&m),
+        nmze(&s),
+        normal(&s)
+    );
+    assert!(nmze(&m).is_finite() && normal(&m).is_finite());
+    // Every pixel sees the learned surface (a hole would count as the largest nMZE error).
+    assert_eq!(missing(&m), 0.0);
+    // Bars: the measured values below with about 25 % margin.
+    assert!(nmze(&m) <= NMZE_MAX, "nMZE {}", nmze(&m));
+    assert!(normal(&m) <= NORMAL_MAX_DEG, "normal {}", normal(&m));
+    assert!(nmze(&m) < 0.5 * nmze(&s) && normal(&m) < normal(&s));
+}
+
+// Measured (draft preset, seed 1): nMZE 0.1149, normal MAE 11.62 deg; the start 0.483 / 42.0 deg.
+const NMZE_MAX: f64 = 0.145;
+const NORMAL_MAX_DEG: f64 = 14.5;
