@@ -227,11 +227,26 @@ pub fn encode_png(
     channels: u32,
     data: PngData<'_>,
 ) -> Result<Vec<u8>, image::ImageError> {
+    encode_png_with(width, height, channels, data, false)
+}
+
+/// [`encode_png`] with the smallest files (`best`: several times slower; used for the
+/// recorded fixtures, whose bytes are checked) or fast compression (every picture a run
+/// writes: on rig-chair, best compression made `umbra calibrate` spend 20 of its 24 s on its
+/// 17 diagnostic pictures).
+pub fn encode_png_with(
+    width: u32,
+    height: u32,
+    channels: u32,
+    data: PngData<'_>,
+    best: bool,
+) -> Result<Vec<u8>, image::ImageError> {
+    use image::codecs::png::CompressionType;
     use image::{ExtendedColorType, ImageEncoder};
     let mut out = Vec::new();
     let enc = image::codecs::png::PngEncoder::new_with_quality(
         &mut out,
-        image::codecs::png::CompressionType::Best,
+        if best { CompressionType::Best } else { CompressionType::Fast },
         image::codecs::png::FilterType::Adaptive,
     );
     match data {
@@ -265,6 +280,32 @@ pub fn write_png8(path: &Path, width: u32, height: u32, channels: u32, data: &[u
 /// Writes a 16-bit PNG atomically.
 pub fn write_png16(path: &Path, width: u32, height: u32, channels: u32, data: &[u16]) -> std::io::Result<()> {
     let bytes = encode_png(width, height, channels, PngData::U16(data)).map_err(std::io::Error::other)?;
+    write_atomic(path, &bytes)
+}
+
+/// [`write_png8`] with the best compression (recorded captures: small, byte-stable files).
+pub fn write_png8_best(
+    path: &Path,
+    width: u32,
+    height: u32,
+    channels: u32,
+    data: &[u8],
+) -> std::io::Result<()> {
+    let bytes =
+        encode_png_with(width, height, channels, PngData::U8(data), true).map_err(std::io::Error::other)?;
+    write_atomic(path, &bytes)
+}
+
+/// [`write_png16`] with the best compression.
+pub fn write_png16_best(
+    path: &Path,
+    width: u32,
+    height: u32,
+    channels: u32,
+    data: &[u16],
+) -> std::io::Result<()> {
+    let bytes =
+        encode_png_with(width, height, channels, PngData::U16(data), true).map_err(std::io::Error::other)?;
     write_atomic(path, &bytes)
 }
 

@@ -37,7 +37,7 @@ use crate::capture::config::{
     BoardSpec, CameraSpec, CaptureConfig, Encoding, Frame, LightKind, LightMethod, LightsSpec, ObjectSpec,
     PinSpec,
 };
-use crate::capture::image_io::{linear_to_srgb, write_exr, write_png16, write_png8};
+use crate::capture::image_io::{linear_to_srgb, write_exr, write_png16_best, write_png8_best};
 use crate::capture::truth::{BoundSphere, GroundTruth, PinTruth, PoseTruth};
 use crate::geom::{pose_from_rt, pose_to_rt, CameraModel, Pose};
 use crate::mesh::{Mesh, MeshError};
@@ -342,10 +342,10 @@ pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, Synth
     let p = gt_dir.join("normal.exr");
     write_exr(&p, w, h, &["R", "G", "B"], &[&nr, &ng, &nb]).map_err(io(p.clone()))?;
     let p = gt_dir.join("mask.png");
-    write_png8(&p, w, h, 1, &gt.mask).map_err(io(p.clone()))?;
+    write_png8_best(&p, w, h, 1, &gt.mask).map_err(io(p.clone()))?;
     for (i, s) in gt.shadow.iter().enumerate() {
         let p = gt_dir.join("shadow").join(&names[i]);
-        write_png8(&p, w, h, 1, s).map_err(io(p.clone()))?;
+        write_png8_best(&p, w, h, 1, s).map_err(io(p.clone()))?;
     }
     files += 3 + gt.shadow.len();
     let p = gt_dir.join("mesh.obj");
@@ -737,10 +737,10 @@ impl Writer {
             .collect();
         let res = if self.bits == 16 {
             let d: Vec<u16> = values.iter().map(|&v| v as u16).collect();
-            write_png16(path, self.w, self.h, 1, &d)
+            write_png16_best(path, self.w, self.h, 1, &d)
         } else {
             let d: Vec<u8> = values.iter().map(|&v| v as u8).collect();
-            write_png8(path, self.w, self.h, 1, &d)
+            write_png8_best(path, self.w, self.h, 1, &d)
         };
         res.map_err(|source| SynthError::Io { path: path.to_path_buf(), source })
     }
