@@ -162,4 +162,14 @@ fn interrupted_run_resumes_with_the_unfinished_stages() {
     assert_eq!(status(&s, Stage::Masks), Status::Cached);
     assert_eq!(status(&s, Stage::Reconstruction), Status::Ran);
     assert_eq!(status(&s, Stage::Report), Status::Ran);
+    no_tmp_files(&out);
+    // The resumed run ends where an uninterrupted one does: the checkpoint carries the grid,
+    // Adam's moments and the sampler's state, so the results agree to round-off.
+    let whole = run(&cap, &tmp.path().join("whole"), &draft(None), &mut Silent).unwrap();
+    let (a, b) = (s.metrics.as_ref().unwrap(), whole.metrics.as_ref().unwrap());
+    for key in ["/depth/l1/l1_m", "/normal/mae_deg", "/mesh/chamfer_m"] {
+        let (x, y) = (a.pointer(key).unwrap().as_f64().unwrap(), b.pointer(key).unwrap().as_f64().unwrap());
+        eprintln!("{key}: resumed {x}, uninterrupted {y}");
+        assert!((x - y).abs() <= 1e-6 * y.abs().max(1e-9), "{key}: resumed {x}, uninterrupted {y}");
+    }
 }
