@@ -7,6 +7,9 @@
 //! it produces NaN, panics, or gives a confident wrong answer: an fx error above 5 reported
 //! sigmas (and above 0.5 %) with no warning.
 
+#[path = "stability/recon.rs"]
+mod recon_sweeps;
+
 use std::fmt::Write as _;
 use std::panic::AssertUnwindSafe;
 
@@ -198,86 +201,98 @@ fn main() {
     let mut md = String::new();
     let base = |noise: f64| Setup { cam: default_cam(), views: 15, tilt: (10.0, 45.0), noise };
     let mut body = String::new();
-
-    // 1. Noise.
-    let _ = writeln!(body, "### Corner noise\n\n15 views, tilts 10-45 deg, sigma = standard deviation of the pixel noise per coordinate.\n");
-    let noises = [0.0, 0.1, 0.25, 0.5, 1.0, 1.5, 2.0];
-    let rows = sweep(
-        &mut body,
-        &mut problems,
-        "noise px",
-        noises.iter().map(|&n| (format!("{n:.2}"), base(n))).collect(),
-    );
-    // Least-squares slope through the origin of the mean fx error against sigma.
-    let (sxy, sxx) =
-        rows.iter().zip(noises).fold((0.0, 0.0), |(a, b), ((_, p), n)| (a + n * p.fx_err_pct, b + n * n));
-    let slope = sxy / sxx;
-    let (sxy, sxx) =
-        rows.iter().zip(noises).fold((0.0, 0.0), |(a, b), ((_, p), n)| (a + n * p.fx_sigma_pct, b + n * n));
-    let slope_sigma = sxy / sxx;
-    let _ = writeln!(
+    // `STABILITY_ONLY=recon` (or `intrinsics`) runs one part and prints it without writing
+    // docs/stability.md, which always holds every part.
+    let only = std::env::var("STABILITY_ONLY").ok();
+    let part = |name: &str| only.as_deref().is_none_or(|o| o == name);
+    if part("intrinsics") {
+        // 1. Noise.
+        let _ = writeln!(body, "### Corner noise\n\n15 views, tilts 10-45 deg, sigma = standard deviation of the pixel noise per coordinate.\n");
+        let noises = [0.0, 0.1, 0.25, 0.5, 1.0, 1.5, 2.0];
+        let rows = sweep(
+            &mut body,
+            &mut problems,
+            "noise px",
+            noises.iter().map(|&n| (format!("{n:.2}"), base(n))).collect(),
+        );
+        // Least-squares slope through the origin of the mean fx error against sigma.
+        let (sxy, sxx) =
+            rows.iter().zip(noises).fold((0.0, 0.0), |(a, b), ((_, p), n)| (a + n * p.fx_err_pct, b + n * n));
+        let slope = sxy / sxx;
+        let (sxy, sxx) = rows
+            .iter()
+            .zip(noises)
+            .fold((0.0, 0.0), |(a, b), ((_, p), n)| (a + n * p.fx_sigma_pct, b + n * n));
+        let slope_sigma = sxy / sxx;
+        let _ = writeln!(
         body,
         "Slope (least squares through 0): mean fx error **{slope:.3} % per px of noise** ({:.2} px of fx per px); the reported sigma grows {slope_sigma:.3} % per px.\n",
         slope * 6.0
     );
 
-    // 2. Number of views.
-    let _ = writeln!(body, "### Number of views\n\n0.5 px noise, tilts 10-45 deg.\n");
-    sweep(
-        &mut body,
-        &mut problems,
-        "views",
-        [1usize, 2, 3, 4, 5, 8, 12, 20, 30]
-            .iter()
-            .map(|&v| (v.to_string(), Setup { views: v, ..base(0.5) }))
-            .collect(),
-    );
+        // 2. Number of views.
+        let _ = writeln!(body, "### Number of views\n\n0.5 px noise, tilts 10-45 deg.\n");
+        sweep(
+            &mut body,
+            &mut problems,
+            "views",
+            [1usize, 2, 3, 4, 5, 8, 12, 20, 30]
+                .iter()
+                .map(|&v| (v.to_string(), Setup { views: v, ..base(0.5) }))
+                .collect(),
+        );
 
-    // 3. Fronto-parallel.
-    let _ = writeln!(body, "### Views near fronto-parallel\n\n15 views, 0.5 px noise, tilt drawn uniformly in the range. With no tilt the focal length trades against the distance to the board and is not observable.\n");
-    sweep(
-        &mut body,
-        &mut problems,
-        "tilt deg",
-        [(0.0, 0.5), (0.0, 2.0), (0.0, 5.0), (0.0, 10.0), (5.0, 15.0), (10.0, 20.0), (10.0, 45.0)]
-            .iter()
-            .map(|&t| (format!("{:.1}-{:.0}", t.0, t.1), Setup { tilt: t, ..base(0.5) }))
-            .collect(),
-    );
+        // 3. Fronto-parallel.
+        let _ = writeln!(body, "### Views near fronto-parallel\n\n15 views, 0.5 px noise, tilt drawn uniformly in the range. With no tilt the focal length trades against the distance to the board and is not observable.\n");
+        sweep(
+            &mut body,
+            &mut problems,
+            "tilt deg",
+            [(0.0, 0.5), (0.0, 2.0), (0.0, 5.0), (0.0, 10.0), (5.0, 15.0), (10.0, 20.0), (10.0, 45.0)]
+                .iter()
+                .map(|&t| (format!("{:.1}-{:.0}", t.0, t.1), Setup { tilt: t, ..base(0.5) }))
+                .collect(),
+        );
 
-    // 4. Strong distortion.
-    let _ = writeln!(
+        // 4. Strong distortion.
+        let _ = writeln!(
         body,
         "### Strong distortion\n\n15 views, tilts 10-45 deg, 0.5 px noise; k2 = 0.08 except where shown.\n"
     );
-    let dist_cam = |k1: f64, k2: f64| CameraModel { dist: [k1, k2, 0.001, -0.0005, 0.0], ..default_cam() };
-    sweep(
-        &mut body,
-        &mut problems,
-        "k1, k2",
-        [(0.0, 0.0), (-0.25, 0.08), (-0.4, 0.08), (-0.4, 0.15), (0.2, 0.0)]
-            .iter()
-            .map(|&(k1, k2)| (format!("{k1}, {k2}"), Setup { cam: dist_cam(k1, k2), ..base(0.5) }))
-            .collect(),
-    );
+        let dist_cam =
+            |k1: f64, k2: f64| CameraModel { dist: [k1, k2, 0.001, -0.0005, 0.0], ..default_cam() };
+        sweep(
+            &mut body,
+            &mut problems,
+            "k1, k2",
+            [(0.0, 0.0), (-0.25, 0.08), (-0.4, 0.08), (-0.4, 0.15), (0.2, 0.0)]
+                .iter()
+                .map(|&(k1, k2)| (format!("{k1}, {k2}"), Setup { cam: dist_cam(k1, k2), ..base(0.5) }))
+                .collect(),
+        );
 
-    // 5. Oblique boards.
-    let _ = writeln!(body, "### Oblique boards\n\n15 views, 0.5 px noise, every view at the tilt shown (the synthetic generator keeps only views whose corners all fall inside the image).\n");
-    sweep(
-        &mut body,
-        &mut problems,
-        "tilt deg",
-        [30.0, 50.0, 60.0, 70.0, 75.0]
-            .iter()
-            .map(|&t| (format!("{t:.0}"), Setup { tilt: (t, t), ..base(0.5) }))
-            .collect(),
-    );
+        // 5. Oblique boards.
+        let _ = writeln!(body, "### Oblique boards\n\n15 views, 0.5 px noise, every view at the tilt shown (the synthetic generator keeps only views whose corners all fall inside the image).\n");
+        sweep(
+            &mut body,
+            &mut problems,
+            "tilt deg",
+            [30.0, 50.0, 60.0, 70.0, 75.0]
+                .iter()
+                .map(|&t| (format!("{t:.0}"), Setup { tilt: (t, t), ..base(0.5) }))
+                .collect(),
+        );
+    }
+    let t_intrinsics = t0.elapsed().as_secs_f64();
+    let mut recon_md = String::new();
+    if part("recon") {
+        recon_sweeps::sweeps(&mut recon_md, &mut problems);
+    }
 
     let _ = writeln!(
         md,
         "# Stability under stress\n\n\
-Generated by `cargo bench --bench stability` (calibration sweeps) in {:.0} s; do not edit the tables by hand.\n\
-Reconstruction sweeps (issue 10, item 2) and the ground/light calibration sweeps are not in this file yet.\n\n\
+Generated by `cargo bench --bench stability` in {:.0} s (intrinsics {:.0} s); do not edit the tables by hand.\n\n\
 ## Intrinsics calibration on synthetic boards\n\n\
 Truth: 640 x 480, fx 600, fy 602, cx 322.3, cy 241.7, k1 -0.25, k2 0.08, p1 0.001, p2 -0.0005; a 9 x 6 board of 25 mm squares spanning about half the image. \
 Each point is calibrated from {} seeds (`calib::calibrate_from_corners`, default options, no cross-validation). \
@@ -285,9 +300,11 @@ Each point is calibrated from {} seeds (`calib::calibrate_from_corners`, default
 `model diff` is the worst projection difference from the true camera over the observed corners. \
 `warned` counts seeds that returned at least one warning.\n",
         t0.elapsed().as_secs_f64(),
+        t_intrinsics,
         SEEDS.len()
     );
     md.push_str(&body);
+    md.push_str(&recon_md);
     md.push_str(LIMITS);
     if problems.is_empty() {
         md.push_str("\nEvery sweep point solved or failed with a named error; none produced NaN, a panic, or a confident wrong answer.\n");
@@ -298,7 +315,9 @@ Each point is calibrated from {} seeds (`calib::calibrate_from_corners`, default
         }
     }
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/stability.md");
-    std::fs::write(&path, &md).expect("write docs/stability.md");
+    if only.is_none() {
+        std::fs::write(&path, &md).expect("write docs/stability.md");
+    }
     println!("{md}");
     eprintln!("wrote {} in {:.1} s", path.display(), t0.elapsed().as_secs_f64());
     if !problems.is_empty() {
@@ -312,4 +331,4 @@ const LIMITS: &str = "## What the limits mean for a user\n\n\
 - **Views**: 1 view is refused (`Underdetermined`); 2 views solve but with `only 2 usable views` and a 5-15 % focal error; 3-5 views reach about 0.5-1 % at 0.5 px noise with `fx is uncertain`; 12-20 views is the practical sweet spot.\n\
 - **Fronto-parallel views**: with every view within 10 deg of facing the camera the focal length is not observable (errors of 3 % to several hundred %); umbra never returns such a value silently: every seed warned `every view is within # deg of fronto-parallel` and `fx is uncertain`, with a reported sigma as large as the error. Tilt the board 20-50 deg in most photos.\n\
 - **Strong distortion** (k1 = -0.4): solved through the pinhole-first initialisation, but the focal error doubles (0.5 % against 0.25 %) and the reported sigma is optimistic by up to 2.6x: prefer more views and corners near the image edges for such lenses.\n\
-- **Oblique boards**: 50-75 deg views are the most informative about fx in this synthetic test (0.1-0.2 %); on real photos corner detection, not the solver, limits such views.\n";
+- **Mask noise** (reconstruction): isolated flipped pixels cost little (1 % flipped: no change; 5 %: depth error up by about a fifth) because each pixel is one of many rays; a 1 px edge jitter costs more (about 40 % more depth error) since it moves every shadow boundary, where the geometry is decided. Clean, slightly blurred masks beat sharp noisy ones.\n- **Number of lights**: 3 lights leave large parts of the object unconstrained (depth error about 5x the 10-light value); 5 lights halve that; beyond 10 lights the gain is small at this resolution, the same saturating trend as the ShadowNeuS light-count ablation (its supplementary table was not available here to compare numbers).\n- **Wrong light positions**: 1 % of the light distance (3-6 mm at 0.3-0.6 m) costs about 0.2 % of the diameter in depth; 5 % costs about 0.6 % and visibly lowers the mask agreement. Calibrate lights to better than 1 % (the pin calibration gives about 0.4 % median).\n- **Sharpness**: driving the sigmoid sharpness up to 1000-3000 per voxel saturates it (vanishing gradients away from edges) and slowly degrades the result, but never gives NaN or a panic; the default (3, 8) is best.\n- **Units and offsets**: moving the world origin 10 km away changes nothing (world coordinates are f64 and the grid is local), so f32 round-off near the surface is not a limit. The whole rig in millimetres gives a different (worse) result: the minimal-volume prior's weight is not unit-free, so keep rigs in metres, as calibration writes them.\n- **Oblique boards**: 50-75 deg views are the most informative about fx in this synthetic test (0.1-0.2 %); on real photos corner detection, not the solver, limits such views.\n";
