@@ -7,6 +7,8 @@
 //! it produces NaN, panics, or gives a confident wrong answer: an fx error above 5 reported
 //! sigmas (and above 0.5 %) with no warning.
 
+#[path = "stability/lights.rs"]
+mod light_sweeps;
 #[path = "stability/recon.rs"]
 mod recon_sweeps;
 
@@ -285,6 +287,9 @@ fn main() {
     }
     let t_intrinsics = t0.elapsed().as_secs_f64();
     let mut recon_md = String::new();
+    if part("lights") {
+        light_sweeps::sweeps(&mut recon_md, &mut problems);
+    }
     if part("recon") {
         recon_sweeps::sweeps(&mut recon_md, &mut problems);
     }
@@ -317,9 +322,10 @@ Each point is calibrated from {} seeds (`calib::calibrate_from_corners`, default
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/stability.md");
     if only.is_none() {
         std::fs::write(&path, &md).expect("write docs/stability.md");
+        eprintln!("wrote {}", path.display());
     }
     println!("{md}");
-    eprintln!("wrote {} in {:.1} s", path.display(), t0.elapsed().as_secs_f64());
+    eprintln!("done in {:.1} s", t0.elapsed().as_secs_f64());
     if !problems.is_empty() {
         eprintln!("{} problem(s)", problems.len());
         std::process::exit(1);
@@ -331,4 +337,4 @@ const LIMITS: &str = "## What the limits mean for a user\n\n\
 - **Views**: 1 view is refused (`Underdetermined`); 2 views solve but with `only 2 usable views` and a 5-15 % focal error; 3-5 views reach about 0.5-1 % at 0.5 px noise with `fx is uncertain`; 12-20 views is the practical sweet spot.\n\
 - **Fronto-parallel views**: with every view within 10 deg of facing the camera the focal length is not observable (errors of 3 % to several hundred %); umbra never returns such a value silently: every seed warned `every view is within # deg of fronto-parallel` and `fx is uncertain`, with a reported sigma as large as the error. Tilt the board 20-50 deg in most photos.\n\
 - **Strong distortion** (k1 = -0.4): solved through the pinhole-first initialisation, but the focal error doubles (0.5 % against 0.25 %) and the reported sigma is optimistic by up to 2.6x: prefer more views and corners near the image edges for such lenses.\n\
-- **Mask noise** (reconstruction): isolated flipped pixels cost little (1 % flipped: no change; 5 %: depth error up by about a fifth) because each pixel is one of many rays; a 1 px edge jitter costs more (about 40 % more depth error) since it moves every shadow boundary, where the geometry is decided. Clean, slightly blurred masks beat sharp noisy ones.\n- **Number of lights**: 3 lights leave large parts of the object unconstrained (depth error about 5x the 10-light value); 5 lights halve that; beyond 10 lights the gain is small at this resolution, the same saturating trend as the ShadowNeuS light-count ablation (its supplementary table was not available here to compare numbers).\n- **Wrong light positions**: 1 % of the light distance (3-6 mm at 0.3-0.6 m) costs about 0.2 % of the diameter in depth; 5 % costs about 0.6 % and visibly lowers the mask agreement. Calibrate lights to better than 1 % (the pin calibration gives about 0.4 % median).\n- **Sharpness**: driving the sigmoid sharpness up to 1000-3000 per voxel saturates it (vanishing gradients away from edges) and slowly degrades the result, but never gives NaN or a panic; the default (3, 8) is best.\n- **Units and offsets**: moving the world origin 10 km away changes nothing (world coordinates are f64 and the grid is local), so f32 round-off near the surface is not a limit. The whole rig in millimetres gives a different (worse) result: the minimal-volume prior's weight is not unit-free, so keep rigs in metres, as calibration writes them.\n- **Oblique boards**: 50-75 deg views are the most informative about fx in this synthetic test (0.1-0.2 %); on real photos corner detection, not the solver, limits such views.\n";
+- **Mask noise** (reconstruction): isolated flipped pixels cost little (1 % flipped: no change; 5 %: depth error up by about a fifth) because each pixel is one of many rays; a 1 px edge jitter costs more (about 40 % more depth error) since it moves every shadow boundary, where the geometry is decided. Clean, slightly blurred masks beat sharp noisy ones.\n- **Number of lights**: 3 lights leave large parts of the object unconstrained (depth error about 5x the 10-light value); 5 lights halve that; beyond 10 lights the gain is small at this resolution, the same saturating trend as the ShadowNeuS light-count ablation (its supplementary table was not available here to compare numbers).\n- **Wrong light positions**: 1 % of the light distance (3-6 mm at 0.3-0.6 m) costs about 0.2 % of the diameter in depth; 5 % costs about 0.6 % and visibly lowers the mask agreement. Calibrate lights to better than 1 % (the pin calibration gives about 0.4 % median).\n- **Sharpness**: driving the sigmoid sharpness up to 1000-3000 per voxel saturates it (vanishing gradients away from edges) and slowly degrades the result, but never gives NaN or a panic; the default (3, 8) is best.\n- **Units and offsets**: moving the world origin 10 km away changes nothing (world coordinates are f64 and the grid is local), so f32 round-off near the surface is not a limit. The whole rig in millimetres gives a different (worse) result: the minimal-volume prior's weight is not unit-free, so keep rigs in metres, as calibration writes them.\n- **Low lights** (5-10 deg): the pin shadows are so long that no tip lands on the paper; `calibrate_rig` refuses with a named error listing each light (`3 pin shadows (0 with a visible tip): need two lines and one tip`). Keep pin lights above about 20 deg, or use given lights.\n- **Far lights** (2 m, 10 m: the directional limit): the three pin shadows become nearly parallel and the range along the light direction is not observable. The reported sigma grows (5-65 % of the distance) but for the light that kept only 2 of 3 pin shadows it is far too small: at 10 m it is 95 % off at about 21 sigma, a confident wrong answer (the run exits non-zero on it). Until the pin solver reports that case honestly, treat pin-calibrated lights beyond about 1 m as directions only, and the `2 of 3 pin shadows used` and shading cross-check notes as a warning.\n- **Oblique boards**: 50-75 deg views are the most informative about fx in this synthetic test (0.1-0.2 %); on real photos corner detection, not the solver, limits such views.\n";

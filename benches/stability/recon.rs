@@ -344,6 +344,10 @@ pub fn sweeps(md: &mut String, problems: &mut Vec<String>) {
         ("metres".to_string(), run(&fx, &base, &cfg, &id, &base)),
         ("millimetres".to_string(), run(&fx, &mm, &cfg, &|g| unscale(g, k), &base)),
     ];
+    // Checks the suspected cause of the unit dependence: the prior's constant push scaled
+    // like the data gradients (1 / k) should give back the metre result.
+    let c_mm = ReconConfig { w_shrink: cfg.w_shrink / k as f32, ..cfg.clone() };
+    pts.push(("millimetres, w_shrink / 1000".to_string(), run(&fx, &mm, &c_mm, &|g| unscale(g, k), &base)));
     for off in [100.0, 10_000.0] {
         let o = [off, off, 0.0];
         let moved = ReconInput { rig: offset_rig(&base.rig, o), ..base.clone() };
@@ -356,7 +360,7 @@ pub fn sweeps(md: &mut String, problems: &mut Vec<String>) {
     if d_rel > 0.05 {
         // A finding, not a failure of the run: no NaN and no silent wrong unit, but the
         // result is not unit-free (see the limits below for the cause).
-        let _ = writeln!(body, "**Finding**: the result is not unit-free (more than 5 % apart). The minimal-volume prior adds a constant `w_shrink / n` to the gradient of each hidden SDF sample while the shadow and eikonal gradients scale as 1 / voxel, so in millimetres the prior is 1000 times stronger relative to the data.\n");
+        let _ = writeln!(body, "**Finding**: the result is not unit-free (more than 5 % apart). The minimal-volume prior adds a constant `w_shrink / n` to the gradient of each hidden SDF sample while the shadow and eikonal gradients scale as 1 / voxel, so in millimetres the prior is 1000 times stronger relative to the data; the row with `w_shrink / 1000` tests that cause (Adam is invariant to a common gradient scale).\n");
     }
 
     let _ = writeln!(md, "## Reconstruction on a synthetic chair\n\n\

@@ -139,6 +139,7 @@ pub fn run(a: Args) -> Result<()> {
         given_lights: a.given_lights,
         spp: a.spp,
         spp_ambient: a.spp_ambient,
+        ..SynthOptions::default()
     };
     prepare_output(&a.output, a.force)?;
     let start = Instant::now();

@@ -99,6 +99,10 @@ pub struct SynthOptions {
     pub given_camera: bool,
     /// Write the true lights (camera frame) into `capture.toml`.
     pub given_lights: bool,
+    /// Elevation range of the light ring over the board, degrees (rig-chair's: 20-75).
+    pub light_elevation_deg: [f64; 2],
+    /// Distance range of the lights from the object centre, metres (rig-chair's: 0.3-0.6).
+    pub light_distance_m: [f64; 2],
     /// Samples per pixel of `lights/`, `lightcal/` and `dark` (rounded to a square).
     pub spp: u32,
     /// Samples per pixel of `ground`, `scene` and `calib/` (rounded to a square).
@@ -123,6 +127,8 @@ impl Default for SynthOptions {
             directional: false,
             given_camera: false,
             given_lights: false,
+            light_elevation_deg: LIGHT_ELEVATION_DEG,
+            light_distance_m: LIGHT_DISTANCE_M,
             spp: 16,
             spp_ambient: 64,
         }
@@ -400,8 +406,16 @@ fn check_options(o: &SynthOptions) -> Result<(), SynthError> {
     if !(o.ambient.is_finite() && o.ambient >= 0.0) {
         return bad(format!("ambient {}: must be >= 0", o.ambient));
     }
-    if !(o.light_radius.is_finite() && o.light_radius >= 0.0 && o.light_radius < LIGHT_DISTANCE_M[0]) {
-        return bad(format!("light radius {} m: must be in [0, {})", o.light_radius, LIGHT_DISTANCE_M[0]));
+    let [e0, e1] = o.light_elevation_deg;
+    if !(e0.is_finite() && e1.is_finite() && e0 > 0.0 && e0 <= e1 && e1 < 90.0) {
+        return bad(format!("light elevations {e0}..{e1} deg: need 0 < low <= high < 90"));
+    }
+    let [d0, d1] = o.light_distance_m;
+    if !(d0.is_finite() && d1.is_finite() && d0 > 0.0 && d0 <= d1 && d1 <= 1e4) {
+        return bad(format!("light distances {d0}..{d1} m: need 0 < near <= far <= 10 km"));
+    }
+    if !(o.light_radius.is_finite() && o.light_radius >= 0.0 && o.light_radius < d0) {
+        return bad(format!("light radius {} m: must be in [0, {d0})", o.light_radius));
     }
     if o.distortion.iter().any(|d| !d.is_finite()) {
         return bad("distortion coefficients must be finite".into());
@@ -542,14 +556,14 @@ fn place_lights(
         .map(|i| {
             let mut rng = render::Rng::new(o.seed, STREAM_LIGHT_JITTER, i as u64);
             let frac = if n > 1 { ((i * step) % n) as f64 / (n - 1) as f64 } else { 0.5 };
-            let el = LIGHT_ELEVATION_DEG[0] + (LIGHT_ELEVATION_DEG[1] - LIGHT_ELEVATION_DEG[0]) * frac;
+            let [e0, e1] = o.light_elevation_deg;
+            let [d0, d1] = o.light_distance_m;
+            let el = e0 + (e1 - e0) * frac;
             let az0 = LIGHT_AZIMUTH_OFFSET_DEG
                 + 360.0 * i as f64 / n as f64
                 + LIGHT_AZIMUTH_JITTER_DEG * (2.0 * rng.uniform() - 1.0);
-            let dist = (LIGHT_DISTANCE_M[0]
-                + (LIGHT_DISTANCE_M[1] - LIGHT_DISTANCE_M[0]) * frac
-                + LIGHT_DISTANCE_JITTER_M * (2.0 * rng.uniform() - 1.0))
-                .clamp(LIGHT_DISTANCE_M[0], LIGHT_DISTANCE_M[1]);
+            let dist =
+                (d0 + (d1 - d0) * frac + LIGHT_DISTANCE_JITTER_M * (2.0 * rng.uniform() - 1.0)).clamp(d0, d1);
             let at = |rot: f64| {
                 let pos = centre + spherical(el, az0 + rot) * dist;
                 let l = PlacedLight {
@@ -953,8 +967,8 @@ fn truth_json(
             "lights": {
                 "count": o.lights,
                 "kind": if o.directional { "directional" } else { "point" },
-                "elevation_deg": LIGHT_ELEVATION_DEG,
-                "distance": LIGHT_DISTANCE_M,
+                "elevation_deg": o.light_elevation_deg,
+                "distance": o.light_distance_m,
                 "azimuth_offset_deg": LIGHT_AZIMUTH_OFFSET_DEG,
                 "azimuth_jitter_deg": LIGHT_AZIMUTH_JITTER_DEG,
                 "distance_jitter": LIGHT_DISTANCE_JITTER_M,
