@@ -360,7 +360,7 @@ pub fn sweeps(md: &mut String, problems: &mut Vec<String>) {
     if d_rel > 0.05 {
         // A finding, not a failure of the run: no NaN and no silent wrong unit, but the
         // result is not unit-free (see the limits below for the cause).
-        let _ = writeln!(body, "**Finding**: the result is not unit-free (more than 5 % apart). The minimal-volume prior adds a constant `w_shrink / n` to the gradient of each hidden SDF sample while the shadow and eikonal gradients scale as 1 / voxel, so in millimetres the prior is 1000 times stronger relative to the data; the row with `w_shrink / 1000` tests that cause (Adam is invariant to a common gradient scale).\n");
+        let _ = writeln!(body, "**Finding**: the result is not unit-free (more than 5 % apart). The minimal-volume prior adds a constant `w_shrink / n` to the gradient of each hidden SDF sample while the shadow and eikonal gradients scale as 1 / voxel, so in millimetres the prior is 1000 times stronger relative to the data; the row with `w_shrink / 1000` tests that cause (Adam is invariant to a common gradient scale): {}.\n", if (rows[2].1.depth_pct - m.depth_pct).abs() <= 0.05 * m.depth_pct { "it gives back the metre result, so the prior is the cause" } else { "it does not give back the metre result, so the prior is not the only cause" });
     }
 
     let _ = writeln!(md, "## Reconstruction on a synthetic chair\n\n\
