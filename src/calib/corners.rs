@@ -769,6 +769,115 @@ pub fn detect_chessboard(
     Ok(Some(BoardDetection { corners_px: corners, square_px, window_px, ambiguous }))
 }
 
+/// The corner-detection images of one photo, for detectors of partial boards
+/// (`ground::ground_from_partial_board`): candidates, the lightly blurred image and its
+/// gradients.
+pub(crate) struct CornerImages {
+    light: Plane,
+    gx: Plane,
+    gy: Plane,
+    ring_r: f64,
+    cand: Vec<Candidate>,
+}
+
+/// The largest grid-connected patch of corner candidates, labelled by its own cells.
+#[derive(Clone, Debug)]
+pub(crate) struct GridPatch {
+    /// Cell `(i, j)` and its (unrefined) pixel position.
+    pub cells: Vec<((i32, i32), Vector2<f64>)>,
+}
+
+impl CornerImages {
+    /// Saddle candidates and the images the refiner needs.
+    pub fn new(img: &ImageF32, opts: &DetectOptions) -> Result<Self, CalibError> {
+        let grey = to_plane(img)?;
+        let scale = (grey.w.min(grey.h) as f64 / 480.0).max(1.0);
+        let sigma = opts.sigma_px * scale;
+        let light = gaussian_blur(&grey, 0.7 * scale);
+        let cand = find_candidates(&grey, &light, sigma);
+        let (gx, gy) = gradients(&light);
+        Ok(Self { light, gx, gy, ring_r: (3.0 * sigma).max(3.0), cand })
+    }
+
+    /// The grid grown from each of the strongest seeds with the most cells.
+    pub fn largest_patch(&self, max_extent: i32) -> Option<GridPatch> {
+        let mut tried = vec![false; self.cand.len()];
+        let mut best: Option<Grid> = None;
+        for seed in 0..self.cand.len().min(60) {
+            if tried[seed] {
+                continue;
+            }
+            let Some(grid) = grow(seed, &self.cand, max_extent) else { continue };
+            for &k in grid.cells.values() {
+                tried[k] = true;
+            }
+            if best.as_ref().is_none_or(|b| grid.cells.len() > b.cells.len()) {
+                best = Some(grid);
+            }
+        }
+        let grid = best?;
+        let mut cells: Vec<((i32, i32), Vector2<f64>)> =
+            grid.cells.iter().map(|(&c, &k)| (c, self.cand[k].pos)).collect();
+        cells.sort_by_key(|c| (c.0 .1, c.0 .0));
+        Some(GridPatch { cells })
+    }
+
+    /// Lightly blurred grey level at a pixel (sRGB-like encoding).
+    pub fn level(&self, p: Vector2<f64>) -> f32 {
+        self.light.sample(p.x, p.y)
+    }
+
+    /// Sub-pixel corner near `p0` by gradient orthogonality, with its bright-sector axis
+    /// (angle in [0, pi)); `None` when the refinement leaves the window or the refined point
+    /// fails the ring test (an occluded or partly hidden corner).
+    pub fn refine_checked(&self, p0: Vector2<f64>, half: usize) -> Option<(Vector2<f64>, f64)> {
+        let q = refine_corner_opt(&self.gx, &self.gy, p0, half)?;
+        let (_, axis, _) = ring_test(&self.light, q.x, q.y, self.ring_r)?;
+        Some((q, axis))
+    }
+}
+
+/// Difference of two undirected angles, in [0, pi/2] (for callers outside this module).
+pub(crate) fn axis_angle_diff(a: f64, b: f64) -> f64 {
+    axis_diff(a, b)
+}
+
+/// As [`refine_corner`], but `None` instead of the start when the refinement diverges or does
+/// not converge.
+fn refine_corner_opt(gx: &Plane, gy: &Plane, p0: Vector2<f64>, half: usize) -> Option<Vector2<f64>> {
+    let hw = half as f64;
+    let inv2s2 = 1.0 / (hw * hw);
+    let mut q = p0;
+    let mut last = f64::MAX;
+    for _ in 0..30 {
+        let mut a = Matrix2::zeros();
+        let mut b = Vector2::zeros();
+        for dy in -(half as i32)..=half as i32 {
+            for dx in -(half as i32)..=half as i32 {
+                let x = q.x + dx as f64;
+                let y = q.y + dy as f64;
+                let wgt = (-((dx * dx + dy * dy) as f64) * inv2s2).exp();
+                let g = Vector2::new(gx.sample(x, y) as f64, gy.sample(x, y) as f64);
+                let m = g * g.transpose() * wgt;
+                a += m;
+                b += m * Vector2::new(x, y);
+            }
+        }
+        let qn = a.try_inverse()? * b;
+        let step = (qn - q).norm();
+        q = qn;
+        if (q - p0).norm() > hw || !q.x.is_finite() {
+            return None;
+        }
+        if step < 1e-3 {
+            return Some(q);
+        }
+        last = step;
+    }
+    // A slow crawl after 30 steps is noise around the fixed point, a large step is not.
+    (last < 0.05).then_some(q)
+}
+
 fn gradients(p: &Plane) -> (Plane, Plane) {
     let (w, h) = (p.w, p.h);
     let mut gx = vec![0f32; w * h];

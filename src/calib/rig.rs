@@ -183,14 +183,27 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                 }
             }
             let img = crate::capture::ImageF32 { width: w as u32, height: h as u32, channels: 1, data: mx };
-            let det = super::detect_chessboard(&img, board, &opts.detect)?.ok_or_else(|| {
-                CalibError::Solve(
-                    "no ground image and the board is not fully visible in the lights/ images; \
-                     partially occluded boards are not supported yet"
-                        .into(),
-                )
-            })?;
-            ground = Some(board_pose(&camera, &board_points(board), &det.corners_px)?);
+            ground = Some(match super::detect_chessboard(&img, board, &opts.detect)? {
+                Some(det) => board_pose(&camera, &board_points(board), &det.corners_px)?,
+                None => {
+                    let part = super::ground::ground_from_partial_board(&camera, &img, board, &opts.detect)?
+                        .ok_or_else(|| {
+                            CalibError::Solve(
+                                "no ground image and too few board corners are visible in the lights/ images"
+                                    .into(),
+                            )
+                        })?;
+                    note(
+                        &mut notes,
+                        format!(
+                            "board partly hidden: pose from {} of {} corners in the per-pixel maximum of lights/",
+                            part.indices.len(),
+                            part.total
+                        ),
+                    );
+                    part.ground
+                }
+            });
             ground_source = Some(GroundSource::LightsImages);
         }
     }
