@@ -210,6 +210,9 @@ const PARTIAL_MAX_SHIFT: f64 = 0.25;
 const PARTIAL_REJECT_SIGMAS: f64 = 4.0;
 const PARTIAL_MIN_REJECT_PX: f64 = 0.3;
 
+/// Board corner indices `(x, y)` with their pixels.
+type Labelled = Vec<((i32, i32), Vector2<f64>)>;
+
 fn apply_h(h: &Matrix3<f64>, x: f64, y: f64) -> Option<Vector2<f64>> {
     let q = h * Vector3::new(x, y, 1.0);
     (q.z.abs() > 1e-12).then(|| Vector2::new(q.x / q.z, q.y / q.z))
@@ -283,7 +286,7 @@ pub fn ground_from_partial_board(
         (1, -1, true),
         (-1, -1, true),
     ];
-    let mut best: Option<(i64, Vec<((i32, i32), Vector2<f64>)>)> = None;
+    let mut best: Option<(i64, Labelled)> = None;
     for (si, sj, swap) in perms {
         let mapped: Vec<((i32, i32), Vector2<f64>)> = patch
             .cells
