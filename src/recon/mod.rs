@@ -106,7 +106,10 @@ pub struct ReconConfig {
     pub surface_gradient: bool,
     /// Weight of the minimal-volume prior: pushes the surface inward wherever no shadow
     /// holds it, so space that no camera ray or visible shadow observes ends up empty
-    /// instead of keeping the carved hull there.
+    /// instead of keeping the carved hull there. Given for a bound of radius
+    /// [`SHRINK_REFERENCE_RADIUS_M`] and scaled by reference / radius, since the data terms'
+    /// gradients scale as 1 / length: without that, the same scene in millimetres had a prior
+    /// 1000 times stronger (depth L1 2.14 % against 1.65 % of the diameter; docs/stability.md).
     pub w_shrink: f32,
     /// A sample counts as hidden from the camera when it lies this many voxels behind the
     /// visible surface. Measured on fixtures/chair: 2 erodes the back of the thin legs
@@ -175,6 +178,10 @@ pub struct ReconOutput {
 }
 
 pub use crate::rng::SplitMix64;
+
+/// The bound radius [`ReconConfig::w_shrink`] is given for: fixtures/chair's, where it was
+/// tuned (so results there are unchanged by the scaling).
+pub const SHRINK_REFERENCE_RADIUS_M: f64 = 0.08083316151184487;
 
 /// Number of gradient chunks: fixed, so sums do not depend on the thread count.
 const CHUNKS: usize = 16;
@@ -723,7 +730,8 @@ pub fn reconstruct_with(
         let ground = world_ground(&input.rig);
         let floor: Vec<f32> =
             if cfg.hull_constraint && ground { hull_floor(&g, &carved_dense, band) } else { Vec::new() };
-        let w_shrink = if ground { cfg.w_shrink } else { 0.0 };
+        let w_shrink =
+            if ground { cfg.w_shrink * (SHRINK_REFERENCE_RADIUS_M / bound.radius) as f32 } else { 0.0 };
         carved_finest = Some(carved);
         let mut adam = Adam::new(g.values.len());
         let mut first_step = 0;
