@@ -344,10 +344,6 @@ pub fn sweeps(md: &mut String, problems: &mut Vec<String>) {
         ("metres".to_string(), run(&fx, &base, &cfg, &id, &base)),
         ("millimetres".to_string(), run(&fx, &mm, &cfg, &|g| unscale(g, k), &base)),
     ];
-    // Checks the suspected cause of the unit dependence: the prior's constant push scaled
-    // like the data gradients (1 / k) should give back the metre result.
-    let c_mm = ReconConfig { w_shrink: cfg.w_shrink / k as f32, ..cfg.clone() };
-    pts.push(("millimetres, w_shrink / 1000".to_string(), run(&fx, &mm, &c_mm, &|g| unscale(g, k), &base)));
     for off in [100.0, 10_000.0] {
         let o = [off, off, 0.0];
         let moved = ReconInput { rig: offset_rig(&base.rig, o), ..base.clone() };
@@ -359,8 +355,13 @@ pub fn sweeps(md: &mut String, problems: &mut Vec<String>) {
     let _ = writeln!(body, "Millimetres against metres: depth L1 differs by {:.2} % of its value, Chamfer by {:.2} %, mask agreement by {:.3} points.\n", 100.0 * d_rel, 100.0 * (mm.chamfer_pct - m.chamfer_pct).abs() / m.chamfer_pct.max(1e-9), (mm.agreement_pct - m.agreement_pct).abs());
     if d_rel > 0.05 {
         // A finding, not a failure of the run: no NaN and no silent wrong unit, but the
-        // result is not unit-free (see the limits below for the cause).
-        let _ = writeln!(body, "**Finding**: the result is not unit-free (more than 5 % apart). The minimal-volume prior adds a constant `w_shrink / n` to the gradient of each hidden SDF sample while the shadow and eikonal gradients scale as 1 / voxel, so in millimetres the prior is 1000 times stronger relative to the data; the row with `w_shrink / 1000` tests that cause (Adam is invariant to a common gradient scale): {}.\n", if (rows[2].1.depth_pct - m.depth_pct).abs() <= 0.05 * m.depth_pct { "it gives back the metre result, so the prior is the cause" } else { "it does not give back the metre result, so the prior is not the only cause" });
+        // result is not unit-free.
+        let _ = writeln!(body, "**Finding**: the result is not unit-free (more than 5 % apart).\n");
+    } else {
+        // The minimal-volume prior used to be a constant push per hidden sample while the
+        // data gradients scale as 1 / length (mm was 30 % worse); it is now scaled by the
+        // bound radius (`recon::SHRINK_REFERENCE_RADIUS_M`).
+        let _ = writeln!(body, "Unit-free within 5 %: the minimal-volume prior is scaled by the bound's radius (`recon::SHRINK_REFERENCE_RADIUS_M`); before that, millimetres were 30 % worse.\n");
     }
 
     let _ = writeln!(md, "## Reconstruction on a synthetic chair\n\n\
