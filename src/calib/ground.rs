@@ -91,49 +91,30 @@ pub fn board_pose(
     let init = pose_from_homography(&Matrix3::identity(), &h)
         .ok_or_else(|| CalibError::Solve("board homography has no pose".into()))?;
     // Zhang's rotation is not exactly orthonormal; re-orthonormalise through the quaternion.
-    let mut x = pose_vec(&init);
+    let x = pose_vec(&init);
     let intr = intr_vec(cam);
-    let mut lambda = 1e-3;
-    let mut cost = residuals(cam, &x, board_pts, corners_px)
+    let cost = residuals(cam, &x, board_pts, corners_px)
         .ok_or_else(|| CalibError::Solve("board behind the camera".into()))?;
-    let mut jtj = SMatrix::<f64, 6, 6>::zeros();
-    for _ in 0..LM_ITERS {
-        jtj = SMatrix::<f64, 6, 6>::zeros();
+    let normal_equations = |x: &Vec6| {
+        let mut jtj = SMatrix::<f64, 6, 6>::zeros();
         let mut jtr = Vec6::zeros();
         for (p, u) in board_pts.iter().zip(corners_px) {
-            let (q, _, jp) = project_with_jacobians(&intr, &x, p)
-                .ok_or_else(|| CalibError::Solve("board behind the camera".into()))?;
+            let (q, _, jp) = project_with_jacobians(&intr, x, p)?;
             let r = q - u;
             jtj += jp.transpose() * jp;
             jtr += jp.transpose() * r;
         }
-        let mut improved = false;
-        for _ in 0..10 {
-            let mut a = jtj;
-            for k in 0..6 {
-                a[(k, k)] *= 1.0 + lambda;
-            }
-            let Some(step) = a.cholesky().map(|c| c.solve(&(-jtr))) else {
-                lambda *= 10.0;
-                continue;
-            };
-            let xn = x + step;
-            match residuals(cam, &xn, board_pts, corners_px) {
-                Some(c) if c <= cost => {
-                    let done = cost - c < 1e-12 * cost.max(1e-30) || step.norm() < 1e-12;
-                    x = xn;
-                    cost = c;
-                    lambda = (lambda * 0.3).max(1e-9);
-                    improved = !done;
-                    break;
-                }
-                _ => lambda *= 10.0,
-            }
-        }
-        if !improved {
-            break;
-        }
-    }
+        Some((jtj, jtr))
+    };
+    let solved = super::lm::minimise(
+        x,
+        cost,
+        LM_ITERS,
+        |x| residuals(cam, x, board_pts, corners_px),
+        normal_equations,
+    )
+    .ok_or_else(|| CalibError::Solve("board behind the camera".into()))?;
+    let (x, cost, jtj) = (solved.x, solved.cost, solved.jtj);
     let n = board_pts.len();
     let s2 = cost / ((2 * n) as f64 - 6.0).max(1.0);
     let pose_cov = jtj

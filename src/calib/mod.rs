@@ -18,6 +18,7 @@ pub mod export;
 pub mod ground;
 pub mod intrinsics;
 pub mod lights;
+pub(crate) mod lm;
 pub mod report;
 pub mod rig;
 pub mod shading;

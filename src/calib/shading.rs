@@ -271,39 +271,16 @@ fn normal_equations(p: &Vector4<f64>, obs: &[Obs], w: &[f64]) -> (Matrix4<f64>, 
 }
 
 /// Levenberg-Marquardt on the weighted log residuals, weights fixed.
-fn lm(mut p: Vector4<f64>, obs: &[Obs], w: &[f64]) -> Vector4<f64> {
-    let Some(mut cost) = weighted_cost(&p, obs, w) else { return p };
-    let mut lambda = 1e-3;
-    for _ in 0..LM_ITERS {
-        let (jtj, jte) = normal_equations(&p, obs, w);
-        let mut improved = false;
-        for _ in 0..10 {
-            let mut a = jtj;
-            for k in 0..4 {
-                a[(k, k)] *= 1.0 + lambda;
-            }
-            let Some(step) = a.cholesky().map(|c| c.solve(&(-jte))) else {
-                lambda *= 10.0;
-                continue;
-            };
-            let pn = p + step;
-            match weighted_cost(&pn, obs, w) {
-                Some(c) if c <= cost => {
-                    let done = cost - c < 1e-12 * cost.max(1e-30) || step.norm() < 1e-12;
-                    p = pn;
-                    cost = c;
-                    lambda = (lambda * 0.3).max(1e-9);
-                    improved = !done;
-                    break;
-                }
-                _ => lambda *= 10.0,
-            }
-        }
-        if !improved {
-            break;
-        }
-    }
-    p
+fn lm(p: Vector4<f64>, obs: &[Obs], w: &[f64]) -> Vector4<f64> {
+    let Some(cost) = weighted_cost(&p, obs, w) else { return p };
+    super::lm::minimise(
+        p,
+        cost,
+        LM_ITERS,
+        |q| weighted_cost(q, obs, w),
+        |q| Some(normal_equations(q, obs, w)),
+    )
+    .map_or(p, |r| r.x)
 }
 
 fn cauchy_weights(p: &Vector4<f64>, obs: &[Obs], sigma: f64) -> Vec<f64> {
