@@ -717,14 +717,7 @@ fn remove_regions(label: &mut [bool], w: usize, h: usize, min_px: usize, targets
             seen[start] = true;
             while let Some(p) = stack.pop() {
                 region.push(p);
-                let (x, y) = (p % w, p / w);
-                let nb = [
-                    (x > 0).then(|| p - 1),
-                    (x + 1 < w).then(|| p + 1),
-                    (y > 0).then(|| p - w),
-                    (y + 1 < h).then(|| p + w),
-                ];
-                for q in nb.into_iter().flatten() {
+                for q in neighbours4(p, w, h) {
                     if !seen[q] && label[q] == target {
                         seen[q] = true;
                         stack.push(q);
@@ -1109,14 +1102,7 @@ pub fn fill_holes(m: &[bool], w: usize, h: usize) -> Vec<bool> {
         }
     }
     while let Some(p) = stack.pop() {
-        let (x, y) = (p % w, p / w);
-        let nb = [
-            (x > 0).then(|| p - 1),
-            (x + 1 < w).then(|| p + 1),
-            (y > 0).then(|| p - w),
-            (y + 1 < h).then(|| p + w),
-        ];
-        for q in nb.into_iter().flatten() {
+        for q in neighbours4(p, w, h) {
             if !outside[q] && !m[q] {
                 outside[q] = true;
                 stack.push(q);
@@ -1124,4 +1110,12 @@ pub fn fill_holes(m: &[bool], w: usize, h: usize) -> Vec<bool> {
         }
     }
     outside.iter().map(|&o| !o).collect()
+}
+
+/// The 4-connected neighbours of pixel `p` in a `w` x `h` image.
+fn neighbours4(p: usize, w: usize, h: usize) -> impl Iterator<Item = usize> {
+    let (x, y) = (p % w, p / w);
+    [(x > 0).then(|| p - 1), (x + 1 < w).then(|| p + 1), (y > 0).then(|| p - w), (y + 1 < h).then(|| p + w)]
+        .into_iter()
+        .flatten()
 }
