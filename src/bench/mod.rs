@@ -261,6 +261,23 @@ pub struct StageRow {
     pub error: Option<String>,
 }
 
+impl StageRow {
+    /// A stage that never started (an earlier stage or the import failed).
+    fn not_run(stage: Stage) -> Self {
+        StageRow {
+            stage,
+            status: "not run".into(),
+            seconds: None,
+            cpu_seconds: None,
+            bench_seconds: 0.0,
+            peak_rss_mib: None,
+            start_rss_mib: None,
+            mem_method: MemMethod::Unavailable,
+            error: None,
+        }
+    }
+}
+
 /// One scored point of the reconstruction.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CheckpointRow {
@@ -435,17 +452,7 @@ pub fn bench_capture(
         rec.errors.push(e.to_string());
         for s in Stage::ALL {
             if !rec.stages.iter().any(|r| r.stage == s) {
-                rec.stages.push(StageRow {
-                    stage: s,
-                    status: "not run".into(),
-                    seconds: None,
-                    cpu_seconds: None,
-                    bench_seconds: 0.0,
-                    peak_rss_mib: None,
-                    start_rss_mib: None,
-                    mem_method: MemMethod::Unavailable,
-                    error: None,
-                });
+                rec.stages.push(StageRow::not_run(s));
             }
         }
     }
@@ -582,20 +589,7 @@ pub fn run(captures: &[PathBuf], opts: &BenchOptions) -> Result<Vec<SceneResult>
 }
 
 fn failed_import(name: &str, path: &Path, out: &Path, msg: String) -> SceneResult {
-    let mut stages: Vec<StageRow> = Stage::ALL
-        .iter()
-        .map(|&s| StageRow {
-            stage: s,
-            status: "not run".into(),
-            seconds: None,
-            cpu_seconds: None,
-            bench_seconds: 0.0,
-            peak_rss_mib: None,
-            start_rss_mib: None,
-            mem_method: MemMethod::Unavailable,
-            error: None,
-        })
-        .collect();
+    let mut stages: Vec<StageRow> = Stage::ALL.iter().map(|&s| StageRow::not_run(s)).collect();
     stages[0].status = "failed".into();
     stages[0].error = Some(format!("import deepshadow: {msg}"));
     SceneResult {
