@@ -195,10 +195,18 @@ impl Quality {
         let base = ReconConfig::default();
         if !ground {
             // Everything seen is learned: a coarser start (the initial surface is far from the
-            // shape), a finer end (the whole view is surface) and more smoothing. Measured on
-            // DeepShadow's two scenes (docs/recon.md).
-            let base =
-                ReconConfig { levels: vec![32, 64, 128], steps: vec![150, 150, 150], w_smooth: 0.1, ..base };
+            // shape), a finer end (the whole view is surface), more smoothing and a sharper
+            // end of each level (s to 24 / voxel instead of 8: the soft visibility of a wide
+            // surface blurs its relief; sine_surface normal MAE 7.43 -> 6.34 deg, cactus
+            // 14.9 -> 13.5 deg; 32 is worse on both). Measured on DeepShadow's two scenes
+            // (docs/recon.md).
+            let base = ReconConfig {
+                levels: vec![32, 64, 128],
+                steps: vec![150, 150, 150],
+                w_smooth: 0.1,
+                sharpness_voxels: (3.0, 24.0),
+                ..base
+            };
             return match self {
                 Quality::Draft => ReconConfig { levels: vec![32, 64], steps: vec![40, 40], ..base },
                 Quality::Default => base,
