@@ -595,11 +595,16 @@ pub fn fit_capture(
     } else {
         ShadingSource::Lights
     };
-    let sil = match source {
-        ShadingSource::Lightcal => None,
-        ShadingSource::Lights => crate::capture::masks::silhouette(cap, None)
+    // `lightcal/` has no object, but the dark frame is taken with the object in place
+    // (`dark.<ext>`: every light off, the fixed view): where the object is seen, `L - dark`
+    // takes the object's ambient from the board's, so those pixels are excluded as well.
+    let needs_silhouette = source == ShadingSource::Lights || cap.dark.is_some();
+    let sil = if needs_silhouette {
+        crate::capture::masks::silhouette(cap, None)
             .map_err(|e| CalibError::BadImage(format!("silhouette: {e}")))?
-            .map(|s| dilate(&s, w, h, SILHOUETTE_MARGIN_PX)),
+            .map(|s| dilate(&s, w, h, SILHOUETTE_MARGIN_PX))
+    } else {
+        None
     };
     let samples = white_samples(cam, cam_from_board, board, sil.as_deref(), opts)?;
     let dark = cap.dark.as_ref().map(|p| cap.load_grey(p).map(|g| g.data).map_err(cap_err)).transpose()?;
