@@ -115,8 +115,10 @@ fn run(label: &str, elevation_deg: [f64; 2], distance_m: [f64; 2]) -> Row {
             }
         }
     }
+    // Notes name the temporary capture's files: keep the part that says something.
+    let prefix = format!("{}/", tmp.path().display());
     for n in &cal.notes {
-        let n: String = n.chars().take(90).collect();
+        let n: String = n.replace(&prefix, "").chars().take(110).collect();
         if !row.notes.contains(&n) {
             row.notes.push(n);
         }

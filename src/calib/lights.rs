@@ -38,7 +38,12 @@
 //! The lines alone fix `F`; the tips fix the height. Initial `F` from the linear
 //! intersection of the lines, `Lz = h + h |P - F| / s_tip` averaged; then Gauss-Newton with
 //! damping on the numerical Jacobian (three unknowns, a handful of residuals). Covariance
-//! `(J^T J)^-1`, scaled by the reduced chi-square when it exceeds one.
+//! `(J^T J)^-1`, scaled by the reduced chi-square when it exceeds one. When the shadows are
+//! inconsistent (reduced chi-square above [`INCONSISTENT_CHI2`], typically a tip cut short)
+//! the linearisation says nothing about the error, and with two or three pins nothing says
+//! which tip is wrong: the covariance gets `sum_k (L_-k - L)(L_-k - L)^T` added, `L_-k` the
+//! fit without tip `k`, and the light carries a warning. (Far lights: the lines meet at a
+//! small angle, so such a tip moves the light by metres; the sweep in docs/stability.md.)
 //!
 //! **Directional light** `d = (cos e cos a, cos e sin a, sin e)` toward the light: angle
 //! residual `phi_k - atan2(-dy, -dx)`, tip residual `s_tip,k - h_k cot e`.
@@ -103,6 +108,8 @@ pub struct PinLight {
     pub residual: f64,
     /// The shadows used.
     pub shadows: Vec<PinShadow>,
+    /// Why the result is less trustworthy than its residual suggests, when it is.
+    pub warning: Option<String>,
 }
 
 /// Shadow ratio image `(L - dark) / reference`.
@@ -638,6 +645,64 @@ fn scaled_cov(inv: &nalgebra::DMatrix<f64>, r: &[f64], n_par: usize) -> (nalgebr
     (inv * scale, rms)
 }
 
+/// Whitened chi-square per degree of freedom above which the shadows of one light are taken
+/// as inconsistent (a 3-sigma misfit per degree of freedom; rig-chair's lights stay below
+/// 0.25, whitened residual at most 0.47).
+const INCONSISTENT_CHI2: f64 = 9.0;
+
+/// Point light from two or more lines and at least one tip: the solution, its chi-square
+/// and degrees of freedom.
+fn solve_point(pins: &[PinSpec], shadows: Vec<PinShadow>) -> Result<(PinLight, f64, usize), CalibError> {
+    // Light foot: least-squares intersection of the shadow lines n_k . (F - P_k) = 0.
+    let (mut a, mut b) = (Matrix2::zeros(), Vector2::zeros());
+    for s in &shadows {
+        let pin = &pins[s.pin];
+        let n = Vector2::new(-s.phi.sin(), s.phi.cos());
+        let w = 1.0 / s.sigma_phi.powi(2);
+        a += n * n.transpose() * w;
+        b += n * n.dot(&Vector2::new(pin.at[0], pin.at[1])) * w;
+    }
+    let f = a.try_inverse().map(|ai| ai * b).ok_or_else(|| {
+        CalibError::Underdetermined("pin shadow lines are parallel: a directional light?".into())
+    })?;
+    let mut hs = Vec::new();
+    for s in &shadows {
+        if let Some(st) = s.s_tip_m {
+            let pin = &pins[s.pin];
+            let dist = (Vector2::new(pin.at[0], pin.at[1]) - f).norm();
+            hs.push(pin.height + pin.height * dist / st.max(1e-4));
+        }
+    }
+    hs.sort_by(f64::total_cmp);
+    let z0 = *hs.get(hs.len() / 2).ok_or_else(|| CalibError::Underdetermined("no pin tip".into()))?;
+    let mut shadows = shadows;
+    let mut x = [f.x, f.y, z0];
+    let mut out = None;
+    // Two passes: the disc-end correction depends on the light's height.
+    for _ in 0..2 {
+        for s in shadows.iter_mut() {
+            if s.s_tip_m.is_some() {
+                let h = pins[s.pin].height;
+                let m = x[2] / (x[2] - h).max(1e-3);
+                s.s_tip_m = Some(s.s_end_m - TIP_HALF_CHORD * s.radius_m * m);
+            }
+        }
+        let (sol, inv, r) =
+            gauss_newton(x, |p| point_residuals(&Vector3::new(p[0], p[1], p[2]), pins, &shadows))
+                .ok_or_else(|| CalibError::Solve("pin light: singular normal matrix".into()))?;
+        x = sol;
+        out = Some((inv, r));
+    }
+    let (inv, r) = out.ok_or_else(|| CalibError::Solve("pin light: no solution".into()))?;
+    let (cov, rms) = scaled_cov(&inv, &r, 3);
+    let chi2: f64 = r.iter().map(|v| v * v).sum();
+    let dof = r.len().saturating_sub(3);
+    let cov_board = nalgebra::Matrix3::from_fn(|i, j| cov[(i, j)]);
+    let pl =
+        PinLight { board: Vector3::new(x[0], x[1], x[2]), cov_board, residual: rms, shadows, warning: None };
+    Ok((pl, chi2, dof))
+}
+
 /// One light from its pin shadows.
 pub fn solve_light(
     kind: LightKind,
@@ -654,50 +719,36 @@ pub fn solve_light(
     }
     match kind {
         LightKind::Point => {
-            // Light foot: least-squares intersection of the shadow lines n_k . (F - P_k) = 0.
-            let (mut a, mut b) = (Matrix2::zeros(), Vector2::zeros());
-            for s in &shadows {
-                let pin = &pins[s.pin];
-                let n = Vector2::new(-s.phi.sin(), s.phi.cos());
-                let w = 1.0 / s.sigma_phi.powi(2);
-                a += n * n.transpose() * w;
-                b += n * n.dot(&Vector2::new(pin.at[0], pin.at[1])) * w;
-            }
-            let f = a.try_inverse().map(|ai| ai * b).ok_or_else(|| {
-                CalibError::Underdetermined("pin shadow lines are parallel: a directional light?".into())
-            })?;
-            let mut hs = Vec::new();
-            for s in &shadows {
-                if let Some(st) = s.s_tip_m {
-                    let pin = &pins[s.pin];
-                    let dist = (Vector2::new(pin.at[0], pin.at[1]) - f).norm();
-                    hs.push(pin.height + pin.height * dist / st.max(1e-4));
-                }
-            }
-            hs.sort_by(f64::total_cmp);
-            let z0 = hs[hs.len() / 2];
-            let mut shadows = shadows;
-            let mut x = [f.x, f.y, z0];
-            let mut out = None;
-            // Two passes: the disc-end correction depends on the light's height.
-            for _ in 0..2 {
-                for s in shadows.iter_mut() {
-                    if s.s_tip_m.is_some() {
-                        let h = pins[s.pin].height;
-                        let m = x[2] / (x[2] - h).max(1e-3);
-                        s.s_tip_m = Some(s.s_end_m - TIP_HALF_CHORD * s.radius_m * m);
+            let (mut pl, chi2, dof) = solve_point(pins, shadows)?;
+            if dof > 0 && chi2 / dof as f64 > INCONSISTENT_CHI2 {
+                // The shadows disagree beyond their noise: a wrong tip (a shadow end cut by
+                // the paper's edge or hidden in the image) is the usual cause, and with two
+                // or three pins nothing tells which. The linearised covariance of such a fit
+                // says nothing about its error, so the spread of the fits that leave one tip
+                // out is added to it (each of them is as plausible as the full fit).
+                let mut extra = nalgebra::Matrix3::zeros();
+                for k in 0..pl.shadows.len() {
+                    if pl.shadows[k].s_tip_m.is_none() {
+                        continue;
+                    }
+                    let mut rest = pl.shadows.clone();
+                    rest[k].s_tip_m = None;
+                    if rest.iter().all(|s| s.s_tip_m.is_none()) {
+                        continue;
+                    }
+                    if let Ok((other, _, _)) = solve_point(pins, rest) {
+                        let d = other.board - pl.board;
+                        extra += d * d.transpose();
                     }
                 }
-                let (sol, inv, r) =
-                    gauss_newton(x, |p| point_residuals(&Vector3::new(p[0], p[1], p[2]), pins, &shadows))
-                        .ok_or_else(|| CalibError::Solve("pin light: singular normal matrix".into()))?;
-                x = sol;
-                out = Some((inv, r));
+                pl.cov_board += extra;
+                pl.warning = Some(format!(
+                    "pin shadows disagree (whitened residual {:.1}, chi-square {chi2:.0} for {dof} \
+                     degrees of freedom): sigma widened by the spread of the fits without each tip",
+                    pl.residual
+                ));
             }
-            let (inv, r) = out.ok_or_else(|| CalibError::Solve("pin light: no solution".into()))?;
-            let (cov, rms) = scaled_cov(&inv, &r, 3);
-            let cov_board = nalgebra::Matrix3::from_fn(|i, j| cov[(i, j)]);
-            Ok(PinLight { board: Vector3::new(x[0], x[1], x[2]), cov_board, residual: rms, shadows })
+            Ok(pl)
         }
         LightKind::Directional => {
             let mut shadows = shadows;
@@ -730,7 +781,13 @@ pub fn solve_light(
                 sol[1].cos(),
             );
             let c2 = Matrix2::new(cov[(0, 0)], cov[(0, 1)], cov[(1, 0)], cov[(1, 1)]);
-            Ok(PinLight { board: d, cov_board: j * c2 * j.transpose(), residual: rms, shadows })
+            Ok(PinLight {
+                board: d,
+                cov_board: j * c2 * j.transpose(),
+                residual: rms,
+                shadows,
+                warning: None,
+            })
         }
     }
 }
@@ -853,6 +910,34 @@ mod tests {
         let got = solve_light(LightKind::Point, &pins, sh).unwrap();
         assert!((got.board - l).norm() < 1e-7, "{:?}", got.board);
         assert!(got.cov_board.trace().is_finite());
+    }
+
+    #[test]
+    fn a_wrong_tip_of_two_pins_widens_sigma_to_cover_the_error() {
+        // The stability sweep's far light (10 m, 30 deg up): pin 2's shadow end was found at
+        // 18 mm instead of 68 mm; with two pins the fit then pulls the light next to the board.
+        let pins = pins();
+        let l = Vector3::new(8.53, 1.97, 5.04);
+        let mut sh: Vec<PinShadow> = shadows_of(&l, &pins).into_iter().filter(|s| s.pin != 1).collect();
+        for s in &mut sh {
+            s.sigma_phi = 2e-3;
+            s.sigma_s_m = 6e-4;
+        }
+        sh[1].s_tip_m = Some(0.018);
+        sh[1].s_end_m = 0.018;
+        let got = solve_light(LightKind::Point, &pins, sh).unwrap();
+        let err = (got.board - l).norm();
+        let sigma = got.cov_board.trace().sqrt();
+        assert!(got.warning.as_deref().is_some_and(|w| w.contains("disagree")), "{:?}", got.warning);
+        assert!(err < 3.0 * sigma, "error {err} m, sigma {sigma} m");
+    }
+
+    #[test]
+    fn consistent_shadows_carry_no_warning() {
+        let pins = pins();
+        let l = Vector3::new(0.35, 0.11, 0.16);
+        let got = solve_light(LightKind::Point, &pins, shadows_of(&l, &pins)).unwrap();
+        assert!(got.warning.is_none(), "{:?}", got.warning);
     }
 
     #[test]

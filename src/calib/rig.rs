@@ -15,7 +15,7 @@ use crate::rig::{Bound, Ground, Light, Rig};
 
 use super::ground::{board_pose, plane_of, GroundPose};
 use super::intrinsics::board_points;
-use super::lights::{calibrate_pin_light, ratio_image, PinShadow};
+use super::lights::{calibrate_pin_light, ratio_image, PinLight, PinShadow};
 use super::{CalibError, CalibOptions, DetectOptions, IntrinsicsReport};
 
 /// Settings of [`calibrate_rig`].
@@ -290,7 +290,8 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                     mx
                 }
             };
-            let solved: Vec<Result<LightCalibration, String>> = cap
+            let board_centre = cfg.board.as_ref().map_or(Vector3::zeros(), board_centre_of);
+            let solved: Vec<Result<(LightCalibration, Vec<String>), String>> = cap
                 .lights
                 .par_iter()
                 .zip(lightcal.par_iter())
@@ -311,7 +312,9 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                             pl.cov_board.trace().max(0.0).sqrt(),
                         ),
                     };
-                    Ok(LightCalibration {
+                    let range_note = range_unobservable(l.kind, &pl, board_centre);
+                    let warnings: Vec<String> = pl.warning.iter().cloned().chain(range_note).collect();
+                    let lc = LightCalibration {
                         name: im.name.clone(),
                         light,
                         board: Some(pl.board),
@@ -319,14 +322,18 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                         method: LightMethod::Pins,
                         residual: pl.residual,
                         shadows: pl.shadows,
-                    })
+                    };
+                    Ok((lc, warnings))
                 })
                 .collect();
             // Every light is tried; the ones that fail are named together, with their reasons.
             let mut failed = Vec::new();
             for (s, lc_im) in solved.into_iter().zip(&cap.lightcal) {
                 match s {
-                    Ok(lc) => {
+                    Ok((lc, warnings)) => {
+                        for w in warnings {
+                            note(&mut notes, format!("{}: {w}", lc_im.path.display()));
+                        }
                         if lc.shadows.len() < l.pins.len() {
                             let seen: Vec<usize> = lc.shadows.iter().map(|s| s.pin).collect();
                             note(
@@ -406,6 +413,38 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
     Ok(RigCalibration { camera, intrinsics, ground, ground_source, lights, rig, notes })
 }
 
+/// Centre of the board's inner corners, board frame.
+fn board_centre_of(board: &crate::capture::config::BoardSpec) -> Vector3<f64> {
+    Vector3::new(
+        (board.inner_corners[0] as f64 - 1.0) * board.square / 2.0,
+        (board.inner_corners[1] as f64 - 1.0) * board.square / 2.0,
+        0.0,
+    )
+}
+
+/// Sigma of a pin light's distance from the board centre, as a share of that distance, above
+/// which the distance counts as not observed: far lights cast nearly parallel shadows, whose
+/// meeting point (the light's foot) then runs off along them.
+const RANGE_UNOBSERVED: f64 = 0.25;
+
+/// A warning when a point light's distance is not observed by its pin shadows.
+fn range_unobservable(kind: LightKind, pl: &PinLight, centre: Vector3<f64>) -> Option<String> {
+    if kind != LightKind::Point {
+        return None;
+    }
+    let ray = pl.board - centre;
+    let dist = ray.norm();
+    let u = ray.try_normalize(1e-12)?;
+    let sigma = (u.transpose() * pl.cov_board * u)[(0, 0)].max(0.0).sqrt();
+    (sigma > RANGE_UNOBSERVED * dist).then(|| {
+        format!(
+            "light distance not observed by the pins (sigma {:.0} % of its {dist:.2} m): nearly \
+             parallel shadows; use the light as a direction, or calibrate it closer",
+            100.0 * sigma / dist
+        )
+    })
+}
+
 /// Notes how far the shading fit of each light lies from its pin fit, as a share of the
 /// light's distance to the board centre (the two methods share no input but the board pose).
 fn shading_cross_check(
@@ -419,11 +458,7 @@ fn shading_cross_check(
 ) {
     match super::shading::fit_capture(cap, camera, &g.cam_from_board, board, opts) {
         Ok((fits, source)) => {
-            let centre = Vector3::new(
-                (board.inner_corners[0] as f64 - 1.0) * board.square / 2.0,
-                (board.inner_corners[1] as f64 - 1.0) * board.square / 2.0,
-                0.0,
-            );
+            let centre = board_centre_of(board);
             let mut parts = Vec::new();
             let mut rel = Vec::new();
             for (lc, f) in lights.iter().zip(&fits) {

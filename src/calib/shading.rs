@@ -579,7 +579,10 @@ pub enum ShadingSource {
 /// bounce next to nothing and their shadows are outliers like any other). Otherwise
 /// `lights/` with the object's silhouette (`object_mask.png`, or `scene` against `ground`,
 /// dilated) and, when `masks/` is given, its shadow pixels (below one half) excluded.
-/// `dark.<ext>` is subtracted when present.
+/// `dark.<ext>` is subtracted when present; it is taken with the object in place, so with
+/// `lightcal/` the silhouette is excluded as well (rig-chair: the chair's ambient subtracted
+/// from the board behind it lifts those pixels by about 0.5 %, which moved the shared scale
+/// by 6 % and every light 3 % closer; excluded, the median error is 0.9 %).
 pub fn fit_capture(
     cap: &crate::capture::Capture,
     cam: &CameraModel,
