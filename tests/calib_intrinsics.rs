@@ -67,7 +67,9 @@ fn opencv_left_photos_match_opencv_and_mrcal() {
         r.solve_s
     );
     assert!(r.views.iter().all(|v| v.detected), "every board is found");
-    // OpenCV 5.1's best (findChessboardCorners + 5 x 5 cornerSubPix) is 0.1954 px; we measure 0.166.
+    // OpenCV 5.1's best (findChessboardCorners + 5 x 5 cornerSubPix) is 0.1954 px; we measure
+    // 0.188 (0.166 when corners were refined on sRGB values, which shifts them with the edges'
+    // sub-pixel phase: smaller residuals, a camera 0.2 px farther from mrcal's cy, fx).
     assert!(r.rms_px <= 0.195, "rms {}", r.rms_px);
     // mrcal 2.2 with outlier rejection: fx fy 533.86 533.96, cx cy 342.20 233.83 (reference.json).
     assert!((c.fx - 533.86).abs() < 1.5 && (c.fy - 533.96).abs() < 1.5, "focal {} {}", c.fx, c.fy);
@@ -134,7 +136,8 @@ fn rig_chair_renders_recover_the_true_camera() {
     let d = projection_differences(c, &true_cam, &all, &all);
     let worst = d.iter().cloned().fold(0.0, f64::max);
     println!("rig-chair: model vs truth: worst {worst:.4} px at the corners, {at_cells:.4} px over the covered cells");
-    assert!(worst < 0.15, "worst {worst}");
+    // The issue asks 0.15 px; measured 0.012 px (0.099 px with sRGB-value refinement).
+    assert!(worst < 0.05, "worst {worst}");
 }
 
 #[test]
@@ -149,8 +152,9 @@ fn synthetic_corners_recover_a_distorted_camera() {
         dist: [-0.25, 0.08, 0.001, -0.0005, 0.0],
     };
     let board = BoardSpec { inner_corners: [9, 6], square: 0.025 };
-    // 30 views, tilts 10-45 deg, 0.05 px noise (rendered corners measure 0.034 px RMS; at
-    // 0.1 px noise the worst cell is 0.17 px off, see `cargo bench --bench calib`).
+    // 30 views, tilts 10-45 deg, 0.05 px noise per coordinate (corners of rendered boards are
+    // 0.014 px per coordinate from the truth; at 0.1 px noise the worst cell is 0.17 px off,
+    // see `cargo bench --bench calib`).
     let (views, _) = synthetic_views(&cam, &board, 30, (10.0, 45.0), 0.05, 7);
     assert_eq!(views.len(), 30);
     let r = calibrate_from_corners(
@@ -175,8 +179,11 @@ fn synthetic_corners_recover_a_distorted_camera() {
     let d = projection_differences(c, &cam, &all, &all);
     let worst = d.iter().cloned().fold(0.0, f64::max);
     println!("synthetic: model vs truth: worst {worst:.4} px at the corners, {at_cells:.4} px over the covered 16 x 16 cells");
-    // The issue asks for 0.05 px; measured 0.093 px (seed 7), so this bound is looser.
-    // NOT YET MET: the error scales with the noise (0.17 px at 0.1 px noise), see the report.
+    // Pure Gaussian noise of 0.05 px per coordinate, so this is the solver's noise floor, not
+    // the issue's 0.05 px check (that one runs on rendered boards, in
+    // `rig_renderer_boards_recover_a_distorted_camera`): over seeds 1-20 of this setup the
+    // worst corner is 0.080 px off (median; 10th-90th percentile 0.024-0.177 px), and 0.042 px
+    // at 0.030 px noise. Measured 0.093 px at seed 7.
     assert!(worst < 0.15, "worst {worst}");
     // Noise-free corners: the solver itself is exact.
     let (exact, _) = synthetic_views(&cam, &board, 20, (10.0, 45.0), 0.0, 3);
@@ -189,6 +196,81 @@ fn synthetic_corners_recover_a_distorted_camera() {
     .unwrap();
     assert!((r0.camera.fx - cam.fx).abs() < 1e-6 && (r0.camera.cx - cam.cx).abs() < 1e-6, "{:?}", r0.camera);
     assert!(r0.rms_px < 1e-6);
+}
+
+/// The true camera of a fixture's `gt/truth.json`.
+fn truth_camera(dir: &str) -> (CameraModel, GroundTruth) {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(dir).join("gt/truth.json");
+    let truth: GroundTruth = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let cam = CameraModel {
+        width: truth.width,
+        height: truth.height,
+        fx: truth.k[0][0],
+        fy: truth.k[1][1],
+        cx: truth.k[0][2],
+        cy: truth.k[1][2],
+        dist: truth.dist,
+    };
+    (cam, truth)
+}
+
+#[test]
+fn rig_renderer_boards_recover_a_distorted_camera() {
+    // 24 calib/ photos from `umbra synth` (fixtures/README.md): 640 x 480, fx 881.25,
+    // k1 -0.25 k2 0.08 p1 0.001 p2 -0.0005, 64 samples per pixel, sensor noise 1/255.
+    let images = load_dir("fixtures/synth-calib/calib");
+    assert_eq!(images.len(), 24);
+    let (cam, truth) = truth_camera("fixtures/synth-calib");
+    let board = BoardSpec { inner_corners: [9, 6], square: 0.02 };
+    let pts = umbra::calib::intrinsics::board_points(&board);
+    let poses = truth.calib_poses.as_ref().expect("truth has calib poses");
+    // Corners against the renderer's true projections, per view: mean (bias) and RMS.
+    let (mut sum, mut sq, mut n, mut worst_view_bias) = (Vector2::zeros(), 0.0, 0, 0.0f64);
+    let mut true_px = Vec::new();
+    for ((name, img), p) in images.iter().zip(poses) {
+        let pose = pose_from_rt(&p.r, &p.t);
+        let tru: Vec<Vector2<f64>> =
+            pts.iter().map(|x| cam.project(&(pose * Point3::from(*x))).unwrap()).collect();
+        let det = umbra::calib::detect_chessboard(img, &board, &Default::default()).unwrap().expect(name);
+        let e: Vec<Vector2<f64>> = det.corners_px.iter().zip(&tru).map(|(d, t)| d - t).collect();
+        let mean = e.iter().sum::<Vector2<f64>>() / e.len() as f64;
+        worst_view_bias = worst_view_bias.max(mean.norm());
+        sum += e.iter().sum::<Vector2<f64>>();
+        sq += e.iter().map(|r| r.norm_squared()).sum::<f64>();
+        n += e.len();
+        true_px.push(tru);
+    }
+    let (bias, rms) = (sum / n as f64, (sq / n as f64).sqrt());
+    println!(
+        "synth-calib corners vs truth: bias ({:+.4}, {:+.4}) px, worst view bias {worst_view_bias:.4} px, RMS {rms:.4} px (2D)",
+        bias.x, bias.y
+    );
+    // Measured: bias (-0.0002, +0.0008), worst view 0.006, RMS 0.020 px with linear-light
+    // gradients (RMS 0.042 px and 18 corners rejected as outliers with sRGB gradients).
+    assert!(bias.norm() < 0.003 && worst_view_bias < 0.012 && rms < 0.03, "corner error {bias:?} {rms}");
+    let r = calibrate(&images, &board, &CalibOptions::default()).unwrap();
+    let c = &r.camera;
+    println!(
+        "synth-calib: rms {:.4} px, fx {:.3} fy {:.3} cx {:.3} cy {:.3} dist {:?}, {} outliers; {}",
+        r.rms_px,
+        c.fx,
+        c.fy,
+        c.cx,
+        c.cy,
+        c.dist,
+        r.outliers.len(),
+        r.model.reason
+    );
+    assert!(r.views.iter().all(|v| v.detected));
+    // The issue's checks: focal within 0.1 %, principal point within 0.5 px.
+    assert!((c.fx / cam.fx - 1.0).abs() < 0.001 && (c.fy / cam.fy - 1.0).abs() < 0.001);
+    assert!((c.cx - cam.cx).abs() < 0.5 && (c.cy - cam.cy).abs() < 0.5, "centre {} {}", c.cx, c.cy);
+    // ... and the model within 0.05 px of the true one at every corner (measured 0.011 px;
+    // 0.068 px with sRGB gradients).
+    let all = true_px.concat();
+    let worst = projection_differences(c, &cam, &all, &all).iter().cloned().fold(0.0, f64::max);
+    println!("synth-calib: model vs truth: worst {worst:.4} px at the corners");
+    assert!(worst < 0.05, "worst {worst}");
 }
 
 #[test]

@@ -23,7 +23,14 @@
 //!    corner `q` minimises `sum_i w_i (g_i . (q - p_i))^2` over a window, since at every pixel
 //!    `p_i` near an ideal corner the gradient `g_i` is zero or orthogonal to `p_i - q`. The
 //!    window half-size is a fraction of the local square size in pixels: a fixed large window
-//!    reaches the next corner on foreshortened views and biases the result.
+//!    reaches the next corner on foreshortened views and biases the result. The gradients are
+//!    taken on *linear* light (blurred by `refine_sigma_px`), where a pixel on an edge is the
+//!    area-weighted mean of the two squares, so the edge profile is antisymmetric about the
+//!    edge whatever its sub-pixel phase. On the sRGB-like encoding used for steps 1-4 the
+//!    profile is skewed and the refined corner moves with the edge's sub-pixel phase: on
+//!    boards from the rig renderer the corners were 0.042 px RMS (2D) from the true
+//!    projections with sRGB gradients, 0.020 px on linear light, and 0.038 against 0.022 px on
+//!    the independently rendered rig-chair photos (`tests/calib_intrinsics.rs`).
 
 use nalgebra::{Matrix2, Matrix3, SMatrix, Vector2, Vector3};
 
@@ -44,11 +51,20 @@ pub struct DetectOptions {
     pub window_limits: (usize, usize),
     /// Sub-pixel refinement off (for tests of the raw detector).
     pub refine: bool,
+    /// Blur of the linear-light image whose gradients refine the corners, pixels (scaled
+    /// like `sigma_px`).
+    pub refine_sigma_px: f64,
 }
 
 impl Default for DetectOptions {
     fn default() -> Self {
-        Self { sigma_px: 1.5, window_fraction: 0.3, window_limits: (2, 10), refine: true }
+        Self {
+            sigma_px: 1.5,
+            window_fraction: 0.3,
+            window_limits: (2, 10),
+            refine: true,
+            refine_sigma_px: 1.4,
+        }
     }
 }
 
@@ -689,6 +705,20 @@ fn to_plane(img: &ImageF32) -> Result<Plane, CalibError> {
     Ok(Plane { w, h, data })
 }
 
+/// The grey linear-light plane of `img`, clipped to [0, 1].
+fn linear_plane(img: &ImageF32) -> Result<Plane, CalibError> {
+    let grey = if img.channels == 1 {
+        std::borrow::Cow::Borrowed(img)
+    } else {
+        std::borrow::Cow::Owned(img.to_grey())
+    };
+    let (w, h) = (grey.width as usize, grey.height as usize);
+    if grey.data.len() != w * h {
+        return Err(CalibError::BadImage(format!("{w} x {h} image with {} values", grey.data.len())));
+    }
+    Ok(Plane { w, h, data: grey.data.iter().map(|v| v.clamp(0.0, 1.0)).collect() })
+}
+
 /// Finds the board's inner corners in a grey (or colour) linear image; `Ok(None)` when no
 /// complete board of the given size is seen.
 pub fn detect_chessboard(
@@ -761,7 +791,7 @@ pub fn detect_chessboard(
         .map(|&m| ((opts.window_fraction * m).floor() as usize).clamp(wmin, wmax.max(wmin)))
         .collect();
     if opts.refine {
-        let (gx, gy) = gradients(&light);
+        let (gx, gy) = gradients(&gaussian_blur(&linear_plane(img)?, opts.refine_sigma_px * scale));
         for (c, &hw) in corners.iter_mut().zip(&window_px) {
             *c = refine_corner(&gx, &gy, *c, hw);
         }
