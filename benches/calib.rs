@@ -1,5 +1,6 @@
 //! `cargo bench --bench calib`: detection and calibration time and accuracy on the real
-//! OpenCV photos, the rendered rig-chair views, and synthetic corners (noise sweep).
+//! OpenCV photos, the rendered rig-chair views, boards from `umbra synth` (k1 -0.25), and
+//! synthetic corners (noise sweep).
 
 use std::time::Instant;
 
@@ -15,7 +16,11 @@ fn main() {
         "{:<28} {:>8} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8}",
         "data", "found", "rms_px", "fx", "fy", "cx", "cy", "det_s", "solve_s"
     );
-    for (dir, sq) in [("fixtures/opencv-left", 0.025), ("fixtures/rig-chair-calib/calib", 0.02)] {
+    for (dir, sq) in [
+        ("fixtures/opencv-left", 0.025),
+        ("fixtures/rig-chair-calib/calib", 0.02),
+        ("fixtures/synth-calib/calib", 0.02),
+    ] {
         let board = BoardSpec { inner_corners: [9, 6], square: sq };
         let mut files: Vec<_> = std::fs::read_dir(dir)
             .expect("run from the crate root")
