@@ -705,6 +705,37 @@ fn to_plane(img: &ImageF32) -> Result<Plane, CalibError> {
     Ok(Plane { w, h, data })
 }
 
+/// [`refine_corner`] on the gradients of `linear` blurred by `sigma`, computed only on the
+/// patch the refinement can read (the window around any point within `half` of `p0`, plus
+/// the gradient and blur footprints): the same values as on the whole image at a fraction
+/// of the cost, since the corners cover a small part of it.
+fn refine_in_patch(linear: &Plane, p0: Vector2<f64>, half: usize, sigma: f64) -> Vector2<f64> {
+    if !(p0.x.is_finite() && p0.y.is_finite()) {
+        return p0;
+    }
+    let margin = 2 * half as isize + (3.0 * sigma).ceil() as isize + 3;
+    let (w, h) = (linear.w as isize, linear.h as isize);
+    let (cx, cy) = (p0.x.floor() as isize, p0.y.floor() as isize);
+    let (x0, x1) = ((cx - margin).clamp(0, w - 1), (cx + margin + 1).clamp(0, w - 1));
+    let (y0, y1) = ((cy - margin).clamp(0, h - 1), (cy + margin + 1).clamp(0, h - 1));
+    let (pw, ph) = ((x1 - x0 + 1) as usize, (y1 - y0 + 1) as usize);
+    if pw < 3 || ph < 3 {
+        return p0;
+    }
+    let mut data = Vec::with_capacity(pw * ph);
+    for y in y0 as usize..=y1 as usize {
+        data.extend_from_slice(&linear.data[y * linear.w + x0 as usize..=y * linear.w + x1 as usize]);
+    }
+    let (gx, gy) = gradients(&gaussian_blur(&Plane { w: pw, h: ph, data }, sigma));
+    let off = Vector2::new(x0 as f64, y0 as f64);
+    let q = refine_corner(&gx, &gy, p0 - off, half);
+    if q == p0 - off {
+        p0
+    } else {
+        q + off
+    }
+}
+
 /// The grey linear-light plane of `img`, clipped to [0, 1].
 fn linear_plane(img: &ImageF32) -> Result<Plane, CalibError> {
     let grey = if img.channels == 1 {
@@ -791,9 +822,9 @@ pub fn detect_chessboard(
         .map(|&m| ((opts.window_fraction * m).floor() as usize).clamp(wmin, wmax.max(wmin)))
         .collect();
     if opts.refine {
-        let (gx, gy) = gradients(&gaussian_blur(&linear_plane(img)?, opts.refine_sigma_px * scale));
+        let linear = linear_plane(img)?;
         for (c, &hw) in corners.iter_mut().zip(&window_px) {
-            *c = refine_corner(&gx, &gy, *c, hw);
+            *c = refine_in_patch(&linear, *c, hw, opts.refine_sigma_px * scale);
         }
     }
     Ok(Some(BoardDetection { corners_px: corners, square_px, window_px, ambiguous }))
@@ -924,6 +955,39 @@ fn gradients(p: &Plane) -> (Plane, Plane) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn patch_refinement_matches_the_whole_image() {
+        // A skewed X-junction near the left border, box-filtered by 16 x 16 samples per pixel.
+        let (w, h) = (96usize, 64usize);
+        let (c, a, b) = (Vector2::new(9.3, 30.6), Vector2::new(1.0, 0.2), Vector2::new(-0.5, 1.0));
+        let det = a.x * b.y - a.y * b.x;
+        let mut data = vec![0f32; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let mut v = 0.0;
+                for s in 0..256 {
+                    let d = Vector2::new(
+                        x as f64 - 0.46875 + 0.0625 * (s % 16) as f64,
+                        y as f64 - 0.46875 + 0.0625 * (s / 16) as f64,
+                    ) - c;
+                    let (u, t) = ((d.x * b.y - d.y * b.x) / det, (a.x * d.y - a.y * d.x) / det);
+                    v += if (u > 0.0) == (t > 0.0) { 0.8 } else { 0.05 };
+                }
+                data[y * w + x] = v / 256.0;
+            }
+        }
+        let lin = Plane { w, h, data };
+        for half in [3usize, 6] {
+            let (gx, gy) = gradients(&gaussian_blur(&lin, 1.4));
+            let p0 = c + Vector2::new(0.6, -0.4);
+            let full = refine_corner(&gx, &gy, p0, half);
+            let patch = refine_in_patch(&lin, p0, half, 1.4);
+            assert!((full - patch).norm() < 1e-9, "{full:?} {patch:?}");
+            // Measured 0.032 px (half 3) and 0.009 px (half 6) from the true corner.
+            assert!((full - c).norm() < 0.05, "half {half}: {full:?}");
+        }
+    }
 
     #[test]
     fn homography_recovers_projective_map() {
