@@ -256,7 +256,7 @@ pub fn encode_png_with(
         }
         PngData::U16(d) => {
             let ct = if channels == 1 { ExtendedColorType::L16 } else { ExtendedColorType::Rgb16 };
-            let bytes: Vec<u8> = d.iter().flat_map(|v| v.to_be_bytes()).collect();
+            let bytes: Vec<u8> = d.iter().flat_map(|v| v.to_ne_bytes()).collect();
             enc.write_image(&bytes, width, height, ct)?;
         }
     }
@@ -327,4 +327,32 @@ pub fn write_exr(
     let tmp = tmp_path(path);
     img.write().to_file(&tmp).map_err(std::io::Error::other)?;
     std::fs::rename(&tmp, path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// 16-bit PNGs must read back as written: the encoder takes native-endian samples, and
+    /// big-endian ones (as an earlier version passed) came back byte-swapped, so boards
+    /// rendered with `umbra synth --bits 16` were never detected.
+    #[test]
+    fn png16_round_trips() {
+        let dir = tempfile::tempdir().unwrap();
+        let values: Vec<u16> = vec![0, 1, 255, 256, 4097, 32768, 65534, 65535];
+        for (name, best) in [("fast.png", false), ("best.png", true)] {
+            let path = dir.path().join(name);
+            if best {
+                write_png16_best(&path, 4, 2, 1, &values).unwrap();
+            } else {
+                write_png16(&path, 4, 2, 1, &values).unwrap();
+            }
+            let img = image::open(&path).unwrap().into_luma16();
+            assert_eq!(img.into_raw(), values, "{name}");
+            let lin = load_linear(&path, Encoding::Linear).unwrap();
+            for (l, v) in lin.data.iter().zip(&values) {
+                assert!((l - *v as f32 / 65535.0).abs() < 1e-6, "{name}: {l} for {v}");
+            }
+        }
+    }
 }
