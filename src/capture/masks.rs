@@ -290,15 +290,34 @@ fn class_means(ratio: &[f32], t: f32) -> (f32, f32, f32) {
     (t, m0, m1)
 }
 
-/// Where a pixel's point is and how it is lit, before knowing the shadows.
+/// Where a pixel's point is and how it is lit, before knowing the shadows; the numbers are
+/// written into a [`Scratch`] so that no pixel allocates.
 enum PixelModel {
-    /// On the ground plane: irradiance per light (cosine over squared distance).
-    Ground(Vec<f32>),
-    /// Somewhere near a known camera-frame point, normal unknown: per light the vector
-    /// `g_i = l_i / r_i^2` (or `l_i` for a directional light), for `I_i = max(b . g_i, 0)`.
-    Free(Vec<Vec<nalgebra::Vector3<f64>>>),
+    /// On the ground plane: irradiance per light (cosine over squared distance) in `Scratch::e`.
+    Ground,
+    /// Somewhere near a known camera-frame point, normal unknown: for each of this many
+    /// candidate points, per light the vector `g_i = l_i / r_i^2` (or `l_i` for a directional
+    /// light) in `Scratch::cands`, for `I_i = max(b . g_i, 0)`.
+    Free(usize),
     /// Nothing known.
     Unknown,
+}
+
+/// Per-thread buffers of [`expected_signal`].
+#[derive(Default)]
+struct Scratch {
+    /// The pixel's intensities, one per light.
+    vals: Vec<f32>,
+    /// Ground irradiance per light.
+    e: Vec<f32>,
+    /// Candidate-major `g_i` vectors of the free-normal model.
+    cands: Vec<nalgebra::Vector3<f64>>,
+    /// Prediction of the current candidate.
+    pred: Vec<f32>,
+    /// Lights taken as lit by a fit.
+    lit: Vec<bool>,
+    /// Values of the lights taken as shadowed (their median is the offset).
+    dark: Vec<f32>,
 }
 
 /// The robust upper statistic `U` of the module doc.
@@ -325,6 +344,12 @@ const FIT_LIT_START: f32 = 0.3;
 const FIT_LIT: f32 = 0.5;
 /// Fits of the free-normal model (each re-selects the lit lights).
 const FIT_ROUNDS: usize = 4;
+/// Lights whose cosine to the fitted normal is under this are left out of the free-normal fit
+/// (see [`fit_free`]). On rig-chair (object pixels, truth rig) 0.03 / 0.07 / 0.15 gave worst
+/// light 1997 / 1423 / 2417 wrong pixels, trading light 001 against light 009.
+const FIT_COS_MIN: f64 = 0.07;
+/// Lights the free-normal fit leaves dark needed to estimate its offset.
+const FIT_DARK_MIN: usize = 3;
 /// Candidate depths along the ray for a pixel off the ground.
 const DEPTH_CANDIDATES: usize = 6;
 /// Below this cosine (fitted normal, light) the label is unsure (marked by a negative expected
@@ -374,7 +399,7 @@ fn expected_signal(
         d.sort_by(f64::total_cmp);
         d.get(d.len() / 2).copied().unwrap_or(1.0)
     });
-    let model = |p: usize| -> PixelModel {
+    let model = |p: usize, s: &mut Scratch| -> PixelModel {
         let Some(rig) = rig else { return PixelModel::Unknown };
         let Some(dir) = rig.camera.pixel_ray((p % w) as f64, (p / w) as f64) else {
             return PixelModel::Unknown;
@@ -385,20 +410,17 @@ fn expected_signal(
         if !on_object {
             if let (Some(t), Some((nv, _))) = (t_plane, plane) {
                 let x = dir * t;
-                let e = rig
-                    .lights
-                    .iter()
-                    .map(|l| {
-                        let (lv, r) = l.toward(&x);
-                        let c = nv.dot(&lv).max(0.0);
-                        if r.is_finite() {
-                            (c / (r * r)) as f32
-                        } else {
-                            c as f32
-                        }
-                    })
-                    .collect();
-                return PixelModel::Ground(e);
+                s.e.clear();
+                s.e.extend(rig.lights.iter().map(|l| {
+                    let (lv, r) = l.toward(&x);
+                    let c = nv.dot(&lv).max(0.0);
+                    if r.is_finite() {
+                        (c / (r * r)) as f32
+                    } else {
+                        c as f32
+                    }
+                }));
+                return PixelModel::Ground;
             }
         }
         // The point is unknown along the ray: candidates within the bound (or the plane
@@ -423,54 +445,59 @@ fn expected_signal(
             (None, None) => (0.3 * light_scale, 1.2 * light_scale),
         };
         let steps = if range.1 > range.0 { DEPTH_CANDIDATES } else { 1 };
-        let cands = (0..steps)
-            .map(|k| {
-                let f = if steps > 1 { k as f64 / (steps - 1) as f64 } else { 0.5 };
-                let x = dir * (range.0 + f * (range.1 - range.0));
-                rig.lights
-                    .iter()
-                    .map(|l| {
-                        let (lv, r) = l.toward(&x);
-                        if r.is_finite() {
-                            lv / (r * r)
-                        } else {
-                            lv
-                        }
-                    })
-                    .collect()
-            })
-            .collect();
-        PixelModel::Free(cands)
+        s.cands.clear();
+        for k in 0..steps {
+            let f = if steps > 1 { k as f64 / (steps - 1) as f64 } else { 0.5 };
+            let x = dir * (range.0 + f * (range.1 - range.0));
+            s.cands.extend(rig.lights.iter().map(|l| {
+                let (lv, r) = l.toward(&x);
+                if r.is_finite() {
+                    lv / (r * r)
+                } else {
+                    lv
+                }
+            }));
+        }
+        PixelModel::Free(steps)
     };
     let mut out = vec![0f32; npix * n];
     let mut ambient = vec![0f32; npix];
-    out.par_chunks_mut(n.max(1)).zip(ambient.par_iter_mut()).enumerate().with_min_len(1024).for_each(
-        |(p, (row, amb))| {
-            let vals = |i: usize| intensity[i][p];
-            match model(p) {
-                PixelModel::Ground(e) => {
-                    let (rho, a) = fit_ground(&e, &vals);
-                    *amb = a;
-                    for i in 0..n {
-                        row[i] = if e[i] > 0.0 { rho * e[i] } else { 0.0 };
-                    }
-                }
-                PixelModel::Free(cands) => {
-                    let mut best = f64::INFINITY;
-                    let mut pred = vec![0f32; n];
-                    for g in &cands {
-                        if let Some(cost) = fit_free(g, &vals, &mut pred) {
-                            if cost < best {
-                                best = cost;
-                                row.copy_from_slice(&pred);
-                            }
+    // Rows in parallel, one scratch per worker: the per-pixel work is a few small fits.
+    out.par_chunks_mut(n.max(1) * w.max(1)).zip(ambient.par_chunks_mut(w.max(1))).enumerate().for_each_init(
+        Scratch::default,
+        |s, (y, (rows, ambs))| {
+            for (x, (row, amb)) in rows.chunks_exact_mut(n.max(1)).zip(ambs.iter_mut()).enumerate() {
+                let p = y * w + x;
+                s.vals.clear();
+                s.vals.extend(intensity.iter().map(|img| img[p]));
+                match model(p, s) {
+                    PixelModel::Ground => {
+                        let (rho, a) = fit_ground(&s.e, &s.vals, &mut s.dark);
+                        *amb = a;
+                        for (r, &e) in row.iter_mut().zip(&s.e) {
+                            *r = if e > 0.0 { rho * e } else { 0.0 };
                         }
                     }
-                    if !best.is_finite() {
-                        row.fill(upper_stat((0..n).map(vals)));
+                    PixelModel::Free(steps) => {
+                        let mut best = f64::INFINITY;
+                        s.pred.resize(n, 0.0);
+                        let mut cands = std::mem::take(&mut s.cands);
+                        for g in cands.chunks_exact(n.max(1)).take(steps) {
+                            if let Some((cost, a)) = fit_free(g, s) {
+                                if cost < best {
+                                    best = cost;
+                                    row.copy_from_slice(&s.pred);
+                                    *amb = a;
+                                }
+                            }
+                        }
+                        std::mem::swap(&mut s.cands, &mut cands);
+                        if !best.is_finite() {
+                            row.fill(upper_stat(s.vals.iter().copied()));
+                        }
                     }
+                    PixelModel::Unknown => row.fill(upper_stat(s.vals.iter().copied())),
                 }
-                PixelModel::Unknown => row.fill(upper_stat((0..n).map(vals))),
             }
         },
     );
@@ -486,28 +513,22 @@ const GROUND_ROUNDS: usize = 3;
 /// shadowed: then every light is lit and no offset is needed to split), and `rho` the least
 /// squares slope of `I_i - a` over `E_i` on the lit ones (noise is about uniform in `I`, so
 /// bright lights weigh most, which a ratio statistic does not do).
-fn fit_ground(e: &[f32], vals: &impl Fn(usize) -> f32) -> (f32, f32) {
+fn fit_ground(e: &[f32], vals: &[f32], dark: &mut Vec<f32>) -> (f32, f32) {
     let n = e.len();
-    let mut rho = upper_stat((0..n).filter(|&i| e[i] > 0.0).map(|i| vals(i) / e[i]));
+    let mut rho = upper_stat((0..n).filter(|&i| e[i] > 0.0).map(|i| vals[i] / e[i]));
     let mut a = 0f32;
-    let mut dark: Vec<f32> = Vec::with_capacity(n);
     for _ in 0..GROUND_ROUNDS {
         dark.clear();
         let (mut sxy, mut sxx) = (0f64, 0f64);
         for i in 0..n {
-            let v = vals(i);
+            let v = vals[i];
             if e[i] <= 0.0 || v < a + 0.5 * rho * e[i] {
                 dark.push(v);
             }
         }
-        let a_next = if dark.is_empty() {
-            0.0
-        } else {
-            let k = (dark.len() - 1) / 2;
-            *dark.select_nth_unstable_by(k, f32::total_cmp).1
-        };
+        let a_next = lower_median(dark);
         for i in 0..n {
-            let v = vals(i);
+            let v = vals[i];
             if e[i] > 0.0 && v >= a + 0.5 * rho * e[i] {
                 sxy += (e[i] * (v - a_next)) as f64;
                 sxx += (e[i] * e[i]) as f64;
@@ -521,42 +542,75 @@ fn fit_ground(e: &[f32], vals: &impl Fn(usize) -> f32) -> (f32, f32) {
     (rho, a)
 }
 
-/// Lambertian fit with a free normal: `I_i = max(b . g_i, 0)` over the lights taken as lit,
-/// least squares, re-selecting the lit lights from the prediction. Writes the prediction and
-/// returns the residual variance (relative to the brightest value); `None` when fewer than
-/// three lights are lit or the system is degenerate.
-fn fit_free(g: &[nalgebra::Vector3<f64>], vals: &impl Fn(usize) -> f32, out: &mut [f32]) -> Option<f64> {
+/// The lower median of `v` (reordered), 0 when empty.
+fn lower_median(v: &mut [f32]) -> f32 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let k = (v.len() - 1) / 2;
+    *v.select_nth_unstable_by(k, f32::total_cmp).1
+}
+
+/// Lambertian fit with a free normal and an offset: `I_i = max(b . g_i, 0) + a` over the
+/// lights taken as lit, least squares in `b`, re-selecting the lit lights from the prediction.
+/// `a` is the light that arrives without the lamp (ambient, and light bounced off the rest of
+/// the object: it lifts every light alike, shadowed or not): the median of the lights the fit
+/// does not light, when at least [`FIT_DARK_MIN`] of them; without it the lit values carry the
+/// offset and tilt `b` toward the lights that only bounce reaches. Lights whose fitted cosine is
+/// under [`FIT_COS_MIN`] are left out of the least squares: bounce outweighs their direct
+/// light, and a shadowed one of them taken as lit turns the normal toward itself (rig-chair
+/// light 001 on the chair back, cosine -0.04, was predicted lit at its bounce level).
+///
+/// Reads `s.vals`, writes the prediction (without the offset) to `s.pred`; returns the residual
+/// variance (relative to the brightest value) and `a`; `None` when fewer than three lights are
+/// lit or the system is degenerate.
+fn fit_free(g: &[nalgebra::Vector3<f64>], s: &mut Scratch) -> Option<(f64, f32)> {
     let n = g.len();
-    let top = (0..n).map(vals).fold(0.0f32, f32::max);
+    let vals = &s.vals;
+    let top = vals.iter().copied().fold(0.0f32, f32::max);
     if top <= 0.0 {
         return None;
     }
-    let mut lit: Vec<bool> = (0..n).map(|i| vals(i) >= FIT_LIT_START * top).collect();
+    s.lit.clear();
+    s.lit.extend(vals.iter().map(|&v| v >= FIT_LIT_START * top));
+    let lit = &mut s.lit;
     let mut b = nalgebra::Vector3::zeros();
+    let mut a = 0f32;
     for _ in 0..FIT_ROUNDS {
         let mut ata = nalgebra::Matrix3::<f64>::zeros();
         let mut atb = nalgebra::Vector3::<f64>::zeros();
         let mut k = 0;
         for i in (0..n).filter(|&i| lit[i]) {
             ata += g[i] * g[i].transpose();
-            atb += g[i] * vals(i) as f64;
+            atb += g[i] * (vals[i] - a) as f64;
             k += 1;
         }
         if k < 3 {
             return None;
         }
-        let inv = ata.try_inverse()?;
-        b = inv * atb;
-        let next: Vec<bool> = (0..n)
-            .map(|i| {
-                let pred = b.dot(&g[i]) as f32;
-                pred > 0.0 && vals(i) >= FIT_LIT * pred
-            })
-            .collect();
-        if next == lit {
+        b = ata.try_inverse()? * atb;
+        let bn = b.norm();
+        s.dark.clear();
+        for i in 0..n {
+            let pred = b.dot(&g[i]) as f32;
+            if !(pred > 0.0 && vals[i] - a >= FIT_LIT * pred) {
+                s.dark.push(vals[i]);
+            }
+        }
+        let a_next = if s.dark.len() >= FIT_DARK_MIN { lower_median(&mut s.dark) } else { 0.0 };
+        let mut changed = a_next != a;
+        for i in 0..n {
+            let pred = b.dot(&g[i]);
+            let next = pred > 0.0
+                && vals[i] - a_next >= FIT_LIT * pred as f32
+                && pred >= FIT_COS_MIN * bn * g[i].norm();
+            changed |= next != lit[i];
+            lit[i] = next;
+        }
+        a = a_next;
+        if !changed {
             break;
         }
-        lit = next;
     }
     let (mut sse, mut k) = (0f64, 0usize);
     let bn = b.norm();
@@ -565,7 +619,7 @@ fn fit_free(g: &[nalgebra::Vector3<f64>], vals: &impl Fn(usize) -> f32, out: &mu
         // Light arriving from near the tangent plane: the fitted normal is least sure there,
         // and light bounced off the object outweighs the direct light.
         let floor = COS_FLOOR * bn * g[i].norm();
-        out[i] = if pred <= 0.0 {
+        s.pred[i] = if pred <= 0.0 {
             0.0
         } else if pred < floor {
             -(pred as f32)
@@ -573,12 +627,15 @@ fn fit_free(g: &[nalgebra::Vector3<f64>], vals: &impl Fn(usize) -> f32, out: &mu
             pred as f32
         };
         if lit[i] {
-            sse += (vals(i) as f64 - pred).powi(2);
+            sse += ((vals[i] - a) as f64 - pred).powi(2);
             k += 1;
         }
     }
+    if k < 3 {
+        return None;
+    }
     // Residual variance per degree of freedom, relative to the signal.
-    Some(sse / (k.saturating_sub(3).max(1) as f64) / (top as f64).powi(2))
+    Some((sse / (k.saturating_sub(3).max(1) as f64) / (top as f64).powi(2), a))
 }
 
 /// Otsu's threshold of `values` (clamped to [0, hi]) over 256 bins; returns (t, m0, m1).
@@ -587,7 +644,8 @@ pub fn otsu(values: impl Iterator<Item = f32>, hi: f32) -> Option<(f32, f32, f32
     let mut hist = [0u64; BINS];
     let mut total = 0u64;
     for v in values {
-        let b = ((v.clamp(0.0, hi) / hi) * (BINS as f32 - 1.0)).round() as usize;
+        // Adding a half and truncating rounds these non-negative values (faster than round()).
+        let b = ((v.clamp(0.0, hi) / hi) * (BINS as f32 - 1.0) + 0.5) as usize;
         hist[b] += 1;
         total += 1;
     }
@@ -845,8 +903,6 @@ fn silhouette_from(
             &dark_loaded
         }
     };
-    let lights: Vec<Vec<f32>> = lights.par_iter().map(|l| box3(l, dark, w, h)).collect();
-    let cal: Vec<Vec<f32>> = cal.par_iter().map(|l| box3(l, dark, w, h)).collect();
     let floor = opts.min_signal;
     let evidence: Vec<bool> = (0..npix)
         .into_par_iter()
@@ -860,12 +916,12 @@ fn silhouette_from(
             }
             let (mut middle, mut lit, mut usable) = (0usize, 0usize, 0usize);
             for i in 0..lights.len() {
-                let c = cal[i][p];
+                let c = mean3(&cal[i], dark, w, h, p);
                 if c < floor {
                     continue;
                 }
                 usable += 1;
-                let q = lights[i][p] / c;
+                let q = mean3(&lights[i], dark, w, h, p) / c;
                 if q > 1.0 + BRIGHTER {
                     return true;
                 }
@@ -912,28 +968,21 @@ pub const SIL_JOIN_PX: usize = 1;
 /// Closing radius of the evidence within the candidates, pixels.
 pub const CLOSE_PX: usize = 1;
 
-/// 3x3 box mean of `a - b` (clamped at 0): noise on dark squares matters more than sharpness.
-fn box3(a: &[f32], b: &[f32], w: usize, h: usize) -> Vec<f32> {
-    let d: Vec<f32> = a.iter().zip(b).map(|(&x, &y)| (x - y).max(0.0)).collect();
-    // Separable: sums along rows, then along columns, divided by the window's pixel count.
-    let mut rows = vec![0f32; d.len()];
-    for y in 0..h {
-        let r = &d[y * w..(y + 1) * w];
-        for x in 0..w {
-            let (lo, hi) = (x.saturating_sub(1), (x + 2).min(w));
-            rows[y * w + x] = r[lo..hi].iter().sum();
+/// 3x3 box mean of `a - b` (clamped at 0) at pixel `p`, the window clipped at the border:
+/// noise on dark squares matters more than sharpness. Computed only where the silhouette test
+/// needs it (the candidates are a small part of the image).
+fn mean3(a: &[f32], b: &[f32], w: usize, h: usize, p: usize) -> f32 {
+    let (x, y) = (p % w, p / w);
+    let (x0, x1) = (x.saturating_sub(1), (x + 2).min(w));
+    let (y0, y1) = (y.saturating_sub(1), (y + 2).min(h));
+    let mut sum = 0f32;
+    for yy in y0..y1 {
+        let row = yy * w;
+        for (&u, &v) in a[row + x0..row + x1].iter().zip(&b[row + x0..row + x1]) {
+            sum += (u - v).max(0.0);
         }
     }
-    let mut out = vec![0f32; d.len()];
-    for y in 0..h {
-        let (lo, hi) = (y.saturating_sub(1), (y + 2).min(h));
-        for x in 0..w {
-            let cols = (x + 2).min(w) - x.saturating_sub(1);
-            let s: f32 = (lo..hi).map(|yy| rows[yy * w + x]).sum();
-            out[y * w + x] = s / ((hi - lo) * cols) as f32;
-        }
-    }
-    out
+    sum / ((y1 - y0) * (x1 - x0)) as f32
 }
 
 /// Agreement of one estimated mask with the truth, away from true shadow edges.
