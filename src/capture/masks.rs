@@ -345,11 +345,19 @@ const FIT_LIT: f32 = 0.5;
 /// Fits of the free-normal model (each re-selects the lit lights).
 const FIT_ROUNDS: usize = 4;
 /// Lights whose cosine to the fitted normal is under this are left out of the free-normal fit
-/// (see [`fit_free`]). On rig-chair (object pixels, truth rig) 0.03 / 0.07 / 0.15 gave worst
-/// light 1997 / 1423 / 2417 wrong pixels, trading light 001 against light 009.
+/// when the fit has an offset (see [`fit_free`]). On rig-chair (object pixels, truth rig, offset
+/// always on) 0.03 / 0.07 / 0.15 gave worst light 1997 / 1423 / 2417 wrong pixels, trading
+/// light 001 against light 009.
 const FIT_COS_MIN: f64 = 0.07;
 /// Lights the free-normal fit leaves dark needed to estimate its offset.
 const FIT_DARK_MIN: usize = 3;
+/// Range of the free-normal fit's offset, as fractions of the pixel's brightest value (see
+/// [`fit_free`]). Chosen on object pixels (Python replica of the fit, no hysteresis): [0.02,
+/// 0.1] gave worst-light errors 1540 on rig-chair (4888 without the offset) and 2989 on the
+/// 512 x 512 synthetic stress capture (2877 without); no lower bound gave 3803 there.
+const FIT_OFFSET_MIN: f32 = 0.02;
+/// Upper end of the offset range (see [`FIT_OFFSET_MIN`]).
+const FIT_OFFSET_MAX: f32 = 0.1;
 /// Candidate depths along the ray for a pixel off the ground.
 const DEPTH_CANDIDATES: usize = 6;
 /// Below this cosine (fitted normal, light) the label is unsure (marked by a negative expected
@@ -555,11 +563,15 @@ fn lower_median(v: &mut [f32]) -> f32 {
 /// lights taken as lit, least squares in `b`, re-selecting the lit lights from the prediction.
 /// `a` is the light that arrives without the lamp (ambient, and light bounced off the rest of
 /// the object: it lifts every light alike, shadowed or not): the median of the lights the fit
-/// does not light, when at least [`FIT_DARK_MIN`] of them; without it the lit values carry the
-/// offset and tilt `b` toward the lights that only bounce reaches. Lights whose fitted cosine is
-/// under [`FIT_COS_MIN`] are left out of the least squares: bounce outweighs their direct
-/// light, and a shadowed one of them taken as lit turns the normal toward itself (rig-chair
-/// light 001 on the chair back, cosine -0.04, was predicted lit at its bounce level).
+/// does not light, when at least [`FIT_DARK_MIN`] of them and when it lies within
+/// [`FIT_OFFSET_MIN`, `FIT_OFFSET_MAX`] of the brightest value (else 0: below, it is sensor
+/// noise clamped at 0; above, the "dark" lights are dim lit ones). Without it the lit values
+/// carry the offset and tilt `b` toward the lights that only bounce reaches. With an offset,
+/// lights whose fitted cosine is under [`FIT_COS_MIN`] are left out of the least squares:
+/// bounce outweighs their direct light, and a shadowed one of them taken as lit turns the
+/// normal toward itself (rig-chair light 001 on the chair back, cosine -0.04, was predicted lit
+/// at its bounce level). Without bounce (the rig renderer) the grazing lights are kept: there a
+/// lit one (cosine 0.045 on the same chair back) is signal, and leaving it out costs more.
 ///
 /// Reads `s.vals`, writes the prediction (without the offset) to `s.pred`; returns the residual
 /// variance (relative to the brightest value) and `a`; `None` when fewer than three lights are
@@ -597,13 +609,16 @@ fn fit_free(g: &[nalgebra::Vector3<f64>], s: &mut Scratch) -> Option<(f64, f32)>
                 s.dark.push(vals[i]);
             }
         }
-        let a_next = if s.dark.len() >= FIT_DARK_MIN { lower_median(&mut s.dark) } else { 0.0 };
+        let mut a_next = if s.dark.len() >= FIT_DARK_MIN { lower_median(&mut s.dark) } else { 0.0 };
+        if !(FIT_OFFSET_MIN * top..=FIT_OFFSET_MAX * top).contains(&a_next) {
+            a_next = 0.0;
+        }
         let mut changed = a_next != a;
         for i in 0..n {
             let pred = b.dot(&g[i]);
             let next = pred > 0.0
                 && vals[i] - a_next >= FIT_LIT * pred as f32
-                && pred >= FIT_COS_MIN * bn * g[i].norm();
+                && (a_next == 0.0 || pred >= FIT_COS_MIN * bn * g[i].norm());
             changed |= next != lit[i];
             lit[i] = next;
         }
