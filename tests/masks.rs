@@ -33,7 +33,61 @@ fn scores(cap: &Capture, with_rig: bool) -> (f64, f64, f64) {
 fn chair_fixture_with_truth_rig() {
     let cap = Capture::load(Path::new("fixtures/chair")).unwrap();
     let (a, c, f) = scores(&cap, true);
-    // Measured: worst light 0.9945, confident 0.9978, confident fraction 0.9635.
+    // Measured: worst light 0.9944, confident 0.9977, confident fraction 0.9624 (before the
+    // free-normal fit's offset: 0.9945, 0.9978, 0.9635).
+    assert!(a >= 0.99, "worst agreement {a}");
+    assert!(c >= 0.995, "worst confident agreement {c}");
+    assert!(f >= 0.95, "worst confident fraction {f}");
+}
+
+fn copy_dir(src: &Path, dst: &Path) {
+    std::fs::create_dir_all(dst).unwrap();
+    for e in std::fs::read_dir(src).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            copy_dir(&p, &dst.join(p.file_name().unwrap()));
+        } else {
+            std::fs::copy(&p, dst.join(p.file_name().unwrap())).unwrap();
+        }
+    }
+}
+
+/// User + system CPU seconds of this process (Linux /proc; 0 elsewhere).
+fn cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else { return 0.0 };
+    // Fields after the parenthesised command name; utime and stime are the 12th and 13th.
+    let rest = stat.rsplit_once(')').map_or("", |r| r.1);
+    let f: Vec<f64> = rest.split_whitespace().skip(11).take(2).filter_map(|v| v.parse().ok()).collect();
+    // Clock ticks; 100 per second on Linux.
+    f.iter().sum::<f64>() / 100.0
+}
+
+/// rig-chair (independent Mitsuba path tracer: interreflections, 8-bit sRGB, noise, weak
+/// ambient), put together from fixtures/rig-chair-lights and fixtures/masks/rig-chair.
+#[test]
+fn rig_chair_path_traced() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("rig-chair");
+    copy_dir(Path::new("fixtures/rig-chair-lights"), &root);
+    std::fs::remove_file(root.join("SOURCE.md")).unwrap();
+    copy_dir(Path::new("fixtures/masks/rig-chair"), &root);
+    std::fs::remove_file(root.join("SOURCE.md")).unwrap();
+    let cap = Capture::load(&root).unwrap();
+    let (a, c, f) = scores(&cap, true);
+    // Timing of the 16 masks of 512 x 512 (decoding included), best of 3: printed, not
+    // asserted (the test machine is shared); CPU seconds from /proc where there is one.
+    let rig = rig_from_truth(&cap).unwrap();
+    let (mut wall, mut cpu) = (f64::INFINITY, f64::INFINITY);
+    for _ in 0..3 {
+        let (t0, c0) = (std::time::Instant::now(), cpu_seconds());
+        threshold(&cap, Some(&rig), &MaskOptions::default()).unwrap();
+        wall = wall.min(t0.elapsed().as_secs_f64());
+        cpu = cpu.min(cpu_seconds() - c0);
+    }
+    eprintln!("rig-chair masks: worst {a:.4}, confident {c:.4} of {f:.4}; {wall:.3} s wall, {cpu:.2} s CPU");
+    // Measured (truth rig): worst light 0.9955 (001; 0.9834 before the free-normal fit had an
+    // offset), confident 0.9992, confident fraction 0.9699 (009). Issue 5 asks 0.99 / 0.995 /
+    // 0.95.
     assert!(a >= 0.99, "worst agreement {a}");
     assert!(c >= 0.995, "worst confident agreement {c}");
     assert!(f >= 0.95, "worst confident fraction {f}");
@@ -64,9 +118,9 @@ fn harder_synth_capture() {
     assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
     let cap = Capture::load(&out).unwrap();
     let (a, c, _) = scores(&cap, true);
-    // Measured: worst light 0.9721, confident 0.9728 (8 lights at 192 x 144; the same scene at
-    // 512 x 512 with 16 lights, seed 1: worst 0.9936). Before the silhouette dropped noise
-    // clumps: 0.923.
+    // Measured: worst light 0.9721, confident 0.9727 (8 lights at 192 x 144; the same scene at
+    // 512 x 512 with 16 lights, seed 1: worst 0.9934, 0.9936 before the free-normal fit's
+    // offset). Before the silhouette dropped noise clumps: 0.923.
     assert!(a >= 0.965, "worst agreement {a}");
     assert!(c >= 0.965, "worst confident agreement {c}");
 }

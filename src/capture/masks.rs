@@ -522,29 +522,25 @@ const GROUND_ROUNDS: usize = 3;
 /// squares slope of `I_i - a` over `E_i` on the lit ones (noise is about uniform in `I`, so
 /// bright lights weigh most, which a ratio statistic does not do).
 fn fit_ground(e: &[f32], vals: &[f32], dark: &mut Vec<f32>) -> (f32, f32) {
-    let n = e.len();
-    let mut rho = upper_stat((0..n).filter(|&i| e[i] > 0.0).map(|i| vals[i] / e[i]));
+    let mut rho = upper_stat(e.iter().zip(vals).filter(|(&ei, _)| ei > 0.0).map(|(&ei, &v)| v / ei));
     let mut a = 0f32;
     for _ in 0..GROUND_ROUNDS {
         dark.clear();
-        let (mut sxy, mut sxx) = (0f64, 0f64);
-        for i in 0..n {
-            let v = vals[i];
-            if e[i] <= 0.0 || v < a + 0.5 * rho * e[i] {
+        // One pass: sum e (v - a') = sum e v - a' sum e, with a' known only after the split.
+        let (mut sev, mut se, mut see) = (0f32, 0f32, 0f32);
+        for (&ei, &v) in e.iter().zip(vals) {
+            if ei <= 0.0 || v < a + 0.5 * rho * ei {
                 dark.push(v);
+            } else {
+                sev += ei * v;
+                se += ei;
+                see += ei * ei;
             }
         }
-        let a_next = lower_median(dark);
-        for i in 0..n {
-            let v = vals[i];
-            if e[i] > 0.0 && v >= a + 0.5 * rho * e[i] {
-                sxy += (e[i] * (v - a_next)) as f64;
-                sxx += (e[i] * e[i]) as f64;
-            }
-        }
-        a = a_next;
-        if sxx > 0.0 && sxy > 0.0 {
-            rho = (sxy / sxx) as f32;
+        a = lower_median(dark);
+        let sxy = sev - a * se;
+        if see > 0.0 && sxy > 0.0 {
+            rho = sxy / see;
         }
     }
     (rho, a)
@@ -777,8 +773,9 @@ fn remove_regions(label: &mut [bool], w: usize, h: usize, min_px: usize, targets
     if min_px <= 1 {
         return;
     }
+    let mut seen = vec![false; label.len()];
     for &target in targets {
-        let mut seen = vec![false; label.len()];
+        seen.fill(false);
         let mut region = Vec::new();
         let mut stack = Vec::new();
         for start in 0..label.len() {
