@@ -10,7 +10,7 @@
 //! E_i(p)   = max(n . l_i, 0) / r_i^2          ground pixels with a rig: irradiance of the plane
 //!                                             point X(p) (n up, l_i unit toward the light,
 //!                                             r_i = |light - X|; max(n . l_i, 0) if directional)
-//! E_i(p)   = 1                                elsewhere (object, or no rig): unknown, uniform
+//! E_i(p)   = 1                                no rig: unknown, uniform (object: see below)
 //! rho(p)   = U_i { I_i(p) / E_i(p) : E_i(p) > 0 }   robust upper statistic over the lights
 //! r_i(p)   = I_i(p) / (rho(p) E_i(p))         about 1 when lit, about 0 in shadow
 //! ```
@@ -19,6 +19,13 @@
 //! bright outlier does not set the albedo), else the largest (a pixel lit by one light only).
 //! On the ground `U` only starts a fit of `I_i = rho E_i + a` with an ambient offset `a` (see
 //! `fit_ground`), and the ratio is `(I_i - a) / (rho E_i)`.
+//!
+//! On the object (inside the silhouette) with a rig the normal is unknown but the point lies
+//! within the bound: at [`DEPTH_CANDIDATES`] depths along the ray, `I_i = max(b . g_i, 0) + a`
+//! is fitted (`g_i = l_i / r_i^2`, `b` = albedo times normal, `a` the ambient and bounced light
+//! that reaches the point whatever the lamp does; see `fit_free`), the smallest residual wins,
+//! and the ratio is `(I_i - a) / (b . g_i)`. Lights at a grazing fitted angle are unsure, and
+//! one brighter than [`GRAZING_MAX_RATIO`] times its prediction is taken as lit by bounce only.
 //!
 //! Without a ground plane (e.g. DeepShadow imports, bound or not) the
 //! expected signal is unknown and a ratio to the upper statistic fails (grazing light makes lit
