@@ -531,19 +531,28 @@ const GROUND_ROUNDS: usize = 3;
 fn fit_ground(e: &[f32], vals: &[f32], dark: &mut Vec<f32>) -> (f32, f32) {
     let mut rho = upper_stat(e.iter().zip(vals).filter(|(&ei, _)| ei > 0.0).map(|(&ei, &v)| v / ei));
     let mut a = 0f32;
+    // The split as a bit set (when the lights fit in one): the same split as the round before
+    // gives the same (rho, a) again, so the fit has converged.
+    let mut last_split: Option<u64> = None;
     for _ in 0..GROUND_ROUNDS {
         dark.clear();
+        let mut split = 0u64;
         // One pass: sum e (v - a') = sum e v - a' sum e, with a' known only after the split.
         let (mut sev, mut se, mut see) = (0f32, 0f32, 0f32);
-        for (&ei, &v) in e.iter().zip(vals) {
+        for (i, (&ei, &v)) in e.iter().zip(vals).enumerate() {
             if ei <= 0.0 || v < a + 0.5 * rho * ei {
                 dark.push(v);
+                split |= 1u64.checked_shl(i as u32).unwrap_or(0);
             } else {
                 sev += ei * v;
                 se += ei;
                 see += ei * ei;
             }
         }
+        if e.len() <= 64 && last_split == Some(split) {
+            break;
+        }
+        last_split = Some(split);
         a = lower_median(dark);
         let sxy = sev - a * se;
         if see > 0.0 && sxy > 0.0 {
