@@ -100,6 +100,41 @@ fn light_errors(what: &str, cal: &umbra::calib::RigCalibration, truth: &GroundTr
     (median, worst, within)
 }
 
+/// rig-chair's lights by the `shading` method: lightcal/ and lights/ as recorded, with the
+/// dark frame that has the chair in it (fixtures/masks/rig-chair), so the object's pixels
+/// must be left out of the lightcal fit.
+#[test]
+fn rig_chair_shading_lights() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/rig-chair-lights");
+    let masks = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/masks/rig-chair");
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path();
+    let toml = std::fs::read_to_string(src.join("capture.toml")).unwrap();
+    assert!(toml.contains("method = \"pins\""));
+    std::fs::write(root.join("capture.toml"), toml.replace("method = \"pins\"", "method = \"shading\""))
+        .unwrap();
+    for f in ["ground.png"] {
+        std::fs::copy(src.join(f), root.join(f)).unwrap();
+    }
+    for f in ["dark.png", "scene.png"] {
+        std::fs::copy(masks.join(f), root.join(f)).unwrap();
+    }
+    copy_dir(&src.join("lightcal"), &root.join("lightcal"));
+    copy_dir(&masks.join("lights"), &root.join("lights"));
+    copy_dir(&src.join("gt"), &root.join("gt"));
+    let cap = Capture::load(root).unwrap();
+    let truth = cap.ground_truth().unwrap().unwrap();
+    let cal = calibrate_rig(&cap, &RigOptions::default()).unwrap();
+    let (median, worst, within) = light_errors("rig-chair shading", &cal, &truth);
+    // Measured: median 0.63 %, worst 0.99 %, 16/16 within 3 sigma with the true intrinsics
+    // of this fixture (`umbra calibrate` on the whole rig-chair, intrinsics from its photos:
+    // 0.87 % / 1.05 %; before the chair's pixels of the dark frame were left out: 3.37 % /
+    // 3.53 % / 0 of 16). Issue 4 asks a median of 3 %.
+    assert!(median <= 1.5, "median {median} %");
+    assert!(worst <= 2.0, "worst {worst} %");
+    assert!(within >= 14, "{within} of 16 within 3 sigma");
+}
+
 /// fixtures/chair (the rig renderer at 256x192, pin shadows one to two pixels wide):
 /// intrinsics from calib/, board pose from ground.png, lights from lightcal/ pins.
 #[test]
