@@ -201,17 +201,8 @@ fn synthetic_corners_recover_a_distorted_camera() {
 /// The true camera of a fixture's `gt/truth.json`.
 fn truth_camera(dir: &str) -> (CameraModel, GroundTruth) {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(dir).join("gt/truth.json");
-    let truth: GroundTruth = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
-    let cam = CameraModel {
-        width: truth.width,
-        height: truth.height,
-        fx: truth.k[0][0],
-        fy: truth.k[1][1],
-        cx: truth.k[0][2],
-        cy: truth.k[1][2],
-        dist: truth.dist,
-    };
-    (cam, truth)
+    let truth = GroundTruth::read(&path).unwrap();
+    (truth.camera(), truth)
 }
 
 #[test]
