@@ -113,9 +113,7 @@ fn rig_chair_shading_lights() {
     assert!(toml.contains("method = \"pins\""));
     std::fs::write(root.join("capture.toml"), toml.replace("method = \"pins\"", "method = \"shading\""))
         .unwrap();
-    for f in ["ground.png"] {
-        std::fs::copy(src.join(f), root.join(f)).unwrap();
-    }
+    std::fs::copy(src.join("ground.png"), root.join("ground.png")).unwrap();
     for f in ["dark.png", "scene.png"] {
         std::fs::copy(masks.join(f), root.join(f)).unwrap();
     }
