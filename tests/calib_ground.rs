@@ -13,6 +13,8 @@ use umbra::capture::{Capture, GroundTruth};
 use umbra::synth::scenes::SceneKind;
 use umbra::synth::{synthesize, SynthOptions};
 
+mod common;
+
 /// Normal angle (degrees) and offset error (mm) against the true board pose.
 fn plane_error(g: &GroundPose, truth: &GroundTruth) -> (f64, f64) {
     let tp = truth.cam_from_board().unwrap();
@@ -109,27 +111,13 @@ fn blotted_board_keeps_the_visible_corners() {
     assert!(angle_deg < 0.1 && offset_mm < 0.5, "{angle_deg} deg {offset_mm} mm");
 }
 
-fn copy_dir(src: &Path, dst: &Path) {
-    std::fs::create_dir_all(dst).unwrap();
-    for e in std::fs::read_dir(src).unwrap() {
-        let p = e.unwrap().path();
-        if p.is_file() {
-            std::fs::copy(&p, dst.join(p.file_name().unwrap())).unwrap();
-        }
-    }
-}
-
 /// fixtures/rig-chair-lights (independent Mitsuba render, pins on the board) with lightcal/
 /// standing in for lights/ and no ground image.
 #[test]
 fn rig_chair_fixture_without_ground_image() {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/rig-chair-lights");
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path();
-    std::fs::copy(src.join("capture.toml"), root.join("capture.toml")).unwrap();
-    copy_dir(&src.join("lightcal"), &root.join("lightcal"));
-    copy_dir(&src.join("lightcal"), &root.join("lights"));
-    copy_dir(&src.join("gt"), &root.join("gt"));
+    common::rig_chair_pins(root, false);
     let cap = Capture::load(root).unwrap();
     let truth = cap.ground_truth().unwrap().unwrap();
     let cal = calibrate_rig(&cap, &RigOptions::default()).unwrap();

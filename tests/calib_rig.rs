@@ -1,32 +1,18 @@
 //! Rig calibration (ground plane, pin lights) against known truth.
 
-use std::path::Path;
-
 use nalgebra::{Point3, Vector3};
 use umbra::calib::{calibrate_rig, RigOptions};
 use umbra::capture::{Capture, GroundTruth};
 use umbra::rig::Light;
 
-fn copy_dir(src: &Path, dst: &Path) {
-    std::fs::create_dir_all(dst).unwrap();
-    for e in std::fs::read_dir(src).unwrap() {
-        let p = e.unwrap().path();
-        if p.is_file() {
-            std::fs::copy(&p, dst.join(p.file_name().unwrap())).unwrap();
-        }
-    }
-}
+mod common;
+use common::{copy_dir, fixture};
 
 /// fixtures/rig-chair-lights (independent Mitsuba render) with lightcal/ standing in for lights/.
 fn rig_chair() -> (tempfile::TempDir, Capture, GroundTruth) {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/rig-chair-lights");
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path();
-    std::fs::copy(src.join("capture.toml"), root.join("capture.toml")).unwrap();
-    std::fs::copy(src.join("ground.png"), root.join("ground.png")).unwrap();
-    copy_dir(&src.join("lightcal"), &root.join("lightcal"));
-    copy_dir(&src.join("lightcal"), &root.join("lights"));
-    copy_dir(&src.join("gt"), &root.join("gt"));
+    common::rig_chair_pins(root, true);
     let cap = Capture::load(root).unwrap();
     let truth = cap.ground_truth().unwrap().unwrap();
     (tmp, cap, truth)
@@ -105,21 +91,13 @@ fn light_errors(what: &str, cal: &umbra::calib::RigCalibration, truth: &GroundTr
 /// must be left out of the lightcal fit.
 #[test]
 fn rig_chair_shading_lights() {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/rig-chair-lights");
-    let masks = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/masks/rig-chair");
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path();
-    let toml = std::fs::read_to_string(src.join("capture.toml")).unwrap();
+    common::rig_chair_with_object(root);
+    let toml = std::fs::read_to_string(root.join("capture.toml")).unwrap();
     assert!(toml.contains("method = \"pins\""));
     std::fs::write(root.join("capture.toml"), toml.replace("method = \"pins\"", "method = \"shading\""))
         .unwrap();
-    std::fs::copy(src.join("ground.png"), root.join("ground.png")).unwrap();
-    for f in ["dark.png", "scene.png"] {
-        std::fs::copy(masks.join(f), root.join(f)).unwrap();
-    }
-    copy_dir(&src.join("lightcal"), &root.join("lightcal"));
-    copy_dir(&masks.join("lights"), &root.join("lights"));
-    copy_dir(&src.join("gt"), &root.join("gt"));
     let cap = Capture::load(root).unwrap();
     let truth = cap.ground_truth().unwrap().unwrap();
     let cal = calibrate_rig(&cap, &RigOptions::default()).unwrap();
@@ -137,7 +115,7 @@ fn rig_chair_shading_lights() {
 /// intrinsics from calib/, board pose from ground.png, lights from lightcal/ pins.
 #[test]
 fn chair_fixture_pin_lights() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/chair");
+    let root = fixture("chair");
     let cap = Capture::load(&root).unwrap();
     let truth = cap.ground_truth().unwrap().unwrap();
     let cal = calibrate_rig(&cap, &RigOptions::default()).unwrap();
@@ -156,7 +134,7 @@ fn chair_fixture_pin_lights() {
 /// after every other light was tried.
 #[test]
 fn a_light_without_pin_shadows_is_named() {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/chair");
+    let src = fixture("chair");
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path();
     for f in ["capture.toml", "ground.png"] {

@@ -7,6 +7,8 @@ use umbra::capture::masks::{otsu, remove_specks, score_light, score_silhouette, 
 use umbra::capture::{image_io, Capture};
 use umbra::recon::input::rig_from_truth;
 
+mod common;
+
 fn grey(p: &Path) -> Vec<f32> {
     image_io::load_linear(p, Encoding::Linear).unwrap().to_grey().data
 }
@@ -40,38 +42,13 @@ fn chair_fixture_with_truth_rig() {
     assert!(f >= 0.95, "worst confident fraction {f}");
 }
 
-fn copy_dir(src: &Path, dst: &Path) {
-    std::fs::create_dir_all(dst).unwrap();
-    for e in std::fs::read_dir(src).unwrap() {
-        let p = e.unwrap().path();
-        if p.is_dir() {
-            copy_dir(&p, &dst.join(p.file_name().unwrap()));
-        } else {
-            std::fs::copy(&p, dst.join(p.file_name().unwrap())).unwrap();
-        }
-    }
-}
-
-/// User + system CPU seconds of this process (Linux /proc; 0 elsewhere).
-fn cpu_seconds() -> f64 {
-    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else { return 0.0 };
-    // Fields after the parenthesised command name; utime and stime are the 12th and 13th.
-    let rest = stat.rsplit_once(')').map_or("", |r| r.1);
-    let f: Vec<f64> = rest.split_whitespace().skip(11).take(2).filter_map(|v| v.parse().ok()).collect();
-    // Clock ticks; 100 per second on Linux.
-    f.iter().sum::<f64>() / 100.0
-}
-
 /// rig-chair (independent Mitsuba path tracer: interreflections, 8-bit sRGB, noise, weak
 /// ambient), put together from fixtures/rig-chair-lights and fixtures/masks/rig-chair.
 #[test]
 fn rig_chair_path_traced() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("rig-chair");
-    copy_dir(Path::new("fixtures/rig-chair-lights"), &root);
-    std::fs::remove_file(root.join("SOURCE.md")).unwrap();
-    copy_dir(Path::new("fixtures/masks/rig-chair"), &root);
-    std::fs::remove_file(root.join("SOURCE.md")).unwrap();
+    common::rig_chair_with_object(&root);
     let cap = Capture::load(&root).unwrap();
     let (a, c, f) = scores(&cap, true);
     // Timing of the 16 masks of 512 x 512 (decoding included), best of 3: printed, not
@@ -79,10 +56,10 @@ fn rig_chair_path_traced() {
     let rig = rig_from_truth(&cap).unwrap();
     let (mut wall, mut cpu) = (f64::INFINITY, f64::INFINITY);
     for _ in 0..3 {
-        let (t0, c0) = (std::time::Instant::now(), cpu_seconds());
+        let (t0, c0) = (std::time::Instant::now(), umbra::bench::process_cpu_seconds().unwrap_or(0.0));
         threshold(&cap, Some(&rig), &MaskOptions::default()).unwrap();
         wall = wall.min(t0.elapsed().as_secs_f64());
-        cpu = cpu.min(cpu_seconds() - c0);
+        cpu = cpu.min(umbra::bench::process_cpu_seconds().unwrap_or(0.0) - c0);
     }
     eprintln!("rig-chair masks: worst {a:.4}, confident {c:.4} of {f:.4}; {wall:.3} s wall, {cpu:.2} s CPU");
     // Measured (truth rig): worst light 0.9955 (001; 0.9834 before the free-normal fit had an
@@ -140,17 +117,7 @@ fn deepshadow_cactus_thresholded_and_given() {
     // Thresholded from *_img.png against *_shadow1.png.
     std::fs::remove_dir_all(out.join("masks")).unwrap();
     let cap = Capture::load(&out).unwrap();
-    let rig = rig_from_truth(&cap).unwrap();
-    let obs = threshold(&cap, Some(&rig), &MaskOptions::default()).unwrap();
-    let worst = cap
-        .gt
-        .shadows
-        .iter()
-        .enumerate()
-        .map(|(i, s)| {
-            score_light(&obs.masks[i], &obs.confidence[i], &grey(&s.path), obs.width, obs.height, 1).agreement
-        })
-        .fold(1.0f64, f64::min);
+    let (worst, _, _) = scores(&cap, true);
     // Measured: worst 0.9960 (log-Otsu floor split; the free-normal fit gave 0.916).
     assert!(worst >= 0.99, "worst agreement {worst}");
 }
@@ -162,17 +129,7 @@ fn deepshadow_sine_surface_thresholded() {
     umbra::eval::deepshadow::import(Path::new("fixtures/deepshadow/sine_surface"), &out).unwrap();
     std::fs::remove_dir_all(out.join("masks")).unwrap();
     let cap = Capture::load(&out).unwrap();
-    let rig = rig_from_truth(&cap).unwrap();
-    let obs = threshold(&cap, Some(&rig), &MaskOptions::default()).unwrap();
-    let worst = cap
-        .gt
-        .shadows
-        .iter()
-        .enumerate()
-        .map(|(i, s)| {
-            score_light(&obs.masks[i], &obs.confidence[i], &grey(&s.path), obs.width, obs.height, 1).agreement
-        })
-        .fold(1.0f64, f64::min);
+    let (worst, _, _) = scores(&cap, true);
     // Measured: worst 0.9864 (issue 5 asks 0.98; the free-normal fit gave 0.750).
     assert!(worst >= 0.98, "worst agreement {worst}");
 }

@@ -5,24 +5,13 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::atomic::AtomicBool;
 
+mod common;
+use common::{copy_dir, fixture};
 use umbra::pipeline::{run, Quality, RunOptions, RunSummary, Settings, Silent, Stage, Status};
-
-fn copy_dir(src: &Path, dst: &Path) {
-    std::fs::create_dir_all(dst).unwrap();
-    for e in std::fs::read_dir(src).unwrap() {
-        let e = e.unwrap();
-        let to = dst.join(e.file_name());
-        if e.path().is_dir() {
-            copy_dir(&e.path(), &to);
-        } else {
-            std::fs::copy(e.path(), &to).unwrap();
-        }
-    }
-}
 
 fn chair_copy(tmp: &Path) -> PathBuf {
     let cap = tmp.join("chair");
-    copy_dir(&Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/chair"), &cap);
+    copy_dir(&fixture("chair"), &cap);
     cap
 }
 
@@ -139,7 +128,7 @@ fn run_cache_rerun_and_failure() {
 fn interrupted_run_resumes_with_the_unfinished_stages() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("out");
-    let cap = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/chair");
+    let cap = fixture("chair");
     let mut child = Command::new(env!("CARGO_BIN_EXE_umbra"))
         .args(["run", cap.to_str().unwrap(), "-o", out.to_str().unwrap(), "--quality", "draft", "-q"])
         .spawn()

@@ -191,7 +191,7 @@ fn reset_hwm() -> bool {
 }
 
 /// User + system CPU seconds of the whole process so far (all threads).
-fn cpu_seconds() -> Option<f64> {
+pub fn process_cpu_seconds() -> Option<f64> {
     // SAFETY: as in `maxrss_kib`.
     let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
     let rc = unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) };
@@ -216,10 +216,10 @@ struct MemStart {
 impl MemStart {
     fn now() -> Self {
         let rss_kib = status_kib("VmRSS");
-        MemStart { rss_kib, reset: reset_hwm(), cpu_s: cpu_seconds() }
+        MemStart { rss_kib, reset: reset_hwm(), cpu_s: process_cpu_seconds() }
     }
     fn cpu_since(&self) -> Option<f64> {
-        Some(cpu_seconds()? - self.cpu_s?)
+        Some(process_cpu_seconds()? - self.cpu_s?)
     }
     fn peak(&self) -> (Option<f64>, MemMethod) {
         if self.reset {
