@@ -654,9 +654,16 @@ fn order_board(
 
 /// Gradient-orthogonality refinement of one corner; returns the input when it diverges.
 fn refine_corner(gx: &Plane, gy: &Plane, p0: Vector2<f64>, half: usize) -> Vector2<f64> {
+    refine_iterations(gx, gy, p0, half).map_or(p0, |(q, _)| q)
+}
+
+/// The iterations of [`refine_corner`]: the last point and the length of the last step;
+/// `None` when the normal matrix is singular or the point leaves the window.
+fn refine_iterations(gx: &Plane, gy: &Plane, p0: Vector2<f64>, half: usize) -> Option<(Vector2<f64>, f64)> {
     let hw = half as f64;
     let inv2s2 = 1.0 / (hw * hw); // OpenCV's mask: exp(-(d / half)^2)
     let mut q = p0;
+    let mut step = f64::MAX;
     for _ in 0..30 {
         let mut a = Matrix2::zeros();
         let mut b = Vector2::zeros();
@@ -671,18 +678,17 @@ fn refine_corner(gx: &Plane, gy: &Plane, p0: Vector2<f64>, half: usize) -> Vecto
                 b += m * Vector2::new(x, y);
             }
         }
-        let Some(inv) = a.try_inverse() else { return p0 };
-        let qn = inv * b;
-        let step = (qn - q).norm();
+        let qn = a.try_inverse()? * b;
+        step = (qn - q).norm();
         q = qn;
-        if (q - p0).norm() > hw {
-            return p0;
+        if (q - p0).norm() > hw || !q.x.is_finite() {
+            return None;
         }
         if step < 1e-3 {
             break;
         }
     }
-    q
+    Some((q, step))
 }
 
 fn to_plane(img: &ImageF32) -> Result<Plane, CalibError> {
@@ -904,39 +910,10 @@ pub(crate) fn axis_angle_diff(a: f64, b: f64) -> f64 {
 }
 
 /// As [`refine_corner`], but `None` instead of the start when the refinement diverges or does
-/// not converge.
+/// not converge: a slow crawl after 30 steps is noise around the fixed point, a large step is
+/// not.
 fn refine_corner_opt(gx: &Plane, gy: &Plane, p0: Vector2<f64>, half: usize) -> Option<Vector2<f64>> {
-    let hw = half as f64;
-    let inv2s2 = 1.0 / (hw * hw);
-    let mut q = p0;
-    let mut last = f64::MAX;
-    for _ in 0..30 {
-        let mut a = Matrix2::zeros();
-        let mut b = Vector2::zeros();
-        for dy in -(half as i32)..=half as i32 {
-            for dx in -(half as i32)..=half as i32 {
-                let x = q.x + dx as f64;
-                let y = q.y + dy as f64;
-                let wgt = (-((dx * dx + dy * dy) as f64) * inv2s2).exp();
-                let g = Vector2::new(gx.sample(x, y) as f64, gy.sample(x, y) as f64);
-                let m = g * g.transpose() * wgt;
-                a += m;
-                b += m * Vector2::new(x, y);
-            }
-        }
-        let qn = a.try_inverse()? * b;
-        let step = (qn - q).norm();
-        q = qn;
-        if (q - p0).norm() > hw || !q.x.is_finite() {
-            return None;
-        }
-        if step < 1e-3 {
-            return Some(q);
-        }
-        last = step;
-    }
-    // A slow crawl after 30 steps is noise around the fixed point, a large step is not.
-    (last < 0.05).then_some(q)
+    refine_iterations(gx, gy, p0, half).filter(|&(_, last)| last < 0.05).map(|(q, _)| q)
 }
 
 fn gradients(p: &Plane) -> (Plane, Plane) {
