@@ -33,9 +33,9 @@ fn rig_chair_ground_and_pin_lights() {
     assert!(angle_deg < 0.1 && offset_mm < 0.5, "plane {angle_deg} deg {offset_mm} mm");
     let (median, worst, within) = light_errors("rig-chair", &cal, &truth);
     eprintln!("rig-chair: plane {angle_deg:.4} deg {offset_mm:.4} mm; {wall:.3} s");
-    // Measured: median 0.37 %, worst 1.49 % (light 011, whose short shadow beside its pin
-    // was hidden by too wide a pin mask before), 16/16 within 3 sigma (errors 0.2-0.8
-    // sigma); targets 1 %, 3 %, 14.
+    // Measured: median 0.39 %, worst 1.69 % (light 011, whose short shadow beside its pin
+    // was hidden by too wide a pin mask before), 16/16 within 3 sigma (errors up to 0.9
+    // sigma), with the linear-light corner refinement; targets 1 %, 3 %, 14.
     assert!(median <= 1.0, "median {median} %");
     assert!(worst <= 3.0, "worst {worst} %");
     assert!(within >= 14, "{within} of 16 within 3 sigma");
@@ -121,9 +121,9 @@ fn chair_fixture_pin_lights() {
     let cal = calibrate_rig(&cap, &RigOptions::default()).unwrap();
     assert_eq!(cal.lights.len(), 16);
     let (median, worst, within) = light_errors("chair", &cal, &truth);
-    // Measured: median 1.51 %, worst 7.3 % (light 009, 75 degrees up: pin 0's 3.7 mm
-    // shadow is under its base, 2 pins left with shadows of about 8 px), 16/16 within 3
-    // sigma (errors 0.3-1.05 sigma). A quarter of rig-chair's resolution, so
+    // Measured: median 0.73 %, worst 7.2 % (light 011, high: pin 0's shadow is under its
+    // base, 2 pins left with shadows of about 8 px), 16/16 within 3
+    // sigma (errors up to 0.96 sigma). A quarter of rig-chair's resolution, so
     // looser bounds than the 1 % / 3 % (which are for rig-chair).
     assert!(median <= 2.0, "median {median} %");
     assert!(worst <= 9.0, "worst {worst} %");
