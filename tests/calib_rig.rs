@@ -104,7 +104,7 @@ fn rig_chair_shading_lights() {
     let (median, worst, within) = light_errors("rig-chair shading", &cal, &truth);
     // Measured: median 0.63 %, worst 0.99 %, 16/16 within 3 sigma with the true intrinsics
     // of this fixture (`umbra calibrate` on the whole rig-chair, intrinsics from its photos:
-    // 0.87 % / 1.05 %; before the chair's pixels of the dark frame were left out: 3.37 % /
+    // 0.61 % / 0.99 %; before the chair's pixels of the dark frame were left out: 3.37 % /
     // 3.53 % / 0 of 16). Issue 4 asks a median of 3 %.
     assert!(median <= 1.5, "median {median} %");
     assert!(worst <= 2.0, "worst {worst} %");
