@@ -457,37 +457,27 @@ fn fit_shared(obs: &[Vec<Obs>], start: &[ShadingFit]) -> Result<Vec<ShadingFit>,
     let (mut w, mut sigmas) = weights_of(&pos, ln_s);
     for _ in 0..IRLS_ROUNDS {
         let (pos0, s0) = (pos.clone(), ln_s);
-        let mut cost = joint_cost(&pos, ln_s, obs, &w)
+        let cost = joint_cost(&pos, ln_s, obs, &w)
             .ok_or_else(|| CalibError::Solve("shading: a light below the board".into()))?;
-        let mut lambda = 1e-3;
-        for _ in 0..LM_ITERS {
-            let blocks: Vec<JointBlock> =
-                obs.par_iter().zip(&pos).zip(&w).map(|((o, q), wk)| joint_block(q, ln_s, o, wk)).collect();
-            let mut improved = false;
-            for _ in 0..10 {
-                let Some((d_pos, d_s)) = joint_step(&blocks, lambda) else {
-                    lambda *= 10.0;
-                    continue;
-                };
-                let pos_n: Vec<Vector3<f64>> = pos.iter().zip(&d_pos).map(|(q, d)| q + d).collect();
-                let step = d_pos.iter().map(|d| d.norm_squared()).sum::<f64>() + d_s * d_s;
-                match joint_cost(&pos_n, ln_s + d_s, obs, &w) {
-                    Some(c) if c <= cost => {
-                        let done = cost - c < 1e-12 * cost.max(1e-30) || step.sqrt() < 1e-12;
-                        pos = pos_n;
-                        ln_s += d_s;
-                        cost = c;
-                        lambda = (lambda * 0.3).max(1e-9);
-                        improved = !done;
-                        break;
-                    }
-                    _ => lambda *= 10.0,
-                }
-            }
-            if !improved {
-                break;
-            }
-        }
+        let blocks_at = |(pos, ln_s): &(Vec<Vector3<f64>>, f64)| -> Option<Vec<JointBlock>> {
+            Some(obs.par_iter().zip(pos).zip(&w).map(|((o, q), wk)| joint_block(q, *ln_s, o, wk)).collect())
+        };
+        let apply = |(pos, ln_s): &(Vec<Vector3<f64>>, f64), (d_pos, d_s): &(Vec<Vector3<f64>>, f64)| {
+            let pos_n: Vec<Vector3<f64>> = pos.iter().zip(d_pos).map(|(q, d)| q + d).collect();
+            let len = (d_pos.iter().map(|d| d.norm_squared()).sum::<f64>() + d_s * d_s).sqrt();
+            ((pos_n, ln_s + d_s), len)
+        };
+        let ((pos_n, ln_s_n), cost, _) = super::lm::damped(
+            (pos, ln_s),
+            cost,
+            LM_ITERS,
+            blocks_at,
+            |blocks, lambda| joint_step(blocks, lambda),
+            apply,
+            |(pos, ln_s)| joint_cost(pos, *ln_s, obs, &w),
+        )
+        .ok_or_else(|| CalibError::Solve("shading: the joint fit stopped".into()))?;
+        (pos, ln_s) = (pos_n, ln_s_n);
         (w, sigmas) = weights_of(&pos, ln_s);
         tracing::debug!("shading joint round: scale {:.5} cost {cost:.4}", ln_s.exp());
         let moved = pos.iter().zip(&pos0).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
@@ -598,9 +588,7 @@ pub fn fit_capture(
     } else {
         ShadingSource::Lights
     };
-    // `lightcal/` has no object, but the dark frame is taken with the object in place
-    // (`dark.<ext>`: every light off, the fixed view): where the object is seen, `L - dark`
-    // takes the object's ambient from the board's, so those pixels are excluded as well.
+    // The dark frame has the object in it (see above), so even `lightcal/` needs the silhouette.
     let needs_silhouette = source == ShadingSource::Lights || cap.dark.is_some();
     let sil = if needs_silhouette {
         crate::capture::masks::silhouette(cap, None)
