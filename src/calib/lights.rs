@@ -571,16 +571,14 @@ fn dir_residuals(x: &[f64], pins: &[PinSpec], sh: &[PinShadow]) -> Vec<f64> {
     r
 }
 
-/// Damped Gauss-Newton on a numerical Jacobian; returns the solution, `(J^T J)^-1` and the
-/// final residuals.
+/// Levenberg-Marquardt ([`super::lm::damped`]) on a numerical Jacobian; returns the solution,
+/// `(J^T J)^-1` and the final residuals.
 fn gauss_newton<const N: usize>(
     x0: [f64; N],
     f: impl Fn(&[f64; N]) -> Vec<f64>,
 ) -> Option<([f64; N], nalgebra::DMatrix<f64>, Vec<f64>)> {
-    let mut x = x0;
-    let mut r = f(&x);
-    let mut cost: f64 = r.iter().map(|v| v * v).sum();
-    let mut lambda = 1e-4;
+    let r0 = f(&x0);
+    let cost: f64 = r0.iter().map(|v| v * v).sum();
     let jac = |x: &[f64; N]| -> nalgebra::DMatrix<f64> {
         let m = f(x).len();
         let mut j = nalgebra::DMatrix::zeros(m, N);
@@ -596,41 +594,34 @@ fn gauss_newton<const N: usize>(
         }
         j
     };
-    for _ in 0..60 {
-        let j = jac(&x);
-        let jtj = j.transpose() * &j;
-        let jtr = j.transpose() * nalgebra::DVector::from_vec(r.clone());
-        let mut improved = false;
-        for _ in 0..12 {
+    // The state carries its residuals, so each trial point is evaluated once.
+    let ((x, r), _, _) = super::lm::damped(
+        (x0, r0),
+        cost,
+        60,
+        &super::lm::Damping { start: 1e-4, tries: 12, min: 1e-12, min_step: 0.0 },
+        |(x, r): &([f64; N], Vec<f64>)| {
+            let j = jac(x);
+            let jtj = j.transpose() * &j;
+            let jtr = j.transpose() * nalgebra::DVector::from_column_slice(r);
+            Some((jtj, jtr))
+        },
+        |(jtj, jtr), lambda| {
             let mut a = jtj.clone();
             for k in 0..N {
                 a[(k, k)] += lambda * jtj[(k, k)].max(1e-12);
             }
-            let Some(step) = a.lu().solve(&(-&jtr)) else {
-                lambda *= 10.0;
-                continue;
-            };
-            let mut xn = x;
+            a.lu().solve(&(-jtr))
+        },
+        |(x, _), step| {
+            let mut xn = *x;
             for k in 0..N {
                 xn[k] += step[k];
             }
-            let rn = f(&xn);
-            let cn: f64 = rn.iter().map(|v| v * v).sum();
-            if cn.is_finite() && cn <= cost {
-                let small = cost - cn <= 1e-12 * cost.max(1e-30);
-                x = xn;
-                r = rn;
-                cost = cn;
-                lambda = (lambda * 0.3).max(1e-12);
-                improved = !small;
-                break;
-            }
-            lambda *= 10.0;
-        }
-        if !improved {
-            break;
-        }
-    }
+            ((xn, f(&xn)), step.norm())
+        },
+        |(_, r)| Some(r.iter().map(|v| v * v).sum::<f64>()).filter(|c| c.is_finite()),
+    )?;
     let j = jac(&x);
     let inv = (j.transpose() * &j).try_inverse()?;
     Some((x, inv, r))

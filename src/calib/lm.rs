@@ -3,8 +3,8 @@
 //! Damping multiplies the diagonal of `J^T J` by `1 + lambda` (scale-invariant per
 //! parameter); a step is taken only if it does not raise the cost, and the solve stops when
 //! no damping in ten tries lowers it, or a step changes the cost by under 1e-12 relative.
-//! The larger problems (intrinsics with every view's pose, the joint shading fit) keep their
-//! own sparse-structured solvers.
+//! [`damped`] is that loop for any parameter type: the joint shading fit runs it with its own
+//! Schur-complement step; intrinsics (every view's pose) keep their own sparse solver.
 
 use nalgebra::{SMatrix, SVector};
 
@@ -31,6 +31,7 @@ pub(crate) fn minimise<const N: usize>(
         x,
         cost,
         iters,
+        &Damping::default(),
         normal_equations,
         |(jtj, jtr), lambda| {
             let mut a = *jtj;
@@ -45,26 +46,43 @@ pub(crate) fn minimise<const N: usize>(
     Some(LmResult { x, cost, jtj: last.map_or_else(SMatrix::zeros, |(jtj, _)| jtj) })
 }
 
+/// The damping schedule of [`damped`]: `lambda` starts at `start`, is multiplied by 10 after
+/// each rejected step (up to `tries` per iteration) and by 0.3 after an accepted one, down to
+/// `min`. An accepted step shorter than `min_step` also ends the solve.
+pub(crate) struct Damping {
+    pub start: f64,
+    pub tries: usize,
+    pub min: f64,
+    pub min_step: f64,
+}
+
+impl Default for Damping {
+    fn default() -> Self {
+        Self { start: 1e-3, tries: 10, min: 1e-9, min_step: 1e-12 }
+    }
+}
+
 /// The damping loop of [`minimise`] for any parameters `X`: per iteration `linearise` once
 /// (`None` aborts), then `solve` for a step under damping `lambda` (`None`: raise it) and
 /// `apply` it (the new parameters and the step's length). Returns the parameters, their
 /// cost and the last linearisation (at the start of its step). The joint shading fit uses it
-/// with its own Schur-complement step.
+/// with its own Schur-complement step, the pin lights with a numerical Jacobian.
 pub(crate) fn damped<X, L, S>(
     mut x: X,
     mut cost: f64,
     iters: usize,
+    damping: &Damping,
     linearise: impl Fn(&X) -> Option<L>,
     solve: impl Fn(&L, f64) -> Option<S>,
     apply: impl Fn(&X, &S) -> (X, f64),
     cost_at: impl Fn(&X) -> Option<f64>,
 ) -> Option<(X, f64, Option<L>)> {
-    let mut lambda = 1e-3;
+    let mut lambda = damping.start;
     let mut last = None;
     for _ in 0..iters {
         let lin = linearise(&x)?;
         let mut improved = false;
-        for _ in 0..10 {
+        for _ in 0..damping.tries {
             let Some(step) = solve(&lin, lambda) else {
                 lambda *= 10.0;
                 continue;
@@ -72,10 +90,10 @@ pub(crate) fn damped<X, L, S>(
             let (xn, step_len) = apply(&x, &step);
             match cost_at(&xn) {
                 Some(c) if c <= cost => {
-                    let done = cost - c < 1e-12 * cost.max(1e-30) || step_len < 1e-12;
+                    let done = cost - c < 1e-12 * cost.max(1e-30) || step_len < damping.min_step;
                     x = xn;
                     cost = c;
-                    lambda = (lambda * 0.3).max(1e-9);
+                    lambda = (lambda * 0.3).max(damping.min);
                     improved = !done;
                     break;
                 }
