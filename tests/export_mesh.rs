@@ -303,6 +303,12 @@ fn largest_component_and_size_filter() {
     let (only_big, cs) = filter_components(&m, Components::AtLeast(small_tris + 1));
     assert_eq!(cs.kept, 1);
     assert_eq!(only_big.triangles.len(), big.triangles.len());
+    // Area ratio (0.2 / 0.45)^2 = 0.2: the small sphere holds about a fifth of the big one's
+    // triangles, so a 10 % share keeps it and a 30 % share drops it.
+    let share = small_tris as f64 / big.triangles.len() as f64;
+    assert!((0.15..0.25).contains(&share), "triangle share {share}");
+    assert_eq!(filter_components(&m, Components::Significant(0.1)).1.kept, 2);
+    assert_eq!(filter_components(&m, Components::Significant(0.3)).1.kept, 1);
 }
 
 #[test]

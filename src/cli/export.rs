@@ -17,7 +17,8 @@ pub struct Args {
     /// Resample the SDF to N samples along its longest axis before meshing.
     #[arg(long, value_name = "N")]
     pub resolution: Option<usize>,
-    /// Keep every connected component, not only the largest.
+    /// Keep every connected component, not only the large ones (by default those with at
+    /// least 5 % of the largest one's triangles).
     #[arg(long)]
     pub all_components: bool,
     /// Keep every component with at least this many triangles (implies several components).
@@ -43,7 +44,7 @@ pub fn run(a: Args) -> Result<()> {
     let components = match (a.all_components, a.min_component) {
         (true, _) => Components::AtLeast(0),
         (false, Some(n)) => Components::AtLeast(n),
-        (false, None) => Components::Largest,
+        (false, None) => Components::Significant(umbra::export::marching::SIGNIFICANT_SHARE),
     };
     let opts = ExportOptions {
         formats,

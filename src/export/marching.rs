@@ -375,13 +375,24 @@ fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
 }
 
 /// Which connected components to keep.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Components {
     /// Only the one with the most triangles (the first of them on a tie).
     Largest,
     /// Every component with at least this many triangles (0: all).
     AtLeast(usize),
+    /// Every component with at least this fraction of the largest one's triangles. A thin
+    /// part that the reconstruction cut in two (a knot's tube at a crossing) keeps both
+    /// halves, while floaters (a few hundred triangles against tens of thousands) go.
+    Significant(f64),
 }
+
+/// The default share of the largest component a kept component needs. Measured on
+/// fixtures/knot (`umbra recon --gt-masks`, then `umbra export --all-components`): the
+/// second piece of the tube is 7.6 % (68 % with silhouette blending) of the largest, the
+/// biggest floater 3.5 %; keeping the second piece lowers the Chamfer distance from 2.22 to
+/// 1.97 mm.
+pub const SIGNIFICANT_SHARE: f64 = 0.05;
 
 /// Component statistics.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -430,6 +441,11 @@ pub fn filter_components(mesh: &Mesh, which: Components) -> (Mesh, ComponentStat
             k
         }
         Components::AtLeast(m) => tri_count.iter().map(|&c| c > 0 && c >= m).collect(),
+        Components::Significant(share) => {
+            let largest = tri_count.iter().copied().max().unwrap_or(0);
+            let m = ((largest as f64 * share).ceil() as usize).max(1);
+            tri_count.iter().map(|&c| c >= m).collect()
+        }
     };
     let kept = keep_root.iter().filter(|&&k| k).count();
     let mut remap = vec![u32::MAX; n];

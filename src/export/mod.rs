@@ -118,7 +118,7 @@ impl Default for ExportOptions {
         ExportOptions {
             formats: MeshFormat::ALL.to_vec(),
             resolution: None,
-            components: Components::Largest,
+            components: Components::Significant(marching::SIGNIFICANT_SHARE),
             clip_ground: true,
             maps: true,
         }

@@ -121,6 +121,14 @@ pub struct ReconConfig {
     /// Without a ground plane: the initial surface faces the camera this many bound radii
     /// behind the bound's centre (negative: in front).
     pub start_offset: f64,
+    /// Blend the visibility of silhouette pixels by the object's share of the pixel, so the
+    /// outline gets gradient ([`Edge`]). Only with a ground plane.
+    #[serde(default = "default_true")]
+    pub silhouette_blend: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 impl Default for ReconConfig {
@@ -143,6 +151,7 @@ impl Default for ReconConfig {
             w_shrink: 200.0,
             hidden_margin_voxels: 3.0,
             start_offset: 0.0,
+            silhouette_blend: true,
         }
     }
 }
@@ -192,6 +201,27 @@ struct Hit {
     pixel: u32,
     x: [f64; 3],
     on_object: bool,
+    /// Set on silhouette pixels: the pixel sees both the object and the ground.
+    edge: Option<Edge>,
+}
+
+/// A pixel on the object's outline over the ground (`docs/recon.md`, silhouette pixels).
+/// Its visibility is the area-weighted blend `a V(object point) + (1 - a) V(ground point)`,
+/// with the object's share of the pixel `a = clamp(1/2 - f_min / w, 0, 1)`: `f_min` the
+/// field's minimum along the camera ray near the outline (> 0: the ray passes outside,
+/// < 0: it cuts through) and `w` the pixel's width at that depth. `a` depends on the grid
+/// through `f_min` (the envelope theorem: d f_min / d theta = d f / d theta at the minimum),
+/// so the outline's position gets gradient from the pixels it half covers.
+#[derive(Clone, Copy, Debug)]
+struct Edge {
+    /// The other visible point (the ground for an object hit, the object for a ground hit).
+    other: [f64; 3],
+    /// Object share of the pixel.
+    a: f32,
+    /// Where the camera ray passes closest to the surface.
+    x_min: [f64; 3],
+    /// 1 / pixel width at `x_min`.
+    inv_w: f32,
 }
 
 /// World-frame camera rays of all pixels (pixel centres), with the camera centre.
@@ -238,13 +268,95 @@ fn hits(grid: &SdfGrid, input: &ReconInput, cam: &Vector3<f64>, rays: &[Option<V
             });
             if let Some(t) = meets.then(|| render::first_hit(grid, o, dd, step, limit)).flatten() {
                 let x = cam + d * t;
-                return Some(Hit { pixel: p as u32, x: [x.x, x.y, x.z], on_object: true });
+                return Some(Hit { pixel: p as u32, x: [x.x, x.y, x.z], on_object: true, edge: None });
             }
             let t = t_ground?;
             let x = cam + d * t;
-            Some(Hit { pixel: p as u32, x: [x.x, x.y, 0.0], on_object: false })
+            Some(Hit { pixel: p as u32, x: [x.x, x.y, 0.0], on_object: false, edge: None })
         })
         .collect()
+}
+
+/// Marks the silhouette pixels of `list` (object hits with a ground neighbour and ground hits
+/// with an object neighbour, 4-connected) with their [`Edge`]. Only with a ground plane: the
+/// ground is the background the blend needs.
+fn add_edges(
+    grid: &SdfGrid,
+    input: &ReconInput,
+    cam: &Vector3<f64>,
+    rays: &[Option<Vector3<f64>>],
+    list: &mut [Hit],
+) {
+    if !world_ground(&input.rig) {
+        return;
+    }
+    let (w, h) = (input.width as usize, input.height as usize);
+    let mut at = vec![u32::MAX; w * h];
+    for (i, hit) in list.iter().enumerate() {
+        at[hit.pixel as usize] = i as u32;
+    }
+    let inv_f = 1.0 / input.rig.camera.fx.max(input.rig.camera.fy);
+    let reach = 3.0 * grid.voxel;
+    let snapshot: Vec<Hit> = list.to_vec();
+    list.par_iter_mut().for_each(|hit| {
+        let p = hit.pixel as usize;
+        let (x, y) = (p % w, p / w);
+        let mut other: Option<Hit> = None;
+        for (nx, ny) in [(x.wrapping_sub(1), y), (x + 1, y), (x, y.wrapping_sub(1)), (x, y + 1)] {
+            if nx >= w || ny >= h {
+                continue;
+            }
+            let j = at[ny * w + nx];
+            if j != u32::MAX && snapshot[j as usize].on_object != hit.on_object {
+                other = Some(snapshot[j as usize]);
+                break;
+            }
+        }
+        let (Some(nb), Some(d)) = (other, rays[p]) else { return };
+        let o = [cam.x, cam.y, cam.z];
+        let dd = [d.x, d.y, d.z];
+        let t_of = |q: &[f64; 3]| (Vector3::from(*q) - cam).dot(&d);
+        let t_ground = if d.z < -1e-12 { -cam.z / d.z } else { f64::INFINITY };
+        // Search around the object's depth: this pixel's own hit, or its neighbour's.
+        let t_obj = if hit.on_object { t_of(&hit.x) } else { t_of(&nb.x) };
+        let (t0, t1) = ((t_obj - reach).max(0.0), (t_obj + reach).min(t_ground));
+        if t1 <= t0 {
+            return;
+        }
+        let c = render::closest_approach(grid, o, dd, t0, t1, 13);
+        // A minimum at the window's end is no graze: the field still falls there, toward
+        // some other part of the surface, and pulling it down would grow a floater.
+        let margin = 0.05 * (t1 - t0);
+        if c.t < t0 + margin || c.t > t1 - margin {
+            return;
+        }
+        let x_min = cam + d * c.t;
+        // The pixel's width, but at least a voxel: the grid cannot place an outline finer than
+        // that, and a transition narrower than a voxel gives gradient to almost no pixel at
+        // the coarse levels. Measured (`umbra bench recon fixtures/chair fixtures/knot`):
+        // pixel width alone, chair normal MAE 14.6 deg / knot 20.8; at least a voxel, 14.4 / 21.0
+        // with chair depth L1 0.67 % instead of 0.70 %.
+        let width = (c.t * inv_f).max(grid.voxel);
+        let a = (0.5 - c.f as f64 / width).clamp(0.0, 1.0) as f32;
+        if a <= 0.0 || a >= 1.0 {
+            return;
+        }
+        let other = if hit.on_object {
+            if !t_ground.is_finite() {
+                return;
+            }
+            let g = cam + d * t_ground;
+            [g.x, g.y, 0.0]
+        } else {
+            // The surface point nearest the ray's closest approach.
+            let (f, gf) = grid.eval_grad([x_min.x, x_min.y, x_min.z]);
+            let n = Vector3::new(gf[0] as f64, gf[1] as f64, gf[2] as f64);
+            let n = if n.norm() > 1e-9 { n.normalize() } else { return };
+            let q = x_min - n * f as f64;
+            [q.x, q.y, q.z]
+        };
+        hit.edge = Some(Edge { other, a, x_min: [x_min.x, x_min.y, x_min.z], inv_w: (1.0 / width) as f32 });
+    });
 }
 
 /// Builds the sparse grid from dense samples: blocks with any sample below `band` are stored.
@@ -771,6 +883,9 @@ pub fn reconstruct_with(
                     }
                 }
                 hit_list = hits(&g, input, &cam, &rays);
+                if cfg.silhouette_blend {
+                    add_edges(&g, input, &cam, &rays, &mut hit_list);
+                }
                 if w_shrink > 0.0 {
                     hidden = hidden_samples(&g, input, &cam, &hit_list, cfg.hidden_margin_voxels * voxel);
                 }
@@ -806,13 +921,25 @@ pub fn reconstruct_with(
                 .map(|part| {
                     let mut grad = vec![0.0f32; g.values.len()];
                     let mut samples: Vec<RaySample> = Vec::new();
+                    let mut samples_other: Vec<RaySample> = Vec::new();
                     let (mut loss, mut agree, mut wsum) = (0.0f64, 0usize, 0.0f64);
                     for &(hi, j) in part {
                         let h = hit_list[hi as usize];
                         let x = Vector3::from(h.x);
-                        let (dir, dist) = toward(&lights_world[j as usize], &x);
+                        let light = &lights_world[j as usize];
+                        let (dir, dist) = toward(light, &x);
                         let l = [dir.x, dir.y, dir.z];
-                        let vis = render::shadow_forward(&g, h.x, l, dist, &op, &mut samples);
+                        let vis_self = render::shadow_forward(&g, h.x, l, dist, &op, &mut samples);
+                        // Silhouette pixel: blend with the other visible point by area.
+                        let other = h.edge.map(|e| {
+                            let (dir2, dist2) = toward(light, &Vector3::from(e.other));
+                            let l2 = [dir2.x, dir2.y, dir2.z];
+                            let v2 = render::shadow_forward(&g, e.other, l2, dist2, &op, &mut samples_other);
+                            let share = if h.on_object { e.a } else { 1.0 - e.a };
+                            (e, share, v2, l2, dist2)
+                        });
+                        let share = other.map_or(1.0, |o| o.1);
+                        let vis = share * vis_self + other.map_or(0.0, |o| (1.0 - o.1) * o.2);
                         let m = input.masks[j as usize][h.pixel as usize];
                         let conf = input.confidence.as_ref().map_or(1.0, |c| c[j as usize][h.pixel as usize]);
                         let w = conf * if h.on_object { cfg.w_object_rays } else { 1.0 };
@@ -822,15 +949,31 @@ pub fn reconstruct_with(
                         if (vis > 0.5) == (m > 0.5) {
                             agree += 1;
                         }
-                        let dl_dx = render::shadow_backward(
-                            &g,
-                            l,
-                            dist,
-                            &op,
-                            &samples,
-                            w * dv / batch.len() as f32,
-                            &mut grad,
-                        );
+                        let g_vis = w * dv / batch.len() as f32;
+                        let dl_dx =
+                            render::shadow_backward(&g, l, dist, &op, &samples, g_vis * share, &mut grad);
+                        if let Some((e, share, v2, l2, dist2)) = other {
+                            render::shadow_backward(
+                                &g,
+                                l2,
+                                dist2,
+                                &op,
+                                &samples_other,
+                                g_vis * (1.0 - share),
+                                &mut grad,
+                            );
+                            // d V / d a = V(object) - V(ground); d a / d theta = -w_k(x_min) / width.
+                            let (v_obj, v_ground) = if h.on_object { (vis_self, v2) } else { (v2, vis_self) };
+                            if let Some(st) = g.stencil(e.x_min) {
+                                let coef = -g_vis * (v_obj - v_ground) * e.inv_w;
+                                let wk = st.weights();
+                                for k in 0..8 {
+                                    if st.index[k] != usize::MAX {
+                                        grad[st.index[k]] += coef * wk[k];
+                                    }
+                                }
+                            }
+                        }
                         if h.on_object && cfg.surface_gradient {
                             if let Some(d) = rays[h.pixel as usize] {
                                 render::scatter_surface_point(

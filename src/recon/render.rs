@@ -277,9 +277,84 @@ pub fn first_hit(grid: &SdfGrid, o: [f64; 3], d: [f64; 3], step: f64, t_limit: f
     None
 }
 
+/// Where a camera ray passes closest to the surface near a silhouette: the ray parameter
+/// and the field value there (positive: the ray passes outside, negative: it cuts through).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Closest {
+    /// Ray parameter of the minimum.
+    pub t: f64,
+    /// Field value at the minimum.
+    pub f: f32,
+}
+
+/// The minimum of the field along a ray within `[t0, t1]`, searched on `n` samples then
+/// refined by golden-section search on the bracket around the best sample. The field along a
+/// ray that grazes a smooth surface is unimodal near the graze, which is all that is asked.
+pub fn closest_approach(grid: &SdfGrid, o: [f64; 3], d: [f64; 3], t0: f64, t1: f64, n: usize) -> Closest {
+    let at = |t: f64| grid.eval([o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]]);
+    let n = n.max(2);
+    let h = (t1 - t0) / (n - 1) as f64;
+    let (mut best_t, mut best_f) = (t0, at(t0));
+    for i in 1..n {
+        let t = t0 + h * i as f64;
+        let f = at(t);
+        if f < best_f {
+            (best_t, best_f) = (t, f);
+        }
+    }
+    let (mut a, mut b) = ((best_t - h).max(t0), (best_t + h).min(t1));
+    let r = 0.618_033_988_749_894_8;
+    let (mut c, mut e) = (b - r * (b - a), a + r * (b - a));
+    let (mut fc, mut fe) = (at(c), at(e));
+    for _ in 0..16 {
+        if fc < fe {
+            (b, e, fe) = (e, c, fc);
+            c = b - r * (b - a);
+            fc = at(c);
+        } else {
+            (a, c, fc) = (c, e, fe);
+            e = a + r * (b - a);
+            fe = at(e);
+        }
+    }
+    let (t, f) = if fc < fe { (c, fc) } else { (e, fe) };
+    if f < best_f {
+        Closest { t, f }
+    } else {
+        Closest { t: best_t, f: best_f }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn closest_approach_finds_the_graze_and_its_envelope_derivative() {
+        let g = blob();
+        // A ray passing 0.02 outside the blob's top (the blob: centre (0.1, 0, -0.05),
+        // radius 0.45 stretched in y by 1 / 1.3): z = -0.05 + 0.47, along x.
+        let o = [-0.8, 0.0, 0.42];
+        let d = [1.0, 0.0, 0.0];
+        let c = closest_approach(&g, o, d, 0.0, 1.8, 13);
+        // Trilinear error of a sphere of radius 0.45 at voxel 0.065: a few 1e-3.
+        assert!((c.t - 0.9).abs() < 0.05, "t {}", c.t);
+        assert!((c.f - 0.02).abs() < 0.006, "f {}", c.f);
+        // Envelope theorem: d f_min / d theta_k = w_k(x_min).
+        let x = [o[0] + c.t * d[0], o[1], o[2]];
+        let st = g.stencil(x).expect("inside the grid");
+        let w = st.weights();
+        for k in 0..8 {
+            if st.index[k] == usize::MAX || w[k] < 0.05 {
+                continue;
+            }
+            let mut gp = g.clone();
+            gp.values[st.index[k]] += 1e-3;
+            let cp = closest_approach(&gp, o, d, 0.0, 1.8, 13);
+            let fd = (cp.f - c.f) / 1e-3;
+            assert!((fd - w[k]).abs() < 0.05, "corner {k}: finite difference {fd}, weight {}", w[k]);
+        }
+    }
 
     fn blob() -> SdfGrid {
         SdfGrid::from_fn([-1.0; 3], 2.0 / 31.0, [32; 3], 0.5, "board", |p| {
