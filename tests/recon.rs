@@ -137,3 +137,24 @@ fn resumed_checkpoint(inp: &recon::ReconInput, cfg: &ReconConfig) -> Checkpoint 
         Outcome::Done(_) => panic!("a set cancel flag stops at step 0"),
     }
 }
+
+#[test]
+fn downsampled_view_keeps_rays_and_averages_masks() {
+    let cap = fixture();
+    let inp = input::from_capture(&cap, MaskSource::Truth).unwrap();
+    for k in [2usize, 3] {
+        let d = recon::downsample_input(&inp, k);
+        assert_eq!((d.width, d.height), (inp.width / k as u32, inp.height / k as u32));
+        for (u, v) in [(0usize, 0usize), (17, 9), (d.width as usize - 1, d.height as usize - 1)] {
+            // The coarse pixel's ray is the ray through its block's centre.
+            let centre = ((k * u) as f64 + (k as f64 - 1.0) / 2.0, (k * v) as f64 + (k as f64 - 1.0) / 2.0);
+            let coarse = d.rig.camera.pixel_ray(u as f64, v as f64).unwrap();
+            let fine = inp.rig.camera.pixel_ray(centre.0, centre.1).unwrap();
+            assert!((coarse - fine).norm() < 1e-12, "k {k} pixel ({u}, {v})");
+            let w = inp.width as usize;
+            let mean: f32 = (0..k * k).map(|i| inp.masks[3][(k * v + i / k) * w + k * u + i % k]).sum::<f32>()
+                / (k * k) as f32;
+            assert!((d.masks[3][v * d.width as usize + u] - mean).abs() < 1e-6);
+        }
+    }
+}

@@ -125,6 +125,11 @@ pub struct ReconConfig {
     /// outline gets gradient ([`Edge`]). Only with a ground plane.
     #[serde(default = "default_true")]
     pub silhouette_blend: bool,
+    /// Image downsampling factor at each level. The masks are box-filtered over k x k
+    /// pixels, so a coarse grid fits soft shadows it can represent, and each camera-ray
+    /// update costs 1 / k^2. Empty: chosen per level by [`auto_image_scale`].
+    #[serde(default)]
+    pub image_scales: Vec<usize>,
 }
 
 fn default_true() -> bool {
@@ -152,6 +157,7 @@ impl Default for ReconConfig {
             hidden_margin_voxels: 3.0,
             start_offset: 0.0,
             silhouette_blend: true,
+            image_scales: Vec::new(),
         }
     }
 }
@@ -222,6 +228,78 @@ struct Edge {
     x_min: [f64; 3],
     /// 1 / pixel width at `x_min`.
     inv_w: f32,
+}
+
+/// The input seen at 1 / `k` of the resolution: pixel (u, v) covers the full-resolution
+/// pixels k u .. k u + k - 1 (a partial last row or column is dropped), its ray passes
+/// through their centre, its mask and confidence are their means, its silhouette their union.
+/// The camera keeps its distortion (in normalised coordinates) with `f / k` and
+/// `c' = (c - (k - 1) / 2) / k`.
+pub fn downsample_input(input: &ReconInput, k: usize) -> ReconInput {
+    let k = k.max(1);
+    let (w, h) = (input.width as usize, input.height as usize);
+    let (wd, hd) = ((w / k).max(1), (h / k).max(1));
+    let mut rig = input.rig.clone();
+    let c = &mut rig.camera;
+    let kf = k as f64;
+    c.fx /= kf;
+    c.fy /= kf;
+    c.cx = (c.cx - (kf - 1.0) / 2.0) / kf;
+    c.cy = (c.cy - (kf - 1.0) / 2.0) / kf;
+    c.width = wd as u32;
+    c.height = hd as u32;
+    let box_mean = |src: &[f32]| -> Vec<f32> {
+        (0..wd * hd)
+            .map(|p| {
+                let (u, v) = (p % wd, p / wd);
+                let mut sum = 0.0f32;
+                for y in v * k..(v * k + k).min(h) {
+                    for x in u * k..(u * k + k).min(w) {
+                        sum += src[y * w + x];
+                    }
+                }
+                sum / (k * k) as f32
+            })
+            .collect()
+    };
+    let silhouette = input.silhouette.as_ref().map(|s| {
+        (0..wd * hd)
+            .map(|p| {
+                let (u, v) = (p % wd, p / wd);
+                (v * k..(v * k + k).min(h)).any(|y| (u * k..(u * k + k).min(w)).any(|x| s[y * w + x]))
+            })
+            .collect()
+    });
+    ReconInput {
+        rig,
+        width: wd as u32,
+        height: hd as u32,
+        masks: input.masks.par_iter().map(|m| box_mean(m)).collect(),
+        confidence: input.confidence.as_ref().map(|cs| cs.par_iter().map(|c| box_mean(c)).collect()),
+        silhouette,
+    }
+}
+
+/// Image downsampling for a level of voxel size `voxel`: about one image pixel per 1.5
+/// voxels (rounded), with a ground plane; none without. Measured (`umbra recon CAPTURE
+/// --gt-masks --set image_scales=[..]`, depth L1 / normal MAE / Chamfer; `docs/recon.md`):
+/// the rendered 512 x 512 chair (5.6 and 2.8 px per voxel) [4, 2] against [1, 1]: 1.08 mm /
+/// 14.1 deg / 1.45 mm against 1.20 / 15.0 / 1.50, 13 % faster; fixtures/chair (2.8, 1.4 px)
+/// [2, 1]: 1.04 / 14.0 / 1.50 against 1.08 / 14.4 / 1.50; fixtures/knot (1.6, 0.8 px) [2, 1]
+/// was worse (2.05 mm against 1.81), so 1.6 px per voxel rounds to 1. DeepShadow's scenes
+/// (no ground, 4 / 2 / 1 px per voxel) were worse with [2, 1, 1] and [4, 2, 1] (cactus nMZE
+/// 0.086 -> 0.102 / 0.110, sine_surface 0.026 -> 0.032 / 0.042).
+pub fn auto_image_scale(input: &ReconInput, bound: &crate::rig::Bound, voxel: f64) -> usize {
+    if !world_ground(&input.rig) {
+        return 1;
+    }
+    let cam = input.rig.cam_from_world.inverse() * Point3::origin();
+    let dist = (Vector3::from(bound.center) - cam.coords).norm();
+    if dist <= 0.0 || !dist.is_finite() {
+        return 1;
+    }
+    let px_per_voxel = voxel * input.rig.camera.fx.max(input.rig.camera.fy) / dist;
+    ((px_per_voxel / 1.5).round() as usize).clamp(1, 8)
 }
 
 /// World-frame camera rays of all pixels (pixel centres), with the camera centre.
@@ -776,7 +854,6 @@ pub fn reconstruct_with(
     }
     let start = Instant::now();
     let frame = if input.rig.has_board { "board" } else { "camera" };
-    let (cam, rays) = camera_rays(input);
     let lights_world = lights_in_world(&input.rig);
     let bound = input.rig.bound.ok_or_else(|| ReconError::Input("no bounding sphere".into()))?;
     let total_steps: usize = cfg.steps.iter().sum();
@@ -816,6 +893,15 @@ pub fn reconstruct_with(
         }
         let carved_dense = carve::signed_distance(&occ);
         let carved = grid_from_dense(origin, voxel, dims, &carved_dense, band, frame);
+        // This level's view of the images (carving above always uses the full resolution).
+        let scale = if cfg.image_scales.is_empty() {
+            auto_image_scale(input, &bound, voxel)
+        } else {
+            cfg.image_scales.get(level).copied().unwrap_or(1).max(1)
+        };
+        let scaled = (scale > 1).then(|| downsample_input(input, scale));
+        let lin: &ReconInput = scaled.as_ref().unwrap_or(input);
+        let (cam, rays) = camera_rays(lin);
         let resumed = resume.take();
         let mut g = match (&resumed, &grid) {
             (Some(ck), _) => {
@@ -882,12 +968,12 @@ pub fn reconstruct_with(
                         return Ok(Outcome::Cancelled(Box::new(ck)));
                     }
                 }
-                hit_list = hits(&g, input, &cam, &rays);
+                hit_list = hits(&g, lin, &cam, &rays);
                 if cfg.silhouette_blend {
-                    add_edges(&g, input, &cam, &rays, &mut hit_list);
+                    add_edges(&g, lin, &cam, &rays, &mut hit_list);
                 }
                 if w_shrink > 0.0 {
-                    hidden = hidden_samples(&g, input, &cam, &hit_list, cfg.hidden_margin_voxels * voxel);
+                    hidden = hidden_samples(&g, lin, &cam, &hit_list, cfg.hidden_margin_voxels * voxel);
                 }
                 pairs.clear();
                 for (hi, h) in hit_list.iter().enumerate() {
@@ -940,8 +1026,8 @@ pub fn reconstruct_with(
                         });
                         let share = other.map_or(1.0, |o| o.1);
                         let vis = share * vis_self + other.map_or(0.0, |o| (1.0 - o.1) * o.2);
-                        let m = input.masks[j as usize][h.pixel as usize];
-                        let conf = input.confidence.as_ref().map_or(1.0, |c| c[j as usize][h.pixel as usize]);
+                        let m = lin.masks[j as usize][h.pixel as usize];
+                        let conf = lin.confidence.as_ref().map_or(1.0, |c| c[j as usize][h.pixel as usize]);
                         let w = conf * if h.on_object { cfg.w_object_rays } else { 1.0 };
                         let (lv, dv) = huber(vis - m, cfg.huber_beta);
                         loss += (w * lv) as f64;
