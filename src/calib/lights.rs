@@ -246,6 +246,9 @@ struct ProfileSample {
     centroid: Option<f64>,
     /// Largest darkness across the line.
     peak: f64,
+    /// When one half-darkness edge of the line is hidden by a pin: the other's offset,
+    /// metres, and the side it is on (-1 left, +1 right).
+    one_edge: Option<(f64, f64)>,
 }
 
 /// Finds the shadow of pin `k` in the ratio image; `None` when no shadow line is seen.
@@ -407,15 +410,61 @@ pub(crate) fn find_pin_shadow(
                         outside = true;
                         break;
                     }
-                    Look::Hidden => 0.0,
+                    Look::Hidden => f64::NAN,
                     Look::Seen(m) => (1.0 - m / lit).clamp(-1.0, 1.0),
                 };
                 ds_vals[jj] = d;
-                strength += d * step_o;
-                peak = peak.max(d);
             }
             if outside {
                 break;
+            }
+            for d in ds_vals.iter() {
+                if !d.is_nan() {
+                    strength += d * step_o;
+                    peak = peak.max(*d);
+                }
+            }
+            // A dark cross-section whose half-darkness edge on one side is under a pin's
+            // image (a shadow behind its pin, seen from the camera) is located by its seen
+            // edge and the line's width (below); with both edges hidden it is left out, a
+            // gap like a hidden centre.
+            let last = ds_vals.len() - 1;
+            let mut one_edge = None;
+            if peak > 0.3 && ds_vals.iter().any(|d| d.is_nan()) {
+                let jmax = (0..=last)
+                    .filter(|&j| !ds_vals[j].is_nan())
+                    .max_by(|&a, &b| ds_vals[a].total_cmp(&ds_vals[b]));
+                let Some(jmax) = jmax else { continue };
+                let half = 0.5 * peak;
+                let crossing = |step: isize| -> Option<f64> {
+                    let mut j = jmax as isize;
+                    loop {
+                        let jn = j + step;
+                        if jn < 0 || jn as usize > last {
+                            return None;
+                        }
+                        let (dj, dn) = (ds_vals[j as usize], ds_vals[jn as usize]);
+                        if dn.is_nan() {
+                            return None;
+                        }
+                        if dn < half {
+                            let t = (dj - half) / (dj - dn);
+                            return Some((j as f64 + t * step as f64 - n_o as f64) * step_o);
+                        }
+                        j = jn;
+                    }
+                };
+                match (crossing(-1), crossing(1)) {
+                    (Some(_), Some(_)) => {}
+                    (Some(e), None) => one_edge = Some((e, -1.0)),
+                    (None, Some(e)) => one_edge = Some((e, 1.0)),
+                    (None, None) => continue,
+                }
+            }
+            for d in ds_vals.iter_mut() {
+                if d.is_nan() {
+                    *d = 0.0;
+                }
             }
             // Centroid of the darkness above a fifth of the peak: noise far from the line
             // does not pull it.
@@ -425,8 +474,8 @@ pub(crate) fn find_pin_shadow(
                 wsum += w;
                 csum += w * (jj as f64 - n_o as f64) * step_o;
             }
-            let centroid = (peak > 0.3 && wsum > 0.0).then(|| csum / wsum);
-            profile.push(ProfileSample { s, strength, centroid, peak });
+            let centroid = (peak > 0.3 && wsum > 0.0 && one_edge.is_none()).then(|| csum / wsum);
+            profile.push(ProfileSample { s, strength, centroid, peak, one_edge });
             if peak > 0.4 {
                 n_dark += 1;
                 run_lit = 0;
@@ -437,6 +486,7 @@ pub(crate) fn find_pin_shadow(
                 break;
             }
         }
+        locate_one_edged(&mut profile);
         let end = shadow_end(&profile, ds);
         let samples: Vec<(f64, f64, f64)> = profile
             .iter()
@@ -496,6 +546,52 @@ pub(crate) fn find_pin_shadow(
         darkness,
     })
 }
+
+/// Cross-sections with one edge hidden by a pin: the shadow of a pin is a band of known
+/// width about the line, so the centre is half the width in from the seen edge and the
+/// strength is the depth times the width; counting the hidden part as lit pulled the
+/// centroid away from the pin (synthetic 512^2 capture, light 011: 9.5 sigma) and cut the
+/// strength near the foot (its tip 5.7 sigma long), and mirroring the seen half about the
+/// line makes the centroid follow whatever line it is given. The width is the median of the
+/// cross-sections with both edges seen (the magnification along a short hidden stretch is
+/// small); with fewer than [`MIN_TWO_EDGED`] of them (a short shadow behind its pin all
+/// along) it is the nominal diameter of the pins, [`NOMINAL_PIN_DIAMETER_M`].
+fn locate_one_edged(profile: &mut Vec<ProfileSample>) {
+    if profile.iter().all(|x| x.one_edge.is_none()) {
+        return;
+    }
+    let two_edged = |x: &&ProfileSample| x.one_edge.is_none() && x.centroid.is_some() && x.peak > 0.3;
+    let mut widths: Vec<f64> = profile.iter().filter(two_edged).map(|x| x.strength / x.peak).collect();
+    let w = if widths.len() < MIN_TWO_EDGED { NOMINAL_PIN_DIAMETER_M } else { median(&mut widths) };
+    // The seen peak of a cross-section cut near its seen edge is the edge's shoulder, not
+    // the depth of the band, and its half crossing lies outside the band's edge: such a
+    // cross-section (peak below ONE_EDGE_MIN_DEPTH of the line's depth) is left out.
+    let mut depths: Vec<f64> = profile.iter().filter(two_edged).map(|x| x.peak).collect();
+    if depths.len() < MIN_TWO_EDGED {
+        depths = profile.iter().filter(|x| x.one_edge.is_some()).map(|x| x.peak).collect();
+    }
+    let depth = median(&mut depths);
+    profile.retain(|x| x.one_edge.is_none() || x.peak >= ONE_EDGE_MIN_DEPTH * depth);
+    for x in profile.iter_mut() {
+        if let Some((e, side)) = x.one_edge {
+            x.centroid = Some(e - side * 0.5 * w);
+            x.strength = x.peak * w;
+        }
+    }
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(0.0)
+}
+
+/// See [`locate_one_edged`].
+const ONE_EDGE_MIN_DEPTH: f64 = 0.75;
+
+/// Cross-sections with both edges seen needed to give the width of a line.
+const MIN_TWO_EDGED: usize = 3;
+/// Diameter of the pins the search is made for (see [`PIN_MASK_M`]), metres.
+const NOMINAL_PIN_DIAMETER_M: f64 = 0.003;
 
 /// End of the dark line along a strength profile: the first half-level crossing after
 /// which it stays light, linearly interpolated. The flag says whether the end was seen
