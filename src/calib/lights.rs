@@ -12,6 +12,12 @@
 //! image, darkness `1 - q / q_side` against the cells an arc of 9 mm to either side, averaged
 //! along `s` from the foot until the line turns light. Only the pins' own images are masked
 //! (radius 1.7 mm and a pixel): a short shadow beside its pin in the image stays visible.
+//! A cross-section whose half-darkness edge on one side is under a pin's image (a shadow
+//! behind its pin, seen from the camera: a light high on the camera's side) is located from
+//! its seen edge `e` and the line's width `w` (the median of its cross-sections with both
+//! edges seen, else the pins' nominal 3 mm): centre `e -/+ w / 2`, strength `peak w`; one
+//! with both edges hidden is a gap. Counting the hidden part as lit biased such lines away
+//! from the pin and lengthened their tips.
 //! The best angle is refined by fitting the perpendicular darkness centroid `c(s) = a s` (a
 //! line through the foot): `phi += atan a`, with `sigma_phi` from the weighted least-squares
 //! fit, floored at 0.15 px across the line at its far end.
