@@ -986,6 +986,39 @@ mod tests {
         ]
     }
 
+    fn sample(
+        s: f64,
+        peak: f64,
+        width: f64,
+        centroid: Option<f64>,
+        one_edge: Option<(f64, f64)>,
+    ) -> ProfileSample {
+        ProfileSample { s, strength: peak * width, centroid, peak, one_edge }
+    }
+
+    #[test]
+    fn a_cross_section_with_one_edge_hidden_is_centred_from_the_other() {
+        // A 2.4 mm band centred 0.1 mm right of the line, 0.9 deep; behind the pin its left
+        // edge is hidden and the seen part's strength is short.
+        let (w, c) = (0.0024, 0.0001);
+        let mut profile: Vec<ProfileSample> =
+            (0..5).map(|i| sample(0.005 + 0.001 * i as f64, 0.9, w, Some(c), None)).collect();
+        profile.push(sample(0.010, 0.9, 0.001, None, Some((c + 0.5 * w, 1.0))));
+        profile.push(sample(0.011, 0.88, 0.001, None, Some((c - 0.5 * w, -1.0))));
+        // Only the edge's shoulder seen: left out.
+        profile.push(sample(0.012, 0.4, 0.001, None, Some((c + 0.5 * w, 1.0))));
+        locate_one_edged(&mut profile);
+        assert_eq!(profile.len(), 7);
+        for x in &profile[5..] {
+            assert!((x.centroid.unwrap() - c).abs() < 1e-12, "{:?}", x.centroid);
+            assert!((x.strength - x.peak * w).abs() < 1e-12);
+        }
+        // Without cross-sections of both edges, the nominal diameter.
+        let mut profile = vec![sample(0.010, 0.9, 0.001, None, Some((0.0015, 1.0)))];
+        locate_one_edged(&mut profile);
+        assert!((profile[0].centroid.unwrap() - (0.0015 - 0.5 * NOMINAL_PIN_DIAMETER_M)).abs() < 1e-12);
+    }
+
     #[test]
     fn exact_shadows_give_the_light() {
         let pins = pins();
