@@ -398,15 +398,18 @@ pub(crate) fn find_pin_shadow(
         let mut run_lit = 0usize;
         // Past the end of the line by this much (samples) the walk stops.
         let stop_after = ((0.004 / ds).ceil() as usize).max(10);
+        let mut lits = LitAlong::new(&sm, p, u, v, n_s, ds);
         for i in 0..n_s {
             let s = SEARCH_START_M + i as f64 * ds;
             let c = p + u * s;
-            match sm.look(c) {
+            // A hidden centre is no gap yet: the line's seen edge beside the pin may still
+            // locate it (a short shadow right behind its pin).
+            let centre_hidden = match sm.look(c) {
                 Look::Outside => break,
-                Look::Hidden => continue,
-                Look::Seen(_) => {}
-            }
-            let Some(lit) = sm.lit(c, v) else { continue };
+                Look::Hidden => true,
+                Look::Seen(_) => false,
+            };
+            let Some((lit, lit_smooth)) = lits.at(i) else { continue };
             let (mut strength, mut wsum, mut csum, mut peak) = (0.0, 0.0, 0.0, 0.0f64);
             let mut outside = false;
             for (jj, j) in (-n_o..=n_o).enumerate() {
@@ -417,7 +420,10 @@ pub(crate) fn find_pin_shadow(
                         break;
                     }
                     Look::Hidden => f64::NAN,
-                    Look::Seen(m) => (1.0 - m / lit).clamp(-1.0, 1.0),
+                    Look::Seen(m) => {
+                        strength += (1.0 - m / lit_smooth).clamp(-1.0, 1.0) * step_o;
+                        (1.0 - m / lit).clamp(-1.0, 1.0)
+                    }
                 };
                 ds_vals[jj] = d;
             }
@@ -426,7 +432,6 @@ pub(crate) fn find_pin_shadow(
             }
             for d in ds_vals.iter() {
                 if !d.is_nan() {
-                    strength += d * step_o;
                     peak = peak.max(*d);
                 }
             }
@@ -436,6 +441,9 @@ pub(crate) fn find_pin_shadow(
             // gap like a hidden centre.
             let last = ds_vals.len() - 1;
             let mut one_edge = None;
+            if centre_hidden && peak <= 0.3 {
+                continue;
+            }
             if peak > 0.3 && ds_vals.iter().any(|d| d.is_nan()) {
                 let jmax = (0..=last)
                     .filter(|&j| !ds_vals[j].is_nan())
@@ -553,6 +561,72 @@ pub(crate) fn find_pin_shadow(
     })
 }
 
+/// Lit level beside the line at each step `i` (distance `SEARCH_START_M + i ds`): the mean
+/// of its two side samples, for the darkness across the line (its centroid and edges); and
+/// the median of the side samples of the steps within [`LIT_SMOOTH_M`], for the strength
+/// (the irradiance varies slowly along the line). With one pair of side samples the
+/// strength of the whole cross-section swung with their noise: on black squares under noise
+/// of 3/255 it fell below half its level in the middle of a shadow, and tips came 15-29
+/// sigma short.
+struct LitAlong<'s, 'a> {
+    sm: &'s Sampler<'a>,
+    p: Vector2<f64>,
+    u: Vector2<f64>,
+    v: Vector2<f64>,
+    n_s: usize,
+    ds: f64,
+    half: usize,
+    /// Side samples seen at each step so far; stops at the first step outside the image.
+    sides: Vec<Vec<f64>>,
+    ended: bool,
+    window: Vec<f64>,
+}
+
+impl<'s, 'a> LitAlong<'s, 'a> {
+    fn new(
+        sm: &'s Sampler<'a>,
+        p: Vector2<f64>,
+        u: Vector2<f64>,
+        v: Vector2<f64>,
+        n_s: usize,
+        ds: f64,
+    ) -> Self {
+        let half = ((LIT_SMOOTH_M / ds).ceil() as usize).max(1);
+        LitAlong { sm, p, u, v, n_s, ds, half, sides: Vec::new(), ended: false, window: Vec::new() }
+    }
+    /// Side samples are taken only as far as the walk goes (it usually stops within a few
+    /// centimetres of [`SEARCH_LEN_M`]).
+    fn extend_to(&mut self, i: usize) {
+        while !self.ended && self.sides.len() <= i.min(self.n_s.saturating_sub(1)) {
+            let c = self.p + self.u * (SEARCH_START_M + self.sides.len() as f64 * self.ds);
+            if matches!(self.sm.look(c), Look::Outside) {
+                self.ended = true;
+                break;
+            }
+            let (a, b) = (self.sm.seen(c + self.v * SIDE_M), self.sm.seen(c - self.v * SIDE_M));
+            self.sides.push([a, b].into_iter().flatten().collect());
+        }
+    }
+    /// The mean of step `i`'s side samples and the median of those within the window.
+    fn at(&mut self, i: usize) -> Option<(f64, f64)> {
+        self.extend_to(i + self.half);
+        let here = self.sides.get(i)?;
+        if here.is_empty() {
+            return None;
+        }
+        let l = here.iter().sum::<f64>() / here.len() as f64;
+        self.window.clear();
+        for side in &self.sides[i.saturating_sub(self.half)..(i + self.half + 1).min(self.sides.len())] {
+            self.window.extend_from_slice(side);
+        }
+        let ls = median(&mut self.window);
+        (l > 1e-6 && ls > 1e-6).then_some((l, ls))
+    }
+}
+
+/// Half-length of the stretch of the line over which the lit level is taken, metres.
+const LIT_SMOOTH_M: f64 = 0.0015;
+
 /// Cross-sections with one edge hidden by a pin: the shadow of a pin is a band of known
 /// width about the line, so the centre is half the width in from the seen edge and the
 /// strength is the depth times the width; counting the hidden part as lit pulled the
@@ -614,12 +688,20 @@ fn shadow_end(profile: &[ProfileSample], ds: f64) -> (f64, bool) {
     if level <= 0.0 {
         return (profile[0].s, false);
     }
-    // Walk while dark (allowing gaps of three samples of noise).
+    // Walk while dark (allowing gaps of three samples of noise). A cross-section still
+    // deep at its darkest does not end the walk either: where a shadow runs along a square's
+    // edge, the mixed pixels read as lit on the black side (their reference is mostly
+    // white), and at a corner of the squares the strength dips below half for a few pixels
+    // in the middle of the line (synthetic 512^2, seed 3, light 013: a tip 17.6 sigma short).
     let mut last_dark = 0usize;
+    let mut last_deep = 0usize;
     for (i, x) in profile.iter().enumerate() {
         if x.strength >= level {
             last_dark = i;
-        } else if i > last_dark + 3 {
+            last_deep = i;
+        } else if x.peak >= DEEP_PEAK {
+            last_deep = i;
+        } else if i > last_deep + 3 {
             break;
         }
     }
@@ -635,6 +717,11 @@ fn shadow_end(profile: &[ProfileSample], ds: f64) -> (f64, bool) {
     let gap = b.s - a.s > 2.5 * ds;
     (a.s + t * (b.s - a.s), !gap)
 }
+
+/// Darkest point of a cross-section at which the line is taken as going on (see
+/// [`shadow_end`]); the end of a tip's shadow falls from about 0.9 to below 0.3 within
+/// a pixel or two.
+const DEEP_PEAK: f64 = 0.6;
 
 fn wrap(a: f64) -> f64 {
     let t = std::f64::consts::TAU;
