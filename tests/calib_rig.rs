@@ -33,11 +33,11 @@ fn rig_chair_ground_and_pin_lights() {
     assert!(angle_deg < 0.1 && offset_mm < 0.5, "plane {angle_deg} deg {offset_mm} mm");
     let (median, worst, within) = light_errors("rig-chair", &cal, &truth);
     eprintln!("rig-chair: plane {angle_deg:.4} deg {offset_mm:.4} mm; {wall:.3} s");
-    // Measured: median 0.46 %, worst 1.69 % (light 011, whose short shadow beside its pin
-    // was hidden by too wide a pin mask before), 16/16 within 3 sigma (errors up to 0.96
+    // Measured: median 0.45 %, worst 1.86 % (light 011, whose short shadow beside its pin
+    // was hidden by too wide a pin mask before), 16/16 within 3 sigma (errors up to 1.05
     // sigma), with the linear-light corner refinement and the cross-sections cut by a pin's
-    // image located from their seen edge (0.39 % before: the lines are closer to the truth
-    // now, the tips of lights 010 and 012 0.3 sigma shorter); targets 1 %, 3 %, 14.
+    // image located from their seen edge (0.39 % / 1.69 % before: the lines are closer to
+    // the truth now, the tips of lights 010 and 012 0.3 sigma shorter); targets 1 %, 3 %, 14.
     assert!(median <= 1.0, "median {median} %");
     assert!(worst <= 3.0, "worst {worst} %");
     assert!(within >= 14, "{within} of 16 within 3 sigma");
@@ -123,11 +123,11 @@ fn chair_fixture_pin_lights() {
     let cal = calibrate_rig(&cap, &RigOptions::default()).unwrap();
     assert_eq!(cal.lights.len(), 16);
     let (median, worst, within) = light_errors("chair", &cal, &truth);
-    // Measured: median 0.87 %, worst 6.6 % (light 009, pin 0's shadow not found, 2 pins
-    // left; light 011, high, whose shadows lie beside their pins' images: 3.6 %, 7.2 %
+    // Measured: median 0.71 %, worst 7.4 % (light 009, pin 0's shadow not found, 2 pins
+    // left; light 011, high, whose shadows lie beside their pins' images: 1.1 %, 7.2 %
     // before they were located from their seen edge), 16/16 within 3 sigma (errors up to
-    // 1.19 sigma). A quarter of rig-chair's resolution, so
-    // looser bounds than the issue's 1 % / 3 % (which are for rig-chair).
+    // 1.22 sigma). A quarter of rig-chair's resolution, so looser bounds than the issue's
+    // 1 % / 3 % (which are for rig-chair).
     assert!(median <= 2.0, "median {median} %");
     assert!(worst <= 9.0, "worst {worst} %");
     assert!(within >= 14, "{within} of 16 within 3 sigma");
@@ -152,11 +152,13 @@ fn synthetic_512_pin_lights() {
     assert_eq!(cal.lights.len(), 16);
     let (median, worst, within) = light_errors("synthetic 512", &cal, &truth);
     eprintln!("synthetic 512: {wall:.3} s");
-    // Measured: median 0.23 %, worst 2.24 % (light 011, from pins 1 and 2: pin 0's shadow
-    // is all under its own image), 16/16 within 3 sigma (errors up to 0.74 sigma); 0.94 s
-    // with the other agents' load (3.4 on 2 cores). Before the cross-sections cut by a pin's image were located from
-    // their seen edge: worst 9.6 % (light 011, pin 0's line 9.5 sigma off, its tip 5.7).
-    // Issue 4 asks 1 %, 3 %, 14 of 16.
+    // Measured: median 0.31 %, worst 2.81 % (light 011, from pins 1 and 2: pin 0's shadow
+    // is all under its own image; its sigma is 3.7 % of its distance, so the 3 % bar holds
+    // with a thin margin), 16/16 within 3 sigma (errors up to 0.77 sigma); `umbra
+    // calibrate` on it 0.94 s, as main's binary, under the other agents' load (4 on 2
+    // cores; 0.55 s at a load of 3). Before the cross-sections
+    // cut by a pin's image were located from their seen edge: worst 9.6 % (light 011, pin
+    // 0's line 9.5 sigma off, its tip 5.7). Issue 4 asks 1 %, 3 %, 14 of 16.
     assert!(median <= 1.0, "median {median} %");
     assert!(worst <= 3.0, "worst {worst} %");
     assert!(within >= 14, "{within} of 16 within 3 sigma");

@@ -28,7 +28,10 @@
 //! `M = Lz / (Lz - h)`), a disc whose chord is half its diameter `sqrt(3)/2 r M` past its
 //! centre, so the axis tip is at `s_tip = s_end - sqrt(3)/2 r M`, with `r` half the measured
 //! width `S / peak` near the foot; `M` comes from the previous estimate of the light. A tip
-//! whose half crossing falls in a gap hidden by a pin is not used.
+//! whose half crossing falls in a gap hidden by a pin is not used. The lit level of the
+//! strength is the median of the side samples over 3 mm of the line (one pair of them made
+//! it swing with the noise); a cross-section still deep at its darkest (a shadow along a
+//! square's edge, whose mixed pixels read as lit on the black side) does not end the line.
 //!
 //! **Second look.** A pin whose line was not found (a short or faint shadow loses to noise in
 //! the all-direction search) is searched again within 8 degrees of the direction the other
