@@ -12,6 +12,12 @@
 //! image, darkness `1 - q / q_side` against the cells an arc of 9 mm to either side, averaged
 //! along `s` from the foot until the line turns light. Only the pins' own images are masked
 //! (radius 1.7 mm and a pixel): a short shadow beside its pin in the image stays visible.
+//! A cross-section whose half-darkness edge on one side is under a pin's image (a shadow
+//! behind its pin, seen from the camera: a light high on the camera's side) is located from
+//! its seen edge `e` and the line's width `w` (the median of its cross-sections with both
+//! edges seen, else the pins' nominal 3 mm): centre `e -/+ w / 2`, strength `peak w`; one
+//! with both edges hidden is a gap. Counting the hidden part as lit biased such lines away
+//! from the pin and lengthened their tips.
 //! The best angle is refined by fitting the perpendicular darkness centroid `c(s) = a s` (a
 //! line through the foot): `phi += atan a`, with `sigma_phi` from the weighted least-squares
 //! fit, floored at 0.15 px across the line at its far end.
@@ -22,7 +28,10 @@
 //! `M = Lz / (Lz - h)`), a disc whose chord is half its diameter `sqrt(3)/2 r M` past its
 //! centre, so the axis tip is at `s_tip = s_end - sqrt(3)/2 r M`, with `r` half the measured
 //! width `S / peak` near the foot; `M` comes from the previous estimate of the light. A tip
-//! whose half crossing falls in a gap hidden by a pin is not used.
+//! whose half crossing falls in a gap hidden by a pin is not used. The lit level of the
+//! strength is the median of the side samples over 3 mm of the line (one pair of them made
+//! it swing with the noise); a cross-section still deep at its darkest (a shadow along a
+//! square's edge, whose mixed pixels read as lit on the black side) does not end the line.
 //!
 //! **Second look.** A pin whose line was not found (a short or faint shadow loses to noise in
 //! the all-direction search) is searched again within 8 degrees of the direction the other
@@ -246,6 +255,9 @@ struct ProfileSample {
     centroid: Option<f64>,
     /// Largest darkness across the line.
     peak: f64,
+    /// When one half-darkness edge of the line is hidden by a pin: the other's offset,
+    /// metres, and the side it is on (-1 left, +1 right).
+    one_edge: Option<(f64, f64)>,
 }
 
 /// Finds the shadow of pin `k` in the ratio image; `None` when no shadow line is seen.
@@ -389,15 +401,18 @@ pub(crate) fn find_pin_shadow(
         let mut run_lit = 0usize;
         // Past the end of the line by this much (samples) the walk stops.
         let stop_after = ((0.004 / ds).ceil() as usize).max(10);
+        let mut lits = LitAlong::new(&sm, p, u, v, n_s, ds);
         for i in 0..n_s {
             let s = SEARCH_START_M + i as f64 * ds;
             let c = p + u * s;
-            match sm.look(c) {
+            // A hidden centre is no gap yet: the line's seen edge beside the pin may still
+            // locate it (a short shadow right behind its pin).
+            let centre_hidden = match sm.look(c) {
                 Look::Outside => break,
-                Look::Hidden => continue,
-                Look::Seen(_) => {}
-            }
-            let Some(lit) = sm.lit(c, v) else { continue };
+                Look::Hidden => true,
+                Look::Seen(_) => false,
+            };
+            let Some((lit, lit_smooth)) = lits.at(i) else { continue };
             let (mut strength, mut wsum, mut csum, mut peak) = (0.0, 0.0, 0.0, 0.0f64);
             let mut outside = false;
             for (jj, j) in (-n_o..=n_o).enumerate() {
@@ -407,15 +422,66 @@ pub(crate) fn find_pin_shadow(
                         outside = true;
                         break;
                     }
-                    Look::Hidden => 0.0,
-                    Look::Seen(m) => (1.0 - m / lit).clamp(-1.0, 1.0),
+                    Look::Hidden => f64::NAN,
+                    Look::Seen(m) => {
+                        strength += (1.0 - m / lit_smooth).clamp(-1.0, 1.0) * step_o;
+                        (1.0 - m / lit).clamp(-1.0, 1.0)
+                    }
                 };
                 ds_vals[jj] = d;
-                strength += d * step_o;
-                peak = peak.max(d);
             }
             if outside {
                 break;
+            }
+            for d in ds_vals.iter() {
+                if !d.is_nan() {
+                    peak = peak.max(*d);
+                }
+            }
+            // A dark cross-section whose half-darkness edge on one side is under a pin's
+            // image (a shadow behind its pin, seen from the camera) is located by its seen
+            // edge and the line's width (below); with both edges hidden it is left out, a
+            // gap like a hidden centre.
+            let last = ds_vals.len() - 1;
+            let mut one_edge = None;
+            if centre_hidden && peak <= 0.3 {
+                continue;
+            }
+            if peak > 0.3 && ds_vals.iter().any(|d| d.is_nan()) {
+                let jmax = (0..=last)
+                    .filter(|&j| !ds_vals[j].is_nan())
+                    .max_by(|&a, &b| ds_vals[a].total_cmp(&ds_vals[b]));
+                let Some(jmax) = jmax else { continue };
+                let half = 0.5 * peak;
+                let crossing = |step: isize| -> Option<f64> {
+                    let mut j = jmax as isize;
+                    loop {
+                        let jn = j + step;
+                        if jn < 0 || jn as usize > last {
+                            return None;
+                        }
+                        let (dj, dn) = (ds_vals[j as usize], ds_vals[jn as usize]);
+                        if dn.is_nan() {
+                            return None;
+                        }
+                        if dn < half {
+                            let t = (dj - half) / (dj - dn);
+                            return Some((j as f64 + t * step as f64 - n_o as f64) * step_o);
+                        }
+                        j = jn;
+                    }
+                };
+                match (crossing(-1), crossing(1)) {
+                    (Some(_), Some(_)) => {}
+                    (Some(e), None) => one_edge = Some((e, -1.0)),
+                    (None, Some(e)) => one_edge = Some((e, 1.0)),
+                    (None, None) => continue,
+                }
+            }
+            for d in ds_vals.iter_mut() {
+                if d.is_nan() {
+                    *d = 0.0;
+                }
             }
             // Centroid of the darkness above a fifth of the peak: noise far from the line
             // does not pull it.
@@ -425,8 +491,8 @@ pub(crate) fn find_pin_shadow(
                 wsum += w;
                 csum += w * (jj as f64 - n_o as f64) * step_o;
             }
-            let centroid = (peak > 0.3 && wsum > 0.0).then(|| csum / wsum);
-            profile.push(ProfileSample { s, strength, centroid, peak });
+            let centroid = (peak > 0.3 && wsum > 0.0 && one_edge.is_none()).then(|| csum / wsum);
+            profile.push(ProfileSample { s, strength, centroid, peak, one_edge });
             if peak > 0.4 {
                 n_dark += 1;
                 run_lit = 0;
@@ -437,6 +503,7 @@ pub(crate) fn find_pin_shadow(
                 break;
             }
         }
+        locate_one_edged(&mut profile);
         let end = shadow_end(&profile, ds);
         let samples: Vec<(f64, f64, f64)> = profile
             .iter()
@@ -497,6 +564,118 @@ pub(crate) fn find_pin_shadow(
     })
 }
 
+/// Lit level beside the line at each step `i` (distance `SEARCH_START_M + i ds`): the mean
+/// of its two side samples, for the darkness across the line (its centroid and edges); and
+/// the median of the side samples of the steps within [`LIT_SMOOTH_M`], for the strength
+/// (the irradiance varies slowly along the line). With one pair of side samples the
+/// strength of the whole cross-section swung with their noise: on black squares under noise
+/// of 3/255 it fell below half its level in the middle of a shadow, and tips came 15-29
+/// sigma short.
+struct LitAlong<'s, 'a> {
+    sm: &'s Sampler<'a>,
+    p: Vector2<f64>,
+    u: Vector2<f64>,
+    v: Vector2<f64>,
+    n_s: usize,
+    ds: f64,
+    half: usize,
+    /// Side samples seen at each step so far; stops at the first step outside the image.
+    sides: Vec<Vec<f64>>,
+    ended: bool,
+    window: Vec<f64>,
+}
+
+impl<'s, 'a> LitAlong<'s, 'a> {
+    fn new(
+        sm: &'s Sampler<'a>,
+        p: Vector2<f64>,
+        u: Vector2<f64>,
+        v: Vector2<f64>,
+        n_s: usize,
+        ds: f64,
+    ) -> Self {
+        let half = ((LIT_SMOOTH_M / ds).ceil() as usize).max(1);
+        LitAlong { sm, p, u, v, n_s, ds, half, sides: Vec::new(), ended: false, window: Vec::new() }
+    }
+    /// Side samples are taken only as far as the walk goes (it usually stops within a few
+    /// centimetres of [`SEARCH_LEN_M`]).
+    fn extend_to(&mut self, i: usize) {
+        while !self.ended && self.sides.len() <= i.min(self.n_s.saturating_sub(1)) {
+            let c = self.p + self.u * (SEARCH_START_M + self.sides.len() as f64 * self.ds);
+            if matches!(self.sm.look(c), Look::Outside) {
+                self.ended = true;
+                break;
+            }
+            let (a, b) = (self.sm.seen(c + self.v * SIDE_M), self.sm.seen(c - self.v * SIDE_M));
+            self.sides.push([a, b].into_iter().flatten().collect());
+        }
+    }
+    /// The mean of step `i`'s side samples and the median of those within the window.
+    fn at(&mut self, i: usize) -> Option<(f64, f64)> {
+        self.extend_to(i + self.half);
+        let here = self.sides.get(i)?;
+        if here.is_empty() {
+            return None;
+        }
+        let l = here.iter().sum::<f64>() / here.len() as f64;
+        self.window.clear();
+        for side in &self.sides[i.saturating_sub(self.half)..(i + self.half + 1).min(self.sides.len())] {
+            self.window.extend_from_slice(side);
+        }
+        let ls = median(&mut self.window);
+        (l > 1e-6 && ls > 1e-6).then_some((l, ls))
+    }
+}
+
+/// Half-length of the stretch of the line over which the lit level is taken, metres.
+const LIT_SMOOTH_M: f64 = 0.0015;
+
+/// Cross-sections with one edge hidden by a pin: the shadow of a pin is a band of known
+/// width about the line, so the centre is half the width in from the seen edge and the
+/// strength is the depth times the width; counting the hidden part as lit pulled the
+/// centroid away from the pin (synthetic 512^2 capture, light 011: 9.5 sigma) and cut the
+/// strength near the foot (its tip 5.7 sigma long), and mirroring the seen half about the
+/// line makes the centroid follow whatever line it is given. The width is the median of the
+/// cross-sections with both edges seen (the magnification along a short hidden stretch is
+/// small); with fewer than [`MIN_TWO_EDGED`] of them (a short shadow behind its pin all
+/// along) it is the nominal diameter of the pins, [`NOMINAL_PIN_DIAMETER_M`].
+fn locate_one_edged(profile: &mut Vec<ProfileSample>) {
+    if profile.iter().all(|x| x.one_edge.is_none()) {
+        return;
+    }
+    let two_edged = |x: &&ProfileSample| x.one_edge.is_none() && x.centroid.is_some() && x.peak > 0.3;
+    let mut widths: Vec<f64> = profile.iter().filter(two_edged).map(|x| x.strength / x.peak).collect();
+    let w = if widths.len() < MIN_TWO_EDGED { NOMINAL_PIN_DIAMETER_M } else { median(&mut widths) };
+    // The seen peak of a cross-section cut near its seen edge is the edge's shoulder, not
+    // the depth of the band, and its half crossing lies outside the band's edge: such a
+    // cross-section (peak below ONE_EDGE_MIN_DEPTH of the line's depth) is left out.
+    let mut depths: Vec<f64> = profile.iter().filter(two_edged).map(|x| x.peak).collect();
+    if depths.len() < MIN_TWO_EDGED {
+        depths = profile.iter().filter(|x| x.one_edge.is_some()).map(|x| x.peak).collect();
+    }
+    let depth = median(&mut depths);
+    profile.retain(|x| x.one_edge.is_none() || x.peak >= ONE_EDGE_MIN_DEPTH * depth);
+    for x in profile.iter_mut() {
+        if let Some((e, side)) = x.one_edge {
+            x.centroid = Some(e - side * 0.5 * w);
+            x.strength = x.peak * w;
+        }
+    }
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(0.0)
+}
+
+/// See [`locate_one_edged`].
+const ONE_EDGE_MIN_DEPTH: f64 = 0.75;
+
+/// Cross-sections with both edges seen needed to give the width of a line.
+const MIN_TWO_EDGED: usize = 3;
+/// Diameter of the pins the search is made for (see [`PIN_MASK_M`]), metres.
+const NOMINAL_PIN_DIAMETER_M: f64 = 0.003;
+
 /// End of the dark line along a strength profile: the first half-level crossing after
 /// which it stays light, linearly interpolated. The flag says whether the end was seen
 /// (false when the line runs out of the image or search range, or when the crossing falls
@@ -512,12 +691,20 @@ fn shadow_end(profile: &[ProfileSample], ds: f64) -> (f64, bool) {
     if level <= 0.0 {
         return (profile[0].s, false);
     }
-    // Walk while dark (allowing gaps of three samples of noise).
+    // Walk while dark (allowing gaps of three samples of noise). A cross-section still
+    // deep at its darkest does not end the walk either: where a shadow runs along a square's
+    // edge, the mixed pixels read as lit on the black side (their reference is mostly
+    // white), and at a corner of the squares the strength dips below half for a few pixels
+    // in the middle of the line (synthetic 512^2, seed 3, light 013: a tip 17.6 sigma short).
     let mut last_dark = 0usize;
+    let mut last_deep = 0usize;
     for (i, x) in profile.iter().enumerate() {
         if x.strength >= level {
             last_dark = i;
-        } else if i > last_dark + 3 {
+            last_deep = i;
+        } else if x.peak >= DEEP_PEAK {
+            last_deep = i;
+        } else if i > last_deep + 3 {
             break;
         }
     }
@@ -533,6 +720,11 @@ fn shadow_end(profile: &[ProfileSample], ds: f64) -> (f64, bool) {
     let gap = b.s - a.s > 2.5 * ds;
     (a.s + t * (b.s - a.s), !gap)
 }
+
+/// Darkest point of a cross-section at which the line is taken as going on (see
+/// [`shadow_end`]); the end of a tip's shadow falls from about 0.9 to below 0.3 within
+/// a pixel or two.
+const DEEP_PEAK: f64 = 0.6;
 
 fn wrap(a: f64) -> f64 {
     let t = std::f64::consts::TAU;
@@ -882,6 +1074,39 @@ mod tests {
             PinSpec { at: [0.16, 0.0], height: 0.04 },
             PinSpec { at: [0.16, 0.1], height: 0.04 },
         ]
+    }
+
+    fn sample(
+        s: f64,
+        peak: f64,
+        width: f64,
+        centroid: Option<f64>,
+        one_edge: Option<(f64, f64)>,
+    ) -> ProfileSample {
+        ProfileSample { s, strength: peak * width, centroid, peak, one_edge }
+    }
+
+    #[test]
+    fn a_cross_section_with_one_edge_hidden_is_centred_from_the_other() {
+        // A 2.4 mm band centred 0.1 mm right of the line, 0.9 deep; behind the pin its left
+        // edge is hidden and the seen part's strength is short.
+        let (w, c) = (0.0024, 0.0001);
+        let mut profile: Vec<ProfileSample> =
+            (0..5).map(|i| sample(0.005 + 0.001 * i as f64, 0.9, w, Some(c), None)).collect();
+        profile.push(sample(0.010, 0.9, 0.001, None, Some((c + 0.5 * w, 1.0))));
+        profile.push(sample(0.011, 0.88, 0.001, None, Some((c - 0.5 * w, -1.0))));
+        // Only the edge's shoulder seen: left out.
+        profile.push(sample(0.012, 0.4, 0.001, None, Some((c + 0.5 * w, 1.0))));
+        locate_one_edged(&mut profile);
+        assert_eq!(profile.len(), 7);
+        for x in &profile[5..] {
+            assert!((x.centroid.unwrap() - c).abs() < 1e-12, "{:?}", x.centroid);
+            assert!((x.strength - x.peak * w).abs() < 1e-12);
+        }
+        // Without cross-sections of both edges, the nominal diameter.
+        let mut profile = vec![sample(0.010, 0.9, 0.001, None, Some((0.0015, 1.0)))];
+        locate_one_edged(&mut profile);
+        assert!((profile[0].centroid.unwrap() - (0.0015 - 0.5 * NOMINAL_PIN_DIAMETER_M)).abs() < 1e-12);
     }
 
     #[test]
