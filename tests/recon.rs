@@ -152,8 +152,9 @@ fn downsampled_view_keeps_rays_and_averages_masks() {
             let fine = inp.rig.camera.pixel_ray(centre.0, centre.1).unwrap();
             assert!((coarse - fine).norm() < 1e-12, "k {k} pixel ({u}, {v})");
             let w = inp.width as usize;
-            let mean: f32 = (0..k * k).map(|i| inp.masks[3][(k * v + i / k) * w + k * u + i % k]).sum::<f32>()
-                / (k * k) as f32;
+            let mean: f32 =
+                (0..k * k).map(|i| inp.masks[3][(k * v + i / k) * w + k * u + i % k]).sum::<f32>()
+                    / (k * k) as f32;
             assert!((d.masks[3][v * d.width as usize + u] - mean).abs() < 1e-6);
         }
     }
