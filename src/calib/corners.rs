@@ -692,22 +692,21 @@ fn refine_iterations(gx: &Plane, gy: &Plane, p0: Vector2<f64>, half: usize) -> O
 }
 
 fn to_plane(img: &ImageF32) -> Result<Plane, CalibError> {
-    let grey = if img.channels == 1 {
-        std::borrow::Cow::Borrowed(img)
-    } else {
-        std::borrow::Cow::Owned(img.to_grey())
-    };
-    let (w, h) = (grey.width as usize, grey.height as usize);
-    if w < 16 || h < 16 || grey.data.len() != w * h {
-        return Err(CalibError::BadImage(format!("{w} x {h} image with {} values", grey.data.len())));
+    encoded_plane(&linear_plane(img)?)
+}
+
+/// `linear` decoded back to the camera's sRGB-like encoding: the corner geometry does not
+/// depend on it, but noise is then uniform across dark and bright squares, as the sensor and
+/// JPEG coder left it.
+fn encoded_plane(linear: &Plane) -> Result<Plane, CalibError> {
+    let (w, h) = (linear.w, linear.h);
+    if w < 16 || h < 16 {
+        return Err(CalibError::BadImage(format!("{w} x {h} image with {} values", linear.data.len())));
     }
-    // Linear light is decoded back to the camera's sRGB-like encoding: the corner
-    // geometry does not depend on it, but noise is then uniform across dark and bright
-    // squares, as the sensor and JPEG coder left it.
     const LUT_N: usize = 1 << 16;
     let lut: Vec<f32> =
         (0..=LUT_N).map(|i| crate::capture::image_io::linear_to_srgb(i as f32 / LUT_N as f32)).collect();
-    let data = grey.data.iter().map(|&v| lut[(v.clamp(0.0, 1.0) * LUT_N as f32) as usize]).collect();
+    let data = linear.data.iter().map(|&v| lut[(v * LUT_N as f32) as usize]).collect();
     Ok(Plane { w, h, data })
 }
 
@@ -767,7 +766,9 @@ pub fn detect_chessboard(
     if n0 < 2 || n1 < 2 {
         return Err(CalibError::BadBoard(format!("{n0} x {n1} inner corners: need at least 2 x 2")));
     }
-    let grey = to_plane(img)?;
+    // Linear light for the sub-pixel refinement, its encoding for everything before it.
+    let linear = linear_plane(img)?;
+    let grey = encoded_plane(&linear)?;
     let scale = (grey.w.min(grey.h) as f64 / 480.0).max(1.0);
     let sigma = opts.sigma_px * scale;
     let light = gaussian_blur(&grey, 0.7 * scale);
@@ -828,7 +829,6 @@ pub fn detect_chessboard(
         .map(|&m| ((opts.window_fraction * m).floor() as usize).clamp(wmin, wmax.max(wmin)))
         .collect();
     if opts.refine {
-        let linear = linear_plane(img)?;
         for (c, &hw) in corners.iter_mut().zip(&window_px) {
             *c = refine_in_patch(&linear, *c, hw, opts.refine_sigma_px * scale);
         }

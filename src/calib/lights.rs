@@ -63,7 +63,7 @@ use crate::capture::config::{LightKind, PinSpec};
 use crate::geom::{CameraModel, Pose};
 
 use super::corners::Plane;
-use super::CalibError;
+use super::{median, CalibError};
 
 /// Start of the shadow search past the foot, metres (the pin's own base hides it there).
 const SEARCH_START_M: f64 = 0.004;
@@ -429,14 +429,12 @@ pub(crate) fn find_pin_shadow(
                     }
                 };
                 ds_vals[jj] = d;
+                if !d.is_nan() {
+                    peak = peak.max(d);
+                }
             }
             if outside {
                 break;
-            }
-            for d in ds_vals.iter() {
-                if !d.is_nan() {
-                    peak = peak.max(*d);
-                }
             }
             // A dark cross-section whose half-darkness edge on one side is under a pin's
             // image (a shadow behind its pin, seen from the camera) is located by its seen
@@ -661,11 +659,6 @@ fn locate_one_edged(profile: &mut Vec<ProfileSample>) {
             x.strength = x.peak * w;
         }
     }
-}
-
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(0.0)
 }
 
 /// See [`locate_one_edged`].

@@ -52,3 +52,12 @@ pub enum CalibError {
         msg: String,
     },
 }
+
+/// The upper median of `v` (reordered; 0 when empty).
+pub(crate) fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let m = v.len() / 2;
+    *v.select_nth_unstable_by(m, f64::total_cmp).1
+}

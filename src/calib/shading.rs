@@ -50,7 +50,7 @@ use crate::capture::config::BoardSpec;
 use crate::capture::masks::dilate;
 use crate::geom::{CameraModel, Pose};
 
-use super::CalibError;
+use super::{median, CalibError};
 
 /// Cauchy constant (95 % efficiency under Gaussian noise).
 const CAUCHY_C: f64 = 2.385;
@@ -202,14 +202,6 @@ fn residual_and_grad(p: &Vector4<f64>, o: &Obs) -> (f64, Vector4<f64>) {
 fn residual(p: &Vector4<f64>, o: &Obs) -> f64 {
     let (dx, dy, lz) = (p[0] - o.x, p[1] - o.y, p[2]);
     o.ln_i - p[3] - lz.ln() + 1.5 * (dx * dx + dy * dy + lz * lz).ln()
-}
-
-fn median(v: &mut [f64]) -> f64 {
-    if v.is_empty() {
-        return 0.0;
-    }
-    let m = v.len() / 2;
-    *v.select_nth_unstable_by(m, f64::total_cmp).1
 }
 
 /// Robust sigma of the residuals at `p`.

@@ -496,7 +496,8 @@ fn expected_signal(
                     PixelModel::Free(steps) => {
                         let mut best = f64::INFINITY;
                         s.pred.resize(n, 0.0);
-                        let mut cands = std::mem::take(&mut s.cands);
+                        // Taken out while `fit_free` borrows the scratch, put back after.
+                        let cands = std::mem::take(&mut s.cands);
                         for g in cands.chunks_exact(n.max(1)).take(steps) {
                             if let Some((cost, a)) = fit_free(g, s) {
                                 if cost < best {
@@ -506,7 +507,7 @@ fn expected_signal(
                                 }
                             }
                         }
-                        std::mem::swap(&mut s.cands, &mut cands);
+                        s.cands = cands;
                         if !best.is_finite() {
                             row.fill(upper_stat(s.vals.iter().copied()));
                         }

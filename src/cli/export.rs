@@ -44,7 +44,7 @@ pub fn run(a: Args) -> Result<()> {
     let components = match (a.all_components, a.min_component) {
         (true, _) => Components::AtLeast(0),
         (false, Some(n)) => Components::AtLeast(n),
-        (false, None) => Components::Significant(umbra::export::marching::SIGNIFICANT_SHARE),
+        (false, None) => ExportOptions::default().components,
     };
     let opts = ExportOptions {
         formats,

@@ -443,8 +443,8 @@ pub fn filter_components(mesh: &Mesh, which: Components) -> (Mesh, ComponentStat
         Components::AtLeast(m) => tri_count.iter().map(|&c| c > 0 && c >= m).collect(),
         Components::Significant(share) => {
             let largest = tri_count.iter().copied().max().unwrap_or(0);
-            let m = ((largest as f64 * share).ceil() as usize).max(1);
-            tri_count.iter().map(|&c| c >= m).collect()
+            let m = (largest as f64 * share).ceil() as usize;
+            tri_count.iter().map(|&c| c > 0 && c >= m).collect()
         }
     };
     let kept = keep_root.iter().filter(|&&k| k).count();

@@ -172,6 +172,18 @@ impl Stencil {
         g
     }
 
+    /// Adds `coef` times each corner's weight to the gradient of the stored corners (the
+    /// derivative of `coef * value()` with respect to the grid values).
+    #[inline]
+    pub fn scatter(&self, coef: f32, grad: &mut [f32]) {
+        let w = self.weights();
+        for k in 0..8 {
+            if self.index[k] != usize::MAX {
+                grad[self.index[k]] += coef * w[k];
+            }
+        }
+    }
+
     /// Interpolated value.
     #[inline]
     pub fn value(&self) -> f32 {

@@ -375,66 +375,71 @@ fn add_edges(
     }
     let inv_f = 1.0 / input.rig.camera.fx.max(input.rig.camera.fy);
     let reach = 3.0 * grid.voxel;
-    let snapshot: Vec<Hit> = list.to_vec();
-    list.par_iter_mut().for_each(|hit| {
-        let p = hit.pixel as usize;
-        let (x, y) = (p % w, p / w);
-        let mut other: Option<Hit> = None;
-        for (nx, ny) in [(x.wrapping_sub(1), y), (x + 1, y), (x, y.wrapping_sub(1)), (x, y + 1)] {
-            if nx >= w || ny >= h {
-                continue;
+    let edges: Vec<Option<Edge>> = list
+        .par_iter()
+        .map(|hit| {
+            let p = hit.pixel as usize;
+            let (x, y) = (p % w, p / w);
+            let mut other: Option<Hit> = None;
+            for (nx, ny) in [(x.wrapping_sub(1), y), (x + 1, y), (x, y.wrapping_sub(1)), (x, y + 1)] {
+                if nx >= w || ny >= h {
+                    continue;
+                }
+                let j = at[ny * w + nx];
+                if j != u32::MAX && list[j as usize].on_object != hit.on_object {
+                    other = Some(list[j as usize]);
+                    break;
+                }
             }
-            let j = at[ny * w + nx];
-            if j != u32::MAX && snapshot[j as usize].on_object != hit.on_object {
-                other = Some(snapshot[j as usize]);
-                break;
+            let (Some(nb), Some(d)) = (other, rays[p]) else { return None };
+            let o = [cam.x, cam.y, cam.z];
+            let dd = [d.x, d.y, d.z];
+            let t_of = |q: &[f64; 3]| (Vector3::from(*q) - cam).dot(&d);
+            let t_ground = if d.z < -1e-12 { -cam.z / d.z } else { f64::INFINITY };
+            // Search around the object's depth: this pixel's own hit, or its neighbour's.
+            let t_obj = if hit.on_object { t_of(&hit.x) } else { t_of(&nb.x) };
+            let (t0, t1) = ((t_obj - reach).max(0.0), (t_obj + reach).min(t_ground));
+            if t1 <= t0 {
+                return None;
             }
-        }
-        let (Some(nb), Some(d)) = (other, rays[p]) else { return };
-        let o = [cam.x, cam.y, cam.z];
-        let dd = [d.x, d.y, d.z];
-        let t_of = |q: &[f64; 3]| (Vector3::from(*q) - cam).dot(&d);
-        let t_ground = if d.z < -1e-12 { -cam.z / d.z } else { f64::INFINITY };
-        // Search around the object's depth: this pixel's own hit, or its neighbour's.
-        let t_obj = if hit.on_object { t_of(&hit.x) } else { t_of(&nb.x) };
-        let (t0, t1) = ((t_obj - reach).max(0.0), (t_obj + reach).min(t_ground));
-        if t1 <= t0 {
-            return;
-        }
-        let c = render::closest_approach(grid, o, dd, t0, t1, 13);
-        // A minimum at the window's end is no graze: the field still falls there, toward
-        // some other part of the surface, and pulling it down would grow a floater.
-        let margin = 0.05 * (t1 - t0);
-        if c.t < t0 + margin || c.t > t1 - margin {
-            return;
-        }
-        let x_min = cam + d * c.t;
-        // The pixel's width, but at least a voxel: the grid cannot place an outline finer than
-        // that, and a transition narrower than a voxel gives gradient to almost no pixel at
-        // the coarse levels. Measured (`umbra bench recon fixtures/chair fixtures/knot`):
-        // pixel width alone, chair normal MAE 14.6 deg / knot 20.8; at least a voxel, 14.4 / 21.0
-        // with chair depth L1 0.67 % instead of 0.70 %.
-        let width = (c.t * inv_f).max(grid.voxel);
-        let a = (0.5 - c.f as f64 / width).clamp(0.0, 1.0) as f32;
-        if a <= 0.0 || a >= 1.0 {
-            return;
-        }
-        let other = if hit.on_object {
-            if !t_ground.is_finite() {
-                return;
+            let c = render::closest_approach(grid, o, dd, t0, t1, 13);
+            // A minimum at the window's end is no graze: the field still falls there, toward
+            // some other part of the surface, and pulling it down would grow a floater.
+            let margin = 0.05 * (t1 - t0);
+            if c.t < t0 + margin || c.t > t1 - margin {
+                return None;
             }
-            let g = cam + d * t_ground;
-            [g.x, g.y, 0.0]
-        } else {
-            // The surface point nearest the ray's closest approach.
-            let (f, gf) = grid.eval_grad([x_min.x, x_min.y, x_min.z]);
-            let n = Vector3::new(gf[0] as f64, gf[1] as f64, gf[2] as f64);
-            let n = if n.norm() > 1e-9 { n.normalize() } else { return };
-            let q = x_min - n * f as f64;
-            [q.x, q.y, q.z]
-        };
-        hit.edge = Some(Edge { other, a, x_min: [x_min.x, x_min.y, x_min.z], inv_w: (1.0 / width) as f32 });
-    });
+            let x_min = cam + d * c.t;
+            // The pixel's width, but at least a voxel: the grid cannot place an outline finer than
+            // that, and a transition narrower than a voxel gives gradient to almost no pixel at
+            // the coarse levels. Measured (`umbra bench recon fixtures/chair fixtures/knot`):
+            // pixel width alone, chair normal MAE 14.6 deg / knot 20.8; at least a voxel, 14.4 / 21.0
+            // with chair depth L1 0.67 % instead of 0.70 %.
+            let width = (c.t * inv_f).max(grid.voxel);
+            let a = (0.5 - c.f as f64 / width).clamp(0.0, 1.0) as f32;
+            if a <= 0.0 || a >= 1.0 {
+                return None;
+            }
+            let other = if hit.on_object {
+                if !t_ground.is_finite() {
+                    return None;
+                }
+                let g = cam + d * t_ground;
+                [g.x, g.y, 0.0]
+            } else {
+                // The surface point nearest the ray's closest approach.
+                let (f, gf) = grid.eval_grad([x_min.x, x_min.y, x_min.z]);
+                let n = Vector3::new(gf[0] as f64, gf[1] as f64, gf[2] as f64);
+                let n = if n.norm() > 1e-9 { n.normalize() } else { return None };
+                let q = x_min - n * f as f64;
+                [q.x, q.y, q.z]
+            };
+            Some(Edge { other, a, x_min: [x_min.x, x_min.y, x_min.z], inv_w: (1.0 / width) as f32 })
+        })
+        .collect();
+    for (hit, edge) in list.iter_mut().zip(edges) {
+        hit.edge = edge;
+    }
 }
 
 /// Builds the sparse grid from dense samples: blocks with any sample below `band` are stored.
@@ -1021,11 +1026,11 @@ pub fn reconstruct_with(
                             let (dir2, dist2) = toward(light, &Vector3::from(e.other));
                             let l2 = [dir2.x, dir2.y, dir2.z];
                             let v2 = render::shadow_forward(&g, e.other, l2, dist2, &op, &mut samples_other);
-                            let share = if h.on_object { e.a } else { 1.0 - e.a };
-                            (e, share, v2, l2, dist2)
+                            (e, v2, l2, dist2)
                         });
-                        let share = other.map_or(1.0, |o| o.1);
-                        let vis = share * vis_self + other.map_or(0.0, |o| (1.0 - o.1) * o.2);
+                        // This hit's share of the pixel (the object's share `a` for an object hit).
+                        let share = h.edge.map_or(1.0, |e| if h.on_object { e.a } else { 1.0 - e.a });
+                        let vis = share * vis_self + other.map_or(0.0, |o| (1.0 - share) * o.1);
                         let m = lin.masks[j as usize][h.pixel as usize];
                         let conf = lin.confidence.as_ref().map_or(1.0, |c| c[j as usize][h.pixel as usize]);
                         let w = conf * if h.on_object { cfg.w_object_rays } else { 1.0 };
@@ -1038,7 +1043,7 @@ pub fn reconstruct_with(
                         let g_vis = w * dv / batch.len() as f32;
                         let dl_dx =
                             render::shadow_backward(&g, l, dist, &op, &samples, g_vis * share, &mut grad);
-                        if let Some((e, share, v2, l2, dist2)) = other {
+                        if let Some((e, v2, l2, dist2)) = other {
                             render::shadow_backward(
                                 &g,
                                 l2,
@@ -1051,13 +1056,7 @@ pub fn reconstruct_with(
                             // d V / d a = V(object) - V(ground); d a / d theta = -w_k(x_min) / width.
                             let (v_obj, v_ground) = if h.on_object { (vis_self, v2) } else { (v2, vis_self) };
                             if let Some(st) = g.stencil(e.x_min) {
-                                let coef = -g_vis * (v_obj - v_ground) * e.inv_w;
-                                let wk = st.weights();
-                                for k in 0..8 {
-                                    if st.index[k] != usize::MAX {
-                                        grad[st.index[k]] += coef * wk[k];
-                                    }
-                                }
+                                st.scatter(-g_vis * (v_obj - v_ground) * e.inv_w, &mut grad);
                             }
                         }
                         if h.on_object && cfg.surface_gradient {

@@ -230,12 +230,7 @@ pub fn scatter_surface_point(
     // A front-facing hit has grad f . d < 0.
     let gd = if gd > -min_cos { -min_cos } else { gd };
     let coef = -(dl_dx[0] * df[0] + dl_dx[1] * df[1] + dl_dx[2] * df[2]) / gd;
-    let w = st.weights();
-    for k in 0..8 {
-        if st.index[k] != usize::MAX {
-            grad[st.index[k]] += coef * w[k];
-        }
-    }
+    st.scatter(coef, grad);
 }
 
 /// First surface hit of a ray in the grid: march at `step` to the first sign change from
