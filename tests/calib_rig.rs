@@ -104,10 +104,11 @@ fn rig_chair_shading_lights() {
     let truth = cap.ground_truth().unwrap().unwrap();
     let cal = calibrate_rig(&cap, &RigOptions::default()).unwrap();
     let (median, worst, within) = light_errors("rig-chair shading", &cal, &truth);
-    // Measured: median 0.63 %, worst 0.99 %, 16/16 within 3 sigma with the true intrinsics
-    // of this fixture (`umbra calibrate` on the whole rig-chair, intrinsics from its photos:
-    // 0.61 % / 0.99 %; before the chair's pixels of the dark frame were left out: 3.37 % /
-    // 3.53 % / 0 of 16). Issue 4 asks a median of 3 %.
+    // Measured: median 1.05 %, worst 1.18 %, 16/16 within 3 sigma with the true intrinsics
+    // of this fixture (`umbra calibrate` on the whole rig-chair: 1.04 % / 1.18 %). With the
+    // chair's halo taken out of the dark frame but the board around the pins kept (their
+    // bounce light): 5.82 % / 6.27 % / 0 of 16; with neither, the two cancelled (0.61 %).
+    // Issue 4 asks a median of 3 %.
     assert!(median <= 1.5, "median {median} %");
     assert!(worst <= 2.0, "worst {worst} %");
     assert!(within >= 14, "{within} of 16 within 3 sigma");
@@ -161,6 +162,34 @@ fn synthetic_512_pin_lights() {
     // 0's line 9.5 sigma off, its tip 5.7). Issue 4 asks 1 %, 3 %, 14 of 16.
     assert!(median <= 1.0, "median {median} %");
     assert!(worst <= 3.0, "worst {worst} %");
+    assert!(within >= 14, "{within} of 16 within 3 sigma");
+}
+
+/// fixtures/calib-pins512 by the `shading` method: its dark frame has the chair in it and
+/// `lightcal/` has not, so the chair's halo in the room light (`ground` against `scene`) and
+/// the board around the pins (their bounce light) must be left out.
+#[test]
+fn synthetic_512_shading_lights() {
+    let src = fixture("calib-pins512");
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path();
+    copy_dir(&src, root);
+    copy_dir(&src.join("lightcal"), &root.join("lights"));
+    let toml = std::fs::read_to_string(root.join("capture.toml")).unwrap();
+    assert!(toml.contains("method = \"pins\""));
+    std::fs::write(root.join("capture.toml"), toml.replace("method = \"pins\"", "method = \"shading\""))
+        .unwrap();
+    let cap = Capture::load(root).unwrap();
+    let truth = cap.ground_truth().unwrap().unwrap();
+    let cal = calibrate_rig(&cap, &RigOptions::default()).unwrap();
+    assert_eq!(cal.lights.len(), 16);
+    let (median, worst, within) = light_errors("synthetic 512 shading", &cal, &truth);
+    // Measured: median 0.23 %, worst 0.41 %, 16/16 within 3 sigma (`umbra calibrate` on the
+    // whole capture, intrinsics from its photos: 0.28 % / 0.68 %). With the dark frame
+    // subtracted as recorded: 4.34 % / 4.46 % / 0 of 16 (every light nearer the board's
+    // centre). Issue 4 asks a median of 3 %.
+    assert!(median <= 1.0, "median {median} %");
+    assert!(worst <= 1.5, "worst {worst} %");
     assert!(within >= 14, "{within} of 16 within 3 sigma");
 }
 

@@ -554,6 +554,75 @@ pub enum ShadingSource {
     Lights,
 }
 
+/// Board points nearer a pin's foot than this many pin heights are not used: the lit side of
+/// a pin throws light back onto the board around it (rig-chair, 3 mm pins of 40 mm, albedo
+/// 0.7: the white squares beside a pin 0.4-0.8 % above the direct light, which made the
+/// joint fit put every light 5 % too far).
+const PIN_BOUNCE_HEIGHTS: f64 = 1.0;
+/// Half-width of a pin's own image that is not used, metres on the pin (3 mm pins and a
+/// margin), plus [`PIN_IMAGE_PX`] pixels.
+const PIN_IMAGE_M: f64 = 0.0025;
+const PIN_IMAGE_PX: f64 = 2.0;
+
+/// Pixels near the calibration pins (true = not usable): their images and the board around
+/// their feet.
+fn pin_surroundings(
+    cam: &CameraModel,
+    cam_from_board: &Pose,
+    pins: &[crate::capture::config::PinSpec],
+) -> Vec<bool> {
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let board_from_cam = cam_from_board.inverse();
+    let images: Vec<_> = pins
+        .iter()
+        .filter_map(|p| {
+            let at = |x: f64, z: f64| cam.project(&(cam_from_board * Point3::new(x, p.at[1], z)));
+            let (a, b) = (at(p.at[0], 0.0)?, at(p.at[0], p.height)?);
+            let px_per_m = (at(p.at[0] + 0.01, 0.0)? - a).norm() / 0.01;
+            Some((a, b, PIN_IMAGE_M * px_per_m + PIN_IMAGE_PX))
+        })
+        .collect();
+    let mut out = vec![false; w * h];
+    for (i, o) in out.iter_mut().enumerate() {
+        let (u, v) = ((i % w) as f64, (i / w) as f64);
+        let near_foot = board_point(cam, &board_from_cam, u, v).is_some_and(|(x, y)| {
+            pins.iter().any(|p| (x - p.at[0]).hypot(y - p.at[1]) < PIN_BOUNCE_HEIGHTS * p.height)
+        });
+        let q = nalgebra::Vector2::new(u, v);
+        let on_image = images.iter().any(|(a, b, r)| {
+            let ab = b - a;
+            let t = ((q - a).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
+            (q - (a + ab * t)).norm() < *r
+        });
+        *o = near_foot || on_image;
+    }
+    out
+}
+
+/// Smallest `scene` value (linear) at which the `ground / scene` ratio is trusted.
+const MIN_SCENE_VALUE: f32 = 0.01;
+/// Bounds of the `ground / scene` ratio: the object hides at most three quarters of the room
+/// light from a board point beside it, and its bounce light adds at most a half.
+const OCCLUSION_RATIO: (f32, f32) = (0.5, 4.0);
+
+/// The dark frame as it would be without the object: `dark * ground / scene`.
+///
+/// `dark` is taken with the object in place, and the object hides part of the room light from
+/// the board around it (its ambient-occlusion halo); `lightcal/` has no object, so its room
+/// light lacks that halo. `ground` and `scene` are the same view without and with the object
+/// under one room light, so their ratio is the halo's factor (exact when the room light in
+/// `dark` has the same directions as in `ground`/`scene`, e.g. a diffuse room). Without it
+/// the halo (the board 30-40 % darker in `dark` next to the chair, about 0.2 % of the lit
+/// value) steepens the falloff and puts every light 2-4 % nearer the board centre on the
+/// synthetic 512^2 capture.
+fn remove_object_occlusion(dark: &mut [f32], ground: &[f32], scene: &[f32]) {
+    for ((d, g), s) in dark.iter_mut().zip(ground).zip(scene) {
+        if *s >= MIN_SCENE_VALUE && g.is_finite() {
+            *d *= (g / s).clamp(OCCLUSION_RATIO.0, OCCLUSION_RATIO.1);
+        }
+    }
+}
+
 /// Shading fits of every light of a capture, in light order, and the photos used.
 ///
 /// `lightcal/` is preferred when present: the same lights with no object, so no light
@@ -565,7 +634,11 @@ pub enum ShadingSource {
 /// `dark.<ext>` is subtracted when present; it is taken with the object in place, so with
 /// `lightcal/` the silhouette is excluded as well (rig-chair: the chair's ambient subtracted
 /// from the board behind it lifts those pixels by about 0.5 %, which moved the shared scale
-/// by 6 % and every light 3 % closer; excluded, the median error is 0.9 %).
+/// by 6 % and every light 3 % closer), the dark frame is freed of the object's halo
+/// ([`remove_object_occlusion`]) when `ground` and `scene` exist, and the board around the
+/// pins is left out ([`pin_surroundings`]). The shared scale is weakly determined by the
+/// falloff's shape, so each of these sub-percent brightness errors moves every light by
+/// several percent (docs/calib.md has the table).
 pub fn fit_capture(
     cap: &crate::capture::Capture,
     cam: &CameraModel,
@@ -590,8 +663,26 @@ pub fn fit_capture(
     } else {
         None
     };
-    let samples = white_samples(cam, cam_from_board, board, sil.as_deref(), opts)?;
-    let dark = cap.dark.as_ref().map(|p| cap.load_grey(p).map(|g| g.data).map_err(cap_err)).transpose()?;
+    let mut exclude = sil;
+    if source == ShadingSource::Lightcal {
+        let pins = pin_surroundings(cam, cam_from_board, &cap.config.lights.pins);
+        exclude = Some(match exclude {
+            Some(e) => e.iter().zip(&pins).map(|(a, b)| *a || *b).collect(),
+            None => pins,
+        });
+    }
+    let samples = white_samples(cam, cam_from_board, board, exclude.as_deref(), opts)?;
+    let mut dark =
+        cap.dark.as_ref().map(|p| cap.load_grey(p).map(|g| g.data).map_err(cap_err)).transpose()?;
+    if let (ShadingSource::Lightcal, Some(d), Some(g), Some(s)) =
+        (source, dark.as_mut(), &cap.ground, &cap.scene)
+    {
+        let ground = cap.load_grey(g).map_err(cap_err)?.data;
+        let scene = cap.load_grey(s).map_err(cap_err)?.data;
+        if ground.len() == d.len() && scene.len() == d.len() {
+            remove_object_occlusion(d, &ground, &scene);
+        }
+    }
     let images = match source {
         ShadingSource::Lightcal => &cap.lightcal,
         ShadingSource::Lights => &cap.lights,
