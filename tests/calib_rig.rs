@@ -38,9 +38,23 @@ fn rig_chair_ground_and_pin_lights() {
     // sigma), with the linear-light corner refinement and the cross-sections cut by a pin's
     // image located from their seen edge (0.39 % / 1.69 % before: the lines are closer to
     // the truth now, the tips of lights 010 and 012 0.3 sigma shorter); targets 1 %, 3 %, 14.
+    // This is the default, which combines the weak pin lights with their shading fits; see
+    // `pins_alone` below for the pins by themselves.
     assert!(median <= 1.0, "median {median} %");
     assert!(worst <= 3.0, "worst {worst} %");
     assert!(within >= 14, "{within} of 16 within 3 sigma");
+    let alone = calibrate_rig(&cap, &pins_alone()).unwrap();
+    let (median, worst, within) = light_errors("rig-chair, pins alone", &alone, &truth);
+    // Measured (pins alone): median 0.45 %, worst 1.86 %, 16/16 (default: 0.45 % / 2.05 %;
+    // this fixture has no dark.png or scene.png, so its shading fits keep the room light).
+    assert!(median <= 1.0, "median {median} %");
+    assert!(worst <= 3.0, "worst {worst} %");
+    assert!(within >= 14, "{within} of 16 within 3 sigma");
+}
+
+/// Options with the pin lights left uncombined with shading.
+fn pins_alone() -> RigOptions {
+    RigOptions { combine_shading: umbra::calib::CombineShading::Off, ..Default::default() }
 }
 
 /// Per-light errors in % of the light's distance to the board centre (median, worst) and
@@ -121,7 +135,7 @@ fn chair_fixture_pin_lights() {
     let root = fixture("chair");
     let cap = Capture::load(&root).unwrap();
     let truth = cap.ground_truth().unwrap().unwrap();
-    let cal = calibrate_rig(&cap, &RigOptions::default()).unwrap();
+    let cal = calibrate_rig(&cap, &pins_alone()).unwrap();
     assert_eq!(cal.lights.len(), 16);
     let (median, worst, within) = light_errors("chair", &cal, &truth);
     // Measured: median 0.71 %, worst 7.4 % (light 009, pin 0's shadow not found, 2 pins
@@ -131,6 +145,24 @@ fn chair_fixture_pin_lights() {
     // 1 % / 3 % (which are for rig-chair).
     assert!(median <= 2.0, "median {median} %");
     assert!(worst <= 9.0, "worst {worst} %");
+    assert!(within >= 14, "{within} of 16 within 3 sigma");
+}
+
+/// Weak pin lights combined with their shading fits (the default) on fixtures/chair: lights
+/// 002, 009 and 011 are weak there (a shadow missing, or sigmas of 3-7 % of the distance).
+#[test]
+fn chair_fixture_weak_pin_lights_combined_with_shading() {
+    let root = fixture("chair");
+    let cap = Capture::load(&root).unwrap();
+    let truth = cap.ground_truth().unwrap().unwrap();
+    let cal = calibrate_rig(&cap, &RigOptions::default()).unwrap();
+    let combined: Vec<&str> = cal.lights.iter().filter(|l| l.with_shading).map(|l| l.name.as_str()).collect();
+    let (median, worst, within) = light_errors("chair, combined", &cal, &truth);
+    // Measured: median 0.58 %, worst 2.46 %, 16/16 within 3 sigma (pins alone: 0.71 % /
+    // 7.4 %, light 009 from 2 pins).
+    assert!(combined.contains(&"009"), "combined: {combined:?}");
+    assert!(median <= 1.0, "median {median} %");
+    assert!(worst <= 3.5, "worst {worst} %");
     assert!(within >= 14, "{within} of 16 within 3 sigma");
 }
 
@@ -148,11 +180,18 @@ fn synthetic_512_pin_lights() {
     let cap = Capture::load(root).unwrap();
     let truth = cap.ground_truth().unwrap().unwrap();
     let t0 = std::time::Instant::now();
-    let cal = calibrate_rig(&cap, &RigOptions::default()).unwrap();
+    let cal = calibrate_rig(&cap, &pins_alone()).unwrap();
     let wall = t0.elapsed().as_secs_f64();
     assert_eq!(cal.lights.len(), 16);
     let (median, worst, within) = light_errors("synthetic 512", &cal, &truth);
     eprintln!("synthetic 512: {wall:.3} s");
+    let comb = calibrate_rig(&cap, &RigOptions::default()).unwrap();
+    let (c_median, c_worst, c_within) = light_errors("synthetic 512, combined", &comb, &truth);
+    // Measured (default, weak pin lights combined with shading): median 0.26 %, worst
+    // 0.75 % (light 011 2.81 % alone), 16/16 within 3 sigma.
+    assert!(c_median <= 1.0, "median {c_median} %");
+    assert!(c_worst <= 1.5, "worst {c_worst} %");
+    assert!(c_within >= 14, "{c_within} of 16 within 3 sigma");
     // Measured: median 0.31 %, worst 2.81 % (light 011, from pins 1 and 2: pin 0's shadow
     // is all under its own image; its sigma is 3.7 % of its distance, so the 3 % bar holds
     // with a thin margin), 16/16 within 3 sigma (errors up to 0.77 sigma); `umbra

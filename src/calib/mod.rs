@@ -26,7 +26,7 @@ pub mod synthetic;
 
 pub use corners::{detect_chessboard, BoardDetection, DetectOptions};
 pub use intrinsics::{calibrate, calibrate_from_corners, CalibOptions, IntrinsicsReport, K3Mode};
-pub use rig::{calibrate_rig, RigCalibration, RigOptions};
+pub use rig::{calibrate_rig, CombineShading, RigCalibration, RigOptions};
 
 /// What can go wrong in calibration.
 #[derive(Debug, thiserror::Error)]

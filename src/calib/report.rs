@@ -57,7 +57,7 @@ pub fn calibration_json(cal: &RigCalibration) -> Value {
         .map(|l| {
             let mut o = json!({
                 "name": l.name,
-                "method": method_name(l.method),
+                "method": if l.with_shading { "pins+shading" } else { method_name(l.method) },
                 "residual": l.residual,
                 "pins_used": l.shadows.len(),
                 "tips_used": l.shadows.iter().filter(|s| s.s_tip_m.is_some()).count(),

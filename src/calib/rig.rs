@@ -19,7 +19,7 @@ use super::lights::{calibrate_pin_light, ratio_image, PinLight, PinShadow};
 use super::{CalibError, CalibOptions, DetectOptions, IntrinsicsReport};
 
 /// Settings of [`calibrate_rig`].
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct RigOptions {
     /// Intrinsics calibration (used only when `[camera]` is absent).
     pub intrinsics: CalibOptions,
@@ -27,6 +27,34 @@ pub struct RigOptions {
     pub detect: DetectOptions,
     /// The shading fit (`method = "shading"`, and the cross-check of pins).
     pub shading: super::shading::ShadingOptions,
+    /// With `method = "pins"`, which pin lights are combined with the shading fit of the same
+    /// image when the two agree within their covariances ([`combine_weak_pin_lights`]).
+    pub combine_shading: CombineShading,
+}
+
+/// Which pin lights [`combine_weak_pin_lights`] combines with their shading fits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum CombineShading {
+    /// None: pins alone.
+    Off,
+    /// Weak ones: a pin shadow or tip missing, or a sigma above [`WEAK_PIN_SHARE`] of the
+    /// distance. The default: shading's model (an isotropic lamp, no vignetting) is only
+    /// trusted where the pins cannot do better.
+    Weak,
+    /// All that agree (on the rendered captures, medians halve; on real photos the lamp's
+    /// beam pattern and the lens's vignetting bias the shading fit, which the pins do not see).
+    All,
+}
+
+impl Default for RigOptions {
+    fn default() -> Self {
+        Self {
+            intrinsics: CalibOptions::default(),
+            detect: DetectOptions::default(),
+            shading: super::shading::ShadingOptions::default(),
+            combine_shading: CombineShading::Weak,
+        }
+    }
 }
 
 /// Where the board pose came from.
@@ -59,6 +87,10 @@ pub struct LightCalibration {
     pub residual: f64,
     /// Pin shadows found (pins only).
     pub shadows: Vec<PinShadow>,
+    /// Covariance of `board` (pins and shading; `None` for given lights).
+    pub cov_board: Option<nalgebra::Matrix3<f64>>,
+    /// A pin light combined with its shading fit ([`combine_weak_pin_lights`]).
+    pub with_shading: bool,
 }
 
 /// The result of [`calibrate_rig`].
@@ -263,6 +295,8 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                     method: LightMethod::Given,
                     residual: 0.0,
                     shadows: Vec::new(),
+                    cov_board: None,
+                    with_shading: false,
                 });
             }
         }
@@ -322,6 +356,8 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                         method: LightMethod::Pins,
                         residual: pl.residual,
                         shadows: pl.shadows,
+                        cov_board: Some(pl.cov_board),
+                        with_shading: false,
                     };
                     Ok((lc, warnings))
                 })
@@ -385,6 +421,8 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                     method: LightMethod::Shading,
                     residual: f.residual,
                     shadows: Vec::new(),
+                    cov_board: Some(f.cov_board),
+                    with_shading: false,
                 });
             }
         }
@@ -398,7 +436,20 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
     if let (LightMethod::Pins, LightKind::Point, Some(g), Some(board)) =
         (l.method, l.kind, ground.as_ref(), cfg.board.as_ref())
     {
-        shading_cross_check(cap, &camera, g, board, &opts.shading, &lights, &mut notes);
+        if let Some(fits) = shading_cross_check(cap, &camera, g, board, &opts.shading, &lights, &mut notes) {
+            if opts.combine_shading != CombineShading::Off {
+                let mode = opts.combine_shading;
+                combine_weak_pin_lights(
+                    mode,
+                    &mut lights,
+                    &fits,
+                    &l.pins,
+                    &g.cam_from_board,
+                    board,
+                    &mut notes,
+                );
+            }
+        }
     }
     let rig = Rig {
         camera: camera.clone(),
@@ -455,7 +506,7 @@ fn shading_cross_check(
     opts: &super::shading::ShadingOptions,
     lights: &[LightCalibration],
     notes: &mut Vec<String>,
-) {
+) -> Option<Vec<super::shading::ShadingFit>> {
     match super::shading::fit_capture(cap, camera, &g.cam_from_board, board, opts) {
         Ok((fits, source)) => {
             let centre = board_centre_of(board);
@@ -481,12 +532,185 @@ fn shading_cross_check(
                     ),
                 );
             }
+            Some(fits)
         }
-        Err(e) => note(notes, format!("cross-check: shading not possible: {e}")),
+        Err(e) => {
+            note(notes, format!("cross-check: shading not possible: {e}"));
+            None
+        }
+    }
+}
+
+/// Sigma of a pin light's position, as a share of its distance to the board centre, above
+/// which [`combine_weak_pin_lights`] combines it with its shading fit. rig-chair's pin lights
+/// are at 0.4-2.6 % (none combined); a light high on the camera's side, whose pin shadows lie
+/// under the pins' own images, reaches 4-17 % (synthetic 512^2, seeds 1 and 6).
+pub const WEAK_PIN_SHARE: f64 = 0.015;
+/// Radial sigma added to a shading fit's covariance, as a share of the light's distance: the
+/// scale shared by all lights moves them all toward or away from the board together, which
+/// the per-light covariance does not show (distance errors measured: rig-chair median 1.0 %,
+/// the rig renderer's captures 0.2-1.4 %, docs/calib.md).
+const SHADING_SCALE_SHARE: f64 = 0.01;
+/// Squared Mahalanobis distance between the pin and shading fits (3 degrees of freedom, 99 %)
+/// above which they disagree and the pin fit is kept alone.
+const COMBINE_CHI2: f64 = 11.34;
+
+/// Combines each weak pin light with the shading fit of the same `lightcal/` image.
+///
+/// The two share no input but the board pose: the pins see shadow lines and tips, the
+/// shading sees the falloff of the lamp's light over the white squares. A pin fit is weak
+/// when a pin's shadow was not found (a light high on the camera's side puts a short shadow
+/// under its pin's own image) or its sigma exceeds [`WEAK_PIN_SHARE`] of the light's distance;
+/// then, when the two agree (squared Mahalanobis distance of their difference under the sum of
+/// their covariances at most [`COMBINE_CHI2`]), the light becomes their information-weighted
+/// mean `C (Cp^-1 xp + Cs^-1 xs)`, `C = (Cp^-1 + Cs^-1)^-1`, with covariance `C`. Lights whose
+/// pin fit is strong are left alone: shading's shared scale carries a common error of about
+/// 1 % (docs/calib.md) that its per-light covariance does not show.
+pub fn combine_weak_pin_lights(
+    mode: CombineShading,
+    lights: &mut [LightCalibration],
+    fits: &[super::shading::ShadingFit],
+    pins: &[crate::capture::config::PinSpec],
+    cam_from_board: &Pose,
+    board: &crate::capture::config::BoardSpec,
+    notes: &mut Vec<String>,
+) {
+    let centre = board_centre_of(board);
+    for (lc, f) in lights.iter_mut().zip(fits) {
+        let (Some(xp), Some(cp), Light::Point { .. }) = (lc.board, lc.cov_board, lc.light) else { continue };
+        let dist = (xp - centre).norm();
+        let tips = lc.shadows.iter().filter(|s| s.s_tip_m.is_some()).count();
+        let weak = lc.shadows.len() < pins.len() || tips < pins.len() || lc.sigma > WEAK_PIN_SHARE * dist;
+        if !weak && mode != CombineShading::All {
+            continue;
+        }
+        let Some(u) = (f.pos_board - centre).try_normalize(1e-12) else { continue };
+        let cs = f.cov_board + u * u.transpose() * (SHADING_SCALE_SHARE * dist).powi(2);
+        let diff = f.pos_board - xp;
+        let Some(sum_inv) = (cp + cs).try_inverse() else { continue };
+        let m2 = (diff.transpose() * sum_inv * diff)[(0, 0)];
+        if !m2.is_finite() || m2 > COMBINE_CHI2 {
+            note(
+                notes,
+                format!(
+                    "{}: weak pin fit not combined with shading: they disagree (Mahalanobis {:.1})",
+                    lc.name,
+                    m2.sqrt()
+                ),
+            );
+            continue;
+        }
+        let (Some(ip), Some(is)) = (cp.try_inverse(), cs.try_inverse()) else { continue };
+        let Some(c) = (ip + is).try_inverse() else { continue };
+        let x = c * (ip * xp + is * f.pos_board);
+        if !x.iter().all(|v| v.is_finite()) || x.z <= 0.0 {
+            continue;
+        }
+        note(
+            notes,
+            format!(
+                "{}: weak pin fit (sigma {:.1} % of its distance, {} of {} pin shadows) combined with \
+                 its shading fit; moved {:.1} mm",
+                lc.name,
+                100.0 * lc.sigma / dist.max(1e-9),
+                lc.shadows.len(),
+                pins.len(),
+                (x - xp).norm() * 1e3
+            ),
+        );
+        lc.board = Some(x);
+        lc.cov_board = Some(c);
+        lc.sigma = c.trace().max(0.0).sqrt();
+        lc.light = Light::Point { pos_cam: (cam_from_board * Point3::from(x)).coords.into() };
+        lc.with_shading = true;
     }
 }
 
 /// Pixel of a board point through the calibrated camera.
 pub fn project_board(cal: &RigCalibration, x_board: &Vector3<f64>) -> Option<Vector2<f64>> {
     cal.camera.project(&(cal.rig.cam_from_world * Point3::from(*x_board)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calib::shading::ShadingFit;
+    use crate::capture::config::{BoardSpec, PinSpec};
+    use nalgebra::Matrix3;
+
+    fn pin_light(name: &str, board: Vector3<f64>, sigma_m: f64, shadows: usize) -> LightCalibration {
+        let shadow = PinShadow {
+            pin: 0,
+            phi: 0.0,
+            sigma_phi: 0.01,
+            s_tip_m: Some(0.02),
+            sigma_s_m: 0.001,
+            s_end_m: 0.02,
+            radius_m: 0.0015,
+            darkness: 0.9,
+        };
+        let cov = Matrix3::identity() * (sigma_m * sigma_m / 3.0);
+        LightCalibration {
+            name: name.into(),
+            light: Light::Point { pos_cam: board.into() },
+            board: Some(board),
+            sigma: cov.trace().sqrt(),
+            method: LightMethod::Pins,
+            residual: 1.0,
+            shadows: vec![shadow; shadows],
+            cov_board: Some(cov),
+            with_shading: false,
+        }
+    }
+
+    fn fit(pos_board: Vector3<f64>, sigma_m: f64) -> ShadingFit {
+        ShadingFit {
+            pos_board,
+            cov_board: Matrix3::identity() * (sigma_m * sigma_m / 3.0),
+            scale: 1.0,
+            residual: 0.01,
+            inliers: 1000,
+            samples: 1000,
+        }
+    }
+
+    #[test]
+    fn only_weak_consistent_pin_lights_are_combined() {
+        let board = BoardSpec { inner_corners: [9, 6], square: 0.02 };
+        let pins: Vec<PinSpec> =
+            (0..3).map(|k| PinSpec { at: [0.08 * k as f64, 0.0], height: 0.04 }).collect();
+        let truth = Vector3::new(0.1, -0.2, 0.4);
+        let dist = (truth - board_centre_of(&board)).norm();
+        let mut lights = vec![
+            // Strong: 0.5 % sigma, all three shadows: left alone.
+            pin_light("strong", truth + Vector3::new(0.001, 0.0, 0.0), 0.005 * dist, 3),
+            // Weak (10 % sigma), 2 cm off, with a consistent shading fit 2 mm off.
+            pin_light("weak", truth + Vector3::new(0.02, 0.0, 0.0), 0.1 * dist, 3),
+            // One shadow missing, far from its shading fit: kept, with a note.
+            pin_light("disagree", truth, 0.005 * dist, 2),
+        ];
+        let fits = vec![
+            fit(truth, 0.002),
+            fit(truth + Vector3::new(0.002, 0.0, 0.0), 0.002),
+            fit(truth + Vector3::new(0.0, 0.0, 0.1), 0.002),
+        ];
+        let mut notes = Vec::new();
+        let pose = Pose::identity();
+        combine_weak_pin_lights(CombineShading::Weak, &mut lights, &fits, &pins, &pose, &board, &mut notes);
+        assert!(!lights[0].with_shading);
+        assert_eq!(lights[0].board, Some(truth + Vector3::new(0.001, 0.0, 0.0)));
+        assert!(lights[1].with_shading);
+        let b = lights[1].board.unwrap();
+        // The pins' variance is (0.1 d)^2 / 3 per axis, the shading's (2 mm)^2 / 3 plus the
+        // radial scale term: the mean lies within 1 mm of the shading fit, and its sigma is
+        // below both.
+        assert!((b - fits[1].pos_board).norm() < 1e-3, "{b:?}");
+        assert!(lights[1].sigma < 0.1 * dist && lights[1].sigma > 0.0);
+        assert!(!lights[2].with_shading);
+        assert_eq!(lights[2].board, Some(truth));
+        assert!(notes.iter().any(|n| n.starts_with("disagree: weak pin fit not combined")), "{notes:?}");
+        // `All` combines the strong light too.
+        combine_weak_pin_lights(CombineShading::All, &mut lights, &fits, &pins, &pose, &board, &mut notes);
+        assert!(lights[0].with_shading);
+    }
 }

@@ -22,6 +22,10 @@ pub struct Args {
     /// Output folder: calibration.json, rig.json, calib/*.png.
     #[arg(short, long, required = true)]
     pub output: Option<PathBuf>,
+    /// With `method = "pins"`: which pin lights are combined with their shading fit
+    /// (`weak`: a shadow or tip missing, or a sigma above 1.5 % of the distance).
+    #[arg(long, value_enum, default_value = "weak")]
+    pub combine_shading: umbra::calib::CombineShading,
 }
 
 /// What to calibrate.
@@ -88,15 +92,20 @@ fn parse_k3(s: &str) -> Result<K3Mode, String> {
 pub fn run(a: Args) -> Result<()> {
     match (a.what, a.capture, a.output) {
         (Some(What::Intrinsics(i)), _, _) => intrinsics(i),
-        (None, Some(c), Some(o)) => rig(&c, &o),
+        (None, Some(c), Some(o)) => rig(&c, &o, a.combine_shading),
         _ => bail!("usage: umbra calibrate <capture> -o OUT, or umbra calibrate intrinsics ..."),
     }
 }
 
-fn rig(capture: &std::path::Path, out: &std::path::Path) -> Result<()> {
+fn rig(
+    capture: &std::path::Path,
+    out: &std::path::Path,
+    combine: umbra::calib::CombineShading,
+) -> Result<()> {
     let cap = umbra::capture::Capture::load(capture)?;
     let t0 = std::time::Instant::now();
-    let cal = umbra::calib::calibrate_rig(&cap, &umbra::calib::RigOptions::default())
+    let opts = umbra::calib::RigOptions { combine_shading: combine, ..Default::default() };
+    let cal = umbra::calib::calibrate_rig(&cap, &opts)
         .with_context(|| format!("calibrating {}", capture.display()))?;
     let t_cal = t0.elapsed().as_secs_f64();
     if let Some(g) = &cal.ground {
