@@ -14,6 +14,7 @@
 
 pub mod carve;
 pub mod checkpoint;
+pub mod floor;
 pub mod grid;
 pub mod input;
 pub mod render;
@@ -130,6 +131,37 @@ pub struct ReconConfig {
     /// update costs 1 / k^2. Empty: chosen per level by [`auto_image_scale`].
     #[serde(default)]
     pub image_scales: Vec<usize>,
+    /// Without a ground plane: before each level after the first, rebuild the columns of the
+    /// pixels lit in every image (which no shadow moves) as the dominant plane of the
+    /// shadowed ones ([`floor`]).
+    #[serde(default = "default_true")]
+    pub floor_plane: bool,
+    /// RANSAC inlier distance of the floor plane, in bound radii.
+    #[serde(default = "default_floor_tol")]
+    pub floor_tol: f64,
+    /// Share of the image the floor plane must explain (inliers plus stale pixels).
+    #[serde(default = "default_floor_share")]
+    pub floor_min_share: f64,
+    /// Learning rate of the floor plane relative to the grid's (0: the plane stays where
+    /// each level's fit put it).
+    #[serde(default = "default_floor_lr")]
+    pub floor_lr: f64,
+    /// Keep the floor plane's normal on the camera's optical axis (only its distance is
+    /// fitted and learned), as in DeepShadow's scenes, whose floor faces the camera.
+    #[serde(default)]
+    pub floor_view_normal: bool,
+}
+
+fn default_floor_lr() -> f64 {
+    1.0
+}
+
+fn default_floor_tol() -> f64 {
+    0.02
+}
+
+fn default_floor_share() -> f64 {
+    0.4
 }
 
 fn default_true() -> bool {
@@ -158,6 +190,11 @@ impl Default for ReconConfig {
             start_offset: 0.0,
             silhouette_blend: true,
             image_scales: Vec::new(),
+            floor_plane: true,
+            floor_tol: default_floor_tol(),
+            floor_min_share: default_floor_share(),
+            floor_lr: default_floor_lr(),
+            floor_view_normal: true,
         }
     }
 }
@@ -197,6 +234,10 @@ pub use crate::rng::SplitMix64;
 /// The bound radius [`ReconConfig::w_shrink`] is given for: fixtures/chair's, where it was
 /// tuned (so results there are unchanged by the scaling).
 pub const SHRINK_REFERENCE_RADIUS_M: f64 = 0.08083316151184487;
+
+/// One gradient chunk's sums: grid gradient, weighted loss, agreeing rays, weight, and the
+/// floor plane's gradient.
+type ChunkSums = (Vec<f32>, f64, usize, f64, [f64; 3]);
 
 /// Number of gradient chunks: fixed, so sums do not depend on the thread count.
 const CHUNKS: usize = 16;
@@ -323,7 +364,15 @@ fn world_ground(rig: &Rig) -> bool {
     rig.has_board && matches!(rig.ground, Ground::Plane { .. })
 }
 
-fn hits(grid: &SdfGrid, input: &ReconInput, cam: &Vector3<f64>, rays: &[Option<Vector3<f64>>]) -> Vec<Hit> {
+/// The visible point of every pixel: the object, else the ground (z = 0 with a board, else
+/// the learned floor `plane` if any).
+fn hits(
+    grid: &SdfGrid,
+    input: &ReconInput,
+    cam: &Vector3<f64>,
+    rays: &[Option<Vector3<f64>>],
+    plane: Option<&floor::Plane>,
+) -> Vec<Hit> {
     let ground = world_ground(&input.rig);
     let step = grid.voxel * 0.5;
     let bound = input.rig.bound;
@@ -331,7 +380,11 @@ fn hits(grid: &SdfGrid, input: &ReconInput, cam: &Vector3<f64>, rays: &[Option<V
         .enumerate()
         .filter_map(|(p, d)| {
             let d = (*d)?;
-            let t_ground = if ground && d.z < -1e-12 { Some(-cam.z / d.z) } else { None };
+            let t_ground = if ground {
+                (d.z < -1e-12).then(|| -cam.z / d.z)
+            } else {
+                plane.and_then(|pl| pl.hit_t(cam, &d))
+            };
             let limit = t_ground.unwrap_or(f64::INFINITY);
             let o = [cam.x, cam.y, cam.z];
             let dd = [d.x, d.y, d.z];
@@ -350,7 +403,8 @@ fn hits(grid: &SdfGrid, input: &ReconInput, cam: &Vector3<f64>, rays: &[Option<V
             }
             let t = t_ground?;
             let x = cam + d * t;
-            Some(Hit { pixel: p as u32, x: [x.x, x.y, 0.0], on_object: false, edge: None })
+            let z = if ground { 0.0 } else { x.z };
+            Some(Hit { pixel: p as u32, x: [x.x, x.y, z], on_object: false, edge: None })
         })
         .collect()
 }
@@ -555,6 +609,89 @@ fn resample(src: &SdfGrid, origin: [f64; 3], voxel: f64, dims: [usize; 3], band:
         })
         .collect();
     grid_from_dense(origin, voxel, dims, &dense, band, &src.frame)
+}
+
+/// The floor of a scene without ground ([`floor::find_floor`]) from the camera hits of `g`
+/// at full resolution.
+fn find_floor_of(
+    g: &SdfGrid,
+    input: &ReconInput,
+    bound: &crate::rig::Bound,
+    cfg: &ReconConfig,
+) -> Option<floor::Floor> {
+    let (cam, rays) = camera_rays(input);
+    let list: Vec<(usize, Vector3<f64>)> = hits(g, input, &cam, &rays, None)
+        .into_iter()
+        .filter(|h| h.on_object)
+        .map(|h| (h.pixel as usize, Vector3::from(h.x)))
+        .collect();
+    let start_depth = (input.rig.cam_from_world * Point3::from(Vector3::from(bound.center))).z
+        + cfg.start_offset * bound.radius;
+    floor::find_floor(
+        input,
+        &list,
+        start_depth,
+        0.05 * bound.radius,
+        cfg.floor_tol * bound.radius,
+        g.voxel,
+        cfg.floor_min_share,
+        cfg.seed ^ 0x5EED_F100,
+    )
+}
+
+/// Separates a floor of `g` into its learned plane: the rest is cut one voxel behind the
+/// plane, and the floor's columns hold only the (Euclidean, voxel-exact) distance to that
+/// rest, so the scene is `min(grid, plane)` with the plane alone where the floor is seen.
+/// Not a constant there: a jump to the truncation at the object's outline made the
+/// smoothness and eikonal terms erode the object's base (cactus: 5 % of the image lost to
+/// the floor within one level).
+fn extract_floor(g: &SdfGrid, input: &ReconInput, fl: &floor::Floor) -> SdfGrid {
+    let (w, h) = (input.width as f64, input.height as f64);
+    let band = g.truncation;
+    let column = |p: [f64; 3]| {
+        let pc = input.rig.cam_from_world * Point3::from(Vector3::from(p));
+        (pc.z > 0.0)
+            .then(|| input.rig.camera.project(&pc))
+            .flatten()
+            .map(|uv| (uv.x.round(), uv.y.round()))
+            .filter(|&(u, v)| u >= 0.0 && v >= 0.0 && u < w && v < h)
+            .is_some_and(|(u, v)| fl.columns[v as usize * input.width as usize + u as usize])
+    };
+    let cut: Vec<(f32, bool)> = dense_map(g, |p, f| {
+        let c = column(p);
+        (if c { band } else { f.max((-fl.plane.sd(&Vector3::from(p)) - g.voxel) as f32) }, c)
+    });
+    let occupied: Vec<bool> = cut.iter().map(|&(f, _)| f < 0.0).collect();
+    let d2 = carve::squared_distance(&occupied, g.dims);
+    let voxel = g.voxel as f32;
+    let dense: Vec<f32> = cut
+        .iter()
+        .zip(&d2)
+        .map(|(&(f, c), &d)| if c { ((d.sqrt() - 0.5) * voxel).clamp(0.5 * voxel, band) } else { f })
+        .collect();
+    grid_from_dense(g.origin, g.voxel, g.dims, &dense, band, &g.frame)
+}
+
+/// `min(g, plane)`, the plane cut by the bound like the start: the scene as one grid.
+fn bake_floor(g: &SdfGrid, plane: &floor::Plane, bound: &crate::rig::Bound) -> SdfGrid {
+    let center = Vector3::from(bound.center);
+    let dense = dense_map(g, |p, f| {
+        let pw = Vector3::from(p);
+        f.min(plane.sd(&pw).max((pw - center).norm() - bound.radius) as f32)
+    });
+    grid_from_dense(g.origin, g.voxel, g.dims, &dense, g.truncation, &g.frame)
+}
+
+/// `map(position, value)` at every sample of `g`'s box, densely.
+fn dense_map<T: Send>(g: &SdfGrid, map: impl Fn([f64; 3], f32) -> T + Sync) -> Vec<T> {
+    let dims = g.dims;
+    (0..dims[0] * dims[1] * dims[2])
+        .into_par_iter()
+        .map(|idx| {
+            let (i, j, k) = (idx % dims[0], (idx / dims[0]) % dims[1], idx / (dims[0] * dims[1]));
+            map(g.sample_pos(i, j, k), g.sample(i, j, k).0)
+        })
+        .collect()
 }
 
 /// Per stored value: true when its sample lies behind the visible surface as the camera sees
@@ -777,7 +914,7 @@ fn toward(l: &crate::rig::Light, x: &Vector3<f64>) -> (Vector3<f64>, f64) {
 /// against its input masks.
 pub fn render_shadow_masks(grid: &SdfGrid, input: &ReconInput, cfg: &ReconConfig) -> Vec<Vec<f32>> {
     let (cam, rays) = camera_rays(input);
-    let hit_list = hits(grid, input, &cam, &rays);
+    let hit_list = hits(grid, input, &cam, &rays, None);
     let lights = lights_in_world(&input.rig);
     let op = Opacity {
         sharpness: cfg.sharpness_voxels.1 / grid.voxel as f32,
@@ -928,6 +1065,19 @@ pub fn reconstruct_with(
                 r
             }
         };
+        // Without ground, the floor seen by the previous level becomes a learned plane
+        // (`floor`). Not on a resumed level: its Adam state is for the grid as saved.
+        let mut plane: Option<floor::PlaneParams> = None;
+        if level > 0 && resumed.is_none() && cfg.floor_plane && !world_ground(&input.rig) {
+            if let Some(fl) = find_floor_of(&g, input, &bound, cfg) {
+                let mut fl = fl;
+                if cfg.floor_view_normal {
+                    fl.plane = floor::facing_camera(&fl, input);
+                }
+                g = extract_floor(&g, input, &fl);
+                plane = Some(floor::PlaneParams::new(fl.plane));
+            }
+        }
         // Per stored value of `g`, the hull's signed distance at that sample (the floor).
         // Without ground the start is no hull, so neither the floor nor the shrink prior holds.
         let ground = world_ground(&input.rig);
@@ -963,7 +1113,9 @@ pub fn reconstruct_with(
                         adam_t: adam.t,
                         adam_m: adam.m.clone(),
                         adam_v: adam.v.clone(),
-                        grid: g.clone(),
+                        grid: plane
+                            .as_ref()
+                            .map_or_else(|| g.clone(), |p| bake_floor(&g, &p.plane(), &bound)),
                         log: log.clone(),
                     };
                     if let Some(cb) = control.on_checkpoint.as_mut() {
@@ -973,7 +1125,7 @@ pub fn reconstruct_with(
                         return Ok(Outcome::Cancelled(Box::new(ck)));
                     }
                 }
-                hit_list = hits(&g, lin, &cam, &rays);
+                hit_list = hits(&g, lin, &cam, &rays, plane.as_ref().map(|p| p.plane()).as_ref());
                 if cfg.silhouette_blend {
                     add_edges(&g, lin, &cam, &rays, &mut hit_list);
                 }
@@ -1007,13 +1159,14 @@ pub fn reconstruct_with(
             let batch: Vec<(u32, u16)> =
                 (0..cfg.batch.min(pairs.len() * 4)).map(|_| pairs[rng.below(pairs.len())]).collect();
             let chunk = batch.len().div_ceil(CHUNKS);
-            let parts: Vec<(Vec<f32>, f64, usize, f64)> = batch
+            let parts: Vec<ChunkSums> = batch
                 .par_chunks(chunk.max(1))
                 .map(|part| {
                     let mut grad = vec![0.0f32; g.values.len()];
                     let mut samples: Vec<RaySample> = Vec::new();
                     let mut samples_other: Vec<RaySample> = Vec::new();
                     let (mut loss, mut agree, mut wsum) = (0.0f64, 0usize, 0.0f64);
+                    let mut plane_grad = [0.0f64; 3];
                     for &(hi, j) in part {
                         let h = hit_list[hi as usize];
                         let x = Vector3::from(h.x);
@@ -1033,7 +1186,9 @@ pub fn reconstruct_with(
                         let vis = share * vis_self + other.map_or(0.0, |o| (1.0 - share) * o.1);
                         let m = lin.masks[j as usize][h.pixel as usize];
                         let conf = lin.confidence.as_ref().map_or(1.0, |c| c[j as usize][h.pixel as usize]);
-                        let w = conf * if h.on_object { cfg.w_object_rays } else { 1.0 };
+                        // The learned floor weighs as the object it was before (the known
+                        // ground weighs 1).
+                        let w = conf * if h.on_object || !ground { cfg.w_object_rays } else { 1.0 };
                         let (lv, dv) = huber(vis - m, cfg.huber_beta);
                         loss += (w * lv) as f64;
                         wsum += w as f64;
@@ -1059,6 +1214,11 @@ pub fn reconstruct_with(
                                 st.scatter(-g_vis * (v_obj - v_ground) * e.inv_w, &mut grad);
                             }
                         }
+                        if let (false, Some(pp), Some(d)) = (h.on_object, &plane, rays[h.pixel as usize]) {
+                            let gx = Vector3::new(dl_dx[0] as f64, dl_dx[1] as f64, dl_dx[2] as f64);
+                            let gp = pp.hit_grad(&cam, &d, &gx);
+                            plane_grad.iter_mut().zip(gp).for_each(|(a, b)| *a += b);
+                        }
                         if h.on_object && cfg.surface_gradient {
                             if let Some(d) = rays[h.pixel as usize] {
                                 render::scatter_surface_point(
@@ -1072,13 +1232,15 @@ pub fn reconstruct_with(
                             }
                         }
                     }
-                    (grad, loss, agree, wsum)
+                    (grad, loss, agree, wsum, plane_grad)
                 })
                 .collect();
             let mut grad = vec![0.0f32; g.values.len()];
             let (mut loss, mut agree, mut wsum) = (0.0f64, 0usize, 0.0f64);
-            for (pg, pl, pa, pw) in &parts {
+            let mut plane_grad = [0.0f64; 3];
+            for (pg, pl, pa, pw, pp) in &parts {
                 grad.iter_mut().zip(pg).for_each(|(a, b)| *a += b);
+                plane_grad.iter_mut().zip(pp).for_each(|(a, b)| *a += b);
                 loss += pl;
                 agree += pa;
                 wsum += pw;
@@ -1103,6 +1265,13 @@ pub fn reconstruct_with(
                     return Err(ReconError::NotFinite { step: global_step, term, value: v });
                 }
             }
+            if let Some(bad) = plane_grad.iter().find(|v| !v.is_finite()) {
+                return Err(ReconError::NotFinite {
+                    step: global_step,
+                    term: "floor plane gradient",
+                    value: *bad as f32,
+                });
+            }
             if let Some(bad) = grad.iter().find(|v| !v.is_finite()) {
                 return Err(ReconError::NotFinite { step: global_step, term: "gradient", value: *bad });
             }
@@ -1110,6 +1279,13 @@ pub fn reconstruct_with(
             let warm = (step as f32 / 10.0).min(1.0);
             let cosine = 0.1 + 0.9 * 0.5 * (1.0 + (std::f32::consts::PI * frac).cos());
             adam.step(&mut g.values, &grad, cfg.lr_voxels * voxel as f32 * warm * cosine);
+            if let Some(pp) = plane.as_mut() {
+                // The offset moves like a grid value; a tilt of a moves points a bound radius
+                // away by a radius times a.
+                let lr = (cfg.lr_voxels * warm * cosine) as f64 * voxel * cfg.floor_lr;
+                let lr_tilt = if cfg.floor_view_normal { 0.0 } else { lr / bound.radius };
+                pp.adam_step(plane_grad, lr_tilt, lr);
+            }
             if !floor.is_empty() {
                 g.values.par_iter_mut().zip(floor.par_iter()).for_each(|(v, &f)| *v = v.max(f));
             }
@@ -1126,7 +1302,10 @@ pub fn reconstruct_with(
             log.push(row);
             global_step += 1;
         }
-        grid = Some(g);
+        grid = Some(match &plane {
+            Some(pp) => bake_floor(&g, &pp.plane(), &bound),
+            None => g,
+        });
     }
     let grid = grid.ok_or_else(|| ReconError::Input("no level ran".into()))?;
     let carved = carved_finest.unwrap_or_else(|| grid.clone());
