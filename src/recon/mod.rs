@@ -143,7 +143,8 @@ pub struct ReconConfig {
     #[serde(default = "default_floor_share")]
     pub floor_min_share: f64,
     /// Learning rate of the floor plane relative to the grid's (0: the plane stays where
-    /// each level's fit put it).
+    /// each level's fit put it). Measured on cactus (`docs/recon.md`): 0, 0.1, 0.3, 1 gave
+    /// nMZE 0.0137 / 0.0146 / 0.0148 / 0.0158, normal MAE 14.3 / 14.1 / 13.9 / 14.3 deg.
     #[serde(default = "default_floor_lr")]
     pub floor_lr: f64,
     /// Keep the floor plane's normal on the camera's optical axis (only its distance is
@@ -153,7 +154,7 @@ pub struct ReconConfig {
 }
 
 fn default_floor_lr() -> f64 {
-    1.0
+    0.3
 }
 
 fn default_floor_tol() -> f64 {
