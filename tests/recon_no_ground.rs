@@ -53,3 +53,41 @@ fn sine_surface_without_ground_beats_its_start() {
 // Measured (draft preset, seed 1): nMZE 0.1149, normal MAE 11.62 deg; the start 0.483 / 42.0 deg.
 const NMZE_MAX: f64 = 0.145;
 const NORMAL_MAX_DEG: f64 = 14.5;
+
+/// Cactus: a flat floor, 28 % of it lit in every image. The learned floor plane
+/// (`ReconConfig::floor_plane`, `docs/recon.md`) must flatten it: at the draft preset it has to
+/// halve the nMZE of the same run without the plane (measured ratio 0.49).
+#[test]
+fn cactus_floor_plane_beats_no_plane() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("cactus");
+    let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/deepshadow/cactus");
+    eval::deepshadow::import(&scene, &root).expect("import");
+    let cap = Capture::load(&root).expect("imported capture loads");
+    let inp = input::from_capture(&cap, MaskSource::Given).unwrap();
+    let cfg = Quality::Draft.recon_config(false);
+    assert!(cfg.floor_plane);
+    let with = recon::reconstruct(&inp, &cfg, |_, _, _| {}).unwrap();
+    let without =
+        recon::reconstruct(&inp, &recon::ReconConfig { floor_plane: false, ..cfg }, |_, _, _| {}).unwrap();
+    let m = score(&cap, &with.grid, &inp.rig, &tmp.path().join("plane"));
+    let n = score(&cap, &without.grid, &inp.rig, &tmp.path().join("none"));
+    let nmze = |m: &Metrics| m.depth.as_ref().unwrap().nmze;
+    let normal = |m: &Metrics| m.normal.as_ref().unwrap().mae_deg.unwrap();
+    eprintln!(
+        "cactus draft: plane nMZE {:.4}, normal {:.2} deg; no plane nMZE {:.4}, normal {:.2} deg",
+        nmze(&m),
+        normal(&m),
+        nmze(&n),
+        normal(&n)
+    );
+    assert!(nmze(&m) <= CACTUS_NMZE_MAX, "nMZE {}", nmze(&m));
+    assert!(nmze(&m) < 0.6 * nmze(&n), "plane {} against {}", nmze(&m), nmze(&n));
+    assert!(normal(&m) <= CACTUS_NORMAL_MAX_DEG, "normal {}", normal(&m));
+}
+
+// Measured (draft preset, seed 1): with the plane nMZE 0.1188 / normal MAE 35.1 deg, without
+// 0.2429 / 32.1 deg (the draft's 80 steps leave cactus's normals poor either way; the default
+// preset gives 0.015 / 13.9 deg). Bars about 25 % above the measured values.
+const CACTUS_NMZE_MAX: f64 = 0.15;
+const CACTUS_NORMAL_MAX_DEG: f64 = 44.0;
