@@ -166,32 +166,35 @@ fn chair_fixture_weak_pin_lights_combined_with_shading() {
     assert!(within >= 14, "{within} of 16 within 3 sigma");
 }
 
+/// fixtures/calib-pins512 with `lightcal/` copied to `lights/`, the lights found by `method`.
+fn pins512(method: &str) -> (tempfile::TempDir, Capture, GroundTruth) {
+    let src = fixture("calib-pins512");
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path();
+    copy_dir(&src, root);
+    copy_dir(&src.join("lightcal"), &root.join("lights"));
+    let toml = std::fs::read_to_string(root.join("capture.toml")).unwrap();
+    assert!(toml.contains("method = \"pins\""));
+    let toml = toml.replace("method = \"pins\"", &format!("method = \"{method}\""));
+    std::fs::write(root.join("capture.toml"), toml).unwrap();
+    let cap = Capture::load(root).unwrap();
+    let truth = cap.ground_truth().unwrap().unwrap();
+    (tmp, cap, truth)
+}
+
 /// fixtures/calib-pins512 (the rig renderer at 512x512, the true intrinsics given, the
 /// `lightcal/` images standing in for `lights/`): issue 4's bars on a synthetic capture.
 /// Light 011 is high (70 degrees) on the camera's side: all three shadows lie beside or
 /// behind their pins' images, and pin 0's under its own.
 #[test]
 fn synthetic_512_pin_lights() {
-    let src = fixture("calib-pins512");
-    let tmp = tempfile::tempdir().unwrap();
-    let root = tmp.path();
-    copy_dir(&src, root);
-    copy_dir(&src.join("lightcal"), &root.join("lights"));
-    let cap = Capture::load(root).unwrap();
-    let truth = cap.ground_truth().unwrap().unwrap();
+    let (_tmp, cap, truth) = pins512("pins");
     let t0 = std::time::Instant::now();
     let cal = calibrate_rig(&cap, &pins_alone()).unwrap();
     let wall = t0.elapsed().as_secs_f64();
     assert_eq!(cal.lights.len(), 16);
     let (median, worst, within) = light_errors("synthetic 512", &cal, &truth);
     eprintln!("synthetic 512: {wall:.3} s");
-    let comb = calibrate_rig(&cap, &RigOptions::default()).unwrap();
-    let (c_median, c_worst, c_within) = light_errors("synthetic 512, combined", &comb, &truth);
-    // Measured (default, weak pin lights combined with shading): median 0.26 %, worst
-    // 0.75 % (light 011 2.81 % alone), 16/16 within 3 sigma.
-    assert!(c_median <= 1.0, "median {c_median} %");
-    assert!(c_worst <= 1.5, "worst {c_worst} %");
-    assert!(c_within >= 14, "{c_within} of 16 within 3 sigma");
     // Measured: median 0.31 %, worst 2.81 % (light 011, from pins 1 and 2: pin 0's shadow
     // is all under its own image; its sigma is 3.7 % of its distance, so the 3 % bar holds
     // with a thin margin), 16/16 within 3 sigma (errors up to 0.77 sigma); `umbra
@@ -202,6 +205,13 @@ fn synthetic_512_pin_lights() {
     assert!(median <= 1.0, "median {median} %");
     assert!(worst <= 3.0, "worst {worst} %");
     assert!(within >= 14, "{within} of 16 within 3 sigma");
+    let comb = calibrate_rig(&cap, &RigOptions::default()).unwrap();
+    let (median, worst, within) = light_errors("synthetic 512, combined", &comb, &truth);
+    // Measured (default, weak pin lights combined with shading): median 0.26 %, worst
+    // 0.75 % (light 011 2.81 % alone), 16/16 within 3 sigma.
+    assert!(median <= 1.0, "median {median} %");
+    assert!(worst <= 1.5, "worst {worst} %");
+    assert!(within >= 14, "{within} of 16 within 3 sigma");
 }
 
 /// fixtures/calib-pins512 by the `shading` method: its dark frame has the chair in it and
@@ -209,17 +219,7 @@ fn synthetic_512_pin_lights() {
 /// the board around the pins (their bounce light) must be left out.
 #[test]
 fn synthetic_512_shading_lights() {
-    let src = fixture("calib-pins512");
-    let tmp = tempfile::tempdir().unwrap();
-    let root = tmp.path();
-    copy_dir(&src, root);
-    copy_dir(&src.join("lightcal"), &root.join("lights"));
-    let toml = std::fs::read_to_string(root.join("capture.toml")).unwrap();
-    assert!(toml.contains("method = \"pins\""));
-    std::fs::write(root.join("capture.toml"), toml.replace("method = \"pins\"", "method = \"shading\""))
-        .unwrap();
-    let cap = Capture::load(root).unwrap();
-    let truth = cap.ground_truth().unwrap().unwrap();
+    let (_tmp, cap, truth) = pins512("shading");
     let cal = calibrate_rig(&cap, &RigOptions::default()).unwrap();
     assert_eq!(cal.lights.len(), 16);
     let (median, worst, within) = light_errors("synthetic 512 shading", &cal, &truth);
