@@ -48,7 +48,8 @@ pub fn run(a: Args) -> Result<()> {
     };
     show("depth L1", get("/depth/l1/l1_m"), " m");
     show("depth L1 after ICP", get("/depth/l1_icp/l1_m"), " m");
-    show("nMZE", get("/depth/nmze"), "");
+    let over = json.pointer("/depth/nmze_over").and_then(serde_json::Value::as_str);
+    show("nMZE", get("/depth/nmze"), if over == Some("object_mask") { " (object mask)" } else { "" });
     show("normal MAE", get("/normal/mae_deg"), " deg");
     show("Chamfer", get("/mesh/chamfer_m"), " m");
     show("F-score", get("/mesh/fscore"), "");

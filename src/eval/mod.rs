@@ -110,8 +110,46 @@ pub struct DepthMetrics {
     /// L1 after ICP (needs the true camera).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub l1_icp: Option<metrics::DepthL1Icp>,
-    /// Min-max normalised depth error over all pixels.
+    /// Min-max normalised depth error, over [`DepthMetrics::nmze_over`].
     pub nmze: f64,
+    /// The pixels nMZE is taken over.
+    pub nmze_over: NmzeRegion,
+}
+
+/// The pixels nMZE is taken over.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NmzeRegion {
+    /// Every pixel (ShadowNeuS's definition), when the estimate covers the view: scenes
+    /// without a ground plane, where everything seen is learned.
+    AllPixels,
+    /// The true object mask, when the estimate's depth map holds the object alone (a known
+    /// ground is analytic and not rendered into `depth.exr`) and the truth's holds the ground
+    /// too: over all pixels the ground would count as missing and nMZE would say nothing about
+    /// the object (fixtures/chair: 0.93).
+    ObjectMask,
+}
+
+/// Share of the true depth's pixels outside the object mask that the estimate must cover for
+/// nMZE to be taken over all pixels.
+const COVERS_VIEW: f64 = 0.05;
+
+/// Whether `est` has depth (almost) only inside `mask` while `gt` has it outside too.
+fn estimate_is_object_only(est: &Map, gt: &Map, mask: &[bool]) -> bool {
+    let (mut gt_out, mut both_out) = (0usize, 0usize);
+    for ((e, g), m) in est.data.iter().zip(&gt.data).zip(mask) {
+        if !*m && metrics::depth_valid(*g) {
+            gt_out += 1;
+            both_out += usize::from(metrics::depth_valid(*e));
+        }
+    }
+    gt_out > 0 && (both_out as f64) < COVERS_VIEW * gt_out as f64
+}
+
+/// `map` with the pixels outside `mask` set to no depth.
+fn masked(map: &Map, mask: &[bool]) -> Map {
+    let data = map.data.iter().zip(mask).map(|(v, m)| if *m { *v } else { 0.0 }).collect();
+    Map { width: map.width, height: map.height, data }
 }
 
 /// Shadow-mask agreement over all lights scored.
@@ -344,7 +382,13 @@ pub fn evaluate(out_dir: &Path, gt: &GroundTruthFiles, opts: &EvalOptions) -> Re
                     None
                 }
             };
-            m.depth = Some(DepthMetrics { l1, l1_icp, nmze: metrics::nmze(&ed, gd)? });
+            let object_only = mask.is_some_and(|mk| estimate_is_object_only(&ed, gd, mk));
+            let nmze = match (object_only, mask) {
+                (true, Some(mk)) => metrics::nmze(&masked(&ed, mk), &masked(gd, mk))?,
+                _ => metrics::nmze(&ed, gd)?,
+            };
+            let nmze_over = if object_only { NmzeRegion::ObjectMask } else { NmzeRegion::AllPixels };
+            m.depth = Some(DepthMetrics { l1, l1_icp, nmze, nmze_over });
         }
         (None, _) => m.skipped.push("depth: no gt/depth.exr".into()),
         (_, false) => m.skipped.push(format!("depth: no {}", est_depth.display())),
@@ -585,5 +629,21 @@ mod tests {
         assert_eq!(lp.len(), 1);
         assert!((lp[0] - 5.0).abs() < 1e-9, "{lp:?}");
         assert_eq!(m.light_reference.as_deref(), Some("board centre"));
+    }
+
+    #[test]
+    fn nmze_region_follows_what_the_estimate_covers() {
+        // 4 x 1: object in pixels 0-1, board (truth only) in 2-3.
+        let map = |d: [f32; 4]| Map { width: 4, height: 1, data: d.to_vec() };
+        let gt = map([1.0, 1.5, 2.0, 2.5]);
+        let mask = [true, true, false, false];
+        assert!(estimate_is_object_only(&map([1.0, 1.5, 0.0, 0.0]), &gt, &mask));
+        assert!(!estimate_is_object_only(&map([1.0, 1.5, 2.0, 2.4]), &gt, &mask));
+        // Inside the mask the object-only estimate is exact.
+        let e = masked(&map([1.0, 1.5, 0.0, 0.0]), &mask);
+        assert_eq!(metrics::nmze(&e, &masked(&gt, &mask)).unwrap(), 0.0);
+        // Over all pixels the missing board counts as error 1 in half the pixels, and the
+        // object's normalisation is stretched by the board's depths: (0 + 2/3 + 1 + 1) / 4.
+        assert!((metrics::nmze(&e, &gt).unwrap() - (2.0 / 3.0 + 2.0) / 4.0).abs() < 1e-12);
     }
 }
