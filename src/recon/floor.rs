@@ -240,6 +240,13 @@ pub fn find_floor(
     Some(Floor { plane, columns })
 }
 
+/// Largest angle between a fitted floor's normal and the optical axis at which
+/// `floor_view_normal` sets it on the axis. Cactus's fitted floor is 0.82 deg off (nMZE 0.043
+/// with that normal kept, 0.0148 on the axis); a floor seen obliquely, as a board is in a
+/// tabletop rig, is tens of degrees off and keeps its fitted normal instead of being forced
+/// to face the camera.
+pub const SNAP_TO_AXIS_DEG: f64 = 2.0;
+
 /// The plane facing the camera (normal on the optical axis, toward the camera) through the
 /// median camera depth of `fl`'s plane over the image's pixel rays.
 pub fn facing_camera(fl: &Floor, input: &ReconInput) -> Plane {

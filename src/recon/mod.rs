@@ -147,8 +147,10 @@ pub struct ReconConfig {
     /// nMZE 0.0137 / 0.0146 / 0.0148 / 0.0158, normal MAE 14.3 / 14.1 / 13.9 / 14.3 deg.
     #[serde(default = "default_floor_lr")]
     pub floor_lr: f64,
-    /// Keep the floor plane's normal on the camera's optical axis (only its distance is
-    /// fitted and learned), as in DeepShadow's scenes, whose floor faces the camera.
+    /// Set the floor plane's normal on the camera's optical axis when the fitted one is
+    /// within [`floor::SNAP_TO_AXIS_DEG`] of it (only its distance is then learned), as in
+    /// DeepShadow's scenes, whose floor faces the camera; a floor farther off keeps its fitted
+    /// normal. Either way the tilt is learned only when this is off.
     #[serde(default)]
     pub floor_view_normal: bool,
 }
@@ -1072,8 +1074,15 @@ pub fn reconstruct_with(
         if level > 0 && resumed.is_none() && cfg.floor_plane && !world_ground(&input.rig) {
             if let Some(fl) = find_floor_of(&g, input, &bound, cfg) {
                 let mut fl = fl;
-                if cfg.floor_view_normal {
-                    fl.plane = floor::facing_camera(&fl, input);
+                let facing = floor::facing_camera(&fl, input);
+                let off_axis_deg = fl.plane.n.dot(&facing.n).clamp(-1.0, 1.0).acos().to_degrees();
+                let snap = cfg.floor_view_normal && off_axis_deg <= floor::SNAP_TO_AXIS_DEG;
+                tracing::info!(
+                    "level {level}: floor plane found, normal {off_axis_deg:.2} deg off the optical axis{}",
+                    if snap { ", set on the axis" } else { "" }
+                );
+                if snap {
+                    fl.plane = facing;
                 }
                 g = extract_floor(&g, input, &fl);
                 plane = Some(floor::PlaneParams::new(fl.plane));
