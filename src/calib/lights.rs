@@ -166,8 +166,44 @@ struct Sampler<'a> {
     rx: Vector3<f64>,
     ry: Vector3<f64>,
     t: Vector3<f64>,
-    /// Image segments (foot, tip, half-width px) of the pins, which hide the board.
-    pins_px: Vec<(Vector2<f64>, Vector2<f64>, f64)>,
+    /// The pins' images, which hide the board.
+    pins_px: Vec<PinImage>,
+}
+
+/// A pin's image: the segment from its foot to its tip, widened to either side.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct PinImage {
+    foot: Vector2<f64>,
+    tip: Vector2<f64>,
+    half_px: f64,
+}
+
+impl PinImage {
+    /// Whether pixel `p` lies on the pin's image.
+    pub(crate) fn covers(&self, p: &Vector2<f64>) -> bool {
+        let ab = self.tip - self.foot;
+        let t = ((p - self.foot).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
+        (p - (self.foot + ab * t)).norm() < self.half_px
+    }
+}
+
+/// The images of `pins` in the fixed view, `half_width_m` (metres on the board at the pin's
+/// foot) plus `margin_px` to either side of each axis; a pin that does not project is left out.
+pub(crate) fn pin_images(
+    cam: &CameraModel,
+    pose: &Pose,
+    pins: &[PinSpec],
+    half_width_m: f64,
+    margin_px: f64,
+) -> Vec<PinImage> {
+    pins.iter()
+        .filter_map(|pp| {
+            let foot = cam.project(&(pose * Point3::new(pp.at[0], pp.at[1], 0.0)))?;
+            let tip = cam.project(&(pose * Point3::new(pp.at[0], pp.at[1], pp.height)))?;
+            let m = metres_per_px(cam, pose, Vector2::new(pp.at[0], pp.at[1]))?;
+            Some(PinImage { foot, tip, half_px: half_width_m / m + margin_px })
+        })
+        .collect()
 }
 
 /// What the camera sees at a board point.
@@ -183,15 +219,7 @@ enum Look {
 impl Sampler<'_> {
     fn new<'a>(cam: &'a CameraModel, pose: &Pose, q: &'a Plane, all_pins: &[PinSpec]) -> Sampler<'a> {
         let r = pose.rotation.to_rotation_matrix();
-        let pins_px = all_pins
-            .iter()
-            .filter_map(|pp| {
-                let a = cam.project(&(pose * Point3::new(pp.at[0], pp.at[1], 0.0)))?;
-                let b = cam.project(&(pose * Point3::new(pp.at[0], pp.at[1], pp.height)))?;
-                let m = metres_per_px(cam, pose, Vector2::new(pp.at[0], pp.at[1]))?;
-                Some((a, b, PIN_MASK_M / m + PIN_MASK_PX))
-            })
-            .collect();
+        let pins_px = pin_images(cam, pose, all_pins, PIN_MASK_M, PIN_MASK_PX);
         Sampler {
             cam,
             q,
@@ -208,12 +236,7 @@ impl Sampler<'_> {
         if !inside {
             return Look::Outside;
         }
-        let hidden = self.pins_px.iter().any(|(a, b, r)| {
-            let ab = b - a;
-            let t = ((p - a).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
-            (p - (a + ab * t)).norm() < *r
-        });
-        if hidden {
+        if self.pins_px.iter().any(|im| im.covers(&p)) {
             Look::Hidden
         } else {
             Look::Seen(self.q.sample(p.x, p.y) as f64)

@@ -437,18 +437,8 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
         (l.method, l.kind, ground.as_ref(), cfg.board.as_ref())
     {
         if let Some(fits) = shading_cross_check(cap, &camera, g, board, &opts.shading, &lights, &mut notes) {
-            if opts.combine_shading != CombineShading::Off {
-                let mode = opts.combine_shading;
-                combine_weak_pin_lights(
-                    mode,
-                    &mut lights,
-                    &fits,
-                    &l.pins,
-                    &g.cam_from_board,
-                    board,
-                    &mut notes,
-                );
-            }
+            let mode = opts.combine_shading;
+            combine_weak_pin_lights(mode, &mut lights, &fits, &l.pins, &g.cam_from_board, board, &mut notes);
         }
     }
     let rig = Rig {
@@ -575,6 +565,9 @@ pub fn combine_weak_pin_lights(
     board: &crate::capture::config::BoardSpec,
     notes: &mut Vec<String>,
 ) {
+    if mode == CombineShading::Off {
+        return;
+    }
     let centre = board_centre_of(board);
     for (lc, f) in lights.iter_mut().zip(fits) {
         let (Some(xp), Some(cp), Light::Point { .. }) = (lc.board, lc.cov_board, lc.light) else { continue };

@@ -144,6 +144,18 @@ pub fn white_samples(
     if exclude.is_some_and(|e| e.len() != w * h) {
         return Err(CalibError::BadImage("exclusion mask size differs from the camera".into()));
     }
+    white_samples_where(cam, cam_from_board, board, |s| !exclude.is_some_and(|e| e[s.pixel]), opts)
+}
+
+/// [`white_samples`] keeping only the samples `keep` accepts (before the even stride).
+fn white_samples_where(
+    cam: &CameraModel,
+    cam_from_board: &Pose,
+    board: &BoardSpec,
+    keep: impl Fn(&WhiteSample) -> bool,
+    opts: &ShadingOptions,
+) -> Result<Vec<WhiteSample>, CalibError> {
+    let (w, h) = (cam.width as usize, cam.height as usize);
     if board.square.is_nan() || board.square <= 0.0 {
         return Err(CalibError::BadBoard("square must be positive".into()));
     }
@@ -166,13 +178,16 @@ pub fn white_samples(
     let not_white = dilate(&not_white, w, h, opts.erode_px);
     let mut out = Vec::new();
     for (i, (&sq, &nw)) in square.iter().zip(&not_white).enumerate() {
-        if nw || exclude.is_some_and(|e| e[i]) {
+        if nw {
             continue;
         }
         let Some((x, y)) = board_point(cam, &board_from_cam, (i % w) as f64, (i / w) as f64) else {
             continue;
         };
-        out.push(WhiteSample { pixel: i, x_m: x, y_m: y, square: sq });
+        let s = WhiteSample { pixel: i, x_m: x, y_m: y, square: sq };
+        if keep(&s) {
+            out.push(s);
+        }
     }
     if out.len() > opts.max_samples.max(1) {
         let stride = out.len().div_ceil(opts.max_samples.max(1));
@@ -564,39 +579,17 @@ const PIN_BOUNCE_HEIGHTS: f64 = 1.0;
 const PIN_IMAGE_M: f64 = 0.0025;
 const PIN_IMAGE_PX: f64 = 2.0;
 
-/// Pixels near the calibration pins (true = not usable): their images and the board around
-/// their feet.
-fn pin_surroundings(
-    cam: &CameraModel,
-    cam_from_board: &Pose,
+/// Whether white sample `s` is near a calibration pin: on its image, or on the board around
+/// its foot.
+fn near_pin(
+    s: &WhiteSample,
     pins: &[crate::capture::config::PinSpec],
-) -> Vec<bool> {
-    let (w, h) = (cam.width as usize, cam.height as usize);
-    let board_from_cam = cam_from_board.inverse();
-    let images: Vec<_> = pins
-        .iter()
-        .filter_map(|p| {
-            let at = |x: f64, z: f64| cam.project(&(cam_from_board * Point3::new(x, p.at[1], z)));
-            let (a, b) = (at(p.at[0], 0.0)?, at(p.at[0], p.height)?);
-            let px_per_m = (at(p.at[0] + 0.01, 0.0)? - a).norm() / 0.01;
-            Some((a, b, PIN_IMAGE_M * px_per_m + PIN_IMAGE_PX))
-        })
-        .collect();
-    let mut out = vec![false; w * h];
-    for (i, o) in out.iter_mut().enumerate() {
-        let (u, v) = ((i % w) as f64, (i / w) as f64);
-        let near_foot = board_point(cam, &board_from_cam, u, v).is_some_and(|(x, y)| {
-            pins.iter().any(|p| (x - p.at[0]).hypot(y - p.at[1]) < PIN_BOUNCE_HEIGHTS * p.height)
-        });
-        let q = nalgebra::Vector2::new(u, v);
-        let on_image = images.iter().any(|(a, b, r)| {
-            let ab = b - a;
-            let t = ((q - a).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
-            (q - (a + ab * t)).norm() < *r
-        });
-        *o = near_foot || on_image;
-    }
-    out
+    images: &[super::lights::PinImage],
+    width: usize,
+) -> bool {
+    let q = nalgebra::Vector2::new((s.pixel % width) as f64, (s.pixel / width) as f64);
+    pins.iter().any(|p| (s.x_m - p.at[0]).hypot(s.y_m - p.at[1]) < PIN_BOUNCE_HEIGHTS * p.height)
+        || images.iter().any(|im| im.covers(&q))
 }
 
 /// Smallest `scene` value (linear) at which the `ground / scene` ratio is trusted.
@@ -636,7 +629,7 @@ fn remove_object_occlusion(dark: &mut [f32], ground: &[f32], scene: &[f32]) {
 /// from the board behind it lifts those pixels by about 0.5 %, which moved the shared scale
 /// by 6 % and every light 3 % closer), the dark frame is freed of the object's halo
 /// ([`remove_object_occlusion`]) when `ground` and `scene` exist, and the board around the
-/// pins is left out ([`pin_surroundings`]). The shared scale is weakly determined by the
+/// pins is left out ([`near_pin`]). The shared scale is weakly determined by the
 /// falloff's shape, so each of these sub-percent brightness errors moves every light by
 /// several percent (docs/calib.md has the table).
 pub fn fit_capture(
@@ -663,15 +656,14 @@ pub fn fit_capture(
     } else {
         None
     };
-    let mut exclude = sil;
-    if source == ShadingSource::Lightcal {
-        let pins = pin_surroundings(cam, cam_from_board, &cap.config.lights.pins);
-        exclude = Some(match exclude {
-            Some(e) => e.iter().zip(&pins).map(|(a, b)| *a || *b).collect(),
-            None => pins,
-        });
+    if sil.as_ref().is_some_and(|m| m.len() != w * h) {
+        return Err(CalibError::BadImage("silhouette size differs from the camera".into()));
     }
-    let samples = white_samples(cam, cam_from_board, board, exclude.as_deref(), opts)?;
+    // Only `lightcal/` has the pins in it.
+    let pins: &[_] = if source == ShadingSource::Lightcal { &cap.config.lights.pins } else { &[] };
+    let images = super::lights::pin_images(cam, cam_from_board, pins, PIN_IMAGE_M, PIN_IMAGE_PX);
+    let keep = |s: &WhiteSample| !sil.as_ref().is_some_and(|m| m[s.pixel]) && !near_pin(s, pins, &images, w);
+    let samples = white_samples_where(cam, cam_from_board, board, keep, opts)?;
     let mut dark =
         cap.dark.as_ref().map(|p| cap.load_grey(p).map(|g| g.data).map_err(cap_err)).transpose()?;
     if let (ShadingSource::Lightcal, Some(d), Some(g), Some(s)) =

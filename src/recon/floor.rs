@@ -248,23 +248,28 @@ pub fn find_floor(
 pub const SNAP_TO_AXIS_DEG: f64 = 2.0;
 
 /// The plane facing the camera (normal on the optical axis, toward the camera) through the
-/// median camera depth of `fl`'s plane over the image's pixel rays.
-pub fn facing_camera(fl: &Floor, input: &ReconInput) -> Plane {
-    let rig = &input.rig;
-    let world_from_cam = rig.cam_from_world.inverse();
-    let cam = (world_from_cam * Point3::origin()).coords;
-    let w = input.width as usize;
-    let mut z: Vec<f64> = (0..(input.width * input.height) as usize)
-        .filter_map(|p| {
-            let d = world_from_cam.rotation * rig.camera.pixel_ray((p % w) as f64, (p / w) as f64)?;
-            let t = fl.plane.hit_t(&cam, &d)?;
-            Some((rig.cam_from_world * Point3::from(cam + d * t)).z)
+/// median camera depth of `fl`'s plane over the pixel rays `rays` (world frame, from the
+/// camera centre `cam`).
+pub fn facing_camera(
+    fl: &Floor,
+    input: &ReconInput,
+    cam: &Vector3<f64>,
+    rays: &[Option<Vector3<f64>>],
+) -> Plane {
+    let cam_from_world = &input.rig.cam_from_world;
+    let mut z: Vec<f64> = rays
+        .iter()
+        .filter_map(|d| {
+            let d = (*d)?;
+            let t = fl.plane.hit_t(cam, &d)?;
+            Some((cam_from_world * Point3::from(cam + d * t)).z)
         })
         .collect();
-    let n = world_from_cam.rotation * -Vector3::z();
     if z.is_empty() {
         return fl.plane;
     }
+    let world_from_cam = cam_from_world.inverse();
+    let n = world_from_cam.rotation * -Vector3::z();
     z.sort_by(f64::total_cmp);
     let zm = z[z.len() / 2];
     let on = world_from_cam * Point3::new(0.0, 0.0, zm);

@@ -619,11 +619,11 @@ fn resample(src: &SdfGrid, origin: [f64; 3], voxel: f64, dims: [usize; 3], band:
 fn find_floor_of(
     g: &SdfGrid,
     input: &ReconInput,
+    (cam, rays): (&Vector3<f64>, &[Option<Vector3<f64>>]),
     bound: &crate::rig::Bound,
     cfg: &ReconConfig,
 ) -> Option<floor::Floor> {
-    let (cam, rays) = camera_rays(input);
-    let list: Vec<(usize, Vector3<f64>)> = hits(g, input, &cam, &rays, None)
+    let list: Vec<(usize, Vector3<f64>)> = hits(g, input, cam, rays, None)
         .into_iter()
         .filter(|h| h.on_object)
         .map(|h| (h.pixel as usize, Vector3::from(h.x)))
@@ -1072,9 +1072,9 @@ pub fn reconstruct_with(
         // (`floor`). Not on a resumed level: its Adam state is for the grid as saved.
         let mut plane: Option<floor::PlaneParams> = None;
         if level > 0 && resumed.is_none() && cfg.floor_plane && !world_ground(&input.rig) {
-            if let Some(fl) = find_floor_of(&g, input, &bound, cfg) {
-                let mut fl = fl;
-                let facing = floor::facing_camera(&fl, input);
+            let (cam_full, rays_full) = camera_rays(input);
+            if let Some(mut fl) = find_floor_of(&g, input, (&cam_full, &rays_full), &bound, cfg) {
+                let facing = floor::facing_camera(&fl, input, &cam_full, &rays_full);
                 let off_axis_deg = fl.plane.n.dot(&facing.n).clamp(-1.0, 1.0).acos().to_degrees();
                 let snap = cfg.floor_view_normal && off_axis_deg <= floor::SNAP_TO_AXIS_DEG;
                 tracing::info!(
