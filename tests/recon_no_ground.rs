@@ -91,3 +91,14 @@ fn cactus_floor_plane_beats_no_plane() {
 // preset gives 0.015 / 13.9 deg). Bars about 25 % above the measured values.
 const CACTUS_NMZE_MAX: f64 = 0.15;
 const CACTUS_NORMAL_MAX_DEG: f64 = 44.0;
+
+/// A settings file written before the floor plane existed reads with the floor settings'
+/// defaults (a serde default of `false` once turned the axis-facing floor off there).
+#[test]
+fn settings_without_floor_keys_read_as_the_defaults() {
+    let mut v = serde_json::to_value(umbra::recon::ReconConfig::default()).unwrap();
+    let obj = v.as_object_mut().unwrap();
+    obj.retain(|k, _| !k.starts_with("floor_"));
+    let read: umbra::recon::ReconConfig = serde_json::from_value(v).unwrap();
+    assert_eq!(read, umbra::recon::ReconConfig::default());
+}

@@ -151,7 +151,7 @@ pub struct ReconConfig {
     /// within [`floor::SNAP_TO_AXIS_DEG`] of it (only its distance is then learned), as in
     /// DeepShadow's scenes, whose floor faces the camera; a floor farther off keeps its fitted
     /// normal. Either way the tilt is learned only when this is off.
-    #[serde(default)]
+    #[serde(default = "default_true")]
     pub floor_view_normal: bool,
 }
 
