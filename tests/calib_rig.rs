@@ -146,20 +146,12 @@ fn chair_fixture_pin_lights() {
     assert!(median <= 2.0, "median {median} %");
     assert!(worst <= 9.0, "worst {worst} %");
     assert!(within >= 14, "{within} of 16 within 3 sigma");
-}
-
-/// Weak pin lights combined with their shading fits (the default) on fixtures/chair: lights
-/// 002, 009 and 011 are weak there (a shadow missing, or sigmas of 3-7 % of the distance).
-#[test]
-fn chair_fixture_weak_pin_lights_combined_with_shading() {
-    let root = fixture("chair");
-    let cap = Capture::load(&root).unwrap();
-    let truth = cap.ground_truth().unwrap().unwrap();
+    // The default combines the weak pin lights with their shading fits: lights 002, 009 and
+    // 011 are weak here (a shadow missing, or sigmas of 3-7 % of the distance).
     let cal = calibrate_rig(&cap, &RigOptions::default()).unwrap();
     let combined: Vec<&str> = cal.lights.iter().filter(|l| l.with_shading).map(|l| l.name.as_str()).collect();
     let (median, worst, within) = light_errors("chair, combined", &cal, &truth);
-    // Measured: median 0.58 %, worst 2.46 %, 16/16 within 3 sigma (pins alone: 0.71 % /
-    // 7.4 %, light 009 from 2 pins).
+    // Measured: median 0.58 %, worst 2.46 %, 16/16 within 3 sigma.
     assert!(combined.contains(&"009"), "combined: {combined:?}");
     assert!(median <= 1.0, "median {median} %");
     assert!(worst <= 3.5, "worst {worst} %");

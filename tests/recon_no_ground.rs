@@ -17,21 +17,33 @@ fn score(cap: &Capture, grid: &SdfGrid, rig: &umbra::rig::Rig, dir: &Path) -> Me
     eval::evaluate(dir, &cap.gt, &EvalOptions::default()).expect("evaluate")
 }
 
-#[test]
-fn sine_surface_without_ground_beats_its_start() {
-    let tmp = tempfile::tempdir().unwrap();
-    let root = tmp.path().join("sine");
-    let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/deepshadow/sine_surface");
-    eval::deepshadow::import(&scene, &root).expect("import");
+/// A DeepShadow scene of fixtures/deepshadow imported under `tmp`, and its reconstruction input.
+fn imported(scene: &str, tmp: &Path) -> (Capture, recon::ReconInput) {
+    let root = tmp.join(scene);
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/deepshadow").join(scene);
+    eval::deepshadow::import(&src, &root).expect("import");
     let cap = Capture::load(&root).expect("imported capture loads");
     let inp = input::from_capture(&cap, MaskSource::Given).unwrap();
     assert!(matches!(inp.rig.ground, umbra::rig::Ground::None));
+    (cap, inp)
+}
+
+fn nmze(m: &Metrics) -> f64 {
+    m.depth.as_ref().unwrap().nmze
+}
+
+fn normal(m: &Metrics) -> f64 {
+    m.normal.as_ref().unwrap().mae_deg.unwrap()
+}
+
+#[test]
+fn sine_surface_without_ground_beats_its_start() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (cap, inp) = imported("sine_surface", tmp.path());
     let cfg = Quality::Draft.recon_config(false);
     let out = recon::reconstruct(&inp, &cfg, |_, _, _| {}).unwrap();
     let m = score(&cap, &out.grid, &inp.rig, &tmp.path().join("opt"));
     let s = score(&cap, &out.carved, &inp.rig, &tmp.path().join("start"));
-    let nmze = |m: &Metrics| m.depth.as_ref().unwrap().nmze;
-    let normal = |m: &Metrics| m.normal.as_ref().unwrap().mae_deg.unwrap();
     let missing = |m: &Metrics| m.depth.as_ref().unwrap().l1.missing_fraction;
     eprintln!(
         "draft: nMZE {:.4}, normal MAE {:.2} deg, missing {:.3}; start: nMZE {:.4}, normal {:.2} deg",
@@ -60,11 +72,7 @@ const NORMAL_MAX_DEG: f64 = 14.5;
 #[test]
 fn cactus_floor_plane_beats_no_plane() {
     let tmp = tempfile::tempdir().unwrap();
-    let root = tmp.path().join("cactus");
-    let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/deepshadow/cactus");
-    eval::deepshadow::import(&scene, &root).expect("import");
-    let cap = Capture::load(&root).expect("imported capture loads");
-    let inp = input::from_capture(&cap, MaskSource::Given).unwrap();
+    let (cap, inp) = imported("cactus", tmp.path());
     let cfg = Quality::Draft.recon_config(false);
     assert!(cfg.floor_plane);
     let with = recon::reconstruct(&inp, &cfg, |_, _, _| {}).unwrap();
@@ -72,8 +80,6 @@ fn cactus_floor_plane_beats_no_plane() {
         recon::reconstruct(&inp, &recon::ReconConfig { floor_plane: false, ..cfg }, |_, _, _| {}).unwrap();
     let m = score(&cap, &with.grid, &inp.rig, &tmp.path().join("plane"));
     let n = score(&cap, &without.grid, &inp.rig, &tmp.path().join("none"));
-    let nmze = |m: &Metrics| m.depth.as_ref().unwrap().nmze;
-    let normal = |m: &Metrics| m.normal.as_ref().unwrap().mae_deg.unwrap();
     eprintln!(
         "cactus draft: plane nMZE {:.4}, normal {:.2} deg; no plane nMZE {:.4}, normal {:.2} deg",
         nmze(&m),
