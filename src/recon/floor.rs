@@ -15,7 +15,9 @@
 
 use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
 
-use super::ReconInput;
+use super::hits::hits;
+use super::level::{dense_map, grid_from_dense};
+use super::{carve, ReconConfig, ReconInput, SdfGrid};
 use crate::rng::SplitMix64;
 
 /// A plane `n . x = d` (world frame, `n` unit, pointing toward the camera: the empty side).
@@ -274,6 +276,77 @@ pub fn facing_camera(
     let zm = z[z.len() / 2];
     let on = world_from_cam * Point3::new(0.0, 0.0, zm);
     Plane { n, d: n.dot(&on.coords) }
+}
+
+/// The floor of a scene without ground ([`find_floor`]) from the camera hits of `g`
+/// at full resolution.
+pub(crate) fn find_floor_of(
+    g: &SdfGrid,
+    input: &ReconInput,
+    (cam, rays): (&Vector3<f64>, &[Option<Vector3<f64>>]),
+    bound: &crate::rig::Bound,
+    cfg: &ReconConfig,
+) -> Option<Floor> {
+    let list: Vec<(usize, Vector3<f64>)> = hits(g, input, cam, rays, None)
+        .into_iter()
+        .filter(|h| h.on_object)
+        .map(|h| (h.pixel as usize, Vector3::from(h.x)))
+        .collect();
+    let start_depth = (input.rig.cam_from_world * Point3::from(Vector3::from(bound.center))).z
+        + cfg.start_offset * bound.radius;
+    find_floor(
+        input,
+        &list,
+        start_depth,
+        0.05 * bound.radius,
+        cfg.floor_tol * bound.radius,
+        g.voxel,
+        cfg.floor_min_share,
+        cfg.seed ^ 0x5EED_F100,
+    )
+}
+
+/// Separates a floor of `g` into its learned plane: the rest is cut one voxel behind the
+/// plane, and the floor's columns hold only the (Euclidean, voxel-exact) distance to that
+/// rest, so the scene is `min(grid, plane)` with the plane alone where the floor is seen.
+/// Not a constant there: a jump to the truncation at the object's outline made the
+/// smoothness and eikonal terms erode the object's base (cactus: 5 % of the image lost to
+/// the floor within one level).
+pub(crate) fn extract_floor(g: &SdfGrid, input: &ReconInput, fl: &Floor) -> SdfGrid {
+    let (w, h) = (input.width as f64, input.height as f64);
+    let band = g.truncation;
+    let column = |p: [f64; 3]| {
+        let pc = input.rig.cam_from_world * Point3::from(Vector3::from(p));
+        (pc.z > 0.0)
+            .then(|| input.rig.camera.project(&pc))
+            .flatten()
+            .map(|uv| (uv.x.round(), uv.y.round()))
+            .filter(|&(u, v)| u >= 0.0 && v >= 0.0 && u < w && v < h)
+            .is_some_and(|(u, v)| fl.columns[v as usize * input.width as usize + u as usize])
+    };
+    let cut: Vec<(f32, bool)> = dense_map(g, |p, f| {
+        let c = column(p);
+        (if c { band } else { f.max((-fl.plane.sd(&Vector3::from(p)) - g.voxel) as f32) }, c)
+    });
+    let occupied: Vec<bool> = cut.iter().map(|&(f, _)| f < 0.0).collect();
+    let d2 = carve::squared_distance(&occupied, g.dims);
+    let voxel = g.voxel as f32;
+    let dense: Vec<f32> = cut
+        .iter()
+        .zip(&d2)
+        .map(|(&(f, c), &d)| if c { ((d.sqrt() - 0.5) * voxel).clamp(0.5 * voxel, band) } else { f })
+        .collect();
+    grid_from_dense(g.origin, g.voxel, g.dims, &dense, band, &g.frame)
+}
+
+/// `min(g, plane)`, the plane cut by the bound like the start: the scene as one grid.
+pub(crate) fn bake_floor(g: &SdfGrid, plane: &Plane, bound: &crate::rig::Bound) -> SdfGrid {
+    let center = Vector3::from(bound.center);
+    let dense = dense_map(g, |p, f| {
+        let pw = Vector3::from(p);
+        f.min(plane.sd(&pw).max((pw - center).norm() - bound.radius) as f32)
+    });
+    grid_from_dense(g.origin, g.voxel, g.dims, &dense, g.truncation, &g.frame)
 }
 
 #[cfg(test)]

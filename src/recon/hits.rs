@@ -1,0 +1,266 @@
+//! What the camera sees: the visible point of each pixel (object, known ground or learned
+//! floor), the silhouette pixels that see both, the samples no camera ray observes, and the
+//! lights in the world frame.
+
+use nalgebra::{Point3, Vector3};
+use rayon::prelude::*;
+
+use super::grid::BLOCK3;
+use super::{floor, render, ReconInput, SdfGrid};
+use crate::rig::{Ground, Rig};
+
+/// The visible point of one pixel.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Hit {
+    pub(crate) pixel: u32,
+    pub(crate) x: [f64; 3],
+    pub(crate) on_object: bool,
+    /// Set on silhouette pixels: the pixel sees both the object and the ground.
+    pub(crate) edge: Option<Edge>,
+}
+
+/// A pixel on the object's outline over the ground (`docs/recon.md`, silhouette pixels).
+/// Its visibility is the area-weighted blend `a V(object point) + (1 - a) V(ground point)`,
+/// with the object's share of the pixel `a = clamp(1/2 - f_min / w, 0, 1)`: `f_min` the
+/// field's minimum along the camera ray near the outline (> 0: the ray passes outside,
+/// < 0: it cuts through) and `w` the pixel's width at that depth. `a` depends on the grid
+/// through `f_min` (the envelope theorem: d f_min / d theta = d f / d theta at the minimum),
+/// so the outline's position gets gradient from the pixels it half covers.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Edge {
+    /// The other visible point (the ground for an object hit, the object for a ground hit).
+    pub(crate) other: [f64; 3],
+    /// Object share of the pixel.
+    pub(crate) a: f32,
+    /// Where the camera ray passes closest to the surface.
+    pub(crate) x_min: [f64; 3],
+    /// 1 / pixel width at `x_min`.
+    pub(crate) inv_w: f32,
+}
+
+/// World-frame camera rays of all pixels (pixel centres), with the camera centre.
+pub(crate) fn camera_rays(input: &ReconInput) -> (Vector3<f64>, Vec<Option<Vector3<f64>>>) {
+    let rig = &input.rig;
+    let world_from_cam = rig.cam_from_world.inverse();
+    let center = world_from_cam * Point3::origin();
+    let w = input.width as usize;
+    let rays = (0..(input.width * input.height) as usize)
+        .into_par_iter()
+        .map(|p| {
+            let (u, v) = ((p % w) as f64, (p / w) as f64);
+            rig.camera.pixel_ray(u, v).map(|d| world_from_cam.rotation * d)
+        })
+        .collect();
+    (center.coords, rays)
+}
+
+/// The ground plane in the world frame: z = 0 for a board, or none.
+pub(crate) fn world_ground(rig: &Rig) -> bool {
+    rig.has_board && matches!(rig.ground, Ground::Plane { .. })
+}
+
+/// The visible point of every pixel: the object, else the ground (z = 0 with a board, else
+/// the learned floor `plane` if any).
+pub(crate) fn hits(
+    grid: &SdfGrid,
+    input: &ReconInput,
+    cam: &Vector3<f64>,
+    rays: &[Option<Vector3<f64>>],
+    plane: Option<&floor::Plane>,
+) -> Vec<Hit> {
+    let ground = world_ground(&input.rig);
+    let step = grid.voxel * 0.5;
+    let bound = input.rig.bound;
+    rays.par_iter()
+        .enumerate()
+        .filter_map(|(p, d)| {
+            let d = (*d)?;
+            let t_ground = if ground {
+                (d.z < -1e-12).then(|| -cam.z / d.z)
+            } else {
+                plane.and_then(|pl| pl.hit_t(cam, &d))
+            };
+            let limit = t_ground.unwrap_or(f64::INFINITY);
+            let o = [cam.x, cam.y, cam.z];
+            let dd = [d.x, d.y, d.z];
+            // Only rays that meet the bound can see the object.
+            let meets = bound.is_none_or(|b| {
+                crate::geom::ray_sphere(
+                    &crate::geom::Ray { origin: *cam, dir: d },
+                    &Vector3::from(b.center),
+                    b.radius,
+                )
+                .is_some_and(|(_, t1)| t1 > 0.0)
+            });
+            if let Some(t) = meets.then(|| render::first_hit(grid, o, dd, step, limit)).flatten() {
+                let x = cam + d * t;
+                return Some(Hit { pixel: p as u32, x: [x.x, x.y, x.z], on_object: true, edge: None });
+            }
+            let t = t_ground?;
+            let x = cam + d * t;
+            let z = if ground { 0.0 } else { x.z };
+            Some(Hit { pixel: p as u32, x: [x.x, x.y, z], on_object: false, edge: None })
+        })
+        .collect()
+}
+
+/// Marks the silhouette pixels of `list` (object hits with a ground neighbour and ground hits
+/// with an object neighbour, 4-connected) with their [`Edge`]. Only with a ground plane: the
+/// ground is the background the blend needs.
+pub(crate) fn add_edges(
+    grid: &SdfGrid,
+    input: &ReconInput,
+    cam: &Vector3<f64>,
+    rays: &[Option<Vector3<f64>>],
+    list: &mut [Hit],
+) {
+    if !world_ground(&input.rig) {
+        return;
+    }
+    let (w, h) = (input.width as usize, input.height as usize);
+    let mut at = vec![u32::MAX; w * h];
+    for (i, hit) in list.iter().enumerate() {
+        at[hit.pixel as usize] = i as u32;
+    }
+    let inv_f = 1.0 / input.rig.camera.fx.max(input.rig.camera.fy);
+    let reach = 3.0 * grid.voxel;
+    let edges: Vec<Option<Edge>> = list
+        .par_iter()
+        .map(|hit| {
+            let p = hit.pixel as usize;
+            let (x, y) = (p % w, p / w);
+            let mut other: Option<Hit> = None;
+            for (nx, ny) in [(x.wrapping_sub(1), y), (x + 1, y), (x, y.wrapping_sub(1)), (x, y + 1)] {
+                if nx >= w || ny >= h {
+                    continue;
+                }
+                let j = at[ny * w + nx];
+                if j != u32::MAX && list[j as usize].on_object != hit.on_object {
+                    other = Some(list[j as usize]);
+                    break;
+                }
+            }
+            let (Some(nb), Some(d)) = (other, rays[p]) else { return None };
+            let o = [cam.x, cam.y, cam.z];
+            let dd = [d.x, d.y, d.z];
+            let t_of = |q: &[f64; 3]| (Vector3::from(*q) - cam).dot(&d);
+            let t_ground = if d.z < -1e-12 { -cam.z / d.z } else { f64::INFINITY };
+            // Search around the object's depth: this pixel's own hit, or its neighbour's.
+            let t_obj = if hit.on_object { t_of(&hit.x) } else { t_of(&nb.x) };
+            let (t0, t1) = ((t_obj - reach).max(0.0), (t_obj + reach).min(t_ground));
+            if t1 <= t0 {
+                return None;
+            }
+            let c = render::closest_approach(grid, o, dd, t0, t1, 13);
+            // A minimum at the window's end is no graze: the field still falls there, toward
+            // some other part of the surface, and pulling it down would grow a floater.
+            let margin = 0.05 * (t1 - t0);
+            if c.t < t0 + margin || c.t > t1 - margin {
+                return None;
+            }
+            let x_min = cam + d * c.t;
+            // The pixel's width, but at least a voxel: the grid cannot place an outline finer than
+            // that, and a transition narrower than a voxel gives gradient to almost no pixel at
+            // the coarse levels. Measured (`umbra bench recon fixtures/chair fixtures/knot`):
+            // pixel width alone, chair normal MAE 14.6 deg / knot 20.8; at least a voxel, 14.4 / 21.0
+            // with chair depth L1 0.67 % instead of 0.70 %.
+            let width = (c.t * inv_f).max(grid.voxel);
+            let a = (0.5 - c.f as f64 / width).clamp(0.0, 1.0) as f32;
+            if a <= 0.0 || a >= 1.0 {
+                return None;
+            }
+            let other = if hit.on_object {
+                if !t_ground.is_finite() {
+                    return None;
+                }
+                let g = cam + d * t_ground;
+                [g.x, g.y, 0.0]
+            } else {
+                // The surface point nearest the ray's closest approach.
+                let (f, gf) = grid.eval_grad([x_min.x, x_min.y, x_min.z]);
+                let n = Vector3::new(gf[0] as f64, gf[1] as f64, gf[2] as f64);
+                let n = if n.norm() > 1e-9 { n.normalize() } else { return None };
+                let q = x_min - n * f as f64;
+                [q.x, q.y, q.z]
+            };
+            Some(Edge { other, a, x_min: [x_min.x, x_min.y, x_min.z], inv_w: (1.0 / width) as f32 })
+        })
+        .collect();
+    for (hit, edge) in list.iter_mut().zip(edges) {
+        hit.edge = edge;
+    }
+}
+
+/// Per stored value: true when its sample lies behind the visible surface as the camera sees
+/// it (farther than the pixel's current hit plus `margin`), so no camera ray observes it.
+pub(crate) fn hidden_samples(
+    g: &SdfGrid,
+    input: &ReconInput,
+    cam: &Vector3<f64>,
+    hits: &[Hit],
+    margin: f64,
+) -> Vec<bool> {
+    let npix = (input.width * input.height) as usize;
+    let mut t_vis = vec![f64::INFINITY; npix];
+    for h in hits {
+        t_vis[h.pixel as usize] = (Vector3::from(h.x) - cam).norm();
+    }
+    let (w, hgt) = (input.width as f64, input.height as f64);
+    let mut hidden = vec![false; g.values.len()];
+    let per_block: Vec<(usize, Vec<bool>)> = g
+        .stored_block_list()
+        .par_iter()
+        .map(|&(b, s)| {
+            let flags = (0..BLOCK3)
+                .map(|l| {
+                    let [i, j, k] = g.block_sample_ijk(b, l);
+                    let p = g.sample_pos(i, j, k);
+                    let pc = input.rig.cam_from_world * Point3::from(Vector3::from(p));
+                    let Some(uv) = input.rig.camera.project(&pc) else { return false };
+                    let (u, v) = (uv.x.round(), uv.y.round());
+                    if u < 0.0 || v < 0.0 || u >= w || v >= hgt {
+                        // Outside the image: never observed by the camera.
+                        return true;
+                    }
+                    let t = t_vis[v as usize * input.width as usize + u as usize];
+                    (Vector3::from(p) - cam).norm() > t + margin
+                })
+                .collect();
+            (s, flags)
+        })
+        .collect();
+    for (s, flags) in per_block {
+        hidden[s * BLOCK3..(s + 1) * BLOCK3].copy_from_slice(&flags);
+    }
+    hidden
+}
+
+/// The lights in the world frame.
+pub(crate) fn lights_in_world(rig: &Rig) -> Vec<crate::rig::Light> {
+    let world_from_cam = rig.cam_from_world.inverse();
+    rig.lights
+        .iter()
+        .map(|l| match l {
+            crate::rig::Light::Point { pos_cam } => {
+                let p = world_from_cam * Point3::from(Vector3::from(*pos_cam));
+                crate::rig::Light::Point { pos_cam: [p.x, p.y, p.z] }
+            }
+            crate::rig::Light::Directional { dir_cam } => {
+                let d = world_from_cam.rotation * Vector3::from(*dir_cam);
+                crate::rig::Light::Directional { dir_cam: [d.x, d.y, d.z] }
+            }
+        })
+        .collect()
+}
+
+/// Unit direction from world point `x` toward a world-frame light, and its distance.
+pub(crate) fn toward(l: &crate::rig::Light, x: &Vector3<f64>) -> (Vector3<f64>, f64) {
+    match l {
+        crate::rig::Light::Point { pos_cam } => {
+            let d = Vector3::from(*pos_cam) - x;
+            let n = d.norm();
+            (d / n.max(1e-300), n)
+        }
+        crate::rig::Light::Directional { dir_cam } => (Vector3::from(*dir_cam).normalize(), f64::INFINITY),
+    }
+}

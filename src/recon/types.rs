@@ -1,0 +1,235 @@
+//! The reconstruction's records: its input, its settings, the loss log, its output, its
+//! errors, and how a run is interrupted and resumed.
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use super::{checkpoint, SdfGrid};
+use crate::rig::Rig;
+
+/// Errors of the reconstruction.
+#[derive(Debug, Error)]
+pub enum ReconError {
+    /// Inputs that cannot be reconstructed from.
+    #[error("reconstruction input: {0}")]
+    Input(String),
+    /// A loss or gradient became NaN or infinite.
+    #[error(
+        "step {step}: the {term} became {value} (not finite); lower the learning rate or check the masks"
+    )]
+    NotFinite {
+        /// Optimisation step.
+        step: usize,
+        /// Which term.
+        term: &'static str,
+        /// The value.
+        value: f32,
+    },
+    /// A checkpoint that does not belong to this run.
+    #[error("cannot resume: {0}")]
+    Resume(String),
+    /// Carving removed everything.
+    #[error("shadow carving left no occupied voxel: the masks, lights or bound disagree (is the [object] bound right?)")]
+    EmptyHull,
+}
+
+/// What the reconstruction needs: the rig and one mask per light, all of the fixed view.
+#[derive(Clone, Debug)]
+pub struct ReconInput {
+    /// Calibrated rig (world frame = board frame when it has a board).
+    pub rig: Rig,
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// Per light, per pixel: 1 lit, 0 shadow (soft values allowed).
+    pub masks: Vec<Vec<f32>>,
+    /// Per light, per pixel confidence in [0, 1]; `None`: all 1.
+    pub confidence: Option<Vec<Vec<f32>>>,
+    /// Per pixel: true where the object may be seen (generous); `None`: unknown.
+    pub silhouette: Option<Vec<bool>>,
+}
+
+/// Settings of the reconstruction.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ReconConfig {
+    /// Grid samples along the longest axis at each level, coarse to fine.
+    pub levels: Vec<usize>,
+    /// Optimisation steps at each level.
+    pub steps: Vec<usize>,
+    /// Shadow rays per step.
+    pub batch: usize,
+    /// Adam learning rate in voxels per step (scaled by the level's voxel size).
+    pub lr_voxels: f32,
+    /// Sharpness `s` at the start and end of each level, in 1/voxel.
+    pub sharpness_voxels: (f32, f32),
+    /// Samples per voxel along shadow rays.
+    pub samples_per_voxel: f32,
+    /// Eikonal weight.
+    pub w_eikonal: f32,
+    /// Laplacian smoothness weight.
+    pub w_smooth: f32,
+    /// Weight of shadow rays that start on the object (ground rays weigh 1).
+    pub w_object_rays: f32,
+    /// Huber transition, in visibility units (ShadowNeuS: 0.1).
+    pub huber_beta: f32,
+    /// Seed of the batch sampler.
+    pub seed: u64,
+    /// Steps between camera-ray updates.
+    pub rehit_every: usize,
+    /// Let shadow rays that start on the object move their start point (implicit
+    /// differentiation of the camera hit).
+    pub surface_gradient: bool,
+    /// Weight of the minimal-volume prior: pushes the surface inward wherever no shadow
+    /// holds it, so space that no camera ray or visible shadow observes ends up empty
+    /// instead of keeping the carved hull there. Given for a bound of radius
+    /// [`SHRINK_REFERENCE_RADIUS_M`] and scaled by reference / radius, since the data terms'
+    /// gradients scale as 1 / length: without that, the same scene in millimetres had a prior
+    /// 1000 times stronger (depth L1 2.14 % against 1.65 % of the diameter; docs/stability.md).
+    pub w_shrink: f32,
+    /// A sample counts as hidden from the camera when it lies this many voxels behind the
+    /// visible surface. Measured on fixtures/chair: 2 erodes the back of the thin legs
+    /// (4.5 % of object pixels lost), 4 leaves hull remnants (Chamfer 1.9 mm vs 1.5 mm at 3).
+    pub hidden_margin_voxels: f64,
+    /// Keep the field at or above the carved hull's signed distance. The hull contains the
+    /// object, so the object's SDF is at least the hull's everywhere: a hard constraint.
+    pub hull_constraint: bool,
+    /// Without a ground plane: the initial surface faces the camera this many bound radii
+    /// behind the bound's centre (negative: in front).
+    pub start_offset: f64,
+    /// Blend the visibility of silhouette pixels by the object's share of the pixel, so the
+    /// outline gets gradient (`hits::Edge`). Only with a ground plane.
+    #[serde(default = "default_true")]
+    pub silhouette_blend: bool,
+    /// Image downsampling factor at each level. The masks are box-filtered over k x k
+    /// pixels, so a coarse grid fits soft shadows it can represent, and each camera-ray
+    /// update costs 1 / k^2. Empty: chosen per level by [`super::auto_image_scale`].
+    #[serde(default)]
+    pub image_scales: Vec<usize>,
+    /// Without a ground plane: before each level after the first, rebuild the columns of the
+    /// pixels lit in every image (which no shadow moves) as the dominant plane of the
+    /// shadowed ones ([`super::floor`]).
+    #[serde(default = "default_true")]
+    pub floor_plane: bool,
+    /// RANSAC inlier distance of the floor plane, in bound radii.
+    #[serde(default = "default_floor_tol")]
+    pub floor_tol: f64,
+    /// Share of the image the floor plane must explain (inliers plus stale pixels).
+    #[serde(default = "default_floor_share")]
+    pub floor_min_share: f64,
+    /// Learning rate of the floor plane relative to the grid's (0: the plane stays where
+    /// each level's fit put it). Measured on cactus (`docs/recon.md`): 0, 0.1, 0.3, 1 gave
+    /// nMZE 0.0137 / 0.0146 / 0.0148 / 0.0158, normal MAE 14.3 / 14.1 / 13.9 / 14.3 deg.
+    #[serde(default = "default_floor_lr")]
+    pub floor_lr: f64,
+    /// Set the floor plane's normal on the camera's optical axis when the fitted one is
+    /// within [`super::floor::SNAP_TO_AXIS_DEG`] of it (only its distance is then learned), as in
+    /// DeepShadow's scenes, whose floor faces the camera; a floor farther off keeps its fitted
+    /// normal. Either way the tilt is learned only when this is off.
+    #[serde(default = "default_true")]
+    pub floor_view_normal: bool,
+}
+
+pub(crate) fn default_floor_lr() -> f64 {
+    0.3
+}
+
+pub(crate) fn default_floor_tol() -> f64 {
+    0.02
+}
+
+pub(crate) fn default_floor_share() -> f64 {
+    0.4
+}
+
+pub(crate) fn default_true() -> bool {
+    true
+}
+
+impl Default for ReconConfig {
+    fn default() -> Self {
+        Self {
+            levels: vec![48, 96],
+            steps: vec![150, 150],
+            batch: 16384,
+            lr_voxels: 0.15,
+            sharpness_voxels: (3.0, 8.0),
+            samples_per_voxel: 2.0,
+            w_eikonal: 0.05,
+            w_smooth: 0.02,
+            w_object_rays: 0.5,
+            huber_beta: 0.1,
+            seed: 1,
+            rehit_every: 10,
+            surface_gradient: true,
+            hull_constraint: true,
+            w_shrink: 200.0,
+            hidden_margin_voxels: 3.0,
+            start_offset: 0.0,
+            silhouette_blend: true,
+            image_scales: Vec::new(),
+            floor_plane: true,
+            floor_tol: default_floor_tol(),
+            floor_min_share: default_floor_share(),
+            floor_lr: default_floor_lr(),
+            floor_view_normal: true,
+        }
+    }
+}
+
+/// One row of the loss log.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LogRow {
+    /// Level index.
+    pub level: usize,
+    /// Global step.
+    pub step: usize,
+    /// Seconds since the start.
+    pub seconds: f64,
+    /// Shadow (Huber) loss.
+    pub shadow: f32,
+    /// Eikonal loss.
+    pub eikonal: f32,
+    /// Smoothness loss.
+    pub smooth: f32,
+    /// Fraction of batch rays whose rendered visibility agrees with the mask (0.5 threshold).
+    pub agreement: f32,
+}
+
+/// The result of the reconstruction.
+#[derive(Clone, Debug)]
+pub struct ReconOutput {
+    /// Final SDF (world frame).
+    pub grid: SdfGrid,
+    /// Grid right after carving at the finest level (the baseline).
+    pub carved: SdfGrid,
+    /// Loss log.
+    pub log: Vec<LogRow>,
+}
+
+/// The bound radius [`ReconConfig::w_shrink`] is given for: fixtures/chair's, where it was
+/// tuned (so results there are unchanged by the scaling).
+pub const SHRINK_REFERENCE_RADIUS_M: f64 = 0.08083316151184487;
+
+/// Interruption and resumption of a run.
+#[derive(Default)]
+pub struct Control<'a> {
+    /// Set (e.g. by a Ctrl-C handler) to stop at the next checkpointable step.
+    pub cancel: Option<&'a std::sync::atomic::AtomicBool>,
+    /// State to resume from.
+    pub resume: Option<checkpoint::Checkpoint>,
+    /// Take a checkpoint about every this many steps (0: never; rounded to the camera-hit
+    /// refresh interval).
+    pub checkpoint_every: usize,
+    /// Called with each checkpoint (e.g. to write it to disk).
+    pub on_checkpoint: Option<&'a mut dyn FnMut(&checkpoint::Checkpoint)>,
+}
+
+/// How a run ended.
+#[derive(Debug)]
+pub enum Outcome {
+    /// Finished.
+    Done(Box<ReconOutput>),
+    /// Stopped by the cancel flag; resume from this.
+    Cancelled(Box<checkpoint::Checkpoint>),
+}
