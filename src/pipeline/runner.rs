@@ -1,0 +1,352 @@
+//! The runner: [`run`] takes a capture through every stage into `OUT`, skipping the stages
+//! whose cache record ([`stage_hashes`]) still holds, and returns the [`RunSummary`];
+//! [`Progress`] is how it reports while it goes.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use super::cache::{self, CacheRecord, Fnv64};
+use super::{
+    calibrate, evaluate, export, masks, read_calibration, read_masks, reconstruct, report, stage_err,
+    write_calibration, write_masks, write_reconstruction, Calibration, MaskSet, PipelineError, Settings,
+    Stage, CACHE_VERSION,
+};
+use crate::capture::config::GroundKind;
+use crate::capture::Capture;
+use crate::recon::{LogRow, SdfGrid};
+
+/// What happened to a stage.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Status {
+    /// Outputs in OUT were valid.
+    Cached,
+    /// Ran now.
+    Ran,
+    /// Not needed for this capture (evaluation without `gt/`).
+    Skipped,
+}
+
+/// One stage in the summary.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct StageSummary {
+    /// The stage.
+    pub stage: Stage,
+    /// Cached, ran or skipped.
+    pub status: Status,
+    /// Seconds this run spent on it (hashing and checking included).
+    pub seconds: f64,
+    /// Seconds it took when its outputs were made (the same as `seconds` when it ran).
+    pub made_seconds: f64,
+    /// Output files, relative to OUT.
+    pub outputs: Vec<String>,
+}
+
+/// The run summary (`--json`).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RunSummary {
+    /// The capture folder.
+    pub capture: PathBuf,
+    /// The output folder.
+    pub out: PathBuf,
+    /// The settings.
+    pub settings: Settings,
+    /// Stages in order.
+    pub stages: Vec<StageSummary>,
+    /// Stand-ins used and other warnings.
+    pub warnings: Vec<String>,
+    /// `metrics.json` when evaluated.
+    pub metrics: Option<serde_json::Value>,
+    /// Wall time of the run, seconds.
+    pub seconds: f64,
+}
+
+/// Progress reporting of the runner; the CLI implements it with indicatif.
+pub trait Progress {
+    /// A stage starts running (not called for cached stages).
+    fn stage_start(&mut self, _stage: Stage) {}
+    /// A reconstruction step finished.
+    fn recon_step(&mut self, _step: usize, _total: usize, _row: &LogRow) {}
+    /// A stage is done.
+    fn stage_done(&mut self, _summary: &StageSummary) {}
+    /// Reconstruction steps between checkpoints (rounded up by the reconstruction to its
+    /// camera-hit refresh interval); each is written for resuming and handed to
+    /// [`Progress::recon_checkpoint`].
+    fn checkpoint_every(&self) -> usize {
+        50
+    }
+    /// A reconstruction checkpoint was taken (after it was written for resuming); `umbra
+    /// bench` scores it. Its time counts in the stage's wall time.
+    fn recon_checkpoint(&mut self, _ck: &crate::recon::checkpoint::Checkpoint) {}
+}
+
+/// No progress output.
+pub struct Silent;
+impl Progress for Silent {}
+
+/// Options of [`run`].
+pub struct RunOptions<'a> {
+    /// The settings.
+    pub settings: Settings,
+    /// Rerun this stage and the ones that depend on it.
+    pub force: Option<Stage>,
+    /// Set to stop (Ctrl-C).
+    pub cancel: &'a AtomicBool,
+}
+
+/// The per-stage hashes of a capture under `settings`.
+pub fn stage_hashes(cap: &Capture, settings: &Settings) -> Result<Vec<(Stage, u64)>, PipelineError> {
+    let hash_files = |stage: Stage, h: &mut Fnv64, files: &[PathBuf]| -> Result<(), PipelineError> {
+        for f in files {
+            h.file(f).map_err(|e| stage_err(stage, f, e))?;
+        }
+        Ok(())
+    };
+    let base = || {
+        let mut h = Fnv64::default();
+        h.u64(CACHE_VERSION);
+        h
+    };
+    let toml = cap.root.join("capture.toml");
+    let paths = |v: &[crate::capture::NamedImage]| v.iter().map(|i| i.path.clone()).collect::<Vec<_>>();
+
+    let mut h = base();
+    h.text("calibration");
+    let mut files = vec![toml.clone()];
+    files.extend(paths(&cap.calib));
+    files.extend(paths(&cap.lightcal));
+    files.extend(cap.gt.truth.iter().cloned());
+    hash_files(Stage::Calibration, &mut h, &files)?;
+    let h_cal = h.finish();
+
+    let mut h = base();
+    h.text("masks");
+    let mut files = vec![toml.clone()];
+    files.extend(paths(&cap.lights));
+    files.extend(paths(&cap.masks));
+    if cap.masks.is_empty() {
+        files.extend(paths(&cap.gt.shadows));
+        files.extend(cap.gt.mask.iter().cloned());
+    }
+    files.extend([&cap.ground, &cap.scene, &cap.object_mask].into_iter().flatten().cloned());
+    hash_files(Stage::Masks, &mut h, &files)?;
+    let h_masks = h.finish();
+
+    let json = |v: &dyn ErasedSer| v.text();
+    let h_recon = base()
+        .text("recon")
+        .u64(h_cal)
+        .u64(h_masks)
+        .text(&json(&settings.recon(cap.config.ground.kind == GroundKind::Board)))
+        .finish();
+    let h_export =
+        base().text("export").u64(h_cal).u64(h_recon).text(&format!("{:?}", settings.export())).finish();
+    let mut h = base();
+    h.text("evaluation").u64(h_cal).u64(h_masks).u64(h_export).u64(settings.quality.eval_samples() as u64);
+    let mut gt = vec![];
+    gt.extend(
+        [&cap.gt.truth, &cap.gt.depth, &cap.gt.normal, &cap.gt.mask, &cap.gt.mesh]
+            .into_iter()
+            .flatten()
+            .cloned(),
+    );
+    gt.extend(paths(&cap.gt.shadows));
+    hash_files(Stage::Evaluation, &mut h, &gt)?;
+    let h_eval = h.finish();
+    let h_report = base()
+        .text("report")
+        .u64(h_cal)
+        .u64(h_masks)
+        .u64(h_recon)
+        .u64(h_export)
+        .u64(h_eval)
+        .text(&json(settings))
+        .finish();
+    Ok(vec![
+        (Stage::Calibration, h_cal),
+        (Stage::Masks, h_masks),
+        (Stage::Reconstruction, h_recon),
+        (Stage::Export, h_export),
+        (Stage::Evaluation, h_eval),
+        (Stage::Report, h_report),
+    ])
+}
+
+/// Serialised settings for the hashes (a serialisation failure hashes as empty text, which
+/// only costs a rerun).
+trait ErasedSer {
+    fn text(&self) -> String;
+}
+impl<T: Serialize> ErasedSer for T {
+    fn text(&self) -> String {
+        serde_json::to_string(self).unwrap_or_default()
+    }
+}
+
+/// Data handed from stage to stage within a run, loaded from OUT when a stage was cached.
+#[derive(Default)]
+struct Ctx {
+    calibration: Option<Calibration>,
+    masks: Option<MaskSet>,
+    grid: Option<SdfGrid>,
+}
+
+impl Ctx {
+    fn calibration(&mut self, out: &Path) -> Result<&Calibration, PipelineError> {
+        if self.calibration.is_none() {
+            self.calibration = Some(read_calibration(out)?);
+        }
+        self.calibration.as_ref().ok_or_else(|| stage_err(Stage::Calibration, out, "not loaded"))
+    }
+    fn masks(&mut self, out: &Path) -> Result<&MaskSet, PipelineError> {
+        if self.masks.is_none() {
+            self.masks = Some(read_masks(out)?);
+        }
+        self.masks.as_ref().ok_or_else(|| stage_err(Stage::Masks, out, "not loaded"))
+    }
+    fn grid(&mut self, out: &Path) -> Result<&SdfGrid, PipelineError> {
+        if self.grid.is_none() {
+            let p = out.join("sdf.bin");
+            self.grid = Some(SdfGrid::read(&p).map_err(|e| stage_err(Stage::Reconstruction, &p, e))?);
+        }
+        self.grid.as_ref().ok_or_else(|| stage_err(Stage::Reconstruction, out, "not loaded"))
+    }
+}
+
+/// Runs every stage of `capture_dir` into `out`; see the module doc.
+pub fn run(
+    capture_dir: &Path,
+    out: &Path,
+    opts: &RunOptions,
+    progress: &mut dyn Progress,
+) -> Result<RunSummary, PipelineError> {
+    let t_run = Instant::now();
+    let cap = Capture::load(capture_dir).map_err(|e| stage_err(Stage::Calibration, capture_dir, e))?;
+    std::fs::create_dir_all(out).map_err(|e| stage_err(Stage::Calibration, out, e))?;
+    let hashes = stage_hashes(&cap, &opts.settings)?;
+    let mut ctx = Ctx::default();
+    let mut ran: Vec<Stage> = Vec::new();
+    let mut stages = Vec::new();
+    let mut warnings = Vec::new();
+    let has_gt = cap.gt.any();
+    for (stage, hash) in hashes {
+        if opts.cancel.load(Ordering::Relaxed) {
+            return Err(PipelineError::Cancelled { stage });
+        }
+        let t0 = Instant::now();
+        let name = stage.name();
+        if stage == Stage::Evaluation && !has_gt {
+            let s = StageSummary {
+                stage,
+                status: Status::Skipped,
+                seconds: 0.0,
+                made_seconds: 0.0,
+                outputs: vec![],
+            };
+            progress.stage_done(&s);
+            stages.push(s);
+            continue;
+        }
+        let forced = opts.force.is_some_and(|f| stage.depends_on(f));
+        let upstream_ran = stage.deps().iter().any(|d| ran.contains(d));
+        let cached = (!forced && !upstream_ran).then(|| cache::valid_record(out, name, hash)).flatten();
+        if let Some(rec) = cached {
+            let s = StageSummary {
+                stage,
+                status: Status::Cached,
+                seconds: t0.elapsed().as_secs_f64(),
+                made_seconds: rec.seconds,
+                outputs: rec.outputs,
+            };
+            progress.stage_done(&s);
+            stages.push(s);
+            continue;
+        }
+        cache::invalidate(out, name).map_err(|e| stage_err(stage, &cache::record_path(out, name), e))?;
+        progress.stage_start(stage);
+        let outputs = match stage {
+            Stage::Calibration => {
+                let c = calibrate(&cap)?;
+                let o = write_calibration(&c, out)?;
+                ctx.calibration = Some(c);
+                o
+            }
+            Stage::Masks => {
+                let rig = ctx.calibration(out)?.rig.clone();
+                let m = masks(&cap, Some(&rig))?;
+                let o = write_masks(&m, &cap, out)?;
+                // What the reconstruction reads is what is on disk (8-bit), cached or not.
+                ctx.masks = Some(read_masks(out)?);
+                o
+            }
+            Stage::Reconstruction => {
+                let rig = ctx.calibration(out)?.rig.clone();
+                let m = ctx.masks(out)?;
+                let ckpt = out.join(".cache").join("recon_checkpoint.bin");
+                let ground = matches!(rig.ground, crate::rig::Ground::Plane { .. });
+                let r = reconstruct(&rig, m, &opts.settings.recon(ground), opts.cancel, &ckpt, progress)?;
+                let o = write_reconstruction(&r, out)?;
+                ctx.grid = Some(r.grid);
+                o
+            }
+            Stage::Export => {
+                let rig = ctx.calibration(out)?.rig.clone();
+                let r = export(ctx.grid(out)?, &rig, &opts.settings.export(), out)?;
+                let mut o: Vec<String> = r
+                    .files
+                    .iter()
+                    .filter_map(|f| f.file_name().map(|n| n.to_string_lossy().into_owned()))
+                    .collect();
+                o.push("export.json".into());
+                o
+            }
+            Stage::Evaluation => {
+                evaluate(&cap, &opts.settings.eval(&cap), out)?;
+                vec!["metrics.json".into()]
+            }
+            Stage::Report => {
+                let mut partial = stages.clone();
+                partial.push(StageSummary {
+                    stage,
+                    status: Status::Ran,
+                    seconds: 0.0,
+                    made_seconds: 0.0,
+                    outputs: vec!["report.html".into()],
+                });
+                let cal = ctx.calibration(out)?.clone();
+                report::write_report(&cap, out, &cal, &partial, &opts.settings)
+                    .map_err(|(f, e)| stage_err(stage, &f, e))?;
+                vec!["report.html".into()]
+            }
+        };
+        let seconds = t0.elapsed().as_secs_f64();
+        let rec = CacheRecord { hash: format!("{hash:016x}"), outputs: outputs.clone(), seconds };
+        cache::store(out, name, &rec).map_err(|e| stage_err(stage, &cache::record_path(out, name), e))?;
+        ran.push(stage);
+        let s = StageSummary { stage, status: Status::Ran, seconds, made_seconds: seconds, outputs };
+        progress.stage_done(&s);
+        stages.push(s);
+    }
+    // Warnings are read back from the stage files, so a cached run reports them too.
+    for (file, key) in [("calibration.json", "warnings"), ("masks.json", "warnings")] {
+        if let Some(v) = read_json(&out.join(file)).and_then(|j| j.get(key).cloned()) {
+            warnings.extend(v.as_array().into_iter().flatten().filter_map(|w| w.as_str().map(String::from)));
+        }
+    }
+    Ok(RunSummary {
+        capture: capture_dir.to_path_buf(),
+        out: out.to_path_buf(),
+        settings: opts.settings.clone(),
+        stages,
+        warnings,
+        metrics: read_json(&out.join("metrics.json")).filter(|_| has_gt),
+        seconds: t_run.elapsed().as_secs_f64(),
+    })
+}
+
+fn read_json(path: &Path) -> Option<serde_json::Value> {
+    serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()
+}

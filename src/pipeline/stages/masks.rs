@@ -1,0 +1,171 @@
+//! The mask stage: [`masks`] (one shadow mask per light, a confidence per pixel and the
+//! silhouette), its output [`MaskSet`], and [`write_masks`] / [`read_masks`] for `masks/`,
+//! `silhouette.png`, `masks_overlay.png` and `masks.json`.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::capture::config::Encoding;
+use crate::capture::{image_io, Capture};
+use crate::pipeline::{report, stage_err, PipelineError, Stage};
+use crate::rig::Rig;
+
+/// Output of [`masks`]: one mask per light of the fixed view.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MaskSet {
+    /// Light names, `lights/` order.
+    pub names: Vec<String>,
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// Per light, per pixel: 1 lit, 0 shadow.
+    pub masks: Vec<Vec<f32>>,
+    /// Per light, per pixel confidence in [0, 1]; `None`: all 1.
+    pub confidence: Option<Vec<Vec<f32>>>,
+    /// Where the object may be seen (generous); `None`: unknown.
+    pub silhouette: Option<Vec<bool>>,
+    /// `masks/` or `gt/shadow/`.
+    pub source: String,
+    /// Stand-ins used.
+    pub warnings: Vec<String>,
+}
+
+#[derive(Serialize, Deserialize)]
+struct MasksJson {
+    names: Vec<String>,
+    source: String,
+    warnings: Vec<String>,
+    silhouette: bool,
+    #[serde(default)]
+    confidence: bool,
+}
+
+/// Mask stage: `masks/` when the capture gives them (used as they are), else the lights/
+/// images thresholded against the calibrated rig's expected irradiance
+/// ([`crate::capture::masks::threshold`]), with a confidence per pixel. The silhouette comes
+/// from [`crate::capture::masks::silhouette`].
+pub fn masks(cap: &Capture, rig: Option<&Rig>) -> Result<MaskSet, PipelineError> {
+    let st = Stage::Masks;
+    let obs = crate::capture::masks::threshold(cap, rig, &crate::capture::masks::MaskOptions::default())
+        .map_err(|e| stage_err(st, &cap.root.join("lights"), e))?;
+    let source = if cap.masks.is_empty() { "thresholded" } else { "masks/" };
+    Ok(MaskSet {
+        names: cap.lights.iter().map(|l| l.name.clone()).collect(),
+        width: obs.width,
+        height: obs.height,
+        masks: obs.masks,
+        confidence: Some(obs.confidence),
+        silhouette: obs.silhouette,
+        source: source.into(),
+        warnings: Vec::new(),
+    })
+}
+
+/// Writes `masks/<name>.png` (8 bit, 255 lit), `silhouette.png`, `masks.json` and the
+/// contact sheet `masks_overlay.png` (every photo with its shadow tinted); returns the names.
+pub fn write_masks(m: &MaskSet, cap: &Capture, out: &Path) -> Result<Vec<String>, PipelineError> {
+    use rayon::prelude::*;
+    let st = Stage::Masks;
+    let dir = out.join("masks");
+    std::fs::create_dir_all(&dir).map_err(|e| stage_err(st, &dir, e))?;
+    let (w, h) = (m.width, m.height);
+    let mut names: Vec<String> = m
+        .names
+        .par_iter()
+        .zip(&m.masks)
+        .map(|(n, mask)| {
+            let p = dir.join(format!("{n}.png"));
+            let bytes: Vec<u8> = mask.iter().map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+            image_io::write_png8(&p, w, h, 1, &bytes).map_err(|e| stage_err(st, &p, e))?;
+            Ok(format!("masks/{n}.png"))
+        })
+        .collect::<Result<_, PipelineError>>()?;
+    if let Some(conf) = &m.confidence {
+        let more: Vec<String> = m
+            .names
+            .par_iter()
+            .zip(conf)
+            .map(|(n, c)| {
+                let p = dir.join(format!("{n}_confidence.png"));
+                let bytes: Vec<u8> = c.iter().map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+                image_io::write_png8(&p, w, h, 1, &bytes).map_err(|e| stage_err(st, &p, e))?;
+                Ok(format!("masks/{n}_confidence.png"))
+            })
+            .collect::<Result<_, PipelineError>>()?;
+        names.extend(more);
+    }
+    if let Some(s) = &m.silhouette {
+        let p = out.join("silhouette.png");
+        let bytes: Vec<u8> = s.iter().map(|&b| if b { 255 } else { 0 }).collect();
+        image_io::write_png8(&p, w, h, 1, &bytes).map_err(|e| stage_err(st, &p, e))?;
+        names.push("silhouette.png".into());
+    }
+    let sheet = report::overlay_sheet(cap, m).map_err(|(f, e)| stage_err(st, &f, e))?;
+    let p = out.join("masks_overlay.png");
+    image_io::write_png8(&p, sheet.0, sheet.1, 3, &sheet.2).map_err(|e| stage_err(st, &p, e))?;
+    names.push("masks_overlay.png".into());
+    let p = out.join("masks.json");
+    let json = MasksJson {
+        names: m.names.clone(),
+        source: m.source.clone(),
+        warnings: m.warnings.clone(),
+        silhouette: m.silhouette.is_some(),
+        confidence: m.confidence.is_some(),
+    };
+    let text = serde_json::to_string_pretty(&json).map_err(|e| stage_err(st, &p, e))?;
+    image_io::write_atomic(&p, text.as_bytes()).map_err(|e| stage_err(st, &p, e))?;
+    names.push("masks.json".into());
+    Ok(names)
+}
+
+/// Reads what [`write_masks`] wrote.
+pub fn read_masks(out: &Path) -> Result<MaskSet, PipelineError> {
+    use rayon::prelude::*;
+    let st = Stage::Masks;
+    let p = out.join("masks.json");
+    let text = std::fs::read_to_string(&p).map_err(|e| stage_err(st, &p, e))?;
+    let json: MasksJson = serde_json::from_str(&text).map_err(|e| stage_err(st, &p, e))?;
+    let imgs: Vec<image_io::ImageF32> = json
+        .names
+        .par_iter()
+        .map(|n| {
+            let p = out.join("masks").join(format!("{n}.png"));
+            image_io::load_linear(&p, Encoding::Linear).map(|m| m.to_grey()).map_err(|e| stage_err(st, &p, e))
+        })
+        .collect::<Result<_, _>>()?;
+    let (width, height) = imgs.first().map_or((0, 0), |i| (i.width, i.height));
+    let silhouette = if json.silhouette {
+        let p = out.join("silhouette.png");
+        let s = image_io::load_linear(&p, Encoding::Linear).map_err(|e| stage_err(st, &p, e))?.to_grey();
+        Some(s.data.iter().map(|&v| v > 0.5).collect())
+    } else {
+        None
+    };
+    let confidence = if json.confidence {
+        let c: Vec<Vec<f32>> = json
+            .names
+            .par_iter()
+            .map(|n| {
+                let p = out.join("masks").join(format!("{n}_confidence.png"));
+                image_io::load_linear(&p, Encoding::Linear)
+                    .map(|m| m.to_grey().data)
+                    .map_err(|e| stage_err(st, &p, e))
+            })
+            .collect::<Result<_, _>>()?;
+        Some(c)
+    } else {
+        None
+    };
+    Ok(MaskSet {
+        names: json.names,
+        width,
+        height,
+        masks: imgs.into_iter().map(|i| i.data).collect(),
+        confidence,
+        silhouette,
+        source: json.source,
+        warnings: json.warnings,
+    })
+}

@@ -1,0 +1,99 @@
+//! The reconstruction stage: [`reconstruct`] (the SDF from the rig and the masks, with
+//! cancelling, checkpoints and resuming) and [`write_reconstruction`] for `sdf.bin`,
+//! `sdf_carved.bin` and `recon_log.csv`.
+
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+
+use crate::capture::image_io;
+use crate::pipeline::{stage_err, MaskSet, PipelineError, Progress, Stage};
+use crate::recon::{LogRow, ReconConfig, ReconInput, ReconOutput};
+use crate::rig::Rig;
+
+/// Reconstruction stage. When `cancel` is set it stops at the next checkpointable step,
+/// writes the checkpoint to `checkpoint` and returns [`PipelineError::Cancelled`]; a later
+/// call with the same inputs and settings resumes from that file and ends with the same
+/// result as an uninterrupted run. A checkpoint is also written every
+/// [`Progress::checkpoint_every`] steps (50 unless the progress says otherwise) and handed to
+/// [`Progress::recon_checkpoint`].
+pub fn reconstruct(
+    rig: &Rig,
+    masks: &MaskSet,
+    cfg: &ReconConfig,
+    cancel: &AtomicBool,
+    checkpoint: &Path,
+    progress: &mut dyn Progress,
+) -> Result<ReconOutput, PipelineError> {
+    use crate::recon::checkpoint::Checkpoint;
+    let st = Stage::Reconstruction;
+    let input = ReconInput {
+        rig: rig.clone(),
+        width: masks.width,
+        height: masks.height,
+        masks: masks.masks.clone(),
+        confidence: masks.confidence.clone(),
+        silhouette: masks.silhouette.clone(),
+    };
+    // A checkpoint from other settings or inputs is ignored (it fails the config check or the
+    // grid check) rather than trusted.
+    let resume = std::fs::read(checkpoint)
+        .ok()
+        .and_then(|b| Checkpoint::from_bytes(&b).ok())
+        .filter(|ck| ck.config == *cfg);
+    let every = progress.checkpoint_every();
+    // Both callbacks report to `progress`, never at the same time.
+    let progress = std::cell::RefCell::new(progress);
+    let mut save = |ck: &Checkpoint| {
+        if let Err(e) = image_io::write_atomic(checkpoint, &ck.to_bytes()) {
+            tracing::warn!("could not write {}: {e}", checkpoint.display());
+        }
+        progress.borrow_mut().recon_checkpoint(ck);
+    };
+    let mut progress = |s: usize, n: usize, row: &LogRow| progress.borrow_mut().recon_step(s, n, row);
+    let control = crate::recon::Control {
+        cancel: Some(cancel),
+        resume: resume.clone(),
+        checkpoint_every: every,
+        on_checkpoint: Some(&mut save),
+    };
+    let outcome = match crate::recon::reconstruct_with(&input, cfg, control, &mut progress) {
+        Err(crate::recon::ReconError::Resume(_)) if resume.is_some() => {
+            let _ = std::fs::remove_file(checkpoint);
+            let control = crate::recon::Control {
+                cancel: Some(cancel),
+                checkpoint_every: every,
+                on_checkpoint: Some(&mut save),
+                ..Default::default()
+            };
+            crate::recon::reconstruct_with(&input, cfg, control, &mut progress)
+        }
+        r => r,
+    }
+    .map_err(|e| stage_err(st, Path::new("sdf.bin"), e))?;
+    match outcome {
+        crate::recon::Outcome::Done(out) => {
+            let _ = std::fs::remove_file(checkpoint);
+            Ok(*out)
+        }
+        crate::recon::Outcome::Cancelled(_) => Err(PipelineError::Cancelled { stage: st }),
+    }
+}
+
+/// Writes `sdf.bin`, `sdf_carved.bin` and `recon_log.csv`; returns their names.
+pub fn write_reconstruction(r: &ReconOutput, out: &Path) -> Result<Vec<String>, PipelineError> {
+    let st = Stage::Reconstruction;
+    for (name, g) in [("sdf.bin", &r.grid), ("sdf_carved.bin", &r.carved)] {
+        let p = out.join(name);
+        g.write(&p).map_err(|e| stage_err(st, &p, e))?;
+    }
+    let mut csv = String::from("level,step,seconds,shadow,eikonal,smooth,agreement\n");
+    for r in &r.log {
+        csv += &format!(
+            "{},{},{:.3},{},{},{},{}\n",
+            r.level, r.step, r.seconds, r.shadow, r.eikonal, r.smooth, r.agreement
+        );
+    }
+    let p = out.join("recon_log.csv");
+    image_io::write_atomic(&p, csv.as_bytes()).map_err(|e| stage_err(st, &p, e))?;
+    Ok(vec!["sdf.bin".into(), "sdf_carved.bin".into(), "recon_log.csv".into()])
+}
