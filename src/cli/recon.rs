@@ -7,7 +7,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use umbra::capture::Capture;
 use umbra::recon::checkpoint::Checkpoint;
 use umbra::recon::input::{self, MaskSource};
-use umbra::recon::{reconstruct_with, Control, Outcome, ReconConfig};
+use umbra::recon::{reconstruct_with, Control, Cues, Outcome, ReconConfig};
 
 /// Arguments of `umbra recon`.
 #[derive(Debug, clap::Args)]
@@ -35,6 +35,10 @@ pub struct Args {
     /// Resume from OUT/checkpoint.bin.
     #[arg(long)]
     pub resume: bool,
+    /// Cues to fit: `auto` uses the photos' shading with the shadows when it fits the
+    /// Lambertian model, `shadows` the binary shadows alone, `shading` both whatever the fit.
+    #[arg(long, value_enum, default_value_t = Cues::Auto)]
+    pub cues: Cues,
     /// Override one reconstruction setting, `key=value` (JSON value; keys as in
     /// `umbra::recon::ReconConfig`, e.g. `w_smooth=0.05`); repeatable
     #[arg(long = "set", value_name = "KEY=VALUE")]
@@ -62,9 +66,13 @@ pub fn apply_overrides(cfg: &ReconConfig, sets: &[String]) -> Result<ReconConfig
 pub fn run(a: Args, quiet: bool) -> Result<()> {
     let cap = Capture::load(&a.capture)?;
     let source = if a.gt_masks { MaskSource::Truth } else { MaskSource::Given };
-    let inp = input::from_capture(&cap, source)?;
+    let mut inp = input::from_capture(&cap, source)?;
+    if a.cues != Cues::Shadows {
+        inp.shading = input::shading_images(&cap)?;
+    }
     let ground = matches!(inp.rig.ground, umbra::rig::Ground::Plane { .. });
-    let mut cfg = ReconConfig { seed: a.seed, ..umbra::pipeline::Quality::Default.recon_config(ground) };
+    let mut cfg =
+        ReconConfig { seed: a.seed, cues: a.cues, ..umbra::pipeline::Quality::Default.recon_config(ground) };
     if let Some(l) = a.levels {
         cfg.levels = l;
     }
@@ -126,6 +134,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     }
     umbra::capture::image_io::write_atomic(&a.out.join("recon_log.csv"), csv.as_bytes())?;
     let _ = std::fs::remove_file(&ckpt_path);
+    eprintln!("recon: {}", out.cues.reason);
     if let Some(last) = out.log.last() {
         eprintln!(
             "recon: {} steps in {:.1} s, final shadow loss {:.4}, batch agreement {:.3}; wrote {}",

@@ -11,7 +11,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{LogRow, ReconConfig, SdfGrid};
+use super::{CueReport, LogRow, ReconConfig, SdfGrid};
 
 const MAGIC: &[u8; 8] = b"UMBRACKP";
 const VERSION: u32 = 1;
@@ -41,6 +41,8 @@ pub struct Checkpoint {
     pub grid: SdfGrid,
     /// Log rows so far.
     pub log: Vec<LogRowOwned>,
+    /// The cues chosen so far.
+    pub cues: CueReport,
 }
 
 /// A log row as stored in a checkpoint.
@@ -57,6 +59,8 @@ pub struct CheckpointHeader {
     rng: u64,
     adam_t: i32,
     log: Vec<LogRow>,
+    #[serde(default)]
+    cues: CueReport,
 }
 
 impl Checkpoint {
@@ -71,6 +75,7 @@ impl Checkpoint {
             rng: self.rng,
             adam_t: self.adam_t,
             log: self.log.clone(),
+            cues: self.cues.clone(),
         };
         let h = serde_json::to_vec(&header).unwrap_or_default();
         let grid = self.grid.to_bytes();
@@ -127,6 +132,7 @@ impl Checkpoint {
             adam_v: floats[n..].to_vec(),
             grid,
             log: header.log,
+            cues: header.cues,
         })
     }
 }

@@ -1,9 +1,10 @@
 //! Building a [`ReconInput`] from a capture folder.
 //!
-//! Until the calibration and mask stages feed it, the rig comes from `gt/truth.json` (or a
+//! The rig comes from `gt/truth.json` (or a
 //! capture that gives `[camera]`, given lights and `[ground] R t`), and the masks from
 //! `masks/` or, with ground truth, `gt/shadow/`.
 
+use super::shading::ShadingImages;
 use super::{ReconError, ReconInput};
 use crate::capture::config::{Encoding, GroundKind, LightKind};
 use crate::capture::{image_io, Capture, NamedImage};
@@ -124,5 +125,92 @@ pub fn from_capture(cap: &Capture, source: MaskSource) -> Result<ReconInput, Rec
             MaskSource::Truth if cap.gt.mask.is_some() => silhouette_from(cap, cap.gt.mask.as_deref(), 1)?,
             _ => silhouette(cap, 2)?,
         },
+        shading: None,
     })
+}
+
+/// The `lights/` photos in linear light for the shading cue: decoded by the capture's
+/// `encoding`, grey, with `dark` subtracted when the capture has one; a pixel where any
+/// channel is at 98 % or more of the encoding's maximum gets weight 0 (saturated). The noise
+/// is the robust spread of neighbouring pixels' differences in the dark frame (or, without
+/// one, in the darkest tenth of the first photo). `None` when `lights/` holds no photos.
+pub fn shading_images(cap: &Capture) -> Result<Option<ShadingImages>, ReconError> {
+    use rayon::prelude::*;
+    if cap.lights.is_empty() {
+        return Ok(None);
+    }
+    let err = |e: crate::capture::CaptureError| ReconError::Input(e.to_string());
+    let saturated = match cap.config.encoding {
+        Encoding::Srgb => image_io::srgb_to_linear(0.98),
+        Encoding::Linear => 0.98,
+    };
+    let dark = cap.dark.as_ref().map(|p| cap.load_grey(p)).transpose().map_err(err)?;
+    let (w, h) = cap.image_size;
+    if let Some(d) = &dark {
+        if (d.width, d.height) != (w, h) {
+            return Err(ReconError::Input(format!(
+                "{}: {}x{}, the capture's photos are {w}x{h}",
+                cap.dark.as_ref().map_or_else(String::new, |p| p.display().to_string()),
+                d.width,
+                d.height
+            )));
+        }
+    }
+    let photos: Vec<(Vec<f32>, Vec<f32>)> = cap
+        .lights
+        .par_iter()
+        .map(|f| {
+            let img = cap.load_image(&f.path).map_err(err)?;
+            if (img.width, img.height) != (w, h) {
+                return Err(ReconError::Input(format!(
+                    "{}: {}x{}, the capture's photos are {w}x{h}",
+                    f.path.display(),
+                    img.width,
+                    img.height
+                )));
+            }
+            let ch = img.channels as usize;
+            let weight: Vec<f32> = img
+                .data
+                .chunks(ch)
+                .map(|px| if px.iter().any(|&v| v >= saturated) { 0.0 } else { 1.0 })
+                .collect();
+            let mut grey = img.to_grey().data;
+            if let Some(d) = &dark {
+                grey.iter_mut().zip(&d.data).for_each(|(v, dv)| *v -= dv);
+            }
+            Ok((grey, weight))
+        })
+        .collect::<Result<_, _>>()?;
+    let noise = match &dark {
+        Some(d) => neighbour_noise(&d.data, w as usize),
+        None => {
+            let first = &photos[0].0;
+            let mut sorted = first.clone();
+            sorted.sort_by(f32::total_cmp);
+            let cut = sorted[sorted.len() / 10];
+            let low: Vec<f32> = first.iter().map(|&v| if v <= cut { v } else { f32::NAN }).collect();
+            neighbour_noise(&low, w as usize)
+        }
+    };
+    let n = photos.len();
+    let (intensity, weight) = photos.into_iter().unzip();
+    Ok(Some(ShadingImages { intensity, weight, light_scale: vec![1.0; n], noise }))
+}
+
+/// Noise of an image from its horizontal neighbours: 1.4826 MAD / sqrt(2) of their
+/// differences (NaN pixels left out), at least a quarter of an 8-bit step.
+fn neighbour_noise(data: &[f32], w: usize) -> f32 {
+    let mut d: Vec<f32> = data
+        .chunks(w)
+        .flat_map(|row| row.windows(2).map(|p| (p[1] - p[0]).abs()))
+        .filter(|v| v.is_finite())
+        .collect();
+    let floor = 0.25 / 255.0;
+    if d.is_empty() {
+        return floor;
+    }
+    let mid = d.len() / 2;
+    let (_, m, _) = d.select_nth_unstable_by(mid, f32::total_cmp);
+    (1.4826 * *m / std::f32::consts::SQRT_2).max(floor)
 }

@@ -6,6 +6,7 @@ use rayon::prelude::*;
 
 use super::grid::{ABSENT_INSIDE, ABSENT_OUTSIDE, BLOCK, BLOCK3};
 use super::hits::world_ground;
+use super::shading::ShadingImages;
 use super::{ReconError, ReconInput, SdfGrid};
 
 /// The input seen at 1 / `k` of the resolution: pixel (u, v) covers the full-resolution
@@ -40,6 +41,20 @@ pub fn downsample_input(input: &ReconInput, k: usize) -> ReconInput {
             })
             .collect()
     };
+    let box_min = |src: &[f32]| -> Vec<f32> {
+        (0..wd * hd)
+            .map(|p| {
+                let (u, v) = (p % wd, p / wd);
+                let mut low = f32::INFINITY;
+                for y in v * k..(v * k + k).min(h) {
+                    for x in u * k..(u * k + k).min(w) {
+                        low = low.min(src[y * w + x]);
+                    }
+                }
+                low
+            })
+            .collect()
+    };
     let silhouette = input.silhouette.as_ref().map(|s| {
         (0..wd * hd)
             .map(|p| {
@@ -55,6 +70,14 @@ pub fn downsample_input(input: &ReconInput, k: usize) -> ReconInput {
         masks: input.masks.par_iter().map(|m| box_mean(m)).collect(),
         confidence: input.confidence.as_ref().map(|cs| cs.par_iter().map(|c| box_mean(c)).collect()),
         silhouette,
+        shading: input.shading.as_ref().map(|sh| ShadingImages {
+            intensity: sh.intensity.par_iter().map(|m| box_mean(m)).collect(),
+            // A block with a saturated pixel is saturated.
+            weight: sh.weight.par_iter().map(|m| box_min(m)).collect(),
+            light_scale: sh.light_scale.clone(),
+            // The mean of k^2 independent pixels.
+            noise: sh.noise / k as f32,
+        }),
     }
 }
 

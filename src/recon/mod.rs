@@ -14,6 +14,7 @@
 
 pub mod carve;
 pub mod checkpoint;
+mod cues;
 pub mod floor;
 pub mod grid;
 mod hits;
@@ -22,6 +23,7 @@ mod level;
 mod losses;
 mod optim;
 pub mod render;
+pub mod shading;
 mod shadow;
 mod types;
 
@@ -119,6 +121,7 @@ pub fn reconstruct_with(
     let mut global_step = 0;
     let mut resume = control.resume.take();
     let mut clock_offset = 0.0;
+    let mut cues = cues::initial(input, cfg)?;
     if let Some(ck) = &resume {
         if ck.config != *cfg {
             return Err(ReconError::Resume(
@@ -132,6 +135,7 @@ pub fn reconstruct_with(
         log = ck.log.clone();
         global_step = ck.global_step;
         clock_offset = ck.seconds;
+        cues = ck.cues.clone();
     }
     let rehit = cfg.rehit_every.max(1);
     let ckpt_every =
@@ -206,6 +210,20 @@ pub fn reconstruct_with(
         let w_shrink =
             if ground { cfg.w_shrink * (SHRINK_REFERENCE_RADIUS_M / bound.radius) as f32 } else { 0.0 };
         carved_finest = Some(carved);
+        // The shading cue starts at its level, once `auto` has checked the fit there. Not on a
+        // resumed level: the checkpoint holds the decision.
+        if level == cfg.shading_from_level && resumed.is_none() && cues.shading {
+            let (cam_l, rays_l) = (&cam, &rays);
+            let hit_list = hits(&g, lin, cam_l, rays_l, plane.as_ref().map(|p| p.plane()).as_ref());
+            cues = cues::check_fit(&g, lin, &hit_list, &lights_world, cfg, cues);
+        }
+        let shading_on = cues.shading && level >= cfg.shading_from_level;
+        let shading_fit = shading::FitSettings {
+            normal: cfg.shading_normal,
+            robust: cfg.shading_robust,
+            min_intensity: lin.shading.as_ref().map_or(0.0, |s| 3.0 * s.noise),
+        };
+        let mut shade_px: Vec<u32> = Vec::new();
         let mut adam = Adam::new(g.values.len());
         let mut first_step = 0;
         if let Some(ck) = &resumed {
@@ -237,6 +255,7 @@ pub fn reconstruct_with(
                             .as_ref()
                             .map_or_else(|| g.clone(), |p| bake_floor(&g, &p.plane(), &bound)),
                         log: log.clone(),
+                        cues: cues.clone(),
                     };
                     if let Some(cb) = control.on_checkpoint.as_mut() {
                         cb(&ck);
@@ -253,6 +272,9 @@ pub fn reconstruct_with(
                     hidden = hidden_samples(&g, lin, &cam, &hit_list, cfg.hidden_margin_voxels * voxel);
                 }
                 pairs = shadow_pairs(&hit_list, &lights_world, &bound);
+                if let (true, Some(images)) = (shading_on, lin.shading.as_ref()) {
+                    shade_px = shading::shading_pixels(&hit_list, images, shading_fit.min_intensity);
+                }
                 if pairs.is_empty() {
                     return Err(ReconError::Input("no shadow ray meets the bound".into()));
                 }
@@ -280,6 +302,30 @@ pub fn reconstruct_with(
             };
             let ShadowSums { mut grad, loss, agree, wsum, plane_grad } = term.batch(&batch);
             let shadow_loss = (loss / wsum.max(1e-12)) as f32;
+            let mut shading_loss = 0.0f32;
+            if let (false, Some(images)) = (shade_px.is_empty(), lin.shading.as_ref()) {
+                // Its own generator, seeded by the step, so the shadow batches are the same with
+                // and without shading and a checkpoint needs no second state.
+                let mut srng =
+                    SplitMix64(cfg.seed ^ (global_step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+                let picks: Vec<u32> = (0..cfg.shading_pixels.min(shade_px.len() * 2))
+                    .map(|_| shade_px[srng.below(shade_px.len())])
+                    .collect();
+                let term = shading::ShadingTerm {
+                    g: &g,
+                    images,
+                    hit_list: &hit_list,
+                    lights_world: &lights_world,
+                    rays: &rays,
+                    op: Some(&op),
+                    fit: shading_fit,
+                    weight: cfg.w_shading,
+                    surface_gradient: cfg.surface_gradient,
+                };
+                let sums = term.batch(&picks);
+                grad.iter_mut().zip(&sums.grad).for_each(|(a, b)| *a += b);
+                shading_loss = (sums.loss / sums.used.max(1) as f64) as f32;
+            }
             let eik = eikonal(&g, &mut rng, 4096, cfg.w_eikonal, &mut grad);
             let smooth = smoothness(&g, cfg.w_smooth, &mut grad);
             if w_shrink > 0.0 {
@@ -292,9 +338,12 @@ pub fn reconstruct_with(
                     },
                 );
             }
-            for (term, v) in
-                [("shadow loss", shadow_loss), ("eikonal loss", eik), ("smoothness loss", smooth)]
-            {
+            for (term, v) in [
+                ("shadow loss", shadow_loss),
+                ("shading loss", shading_loss),
+                ("eikonal loss", eik),
+                ("smoothness loss", smooth),
+            ] {
                 if !v.is_finite() {
                     return Err(ReconError::NotFinite { step: global_step, term, value: v });
                 }
@@ -331,6 +380,7 @@ pub fn reconstruct_with(
                 eikonal: eik,
                 smooth,
                 agreement: agree as f32 / batch.len().max(1) as f32,
+                shading: shading_loss,
             };
             progress(global_step, total_steps, &row);
             log.push(row);
@@ -343,5 +393,5 @@ pub fn reconstruct_with(
     }
     let grid = grid.ok_or_else(|| ReconError::Input("no level ran".into()))?;
     let carved = carved_finest.unwrap_or_else(|| grid.clone());
-    Ok(Outcome::Done(Box::new(ReconOutput { grid, carved, log })))
+    Ok(Outcome::Done(Box::new(ReconOutput { grid, carved, log, cues })))
 }

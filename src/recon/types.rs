@@ -4,6 +4,7 @@
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use super::shading::{NormalKind, ShadingImages};
 use super::{checkpoint, SdfGrid};
 use crate::rig::Rig;
 
@@ -48,6 +49,23 @@ pub struct ReconInput {
     pub confidence: Option<Vec<Vec<f32>>>,
     /// Per pixel: true where the object may be seen (generous); `None`: unknown.
     pub silhouette: Option<Vec<bool>>,
+    /// The photos in linear light for the shading cue; `None`: only binary masks exist.
+    pub shading: Option<ShadingImages>,
+}
+
+/// Which cues the reconstruction fits.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Cues {
+    /// Shading and shadows when the photos' shading fits the Lambertian model on the first
+    /// level's surface ([`ReconConfig::shading_max_residual`]); shadows alone when there
+    /// are no photos or the fit fails.
+    #[default]
+    Auto,
+    /// The binary shadows alone.
+    Shadows,
+    /// Shading and shadows, whatever the fit.
+    Shading,
 }
 
 /// Settings of the reconstruction.
@@ -128,6 +146,49 @@ pub struct ReconConfig {
     /// normal. Either way the tilt is learned only when this is off.
     #[serde(default = "default_true")]
     pub floor_view_normal: bool,
+    /// The cues to fit.
+    #[serde(default)]
+    pub cues: Cues,
+    /// Weight of the shading term against the shadow term.
+    #[serde(default = "default_w_shading")]
+    pub w_shading: f32,
+    /// Pixels in each step's shading batch (each traces one shadow ray per light).
+    #[serde(default = "default_shading_pixels")]
+    pub shading_pixels: usize,
+    /// Cauchy scale of the shading fit's reweighting, on the relative residual (0: none).
+    #[serde(default = "default_shading_robust")]
+    pub shading_robust: f32,
+    /// How the shading term takes the normal from the grid.
+    #[serde(default)]
+    pub shading_normal: NormalKind,
+    /// First level with the shading term (the levels before shape the surface from shadows
+    /// alone, and `auto` checks the fit on their result).
+    #[serde(default = "default_shading_from_level")]
+    pub shading_from_level: usize,
+    /// With `auto`: the median relative residual of the per-pixel Lambertian fit above which
+    /// the shading is not used.
+    #[serde(default = "default_shading_max_residual")]
+    pub shading_max_residual: f32,
+}
+
+fn default_w_shading() -> f32 {
+    1.0
+}
+
+fn default_shading_pixels() -> usize {
+    512
+}
+
+fn default_shading_robust() -> f32 {
+    0.3
+}
+
+fn default_shading_from_level() -> usize {
+    1
+}
+
+fn default_shading_max_residual() -> f32 {
+    0.3
 }
 
 pub(crate) fn default_floor_lr() -> f64 {
@@ -173,6 +234,13 @@ impl Default for ReconConfig {
             floor_min_share: default_floor_share(),
             floor_lr: default_floor_lr(),
             floor_view_normal: true,
+            cues: Cues::Auto,
+            w_shading: default_w_shading(),
+            shading_pixels: default_shading_pixels(),
+            shading_robust: default_shading_robust(),
+            shading_normal: NormalKind::default(),
+            shading_from_level: default_shading_from_level(),
+            shading_max_residual: default_shading_max_residual(),
         }
     }
 }
@@ -194,6 +262,9 @@ pub struct LogRow {
     pub smooth: f32,
     /// Fraction of batch rays whose rendered visibility agrees with the mask (0.5 threshold).
     pub agreement: f32,
+    /// Shading loss (mean relative residual of the pixels' fits; 0 without shading).
+    #[serde(default)]
+    pub shading: f32,
 }
 
 /// The result of the reconstruction.
@@ -205,6 +276,20 @@ pub struct ReconOutput {
     pub carved: SdfGrid,
     /// Loss log.
     pub log: Vec<LogRow>,
+    /// Which cues were fitted, and why.
+    pub cues: CueReport,
+}
+
+/// Which cues a run fitted, and why.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct CueReport {
+    /// The shading term was used.
+    pub shading: bool,
+    /// Why (or why not), in words.
+    pub reason: String,
+    /// Median relative residual of the per-pixel Lambertian fit on the surface before the
+    /// shading term started, when it was measured.
+    pub fit_residual: Option<f32>,
 }
 
 /// The bound radius [`ReconConfig::w_shrink`] is given for: fixtures/chair's, where it was

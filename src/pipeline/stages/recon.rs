@@ -33,6 +33,7 @@ pub fn reconstruct(
         masks: masks.masks.clone(),
         confidence: masks.confidence.clone(),
         silhouette: masks.silhouette.clone(),
+        shading: None,
     };
     // A checkpoint from other settings or inputs is ignored (it fails the config check or the
     // grid check) rather than trusted.

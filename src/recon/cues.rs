@@ -1,0 +1,136 @@
+//! Which cues a run fits ([`Cues`]): shadows always; shading when the input has photos and,
+//! with `auto`, when their shading fits the Lambertian model on the surface that the first
+//! level's shadows made.
+
+use rayon::prelude::*;
+
+use super::hits::Hit;
+use super::render::Opacity;
+use super::shading::{self, FitSettings};
+use super::{CueReport, Cues, ReconConfig, ReconError, ReconInput, SdfGrid};
+use crate::rig::Light;
+
+/// At most this many pixels are fitted to check the model (evenly spread over the image).
+const CHECK_PIXELS: usize = 4000;
+
+/// The cues before any level ran: what the settings and the inputs allow.
+pub(crate) fn initial(input: &ReconInput, cfg: &ReconConfig) -> Result<CueReport, ReconError> {
+    if let Some(s) = &input.shading {
+        let npix = (input.width * input.height) as usize;
+        let lights = input.rig.lights.len();
+        if s.intensity.len() != lights || s.weight.len() != lights {
+            return Err(ReconError::Input(format!(
+                "{} shading photos for {lights} lights",
+                s.intensity.len()
+            )));
+        }
+        if s.intensity.iter().chain(&s.weight).any(|v| v.len() != npix) {
+            return Err(ReconError::Input("a shading photo does not match the image size".into()));
+        }
+    }
+    let past_last = cfg.shading_from_level >= cfg.levels.len();
+    let report = |shading: bool, reason: String| CueReport { shading, reason, fit_residual: None };
+    Ok(match (cfg.cues, input.shading.is_some()) {
+        (Cues::Shadows, _) => report(false, "shadows only, as set (cues = shadows)".into()),
+        (Cues::Shading, false) => return Err(ReconError::Input(
+            "cues = shading needs the photos of lights/ in linear light; this input has only binary masks"
+                .into(),
+        )),
+        (Cues::Auto, false) => report(false, "shadows only: the input has binary masks and no photos".into()),
+        (_, true) if past_last => report(
+            false,
+            format!(
+                "shadows only: the shading starts at level {}, past the last level",
+                cfg.shading_from_level
+            ),
+        ),
+        (Cues::Shading, true) => report(true, "shading and shadows, as set (cues = shading)".into()),
+        (Cues::Auto, true) => report(true, "shading and shadows: the input has photos".into()),
+    })
+}
+
+/// Measures the median relative residual of the per-pixel Lambertian fit on the surface `g`
+/// (albedo eliminated per pixel, visibility rendered) and, with `auto`, turns the shading
+/// off when it is above [`ReconConfig::shading_max_residual`].
+pub(crate) fn check_fit(
+    g: &SdfGrid,
+    lin: &ReconInput,
+    hit_list: &[Hit],
+    lights_world: &[Light],
+    cfg: &ReconConfig,
+    mut cues: CueReport,
+) -> CueReport {
+    let Some(images) = lin.shading.as_ref() else { return cues };
+    let fit = FitSettings {
+        normal: cfg.shading_normal,
+        robust: cfg.shading_robust,
+        min_intensity: 3.0 * images.noise,
+    };
+    let pixels = shading::shading_pixels(hit_list, images, fit.min_intensity);
+    let stride = pixels.len().div_ceil(CHECK_PIXELS).max(1);
+    let op = Opacity {
+        sharpness: cfg.sharpness_voxels.1 / g.voxel as f32,
+        anneal: 1.0,
+        step: g.voxel as f32 / cfg.samples_per_voxel,
+    };
+    let mut residuals: Vec<f32> = pixels
+        .par_iter()
+        .step_by(stride)
+        .map_init(
+            || (vec![Vec::new(); lights_world.len()], vec![0.0f32; g.values.len()]),
+            |(bufs, scratch), &hi| {
+                let h = hit_list[hi as usize];
+                let p = h.pixel as usize;
+                let obs: Vec<(f32, f32)> =
+                    (0..lights_world.len()).map(|j| (images.intensity[j][p], images.weight[j][p])).collect();
+                shading::pixel_fit(
+                    g,
+                    h.x,
+                    lights_world,
+                    &images.light_scale,
+                    &obs,
+                    &fit,
+                    Some(&op),
+                    bufs,
+                    0.0,
+                    scratch,
+                )
+                .map(|(loss, _)| loss.max(0.0).sqrt())
+            },
+        )
+        .flatten()
+        .collect();
+    if residuals.len() < 16 {
+        if cfg.cues == Cues::Auto {
+            cues.shading = false;
+            cues.reason = format!(
+                "shadows only: {} pixels have three or more usable lights, too few to check the shading",
+                residuals.len()
+            );
+        }
+        tracing::info!("cues: {}", cues.reason);
+        return cues;
+    }
+    residuals.sort_by(f32::total_cmp);
+    let median = residuals[residuals.len() / 2];
+    cues.fit_residual = Some(median);
+    let fits = median <= cfg.shading_max_residual;
+    if cfg.cues == Cues::Auto {
+        cues.shading = fits;
+        cues.reason = if fits {
+            format!(
+                "shading and shadows: the photos' shading fits the Lambertian model (median residual {:.1} % over {} pixels)",
+                100.0 * median,
+                residuals.len()
+            )
+        } else {
+            format!(
+                "shadows only: the photos' shading does not fit the Lambertian model (median residual {:.1} % > {:.1} %)",
+                100.0 * median,
+                100.0 * cfg.shading_max_residual
+            )
+        };
+    }
+    tracing::info!("cues: {} (fit residual {:.1} %)", cues.reason, 100.0 * median);
+    cues
+}

@@ -1,0 +1,536 @@
+//! The shading term: the photos' linear intensities against a Lambertian model of the
+//! current surface, so the normals are set by shading while shadows set depth, scale and the
+//! sides the camera cannot see (`../docs/recon.md`, shading).
+//!
+//! A camera pixel sees the surface point `x` with normal `n = grad f / |grad f|`; under light
+//! `j` (unit direction `l_j`, distance `r_j`, relative intensity `E_j`, soft visibility `V_j`
+//! from the shadow renderer) the model is `I_j = rho s_j` with
+//! `s_j = E_j max(0, n . l_j) V_j / r_j^2` (no `r^2` for a directional light). The dark frame
+//! is subtracted from the photos, so there is no ambient term. The albedo `rho` is
+//! eliminated per pixel in closed form, `rho* = sum w I s / sum w s^2`, and the pixel's loss
+//! is the residual relative to its own brightness,
+//! `L = sum_j w_j (I_j - rho* s_j)^2 / sum_j w_j I_j^2` (in [0, 1]: one minus the squared
+//! cosine between the observed and the predicted intensities). Because `rho*` is optimal,
+//! `dL/ds_j = -2 w_j rho* (I_j - rho* s_j) / sum w I^2` with no term through `rho*`.
+//!
+//! Left out of a pixel's fit: lights whose photo is saturated there (weight 0), intensities
+//! under three times the noise, and samples whose `n . l` is under [`MIN_COS`] (the clamp's
+//! kink); a pixel with fewer than three lights left carries no shading. The weights get one
+//! Cauchy reweighting on the relative residual, so a highlight or an interreflection in one
+//! light does not bend the normal; they are constants of the step.
+//!
+//! Gradients reach the grid through the normal (the trilinear gradient, or central
+//! differences at half a voxel: [`NormalKind`]), through `V_j` (the shadow-ray backward
+//! pass) and through the point `x` (its light direction and distance, then the implicit
+//! differentiation of the camera hit, as for shadow rays). The dependence of the normal on
+//! `x` (the grid's second derivative) is dropped.
+
+use nalgebra::Vector3;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::grid::Stencil;
+use super::hits::{toward, Hit};
+use super::render::{self, Opacity, RaySample};
+use super::shadow::CHUNKS;
+use super::SdfGrid;
+use crate::rig::Light;
+
+/// Samples with `n . l` below this are left out: the clamp `max(0, n . l)` has a kink there.
+pub const MIN_COS: f32 = 0.05;
+
+/// The photos the shading term fits, of the fixed view.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ShadingImages {
+    /// Per light, per pixel: linear grey intensity with the dark frame subtracted.
+    pub intensity: Vec<Vec<f32>>,
+    /// Per light, per pixel: weight in [0, 1]; 0 where the photo is saturated.
+    pub weight: Vec<Vec<f32>>,
+    /// Per light: relative intensity `E_j` (1 for one lamp moved around).
+    pub light_scale: Vec<f32>,
+    /// Standard deviation of the noise, in the units of `intensity`.
+    pub noise: f32,
+}
+
+/// How the normal is taken from the grid.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NormalKind {
+    /// The trilinear gradient at the point (discontinuous across cell faces).
+    Trilinear,
+    /// Central differences at half a voxel along each axis (continuous, smoother).
+    #[default]
+    Central,
+}
+
+/// The grid's gradient at a point, and how to scatter a derivative with respect to it. Built
+/// once per pixel on the stack, so the size of the central variant costs nothing.
+#[allow(clippy::large_enum_variant)]
+enum NormalStencil {
+    Trilinear { st: Stencil, inv_voxel: f32 },
+    Central { plus: [Stencil; 3], minus: [Stencil; 3], inv_voxel: f32 },
+}
+
+impl NormalStencil {
+    fn at(g: &SdfGrid, x: [f64; 3], kind: NormalKind) -> Option<(Self, [f32; 3])> {
+        let inv_voxel = (1.0 / g.voxel) as f32;
+        match kind {
+            NormalKind::Trilinear => {
+                let st = g.stencil(x)?;
+                let gr = st.gradient(inv_voxel);
+                Some((NormalStencil::Trilinear { st, inv_voxel }, gr))
+            }
+            NormalKind::Central => {
+                let h = 0.5 * g.voxel;
+                let at = |a: usize, s: f64| {
+                    let mut p = x;
+                    p[a] += s * h;
+                    g.stencil(p)
+                };
+                let plus = [at(0, 1.0)?, at(1, 1.0)?, at(2, 1.0)?];
+                let minus = [at(0, -1.0)?, at(1, -1.0)?, at(2, -1.0)?];
+                let gr = [0, 1, 2].map(|a| (plus[a].value() - minus[a].value()) * inv_voxel);
+                Some((NormalStencil::Central { plus, minus, inv_voxel }, gr))
+            }
+        }
+    }
+
+    /// Adds `dL/dg . dg/dθ` to `grad`.
+    fn scatter(&self, dl_dg: [f32; 3], grad: &mut [f32]) {
+        match self {
+            NormalStencil::Trilinear { st, inv_voxel } => {
+                let gw = st.grad_weights(*inv_voxel);
+                for k in 0..8 {
+                    let idx = st.index[k];
+                    if idx != usize::MAX {
+                        grad[idx] += dl_dg[0] * gw[k][0] + dl_dg[1] * gw[k][1] + dl_dg[2] * gw[k][2];
+                    }
+                }
+            }
+            NormalStencil::Central { plus, minus, inv_voxel } => {
+                for a in 0..3 {
+                    plus[a].scatter(dl_dg[a] * inv_voxel, grad);
+                    minus[a].scatter(-dl_dg[a] * inv_voxel, grad);
+                }
+            }
+        }
+    }
+}
+
+/// Settings of one pixel's fit.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct FitSettings {
+    /// Normal from the grid.
+    pub normal: NormalKind,
+    /// Cauchy scale of the robust reweighting, on the relative residual (0: none).
+    pub robust: f32,
+    /// Intensities under this are left out (three times the noise).
+    pub min_intensity: f32,
+}
+
+/// One light's part of a pixel's fit.
+#[derive(Clone, Copy, Debug)]
+struct Term {
+    light: usize,
+    i: f32,
+    w: f32,
+    l: [f32; 3],
+    dist: f64,
+    /// `E / r^2` (or `E`).
+    falloff: f32,
+    cos: f32,
+    vis: f32,
+}
+
+/// The shading fit of one surface point: returns the pixel's loss (relative residual, in
+/// [0, 1]) and `dL/dx`, and adds `coef * dL/dθ` at fixed `x` to `grad`. `obs[j]` is light
+/// `j`'s (intensity, weight) at the pixel. With `op`, visibility is rendered (and
+/// differentiated) along each shadow ray; without, it is 1. `bufs` holds one sample buffer per
+/// light. `None` when the pixel carries no shading (fewer than three usable lights).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn pixel_fit(
+    g: &SdfGrid,
+    x: [f64; 3],
+    lights: &[Light],
+    light_scale: &[f32],
+    obs: &[(f32, f32)],
+    fit: &FitSettings,
+    op: Option<&Opacity>,
+    bufs: &mut [Vec<RaySample>],
+    coef: f32,
+    grad: &mut [f32],
+) -> Option<(f32, [f32; 3])> {
+    let (nst, gr) = NormalStencil::at(g, x, fit.normal)?;
+    let gn = (gr[0] * gr[0] + gr[1] * gr[1] + gr[2] * gr[2]).sqrt();
+    if gn.is_nan() || gn <= 1e-6 {
+        return None;
+    }
+    let n = [gr[0] / gn, gr[1] / gn, gr[2] / gn];
+    let xv = Vector3::from(x);
+    let mut terms: Vec<Term> = Vec::with_capacity(lights.len());
+    for (j, light) in lights.iter().enumerate() {
+        let (i, w) = obs[j];
+        if w <= 0.0 || i.is_nan() || i <= fit.min_intensity {
+            continue;
+        }
+        let (dir, dist) = toward(light, &xv);
+        let l = [dir.x as f32, dir.y as f32, dir.z as f32];
+        let cos = n[0] * l[0] + n[1] * l[1] + n[2] * l[2];
+        if cos < MIN_COS {
+            continue;
+        }
+        let vis = match op {
+            Some(op) => render::shadow_forward(g, x, [dir.x, dir.y, dir.z], dist, op, &mut bufs[j]),
+            None => 1.0,
+        };
+        let e = light_scale.get(j).copied().unwrap_or(1.0);
+        let falloff = if dist.is_finite() { (e as f64 / (dist * dist)) as f32 } else { e };
+        terms.push(Term { light: j, i, w, l, dist, falloff, cos, vis });
+    }
+    if terms.len() < 3 {
+        return None;
+    }
+    let s = |t: &Term| t.falloff * t.cos * t.vis;
+    let rho_of = |terms: &[Term]| {
+        let (mut num, mut den) = (0.0f64, 0.0f64);
+        for t in terms {
+            let st = s(t) as f64;
+            num += (t.w * t.i) as f64 * st;
+            den += t.w as f64 * st * st;
+        }
+        (den > 0.0).then(|| num / den)
+    };
+    let mut rho = rho_of(&terms)?;
+    if fit.robust > 0.0 {
+        for t in terms.iter_mut() {
+            let pred = rho * s(t) as f64;
+            let e = (t.i as f64 - pred) / pred.max(t.i as f64).max(1e-30) / fit.robust as f64;
+            t.w = (t.w as f64 / (1.0 + e * e)) as f32;
+        }
+        rho = rho_of(&terms)?;
+    }
+    let norm: f64 = terms.iter().map(|t| t.w as f64 * (t.i as f64).powi(2)).sum();
+    if norm.is_nan() || norm <= 0.0 {
+        return None;
+    }
+    let mut loss = 0.0f64;
+    let mut dl_dn = [0.0f32; 3];
+    let mut dl_dx = [0.0f32; 3];
+    for t in &terms {
+        let r = t.i as f64 - rho * s(t) as f64;
+        loss += t.w as f64 * r * r;
+        let dl_ds = (-2.0 * t.w as f64 * rho * r / norm) as f32 * coef;
+        if dl_ds == 0.0 {
+            continue;
+        }
+        // Through the cosine: ds/dn = falloff V l.
+        let dl_dc = dl_ds * t.falloff * t.vis;
+        for a in 0..3 {
+            dl_dn[a] += dl_dc * t.l[a];
+        }
+        // Through the light direction and distance at x: ds/dx = falloff V (3 c l - n) / r.
+        if t.dist.is_finite() {
+            let k = dl_ds * t.falloff * t.vis / t.dist as f32;
+            for a in 0..3 {
+                dl_dx[a] += k * (3.0 * t.cos * t.l[a] - n[a]);
+            }
+        }
+        // Through the visibility.
+        if let Some(op) = op {
+            let l = [t.l[0] as f64, t.l[1] as f64, t.l[2] as f64];
+            let dl_dv = dl_ds * t.falloff * t.cos;
+            let dx = render::shadow_backward(g, l, t.dist, op, &bufs[t.light], dl_dv, grad);
+            for a in 0..3 {
+                dl_dx[a] += dx[a];
+            }
+        }
+    }
+    // n = g / |g|: dn/dg = (I - n n^T) / |g|.
+    let nd = dl_dn[0] * n[0] + dl_dn[1] * n[1] + dl_dn[2] * n[2];
+    let dl_dg = [0, 1, 2].map(|a| (dl_dn[a] - nd * n[a]) / gn);
+    nst.scatter(dl_dg, grad);
+    Some(((loss / norm) as f32, dl_dx))
+}
+
+/// The shading term's sums over a batch of pixels.
+pub(crate) struct ShadingSums {
+    /// Gradient on the grid values.
+    pub grad: Vec<f32>,
+    /// Summed pixel losses.
+    pub loss: f64,
+    /// Pixels that carried shading.
+    pub used: usize,
+}
+
+/// What one step's shading term sees.
+pub(crate) struct ShadingTerm<'a> {
+    /// The field.
+    pub g: &'a SdfGrid,
+    /// The level's photos.
+    pub images: &'a ShadingImages,
+    /// The visible points.
+    pub hit_list: &'a [Hit],
+    /// The lights, world frame.
+    pub lights_world: &'a [Light],
+    /// Camera rays, world frame, per pixel.
+    pub rays: &'a [Option<Vector3<f64>>],
+    /// Opacity of this step's shadow rays; `None`: visibility 1.
+    pub op: Option<&'a Opacity>,
+    /// Fit settings.
+    pub fit: FitSettings,
+    /// Weight of the term.
+    pub weight: f32,
+    /// Let the surface point move (implicit differentiation of the camera hit).
+    pub surface_gradient: bool,
+}
+
+impl ShadingTerm<'_> {
+    /// Loss and gradient of the pixels `picks` (indices into `hit_list`), summed over
+    /// [`CHUNKS`] chunks in a fixed order.
+    pub(crate) fn batch(&self, picks: &[u32]) -> ShadingSums {
+        let ShadingTerm { g, images, hit_list, lights_world, rays, op, fit, weight, surface_gradient } =
+            *self;
+        let nl = lights_world.len();
+        let coef = weight / picks.len().max(1) as f32;
+        let chunk = picks.len().div_ceil(CHUNKS).max(1);
+        let parts: Vec<ShadingSums> = picks
+            .par_chunks(chunk)
+            .map(|part| {
+                let mut grad = vec![0.0f32; g.values.len()];
+                let mut bufs: Vec<Vec<RaySample>> = vec![Vec::new(); nl];
+                let mut obs = vec![(0.0f32, 0.0f32); nl];
+                let (mut loss, mut used) = (0.0f64, 0usize);
+                for &hi in part {
+                    let h = hit_list[hi as usize];
+                    let p = h.pixel as usize;
+                    for (j, o) in obs.iter_mut().enumerate() {
+                        *o = (images.intensity[j][p], images.weight[j][p]);
+                    }
+                    let Some((l, dl_dx)) = pixel_fit(
+                        g,
+                        h.x,
+                        lights_world,
+                        &images.light_scale,
+                        &obs,
+                        &fit,
+                        op,
+                        &mut bufs,
+                        coef,
+                        &mut grad,
+                    ) else {
+                        continue;
+                    };
+                    loss += l as f64;
+                    used += 1;
+                    if surface_gradient {
+                        if let Some(d) = rays[p] {
+                            render::scatter_surface_point(g, h.x, [d.x, d.y, d.z], dl_dx, 0.2, &mut grad);
+                        }
+                    }
+                }
+                ShadingSums { grad, loss, used }
+            })
+            .collect();
+        let mut grad = vec![0.0f32; g.values.len()];
+        let (mut loss, mut used) = (0.0f64, 0usize);
+        for part in &parts {
+            grad.iter_mut().zip(&part.grad).for_each(|(a, b)| *a += b);
+            loss += part.loss;
+            used += part.used;
+        }
+        ShadingSums { grad, loss, used }
+    }
+}
+
+/// The hits whose pixel can carry shading: object hits off the silhouette band, with at
+/// least three lights whose photo is usable there.
+pub(crate) fn shading_pixels(hit_list: &[Hit], images: &ShadingImages, min_intensity: f32) -> Vec<u32> {
+    hit_list
+        .iter()
+        .enumerate()
+        .filter(|(_, h)| h.on_object && h.edge.is_none())
+        .filter(|(_, h)| {
+            let p = h.pixel as usize;
+            let usable = (0..images.intensity.len())
+                .filter(|&j| images.weight[j][p] > 0.0 && images.intensity[j][p] > min_intensity)
+                .count();
+            usable >= 3
+        })
+        .map(|(i, _)| i as u32)
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A sphere-like field (an ellipsoid's approximate distance, so the trilinear normal varies
+    /// within a cell) on a small grid, with a few point lights.
+    fn setup() -> (SdfGrid, Vec<Light>) {
+        let g = SdfGrid::from_fn([-1.0, -1.0, -1.0], 0.125, [24, 24, 24], 4.0, "board", |p| {
+            let q = [p[0] / 0.6, p[1] / 0.5, p[2] / 0.55];
+            ((q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt() - 1.0) as f32 * 0.55
+        });
+        let lights = vec![
+            Light::Point { pos_cam: [0.5, 0.3, 2.5] },
+            Light::Point { pos_cam: [-1.5, 0.8, 2.0] },
+            Light::Point { pos_cam: [0.9, -1.6, 1.8] },
+            Light::Directional { dir_cam: [0.2, 0.3, 0.93] },
+            Light::Point { pos_cam: [-0.4, -0.9, 2.6] },
+        ];
+        (g, lights)
+    }
+
+    fn obs() -> Vec<(f32, f32)> {
+        vec![(0.31, 1.0), (0.22, 1.0), (0.18, 0.7), (0.52, 1.0), (0.27, 1.0)]
+    }
+
+    fn fit(normal: NormalKind) -> FitSettings {
+        FitSettings { normal, robust: 0.3, min_intensity: 0.0 }
+    }
+
+    /// A point near the ellipsoid's top, off the grid's lattice.
+    const X: [f64; 3] = [0.071, -0.043, 0.532];
+
+    fn loss_at(g: &SdfGrid, lights: &[Light], x: [f64; 3], f: &FitSettings, op: Option<&Opacity>) -> f32 {
+        let mut bufs = vec![Vec::new(); lights.len()];
+        let mut scratch = vec![0.0; g.values.len()];
+        pixel_fit(g, x, lights, &[1.0, 0.8, 1.2, 0.5, 1.0], &obs(), f, op, &mut bufs, 0.0, &mut scratch)
+            .unwrap()
+            .0
+    }
+
+    /// dL/dθ at fixed x, against central differences of the loss in each touched value.
+    /// The robust weights are constants of the step, so the finite difference is taken with
+    /// the reweighting off.
+    fn check_grid_gradient(normal: NormalKind, op: Option<Opacity>) {
+        let (g, lights) = setup();
+        let f = FitSettings { robust: 0.0, ..fit(normal) };
+        let mut bufs = vec![Vec::new(); lights.len()];
+        let mut grad = vec![0.0f32; g.values.len()];
+        pixel_fit(
+            &g,
+            X,
+            &lights,
+            &[1.0, 0.8, 1.2, 0.5, 1.0],
+            &obs(),
+            &f,
+            op.as_ref(),
+            &mut bufs,
+            1.0,
+            &mut grad,
+        )
+        .unwrap();
+        let touched: Vec<usize> = (0..grad.len()).filter(|&i| grad[i] != 0.0).collect();
+        assert!(touched.len() >= 8, "only {} values touched", touched.len());
+        let scale = touched.iter().map(|&i| grad[i].abs()).fold(0.0, f32::max);
+        for &i in &touched {
+            let h = 1e-3f32;
+            let mut gp = g.clone();
+            gp.values[i] += h;
+            let mut gm = g.clone();
+            gm.values[i] -= h;
+            let fd = (loss_at(&gp, &lights, X, &f, op.as_ref()) - loss_at(&gm, &lights, X, &f, op.as_ref()))
+                / (2.0 * h);
+            // f32 throughout: the loss is about 1e-2, so differences carry ~1e-4 relative noise.
+            assert!(
+                (fd - grad[i]).abs() <= 2e-2 * scale + 1e-4,
+                "value {i}: analytic {} finite difference {fd}",
+                grad[i]
+            );
+        }
+    }
+
+    #[test]
+    fn grid_gradient_trilinear_normal() {
+        check_grid_gradient(NormalKind::Trilinear, None);
+    }
+
+    #[test]
+    fn grid_gradient_central_normal() {
+        check_grid_gradient(NormalKind::Central, None);
+    }
+
+    #[test]
+    fn grid_gradient_with_visibility() {
+        let op = Opacity { sharpness: 40.0, anneal: 1.0, step: 0.06 };
+        check_grid_gradient(NormalKind::Central, Some(op));
+    }
+
+    /// dL/dx through the light directions and distances, on a linear field (constant normal,
+    /// so the dropped second-derivative term is exactly zero).
+    #[test]
+    fn point_gradient_on_a_plane() {
+        let g = SdfGrid::from_fn([-1.0, -1.0, -1.0], 0.125, [24, 24, 24], 4.0, "board", |p| {
+            (0.3 * p[0] - 0.2 * p[1] + 0.93 * p[2] - 0.1) as f32
+        });
+        let (_, lights) = setup();
+        let f = FitSettings { robust: 0.0, ..fit(NormalKind::Trilinear) };
+        let mut bufs = vec![Vec::new(); lights.len()];
+        let mut grad = vec![0.0f32; g.values.len()];
+        let (_, dl_dx) = pixel_fit(
+            &g,
+            X,
+            &lights,
+            &[1.0, 0.8, 1.2, 0.5, 1.0],
+            &obs(),
+            &f,
+            None,
+            &mut bufs,
+            1.0,
+            &mut grad,
+        )
+        .unwrap();
+        for a in 0..3 {
+            let h = 1e-4;
+            let (mut xp, mut xm) = (X, X);
+            xp[a] += h;
+            xm[a] -= h;
+            let fd = (loss_at(&g, &lights, xp, &f, None) as f64 - loss_at(&g, &lights, xm, &f, None) as f64)
+                / (2.0 * h);
+            assert!(
+                (fd - dl_dx[a] as f64).abs()
+                    <= 2e-2 * dl_dx.iter().map(|v| v.abs()).fold(0.0, f32::max) as f64 + 1e-3,
+                "axis {a}: analytic {} finite difference {fd}",
+                dl_dx[a]
+            );
+        }
+    }
+
+    /// The true normal with intensities rendered by the model itself fits exactly (loss 0),
+    /// whatever the albedo.
+    #[test]
+    fn exact_model_has_zero_loss() {
+        let g = SdfGrid::from_fn([-1.0, -1.0, -1.0], 0.125, [24, 24, 24], 4.0, "board", |p| {
+            (0.3 * p[0] - 0.2 * p[1] + 0.93 * p[2] - 0.1) as f32
+        });
+        let (_, lights) = setup();
+        let n = Vector3::new(0.3, -0.2, 0.93).normalize();
+        let scale = [1.0, 0.8, 1.2, 0.5, 1.0];
+        let obs: Vec<(f32, f32)> = lights
+            .iter()
+            .zip(scale)
+            .map(|(l, e)| {
+                let (d, r) = toward(l, &Vector3::from(X));
+                let f = if r.is_finite() { e as f64 / (r * r) } else { e as f64 };
+                ((0.37 * f * n.dot(&d).max(0.0)) as f32, 1.0)
+            })
+            .collect();
+        let mut bufs = vec![Vec::new(); lights.len()];
+        let mut grad = vec![0.0f32; g.values.len()];
+        let (loss, _) = pixel_fit(
+            &g,
+            X,
+            &lights,
+            &scale,
+            &obs,
+            &fit(NormalKind::Trilinear),
+            None,
+            &mut bufs,
+            1.0,
+            &mut grad,
+        )
+        .unwrap();
+        assert!(loss < 1e-6, "loss {loss}");
+    }
+}
