@@ -47,7 +47,7 @@ fn bench_tiny_capture_and_a_broken_one() {
     std::fs::write(bad.join("capture.toml"), "this is not toml [").unwrap();
     let out = tmp.path().join("bench");
     let opts = BenchOptions {
-        settings: Settings { quality: Quality::Draft, seed: None, export_resolution: None },
+        settings: Settings { quality: Quality::Draft, ..Settings::default() },
         out: out.clone(),
         every: 10,
     };

@@ -22,7 +22,12 @@ fn status(s: &RunSummary, st: Stage) -> Status {
 fn draft(resolution: Option<usize>) -> RunOptions<'static> {
     static NEVER: AtomicBool = AtomicBool::new(false);
     RunOptions {
-        settings: Settings { quality: Quality::Draft, seed: None, export_resolution: resolution },
+        settings: Settings {
+            quality: Quality::Draft,
+            seed: None,
+            export_resolution: resolution,
+            ..Settings::default()
+        },
         force: None,
         cancel: &NEVER,
     }

@@ -159,3 +159,57 @@ fn downsampled_view_keeps_rays_and_averages_masks() {
         }
     }
 }
+
+/// The shading cue on the chair fixture's photos (true rig and masks, default settings,
+/// `auto`): it must be chosen, and it must set the normals far better than the shadows
+/// alone. Measured: normal MAE 9.48 deg with shading against 14.05 deg with shadows only
+/// (`umbra recon fixtures/chair --gt-masks --cues shading|shadows`), depth L1 1.02 mm
+/// against 1.04 mm; the run is deterministic, the bars leave about 1 deg and 10 % of margin.
+#[test]
+fn chair_shading_cue_sets_the_normals() {
+    let cap = fixture();
+    let mut inp = input::from_capture(&cap, MaskSource::Truth).unwrap();
+    inp.shading = input::shading_images(&cap).unwrap();
+    assert!(inp.shading.is_some(), "the fixture's lights/ photos load for shading");
+    let cfg = ReconConfig::default();
+    let out = recon::reconstruct(&inp, &cfg, |_, _, _| {}).unwrap();
+    eprintln!("cues: {} (fit residual {:?})", out.cues.reason, out.cues.fit_residual);
+    assert!(out.cues.shading, "auto must choose shading on rendered Lambertian photos");
+    let tmp = tempfile::tempdir().unwrap();
+    let m = score(&cap, &out.grid, &inp.rig, tmp.path());
+    let normal = m.normal.as_ref().unwrap().mae_deg.unwrap();
+    let depth = m.depth.as_ref().unwrap().l1.l1_m.unwrap();
+    eprintln!("shading + shadows: normal MAE {normal:.2} deg, depth L1 {:.3} mm", depth * 1e3);
+    assert!(normal <= 10.5, "normal MAE {normal:.2} deg");
+    assert!(depth <= 1.15e-3, "depth L1 {:.3} mm", depth * 1e3);
+}
+
+/// An interrupted run with the shading cue resumes to the same grid, and the cue decision
+/// travels in the checkpoint.
+#[test]
+fn interrupted_shading_run_resumes_to_the_same_grid() {
+    let cap = fixture();
+    let mut inp = input::from_capture(&cap, MaskSource::Truth).unwrap();
+    inp.shading = input::shading_images(&cap).unwrap();
+    let cfg =
+        ReconConfig { levels: vec![32, 48], steps: vec![20, 20], batch: 2048, ..ReconConfig::default() };
+    let full = recon::reconstruct(&inp, &cfg, |_, _, _| {}).unwrap();
+    assert!(full.cues.shading);
+    let cancel = AtomicBool::new(false);
+    let control = Control { cancel: Some(&cancel), ..Control::default() };
+    let outcome = recon::reconstruct_with(&inp, &cfg, control, |step, _, _| {
+        if step == 24 {
+            cancel.store(true, Ordering::Relaxed);
+        }
+    })
+    .unwrap();
+    let Outcome::Cancelled(ck) = outcome else { panic!("the run should have been cancelled") };
+    let ck = Checkpoint::from_bytes(&ck.to_bytes()).unwrap();
+    assert_eq!(ck.cues, full.cues);
+    let control = Control { resume: Some(ck), ..Control::default() };
+    let Outcome::Done(resumed) = recon::reconstruct_with(&inp, &cfg, control, |_, _, _| {}).unwrap() else {
+        panic!("the resumed run should finish")
+    };
+    assert_eq!(resumed.grid, full.grid, "resumed grid differs from the uninterrupted one");
+    assert!(full.log.iter().skip(20).all(|r| r.shading > 0.0), "the shading loss is logged from level 1");
+}

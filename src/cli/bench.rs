@@ -108,7 +108,7 @@ fn run_bench(a: RunArgs) -> Result<()> {
         captures = DEFAULT_CAPTURES.iter().map(PathBuf::from).collect();
     }
     let opts = BenchOptions {
-        settings: Settings { quality, seed: a.seed, export_resolution: None },
+        settings: Settings { quality, seed: a.seed, export_resolution: None, ..Settings::default() },
         out: a.out,
         every: a.every,
     };

@@ -125,13 +125,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     let field = umbra::export::marching::Field::new(&out.grid, umbra::export::clip_for(&inp.rig));
     let maps = umbra::export::maps::render_maps(&field, &inp.rig);
     umbra::export::maps::write_maps(&maps, &a.out)?;
-    let mut csv = String::from("level,step,seconds,shadow,eikonal,smooth,agreement\n");
-    for r in &out.log {
-        csv += &format!(
-            "{},{},{:.3},{},{},{},{}\n",
-            r.level, r.step, r.seconds, r.shadow, r.eikonal, r.smooth, r.agreement
-        );
-    }
+    let csv = umbra::recon::log_csv(&out.log);
     umbra::capture::image_io::write_atomic(&a.out.join("recon_log.csv"), csv.as_bytes())?;
     let _ = std::fs::remove_file(&ckpt_path);
     eprintln!("recon: {}", out.cues.reason);

@@ -30,6 +30,10 @@ pub struct Args {
     /// Mesh extraction resolution, samples along the longest axis (default: the preset's).
     #[arg(long, value_name = "N")]
     pub resolution: Option<usize>,
+    /// Cues to fit: `auto` uses the photos' shading with the shadows when it fits the
+    /// Lambertian model, `shadows` the binary shadows alone, `shading` both whatever the fit.
+    #[arg(long, value_enum, default_value_t = umbra::recon::Cues::Auto)]
+    pub cues: umbra::recon::Cues,
     /// Print a machine-readable summary on stdout.
     #[arg(long)]
     pub json: bool,
@@ -124,7 +128,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         None => None,
     };
     install_sigint();
-    let settings = Settings { quality, seed: a.seed, export_resolution: a.resolution };
+    let settings = Settings { quality, seed: a.seed, export_resolution: a.resolution, cues: a.cues };
     let opts = RunOptions { settings, force, cancel: &CANCEL };
     let mut bars = Bars { quiet, bar: None };
     let summary = match pipeline::run(&a.capture, &a.out, &opts, &mut bars) {

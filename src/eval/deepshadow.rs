@@ -382,7 +382,10 @@ pub fn import(scene_dir: &Path, out: &Path) -> Result<ImportReport, EvalError> {
     let bound =
         depth_bound(&depth.data, w, &camera).ok_or_else(|| bad(&scene.depth, "has no valid depth"))?;
     let config = CaptureConfig {
-        encoding: Encoding::Srgb,
+        // DeepShadow's `_img.png` files hold linear values: a per-pixel-albedo Lambertian fit
+        // to the true geometry and lights leaves a median relative residual of 3.6 % (cactus)
+        // and 9.5 % (sine_surface) read as linear, 23 % and 31 % decoded as sRGB.
+        encoding: Encoding::Linear,
         board: None,
         camera: Some(CameraSpec {
             width: w,

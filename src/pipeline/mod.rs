@@ -252,12 +252,16 @@ pub struct Settings {
     pub seed: Option<u64>,
     /// Overrides the preset's export resolution.
     pub export_resolution: Option<usize>,
+    /// The cues the reconstruction fits.
+    #[serde(default)]
+    pub cues: crate::recon::Cues,
 }
 
 impl Settings {
     /// Reconstruction settings for a rig with (`ground`) or without a ground plane.
     pub fn recon(&self, ground: bool) -> ReconConfig {
         let mut c = self.quality.recon_config(ground);
+        c.cues = self.cues;
         if let Some(s) = self.seed {
             c.seed = s;
         }

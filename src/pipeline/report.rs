@@ -438,13 +438,15 @@ fn error_maps(cap: &Capture, out: &Path) -> Option<ErrorMaps> {
     Some((png_uri(mask.width, mask.height, 3, &drgb), png_uri(mask.width, mask.height, 3, &argb), dmax, amax))
 }
 
-fn read_log(path: &Path) -> Vec<[f64; 7]> {
+fn read_log(path: &Path) -> Vec<[f64; 8]> {
     let Ok(text) = std::fs::read_to_string(path) else { return Vec::new() };
     text.lines()
         .skip(1)
         .filter_map(|l| {
             let v: Vec<f64> = l.split(',').filter_map(|x| x.trim().parse().ok()).collect();
-            (v.len() == 7).then(|| [v[0], v[1], v[2], v[3], v[4], v[5], v[6]])
+            // The shading column is absent from logs of shadows-only runs of older versions.
+            (v.len() == 7 || v.len() == 8)
+                .then(|| [v[0], v[1], v[2], v[3], v[4], v[5], v[6], v.get(7).copied().unwrap_or(0.0)])
         })
         .collect()
 }
@@ -602,9 +604,16 @@ figure{{margin:0}} figcaption{{font-size:12px;color:#555}} img{{image-rendering:
     if !log.is_empty() {
         let shadow: Vec<(f64, f64)> = log.iter().map(|r| (r[2], r[3])).collect();
         let eik: Vec<(f64, f64)> = log.iter().map(|r| (r[2], r[4])).collect();
+        let shading: Vec<(f64, f64)> = log.iter().filter(|r| r[7] > 0.0).map(|r| (r[2], r[7])).collect();
+        let cues = std::fs::read_to_string(out.join("recon.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|v| v["cues"]["reason"].as_str().map(str::to_string))
+            .unwrap_or_else(|| "not recorded".into());
+        let _ = write!(h, "<p>Cues: {}</p>", esc(&cues));
         let agree: Vec<(f64, f64)> = log.iter().map(|r| (r[2], 1.0 - r[6])).collect();
         let _ = write!(h, "<h2>Reconstruction: loss against time</h2><div class='row'>{}{}</div><p style='font-size:12px'>{} steps; error against truth over time is not logged by the reconstruction yet.</p>",
-            line_svg(&[("shadow loss (Huber)", "#c62828", shadow), ("eikonal", "#2e7d32", eik)], "seconds", true),
+            line_svg(&[("shadow loss (Huber)", "#c62828", shadow), ("eikonal", "#2e7d32", eik), ("shading (relative residual)", "#6a1b9a", shading)], "seconds", true),
             line_svg(&[("1 - batch agreement", "#1565c0", agree)], "seconds", true), log.len());
     }
     // Mesh renders.

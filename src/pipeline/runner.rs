@@ -136,12 +136,14 @@ pub fn stage_hashes(cap: &Capture, settings: &Settings) -> Result<Vec<(Stage, u6
     let h_masks = h.finish();
 
     let json = |v: &dyn ErasedSer| v.text();
-    let h_recon = base()
-        .text("recon")
-        .u64(h_cal)
-        .u64(h_masks)
-        .text(&json(&settings.recon(cap.config.ground.kind == GroundKind::Board)))
-        .finish();
+    // The shading cue reads the photos (in the masks' key already) and the dark frame.
+    let recon_cfg = settings.recon(cap.config.ground.kind == GroundKind::Board);
+    let mut h = base();
+    h.text("recon").u64(h_cal).u64(h_masks).text(&json(&recon_cfg));
+    if recon_cfg.cues != crate::recon::Cues::Shadows {
+        hash_files(Stage::Reconstruction, &mut h, &cap.dark.iter().cloned().collect::<Vec<_>>())?;
+    }
+    let h_recon = h.finish();
     let h_export =
         base().text("export").u64(h_cal).u64(h_recon).text(&format!("{:?}", settings.export())).finish();
     let mut h = base();
@@ -287,7 +289,15 @@ pub fn run(
                 let m = ctx.masks(out)?;
                 let ckpt = out.join(".cache").join("recon_checkpoint.bin");
                 let ground = matches!(rig.ground, crate::rig::Ground::Plane { .. });
-                let r = reconstruct(&rig, m, &opts.settings.recon(ground), opts.cancel, &ckpt, progress)?;
+                let cfg = opts.settings.recon(ground);
+                // The photos are read only when the shading may be fitted.
+                let shading = if cfg.cues == crate::recon::Cues::Shadows {
+                    None
+                } else {
+                    crate::recon::input::shading_images(&cap)
+                        .map_err(|e| stage_err(Stage::Reconstruction, &cap.root.join("lights"), e))?
+                };
+                let r = reconstruct(&rig, m, shading, &cfg, opts.cancel, &ckpt, progress)?;
                 let o = write_reconstruction(&r, out)?;
                 ctx.grid = Some(r.grid);
                 o

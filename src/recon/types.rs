@@ -267,6 +267,18 @@ pub struct LogRow {
     pub shading: f32,
 }
 
+/// The loss log as `recon_log.csv`: a header, then one row per step.
+pub fn log_csv(rows: &[LogRow]) -> String {
+    let mut csv = String::from("level,step,seconds,shadow,eikonal,smooth,agreement,shading\n");
+    for r in rows {
+        csv += &format!(
+            "{},{},{:.3},{},{},{},{},{}\n",
+            r.level, r.step, r.seconds, r.shadow, r.eikonal, r.smooth, r.agreement, r.shading
+        );
+    }
+    csv
+}
+
 /// The result of the reconstruction.
 #[derive(Clone, Debug)]
 pub struct ReconOutput {

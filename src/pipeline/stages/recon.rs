@@ -7,6 +7,7 @@ use std::sync::atomic::AtomicBool;
 
 use crate::capture::image_io;
 use crate::pipeline::{stage_err, MaskSet, PipelineError, Progress, Stage};
+use crate::recon::shading::ShadingImages;
 use crate::recon::{LogRow, ReconConfig, ReconInput, ReconOutput};
 use crate::rig::Rig;
 
@@ -19,6 +20,7 @@ use crate::rig::Rig;
 pub fn reconstruct(
     rig: &Rig,
     masks: &MaskSet,
+    shading: Option<ShadingImages>,
     cfg: &ReconConfig,
     cancel: &AtomicBool,
     checkpoint: &Path,
@@ -33,7 +35,7 @@ pub fn reconstruct(
         masks: masks.masks.clone(),
         confidence: masks.confidence.clone(),
         silhouette: masks.silhouette.clone(),
-        shading: None,
+        shading,
     };
     // A checkpoint from other settings or inputs is ignored (it fails the config check or the
     // grid check) rather than trusted.
@@ -80,21 +82,20 @@ pub fn reconstruct(
     }
 }
 
-/// Writes `sdf.bin`, `sdf_carved.bin` and `recon_log.csv`; returns their names.
+/// Writes `sdf.bin`, `sdf_carved.bin`, `recon_log.csv` and `recon.json` (which cues were
+/// fitted, and why); returns their names.
 pub fn write_reconstruction(r: &ReconOutput, out: &Path) -> Result<Vec<String>, PipelineError> {
     let st = Stage::Reconstruction;
     for (name, g) in [("sdf.bin", &r.grid), ("sdf_carved.bin", &r.carved)] {
         let p = out.join(name);
         g.write(&p).map_err(|e| stage_err(st, &p, e))?;
     }
-    let mut csv = String::from("level,step,seconds,shadow,eikonal,smooth,agreement\n");
-    for r in &r.log {
-        csv += &format!(
-            "{},{},{:.3},{},{},{},{}\n",
-            r.level, r.step, r.seconds, r.shadow, r.eikonal, r.smooth, r.agreement
-        );
-    }
+    let csv = crate::recon::log_csv(&r.log);
     let p = out.join("recon_log.csv");
     image_io::write_atomic(&p, csv.as_bytes()).map_err(|e| stage_err(st, &p, e))?;
-    Ok(vec!["sdf.bin".into(), "sdf_carved.bin".into(), "recon_log.csv".into()])
+    let p = out.join("recon.json");
+    let text = serde_json::to_string_pretty(&serde_json::json!({ "cues": r.cues }))
+        .map_err(|e| stage_err(st, &p, e))?;
+    image_io::write_atomic(&p, text.as_bytes()).map_err(|e| stage_err(st, &p, e))?;
+    Ok(vec!["sdf.bin".into(), "sdf_carved.bin".into(), "recon_log.csv".into(), "recon.json".into()])
 }
