@@ -11,7 +11,7 @@ use umbra::capture::truth::GroundTruth;
 use umbra::geom::{CameraModel, Pose};
 use umbra::mesh::Mesh;
 use umbra::synth::scenes::SceneKind;
-use umbra::synth::{synthesize, SynthOptions};
+use umbra::synth::{synthesize, SynthOptions, Texture};
 
 type V3 = Vector3<f64>;
 
@@ -316,6 +316,72 @@ fn same_seed_same_bytes_whatever_the_thread_count() {
         std::fs::read(a.path().join("lights/000.png")).unwrap()
             != std::fs::read(c.path().join("lights/000.png")).unwrap()
     );
+}
+
+#[test]
+fn texture_and_gloss_change_the_object_shading_only() {
+    let base = SynthOptions { noise_sigma: 0.0, lights: 3, calib_views: 0, ..small(SceneKind::Knot, 96, 72) };
+    let dirs: Vec<tempfile::TempDir> = (0..3).map(|_| tempfile::tempdir().unwrap()).collect();
+    let variants = [
+        base.clone(),
+        SynthOptions { texture: Texture::Mottled, ..base.clone() },
+        SynthOptions { gloss: 0.6, ..base.clone() },
+    ];
+    for (o, d) in variants.iter().zip(&dirs) {
+        synthesize(o, d.path()).unwrap();
+    }
+    let [plain, tex, gloss] = [0, 1, 2].map(|k| dirs[k].path());
+    // The geometry and the board are untouched.
+    let mut same = vec!["ground.png".to_string(), "gt/depth.exr".into(), "gt/normal.exr".into()];
+    same.extend(["gt/mask.png".into(), "gt/mesh.obj".into()]);
+    same.extend(list(&plain.join("gt/shadow")).iter().map(|f| format!("gt/shadow/{f}")));
+    for f in &same {
+        for other in [tex, gloss] {
+            assert!(std::fs::read(plain.join(f)).unwrap() == std::fs::read(other.join(f)).unwrap(), "{f}");
+        }
+    }
+    let json = |d: &Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(d.join("gt/truth.json")).unwrap()).unwrap()
+    };
+    let (jp, jt, jg) = (json(plain), json(tex), json(gloss));
+    assert!(jp.get("object_material").is_none());
+    assert_eq!(jt["object_material"]["texture"]["kind"], "mottled");
+    assert_eq!(jt["object_material"]["gloss"], 0.0);
+    assert_eq!(jg["object_material"]["texture"]["kind"], "none");
+    assert_eq!(jg["object_material"]["gloss"], 0.6);
+    let toml = std::fs::read_to_string(tex.join("capture.toml")).unwrap();
+    assert!(toml.lines().next().unwrap().contains("texture mottled"), "{toml}");
+
+    let img = |d: &Path, f: &str| load_linear(&d.join(f), Encoding::Srgb).unwrap().data;
+    let mask = img(plain, "gt/mask.png");
+    let on_object: Vec<usize> = (0..mask.len()).filter(|&i| mask[i] > 0.5).collect();
+    assert!(on_object.len() > 200, "{} object pixels", on_object.len());
+
+    // Texture: the sky-lit scene (same exposure in both) is the plain one times m in [0.35, 1].
+    let (sp, st) = (img(plain, "scene.png"), img(tex, "scene.png"));
+    let ratios: Vec<f64> =
+        on_object.iter().filter(|&&i| sp[i] > 0.1).map(|&i| (st[i] / sp[i]) as f64).collect();
+    assert!(ratios.len() > 100);
+    let lo = ratios.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = ratios.iter().copied().fold(0.0, f64::max);
+    assert!(lo > 0.35 - 0.04 && hi < 1.0 + 0.04, "ratios {lo}..{hi}");
+    assert!(hi - lo > 0.3, "texture barely varies: {lo}..{hi}");
+
+    // Gloss: lamp-lit radiance on the object never drops, and highlights appear.
+    let exposure = |j: &serde_json::Value| j["radiometry"]["exposure_lights"].as_f64().unwrap();
+    let (ep, eg) = (exposure(&jp), exposure(&jg));
+    let mut brightest = 0.0f64;
+    for f in list(&plain.join("lights")) {
+        let (lp, lg) = (img(plain, &format!("lights/{f}")), img(gloss, &format!("lights/{f}")));
+        for &i in &on_object {
+            if lp[i] > 0.02 && lp[i] < 0.97 && lg[i] < 0.97 {
+                let (rp, rg) = (lp[i] as f64 / ep, lg[i] as f64 / eg);
+                assert!(rg > rp * 0.97 - 0.01 / ep, "lights/{f} pixel {i}: {rg} < {rp}");
+                brightest = brightest.max(rg / rp);
+            }
+        }
+    }
+    assert!(brightest > 1.5, "no highlight: at most {brightest} x the Lambertian radiance");
 }
 
 /// Every file under `root`, relative, sorted.

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use umbra::synth::scenes::SceneKind;
-use umbra::synth::{synthesize, SynthOptions};
+use umbra::synth::{synthesize, SynthOptions, Texture};
 
 /// Arguments of `umbra synth`.
 #[derive(Debug, clap::Args)]
@@ -57,6 +57,14 @@ pub struct Args {
     /// Samples per pixel for ground, scene, calib/ (rounded to a square).
     #[arg(long, default_value_t = 64)]
     pub spp_ambient: u32,
+    /// Albedo pattern over the object: `none` (uniform) or `mottled` (smooth blotches, albedo
+    /// times 0.35..1, wavelengths 1-3 cm).
+    #[arg(long, value_enum, default_value_t = Texture::None)]
+    pub texture: Texture,
+    /// Blinn-Phong lobe on the object (exponent 40, energy-normalised), weight relative to its
+    /// mean albedo; 0 gives a Lambertian object.
+    #[arg(long, default_value_t = 0.0)]
+    pub gloss: f64,
     /// Use an OBJ file's coordinates as they are (board frame, metres, z up).
     #[arg(long)]
     pub keep_obj_coords: bool,
@@ -139,6 +147,8 @@ pub fn run(a: Args) -> Result<()> {
         given_lights: a.given_lights,
         spp: a.spp,
         spp_ambient: a.spp_ambient,
+        texture: a.texture,
+        gloss: a.gloss,
         ..SynthOptions::default()
     };
     prepare_output(&a.output, a.force)?;

@@ -29,7 +29,7 @@ pub struct Triangle {
     pub e2: V3,
     /// Unit geometric normal, `e1 x e2` direction (outward for counter-clockwise winding).
     pub normal: V3,
-    /// Lambertian albedo.
+    /// Base albedo (the world's object material may vary it over object triangles).
     pub albedo: f64,
     /// Caller's tag (which object, pin...).
     pub tag: u32,

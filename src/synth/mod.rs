@@ -19,6 +19,11 @@
 //! `L_sky` makes a white square under the sky alone `ambient` times the median lit white at
 //! the object's foot; `exposure_ground` makes white squares 0.75 under the unit sky.
 //!
+//! The object is Lambertian of albedo [`scenes::OBJECT_ALBEDO`] unless `--texture` varies the
+//! albedo over its surface or `--gloss` adds a specular lobe (see [`render`]); the board, the
+//! table and the pins are always Lambertian. Both options are recorded in `gt/truth.json`
+//! (`object_material`) and the header of `capture.toml`.
+//!
 //! Ground truth (`gt/`) comes from one ray through each pixel centre: camera z-depth, the
 //! camera-frame normal facing the camera, the object mask, and per light 255 where the seen
 //! point faces the light (n.l > 0) and nothing blocks the segment to it.
@@ -43,6 +48,7 @@ use crate::geom::{pose_from_rt, pose_to_rt, CameraModel, Pose};
 use crate::mesh::{Mesh, MeshError};
 
 use render::{LightSource, Rendered, Streams, View, World, TAG_OBJECT, TAG_PIN};
+pub use render::{ObjectMaterial, Texture};
 use scenes::{BoardLayout, SceneKind};
 
 type V3 = Vector3<f64>;
@@ -107,6 +113,17 @@ pub struct SynthOptions {
     pub spp: u32,
     /// Samples per pixel of `ground`, `scene` and `calib/` (rounded to a square).
     pub spp_ambient: u32,
+    /// Albedo pattern over the object's surface.
+    pub texture: Texture,
+    /// Weight of the object's Blinn-Phong lobe relative to its mean albedo (0: Lambertian).
+    pub gloss: f64,
+}
+
+impl SynthOptions {
+    /// The object's material as these options set it.
+    pub fn object_material(&self) -> ObjectMaterial {
+        ObjectMaterial { texture: self.texture, gloss: self.gloss }
+    }
 }
 
 impl Default for SynthOptions {
@@ -131,6 +148,8 @@ impl Default for SynthOptions {
             light_distance_m: LIGHT_DISTANCE_M,
             spp: 16,
             spp_ambient: 64,
+            texture: Texture::None,
+            gloss: 0.0,
         }
     }
 }
@@ -215,7 +234,8 @@ pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, Synth
     let placed = place_lights(opts, &centre, &board, &view, &pins);
     let lights: Vec<LightSource> = placed.iter().map(|p| p.source(opts, &centre)).collect();
 
-    let world_object = World::new(board.clone(), &[(&object, scenes::OBJECT_ALBEDO, TAG_OBJECT)]);
+    let world_object = World::new(board.clone(), &[(&object, scenes::OBJECT_ALBEDO, TAG_OBJECT)])
+        .with_object_material(opts.object_material());
     let pin_meshes: Vec<Mesh> =
         pins.iter().map(|p| scenes::pin_mesh(p.at, p.height, scenes::PIN_RADIUS)).collect();
     let pin_refs: Vec<(&Mesh, f64, u32)> =
@@ -379,8 +399,16 @@ pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, Synth
 
     let cfg = capture_config(opts, &view, &bound, &pins, &lights);
     let p = dir.join("capture.toml");
+    let material = opts.object_material();
+    let mut finish = String::new();
+    if material.texture != Texture::None {
+        finish += &format!(", texture {}", material.texture.name());
+    }
+    if material.gloss != 0.0 {
+        finish += &format!(", gloss {}", material.gloss);
+    }
     let text = format!(
-        "# Synthetic capture rendered by `umbra synth` (scene {}, seed {}); truth in gt/.\n{}",
+        "# Synthetic capture rendered by `umbra synth` (scene {}, seed {}{finish}); truth in gt/.\n{}",
         opts.scene.name(),
         opts.seed,
         cfg.to_toml()
@@ -419,6 +447,9 @@ fn check_options(o: &SynthOptions) -> Result<(), SynthError> {
     }
     if o.distortion.iter().any(|d| !d.is_finite()) {
         return bad("distortion coefficients must be finite".into());
+    }
+    if !(o.gloss.is_finite() && o.gloss >= 0.0) {
+        return bad(format!("gloss {}: must be >= 0", o.gloss));
     }
     if o.calib_views > 1000 || o.spp == 0 || o.spp_ambient == 0 {
         return bad("calib views must be <= 1000 and samples per pixel >= 1".into());
@@ -980,8 +1011,44 @@ fn truth_json(
     });
     if let (Some(m), serde_json::Value::Object(e)) = (j.as_object_mut(), extra) {
         m.extend(e);
+        let material = o.object_material();
+        if !material.is_plain() {
+            m.insert("object_material".into(), material_json(&material, scenes::OBJECT_ALBEDO));
+            if let Some(r) = m.get_mut("render").and_then(|r| r.as_object_mut()) {
+                r.insert(
+                    "materials".into(),
+                    json!("object: see object_material; board, table and pins Lambertian; objects and pins two-sided; face normals (flat triangles)"),
+                );
+            }
+        }
     }
     j
+}
+
+/// `object_material` of `gt/truth.json`: the object's texture and gloss, for base albedo
+/// `albedo` (written only when the object is not uniform Lambertian).
+fn material_json(m: &ObjectMaterial, albedo: f64) -> serde_json::Value {
+    let texture = match m.texture {
+        Texture::None => json!({"kind": "none"}),
+        Texture::Mottled => json!({
+            "kind": "mottled",
+            "rule": "albedo(p) = albedo * m(p), m(p) = lo + (hi - lo) * (1 + sum_i weight_i * sin(2 pi (unit(dir_i) . p) / wavelength_i + phase_i)) / 2, p the board-frame point in metres",
+            "range": render::MOTTLED_RANGE,
+            "terms": render::MOTTLED_TERMS.iter().map(|(d, wavelength, phase, weight)| json!({
+                "dir": d, "wavelength_m": wavelength, "phase": phase, "weight": weight,
+            })).collect::<Vec<_>>(),
+        }),
+    };
+    json!({
+        "applies_to": "object triangles only (board, table and pins stay uniform Lambertian)",
+        "texture": texture,
+        "albedo_base": albedo,
+        "albedo_mean": m.mean_albedo(albedo),
+        "gloss": m.gloss,
+        "brdf": "albedo(p) / pi + gloss * albedo_mean * (e + 8) / (8 pi) * max(0, n.h)^e, h = normalize(l + v), l toward the light sample, v toward the camera; lamp terms only, the sky term is diffuse",
+        "blinn_exponent": render::BLINN_EXPONENT,
+        "specular_weight": m.gloss * m.mean_albedo(albedo),
+    })
 }
 
 #[cfg(test)]

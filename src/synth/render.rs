@@ -10,6 +10,17 @@
 //! uniform sky of radiance L_sky:                                L = rho * L_sky * A
 //! ```
 //!
+//! The object may carry an [`ObjectMaterial`]: a [`Texture`] that scales its albedo point by
+//! point (`rho(p)`, in the lamp and sky terms alike), and a gloss `K` that adds a normalised
+//! Blinn-Phong lobe to the lamp terms only ([`Material::brdf`]): `rho / pi` above becomes
+//!
+//! ```text
+//! f(n, l, v) = rho(p) / pi + K * rho_mean * (e + 8) / (8 pi) * max(n.h, 0)^e,  h = normalize(l + v)
+//! ```
+//!
+//! with `e` = [`BLINN_EXPONENT`], `v` toward the camera and `rho_mean` the object's mean albedo
+//! ([`ObjectMaterial::mean_albedo`]). The sky term stays diffuse.
+//!
 //! `V` is the visibility of the light (1 or 0; the fraction of a spherical light's disc for
 //! soft shadows), `A` the cosine-weighted fraction of the hemisphere not blocked by the scene
 //! (the table blocks everything below z = 0). Each pixel averages `spp_side^2` stratified
@@ -40,6 +51,124 @@ pub const SURFACE_EPS_M: f64 = 1e-7;
 pub const TAG_OBJECT: u32 = 0;
 /// Triangle tag of calibration pins.
 pub const TAG_PIN: u32 = 1;
+
+/// Exponent of the Blinn-Phong lobe of glossy objects.
+pub const BLINN_EXPONENT: i32 = 40;
+
+/// Lower and upper end of the [`Texture::Mottled`] albedo factor.
+pub const MOTTLED_RANGE: [f64; 2] = [0.35, 1.0];
+
+/// The sines of [`Texture::Mottled`]: (direction, not normalised; wavelength, metres; phase,
+/// radians; weight). The weights sum to 1, so the sum lies in [-1, 1].
+pub const MOTTLED_TERMS: [([f64; 3], f64, f64, f64); 4] = [
+    ([1.0, 0.3, 0.2], 0.011, 0.0, 0.3),
+    ([-0.4, 1.0, 0.5], 0.017, 1.3, 0.25),
+    ([0.2, -0.6, 1.0], 0.023, 2.1, 0.25),
+    ([0.7, 0.7, -0.3], 0.029, 4.4, 0.2),
+];
+
+/// An albedo pattern over the object's surface.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum Texture {
+    /// Uniform albedo.
+    #[default]
+    None,
+    /// Smooth blotches: the albedo times `m(p)` in [`MOTTLED_RANGE`], a weighted sum of the
+    /// [`MOTTLED_TERMS`] sines of the board-frame point `p` mapped into that range.
+    Mottled,
+}
+
+impl Texture {
+    /// The name on the command line and in `gt/truth.json`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Texture::None => "none",
+            Texture::Mottled => "mottled",
+        }
+    }
+
+    /// The albedo factor at the board-frame point `p`.
+    pub fn factor(&self, p: &V3) -> f64 {
+        match self {
+            Texture::None => 1.0,
+            Texture::Mottled => {
+                let s: f64 = MOTTLED_TERMS
+                    .iter()
+                    .map(|(d, wavelength, phase, weight)| {
+                        let d = V3::from(*d).normalize();
+                        weight * (2.0 * std::f64::consts::PI * d.dot(p) / wavelength + phase).sin()
+                    })
+                    .sum();
+                let [lo, hi] = MOTTLED_RANGE;
+                lo + (hi - lo) * 0.5 * (1.0 + s.clamp(-1.0, 1.0))
+            }
+        }
+    }
+
+    /// The mean of [`Texture::factor`] over space (each sine averages to zero).
+    pub fn mean_factor(&self) -> f64 {
+        match self {
+            Texture::None => 1.0,
+            Texture::Mottled => 0.5 * (MOTTLED_RANGE[0] + MOTTLED_RANGE[1]),
+        }
+    }
+}
+
+/// How the object's triangles ([`TAG_OBJECT`]) reflect, on top of their base albedo.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ObjectMaterial {
+    /// Albedo pattern.
+    pub texture: Texture,
+    /// Weight `K` of the specular lobe relative to the mean albedo (0: Lambertian).
+    pub gloss: f64,
+}
+
+impl ObjectMaterial {
+    /// True for a uniform Lambertian object.
+    pub fn is_plain(&self) -> bool {
+        self.texture == Texture::None && self.gloss == 0.0
+    }
+
+    /// The object's mean albedo for the base albedo `albedo`: `albedo` times the texture's
+    /// mean factor.
+    pub fn mean_albedo(&self, albedo: f64) -> f64 {
+        albedo * self.texture.mean_factor()
+    }
+
+    /// The material at the board-frame point `p` of a triangle of base albedo `albedo`.
+    pub fn at(&self, albedo: f64, p: &V3) -> Material {
+        Material { albedo: albedo * self.texture.factor(p), specular: self.gloss * self.mean_albedo(albedo) }
+    }
+}
+
+/// Reflectance of one surface point: Lambertian plus an optional Blinn-Phong lobe.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Material {
+    /// Diffuse albedo.
+    pub albedo: f64,
+    /// Albedo-like weight of the specular lobe (`K * rho_mean`; 0: none).
+    pub specular: f64,
+}
+
+impl Material {
+    /// A Lambertian material.
+    pub fn lambertian(albedo: f64) -> Self {
+        Material { albedo, specular: 0.0 }
+    }
+
+    /// BRDF for unit normal `n`, unit direction `l` toward the light and unit direction `v`
+    /// toward the viewer: `albedo / pi + specular * (e + 8) / (8 pi) * max(n.h, 0)^e`.
+    #[inline]
+    pub fn brdf(&self, n: &V3, l: &V3, v: &V3) -> f64 {
+        let diffuse = self.albedo / std::f64::consts::PI;
+        if self.specular == 0.0 {
+            return diffuse;
+        }
+        let e = BLINN_EXPONENT as f64;
+        let cos_h = n.dot(&(l + v).normalize()).max(0.0);
+        diffuse + self.specular * (e + 8.0) / (8.0 * std::f64::consts::PI) * cos_h.powi(BLINN_EXPONENT)
+    }
+}
 
 /// A counter-based random generator (SplitMix64 on a keyed state).
 #[derive(Clone, Debug)]
@@ -131,8 +260,8 @@ pub struct Hit {
     pub p: V3,
     /// Unit geometric normal turned toward the ray origin (surfaces are two-sided).
     pub n: V3,
-    /// Albedo.
-    pub albedo: f64,
+    /// Reflectance at the point.
+    pub material: Material,
     /// What was hit.
     pub surface: Surface,
 }
@@ -144,10 +273,13 @@ pub struct World {
     pub board: BoardLayout,
     /// Object and pin triangles.
     pub bvh: Bvh,
+    /// How the triangles tagged [`TAG_OBJECT`] reflect.
+    pub object_material: ObjectMaterial,
 }
 
 impl World {
     /// Builds the BVH from tagged meshes `(mesh, albedo, tag)`; degenerate triangles are skipped.
+    /// Every triangle is Lambertian (see [`World::with_object_material`]).
     pub fn new(board: BoardLayout, meshes: &[(&Mesh, f64, u32)]) -> Self {
         let mut tris = Vec::new();
         for (m, albedo, tag) in meshes {
@@ -156,7 +288,12 @@ impl World {
                 tris.extend(Triangle::new(a, b, c, *albedo, *tag));
             }
         }
-        World { board, bvh: Bvh::new(tris) }
+        World { board, bvh: Bvh::new(tris), object_material: ObjectMaterial::default() }
+    }
+
+    /// The same world with the object's triangles reflecting as `m`.
+    pub fn with_object_material(self, m: ObjectMaterial) -> Self {
+        World { object_material: m, ..self }
     }
 
     /// Nearest hit of the ray `o + t d`, `t > 0`.
@@ -165,7 +302,13 @@ impl World {
         let t_plane = if d.z < 0.0 && o.z > 0.0 { -o.z / d.z } else { f64::INFINITY };
         if let Some((t, tri)) = self.bvh.closest(o, d, 0.0, t_plane) {
             let n = if tri.normal.dot(d) > 0.0 { -tri.normal } else { tri.normal };
-            return Some(Hit { t, p: o + d * t, n, albedo: tri.albedo, surface: Surface::Mesh(tri.tag) });
+            let p = o + d * t;
+            let material = if tri.tag == TAG_OBJECT {
+                self.object_material.at(tri.albedo, &p)
+            } else {
+                Material::lambertian(tri.albedo)
+            };
+            return Some(Hit { t, p, n, material, surface: Surface::Mesh(tri.tag) });
         }
         if t_plane.is_finite() {
             let p = o + d * t_plane;
@@ -174,7 +317,7 @@ impl World {
                 t: t_plane,
                 p,
                 n: V3::z(),
-                albedo: self.board.albedo(p.x, p.y),
+                material: Material::lambertian(self.board.albedo(p.x, p.y)),
                 surface: Surface::Table,
             });
         }
@@ -189,9 +332,11 @@ impl World {
         self.bvh.any_hit(o, d, 0.0, t_max)
     }
 
-    /// Visibility of `light` from the surface point `hit` (1 lit, 0 shadowed; a fraction
-    /// estimate for an extended light when `rng` samples it).
-    fn light_sample(&self, hit: &Hit, light: &LightSource, rng: Option<&mut Rng>) -> f64 {
+    /// The light `light` brings to the surface point `hit`, and the unit direction toward
+    /// it: `(I cos / d^2, l)` for a point light, `(E cos, l)` for a directional one, 0 where
+    /// the point is shadowed or faces away; for an extended light sampled by `rng`, one sample
+    /// of the disc, whose mean is the visible fraction times the unshadowed term.
+    fn light_sample(&self, hit: &Hit, light: &LightSource, rng: Option<&mut Rng>) -> (f64, V3) {
         let o = hit.p + hit.n * SURFACE_EPS_M;
         let (l, dist) = match (light, rng) {
             (LightSource::Point { pos, radius, .. }, Some(rng)) if *radius > 0.0 => {
@@ -208,12 +353,13 @@ impl World {
         };
         let cos = hit.n.dot(&l);
         if cos <= 0.0 || self.occluded(&o, &l, dist) {
-            return 0.0;
+            return (0.0, l);
         }
-        match light {
+        let e = match light {
             LightSource::Point { intensity, .. } => intensity * cos / (dist * dist),
             LightSource::Directional { irradiance, .. } => irradiance * cos,
-        }
+        };
+        (e, l)
     }
 }
 
@@ -337,18 +483,22 @@ pub fn render(
                         let sky_rnd = (rng.uniform(), rng.uniform());
                         let Some((o, d)) = gen.ray(u, v) else { continue };
                         let Some(hit) = world.trace(&o, &d) else { continue };
-                        let k = hit.albedo / std::f64::consts::PI;
+                        let to_eye = -d.normalize();
                         for (i, light) in lights.iter().enumerate() {
                             let r = light_rng.get_mut(i);
-                            acc[i] += k * world.light_sample(&hit, light, r);
+                            let (e, l) = world.light_sample(&hit, light, r);
+                            if e > 0.0 {
+                                acc[i] += hit.material.brdf(&hit.n, &l, &to_eye) * e;
+                            }
                         }
+                        let albedo = hit.material.albedo;
                         if with_sky && open_sky {
-                            acc[nl] += hit.albedo;
+                            acc[nl] += albedo;
                         } else if with_sky {
                             let dir = cosine_dir(&hit.n, sky_rnd.0, sky_rnd.1);
                             let o2 = hit.p + hit.n * SURFACE_EPS_M;
                             if !world.occluded(&o2, &dir, f64::INFINITY) {
-                                acc[nl] += hit.albedo;
+                                acc[nl] += albedo;
                             }
                         }
                     }
@@ -411,7 +561,7 @@ pub fn truth_maps(world: &World, view: &View, lights: &[LightSource]) -> Result<
                     mask[x] = 255;
                 }
                 for (i, light) in lights.iter().enumerate() {
-                    if world.light_sample(&hit, light, None) > 0.0 {
+                    if world.light_sample(&hit, light, None).0 > 0.0 {
                         shadow[i][x] = 255;
                     }
                 }
@@ -458,6 +608,58 @@ mod tests {
         let var = s.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n as f64;
         // Standard errors at n = 20000: mean 0.007, variance 0.01.
         assert!(mean.abs() < 0.03 && (var - 1.0).abs() < 0.05, "mean {mean} var {var}");
+    }
+
+    #[test]
+    fn mottled_texture_is_smooth_and_in_range() {
+        let t = Texture::Mottled;
+        let [lo, hi] = MOTTLED_RANGE;
+        let mut r = Rng::new(5, 5, 5);
+        let (mut min, mut max, mut mean) = (f64::INFINITY, f64::NEG_INFINITY, 0.0);
+        let n = 20000;
+        for _ in 0..n {
+            let p = V3::new(0.2 * r.uniform(), 0.2 * r.uniform(), 0.1 * r.uniform());
+            let f = t.factor(&p);
+            assert!((lo..=hi).contains(&f), "{f}");
+            (min, max, mean) = (min.min(f), max.max(f), mean + f / n as f64);
+            // Smooth: a 0.1 mm step changes the factor by far less than its range.
+            let g = t.factor(&(p + V3::new(1e-4, -1e-4, 1e-4)));
+            assert!((f - g).abs() < 0.05 * (hi - lo), "{f} {g}");
+        }
+        assert!(max - min > 0.6 * (hi - lo), "{min}..{max}");
+        assert!((mean - t.mean_factor()).abs() < 0.02, "{mean}");
+        assert_eq!(Texture::None.factor(&V3::new(0.1, 0.2, 0.3)), 1.0);
+    }
+
+    #[test]
+    fn brdf_is_lambertian_without_gloss_and_peaks_at_the_mirror_direction() {
+        let n = V3::z();
+        let l = V3::new(0.6, 0.0, 0.8);
+        let mirror = V3::new(-0.6, 0.0, 0.8);
+        let plain = ObjectMaterial::default().at(0.6, &V3::zeros());
+        assert_eq!(plain, Material::lambertian(0.6));
+        assert_eq!(plain.brdf(&n, &l, &mirror), 0.6 / std::f64::consts::PI);
+        let glossy = ObjectMaterial { gloss: 0.5, ..Default::default() }.at(0.6, &V3::zeros());
+        let e = BLINN_EXPONENT as f64;
+        let peak = 0.6 / std::f64::consts::PI + 0.5 * 0.6 * (e + 8.0) / (8.0 * std::f64::consts::PI);
+        assert!((glossy.brdf(&n, &l, &mirror) - peak).abs() < 1e-12);
+        // Viewed from the light (h = l, n.h = 0.8): the lobe has all but vanished.
+        assert!(glossy.brdf(&n, &l, &l) < 0.6 / std::f64::consts::PI * 1.01);
+        // The lobe's cosine-weighted integral over l is near 1 (Blinn-Phong normalisation):
+        // for v = n, int (e+8)/(8 pi) (n.h)^e (n.l) dl over the hemisphere.
+        let mut r = Rng::new(9, 9, 9);
+        let m = 200_000;
+        let mut s = 0.0;
+        for _ in 0..m {
+            // Uniform hemisphere directions: pdf 1 / (2 pi).
+            let z = r.uniform();
+            let phi = 2.0 * std::f64::consts::PI * r.uniform();
+            let q = (1.0 - z * z).sqrt();
+            let l = V3::new(q * phi.cos(), q * phi.sin(), z);
+            let spec = glossy.brdf(&n, &l, &n) - glossy.albedo / std::f64::consts::PI;
+            s += spec / glossy.specular * z * 2.0 * std::f64::consts::PI / m as f64;
+        }
+        assert!((s - 1.0).abs() < 0.15, "{s}");
     }
 
     #[test]
