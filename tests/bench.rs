@@ -50,6 +50,7 @@ fn bench_tiny_capture_and_a_broken_one() {
         settings: Settings { quality: Quality::Draft, ..Settings::default() },
         out: out.clone(),
         every: 10,
+        cues: Vec::new(),
     };
     let results = umbra::bench::run(&[bad.clone(), good.clone()], &opts).unwrap();
     assert_eq!(results.len(), 2);

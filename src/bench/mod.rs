@@ -85,6 +85,9 @@ pub struct BenchOptions {
     pub out: PathBuf,
     /// Reconstruction steps between scored checkpoints.
     pub every: usize,
+    /// One run per capture and cue (a row each, named `<scene>-<cue>`); empty: one run with
+    /// the settings' cues, named `<scene>`.
+    pub cues: Vec<crate::recon::Cues>,
 }
 
 // ---------------------------------------------------------------------------------------
@@ -576,13 +579,32 @@ pub fn run(captures: &[PathBuf], opts: &BenchOptions) -> Result<Vec<SceneResult>
         } else {
             path.clone()
         };
-        let r = bench_capture(&name, &capture, &opts.out.join(&name), opts)?;
-        let svg_path = opts.out.join(format!("{name}_error.svg"));
-        crate::capture::image_io::write_atomic(&svg_path, svg::error_plot(&r).as_bytes())
-            .map_err(io_err(&svg_path))?;
-        results.push(r);
-        // Written after every scene, so a long bench leaves its results so far.
-        write_outputs(&results, opts)?;
+        let runs: Vec<(String, BenchOptions)> = if opts.cues.is_empty() {
+            vec![(name.clone(), opts.clone())]
+        } else {
+            opts.cues
+                .iter()
+                .map(|&c| {
+                    let label = format!("{name}-{}", format!("{c:?}").to_lowercase());
+                    (
+                        label,
+                        BenchOptions {
+                            settings: Settings { cues: c, ..opts.settings.clone() },
+                            ..opts.clone()
+                        },
+                    )
+                })
+                .collect()
+        };
+        for (label, run_opts) in runs {
+            let r = bench_capture(&label, &capture, &opts.out.join(&label), &run_opts)?;
+            let svg_path = opts.out.join(format!("{label}_error.svg"));
+            crate::capture::image_io::write_atomic(&svg_path, svg::error_plot(&r).as_bytes())
+                .map_err(io_err(&svg_path))?;
+            results.push(r);
+            // Written after every run, so a long bench leaves its results so far.
+            write_outputs(&results, opts)?;
+        }
     }
     write_outputs(&results, opts)?;
     Ok(results)

@@ -18,7 +18,7 @@ use umbra::export::{self, ExportOptions};
 use umbra::pipeline::{Quality, Settings};
 use umbra::recon::checkpoint::Checkpoint;
 use umbra::recon::input::{self, MaskSource};
-use umbra::recon::{reconstruct_with, Control, Outcome, ReconConfig, SdfGrid};
+use umbra::recon::{reconstruct_with, Control, Cues, Outcome, ReconConfig, SdfGrid};
 
 /// What `umbra bench` runs when given no capture.
 const DEFAULT_CAPTURES: [&str; 4] =
@@ -52,6 +52,10 @@ pub struct RunArgs {
     /// Seed of the reconstruction's ray sampler (default: the preset's).
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Cues of the runs, one row per capture and cue, so the gain in error and its cost in
+    /// time are on one table.
+    #[arg(long, value_enum, value_delimiter = ',', default_values_t = [Cues::Shadows, Cues::Auto])]
+    pub cues: Vec<Cues>,
 }
 
 /// What to benchmark.
@@ -111,6 +115,7 @@ fn run_bench(a: RunArgs) -> Result<()> {
         settings: Settings { quality, seed: a.seed, export_resolution: None, ..Settings::default() },
         out: a.out,
         every: a.every,
+        cues: a.cues,
     };
     let results = umbra::bench::run(&captures, &opts)?;
     println!("{:<16} {:<15} {:>8} {:>9}  error", "scene", "stage", "wall s", "peak MiB");

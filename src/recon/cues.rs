@@ -8,6 +8,8 @@ use super::hits::Hit;
 use super::render::Opacity;
 use super::shading::{self, FitSettings};
 use super::{CueReport, Cues, ReconConfig, ReconError, ReconInput, SdfGrid};
+use crate::capture::config::Encoding;
+use crate::capture::image_io::{linear_to_srgb, srgb_to_linear};
 use crate::rig::Light;
 
 /// At most this many pixels are fitted to check the model (evenly spread over the image).
@@ -29,7 +31,7 @@ pub(crate) fn initial(input: &ReconInput, cfg: &ReconConfig) -> Result<CueReport
         }
     }
     let past_last = cfg.shading_from_level >= cfg.levels.len();
-    let report = |shading: bool, reason: String| CueReport { shading, reason, fit_residual: None };
+    let report = |shading: bool, reason: String| CueReport { shading, reason, ..CueReport::default() };
     Ok(match (cfg.cues, input.shading.is_some()) {
         (Cues::Shadows, _) => report(false, "shadows only, as set (cues = shadows)".into()),
         (Cues::Shading, false) => return Err(ReconError::Input(
@@ -73,33 +75,44 @@ pub(crate) fn check_fit(
         anneal: 1.0,
         step: g.voxel as f32 / cfg.samples_per_voxel,
     };
-    let mut residuals: Vec<f32> = pixels
-        .par_iter()
-        .step_by(stride)
-        .map_init(
-            || (vec![Vec::new(); lights_world.len()], vec![0.0f32; g.values.len()]),
-            |(bufs, scratch), &hi| {
-                let h = hit_list[hi as usize];
-                let p = h.pixel as usize;
-                let obs: Vec<(f32, f32)> =
-                    (0..lights_world.len()).map(|j| (images.intensity[j][p], images.weight[j][p])).collect();
-                shading::pixel_fit(
-                    g,
-                    h.x,
-                    lights_world,
-                    &images.light_scale,
-                    &obs,
-                    &fit,
-                    Some(&op),
-                    bufs,
-                    0.0,
-                    scratch,
-                )
-                .map(|(loss, _)| loss.max(0.0).sqrt())
-            },
-        )
-        .flatten()
-        .collect();
+    // The other encoding's view of the same intensities (dark frame ignored: a diagnostic).
+    let other = |v: f32| match images.encoding {
+        Encoding::Srgb => linear_to_srgb(v.max(0.0)),
+        Encoding::Linear => srgb_to_linear(v.max(0.0)),
+    };
+    let median_residual = |map: &(dyn Fn(f32) -> f32 + Sync)| -> Vec<f32> {
+        let mut r: Vec<f32> = pixels
+            .par_iter()
+            .step_by(stride)
+            .map_init(
+                || (vec![Vec::new(); lights_world.len()], vec![0.0f32; g.values.len()]),
+                |(bufs, scratch), &hi| {
+                    let h = hit_list[hi as usize];
+                    let p = h.pixel as usize;
+                    let obs: Vec<(f32, f32)> = (0..lights_world.len())
+                        .map(|j| (map(images.intensity[j][p]), images.weight[j][p]))
+                        .collect();
+                    shading::pixel_fit(
+                        g,
+                        h.x,
+                        lights_world,
+                        &images.light_scale,
+                        &obs,
+                        &fit,
+                        Some(&op),
+                        bufs,
+                        0.0,
+                        scratch,
+                    )
+                    .map(|(loss, _)| loss.max(0.0).sqrt())
+                },
+            )
+            .flatten()
+            .collect();
+        r.sort_by(f32::total_cmp);
+        r
+    };
+    let residuals = median_residual(&|v| v);
     if residuals.len() < 16 {
         if cfg.cues == Cues::Auto {
             cues.shading = false;
@@ -111,9 +124,28 @@ pub(crate) fn check_fit(
         tracing::info!("cues: {}", cues.reason);
         return cues;
     }
-    residuals.sort_by(f32::total_cmp);
     let median = residuals[residuals.len() / 2];
     cues.fit_residual = Some(median);
+    let alt = median_residual(&other);
+    if let Some(&m_alt) = alt.get(alt.len() / 2) {
+        cues.fit_residual_other_encoding = Some(m_alt);
+        let (this, that) = match images.encoding {
+            Encoding::Srgb => ("srgb", "linear"),
+            Encoding::Linear => ("linear", "srgb"),
+        };
+        tracing::info!(
+            "encoding check: the shading fit leaves {:.1} % decoded as {this}, {:.1} % as {that}",
+            100.0 * median,
+            100.0 * m_alt
+        );
+        if m_alt < 0.7 * median {
+            tracing::warn!(
+                "the photos' shading fits far better with encoding = \"{that}\" ({:.1} % against {:.1} %): check capture.toml",
+                100.0 * m_alt,
+                100.0 * median
+            );
+        }
+    }
     let fits = median <= cfg.shading_max_residual;
     if cfg.cues == Cues::Auto {
         cues.shading = fits;

@@ -195,7 +195,13 @@ pub fn shading_images(cap: &Capture) -> Result<Option<ShadingImages>, ReconError
     };
     let n = photos.len();
     let (intensity, weight) = photos.into_iter().unzip();
-    Ok(Some(ShadingImages { intensity, weight, light_scale: vec![1.0; n], noise }))
+    Ok(Some(ShadingImages {
+        intensity,
+        weight,
+        light_scale: vec![1.0; n],
+        noise,
+        encoding: cap.config.encoding,
+    }))
 }
 
 /// Noise of an image from its horizontal neighbours: 1.4826 MAD / sqrt(2) of their

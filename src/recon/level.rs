@@ -77,6 +77,7 @@ pub fn downsample_input(input: &ReconInput, k: usize) -> ReconInput {
             light_scale: sh.light_scale.clone(),
             // The mean of k^2 independent pixels.
             noise: sh.noise / k as f32,
+            encoding: sh.encoding,
         }),
     }
 }

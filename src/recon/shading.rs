@@ -34,6 +34,7 @@ use super::hits::{toward, Hit};
 use super::render::{self, Opacity, RaySample};
 use super::shadow::CHUNKS;
 use super::SdfGrid;
+use crate::capture::config::Encoding;
 use crate::rig::Light;
 
 /// Samples with `n . l` below this are left out: the clamp `max(0, n . l)` has a kink there.
@@ -50,6 +51,8 @@ pub struct ShadingImages {
     pub light_scale: Vec<f32>,
     /// Standard deviation of the noise, in the units of `intensity`.
     pub noise: f32,
+    /// How the photos were decoded (the fit check also tries the other encoding).
+    pub encoding: Encoding,
 }
 
 /// How the normal is taken from the grid.
@@ -162,7 +165,8 @@ pub(crate) fn pixel_fit(
 ) -> Option<(f32, [f32; 3])> {
     let (nst, gr) = NormalStencil::at(g, x, fit.normal)?;
     let gn = (gr[0] * gr[0] + gr[1] * gr[1] + gr[2] * gr[2]).sqrt();
-    if gn.is_nan() || gn <= 1e-6 {
+    // A signed distance has |grad f| near 1; a flat spot has no normal to fit.
+    if gn.is_nan() || gn <= 0.1 {
         return None;
     }
     let n = [gr[0] / gn, gr[1] / gn, gr[2] / gn];
@@ -191,14 +195,20 @@ pub(crate) fn pixel_fit(
         return None;
     }
     let s = |t: &Term| t.falloff * t.cos * t.vis;
+    // A pixel whose every light is (rendered as) shadowed predicts nothing to scale: its
+    // albedo would be unbounded. Require the predictions to reach a millionth of the
+    // unshadowed irradiance.
+    let lit_max = terms.iter().map(|t| (t.falloff * t.cos) as f64).fold(0.0, f64::max);
     let rho_of = |terms: &[Term]| {
-        let (mut num, mut den) = (0.0f64, 0.0f64);
+        let (mut num, mut den, mut wsum) = (0.0f64, 0.0f64, 0.0f64);
         for t in terms {
             let st = s(t) as f64;
             num += (t.w * t.i) as f64 * st;
             den += t.w as f64 * st * st;
+            wsum += t.w as f64;
         }
-        (den > 0.0).then(|| num / den)
+        let rho = num / den;
+        (den > wsum * (1e-6 * lit_max).powi(2) && rho.is_finite()).then_some(rho)
     };
     let mut rho = rho_of(&terms)?;
     if fit.robust > 0.0 {
@@ -214,12 +224,20 @@ pub(crate) fn pixel_fit(
         return None;
     }
     let mut loss = 0.0f64;
+    let dl_ds: Vec<f32> = terms
+        .iter()
+        .map(|t| {
+            let r = t.i as f64 - rho * s(t) as f64;
+            loss += t.w as f64 * r * r;
+            (-2.0 * t.w as f64 * rho * r / norm) as f32 * coef
+        })
+        .collect();
+    if !loss.is_finite() || dl_ds.iter().any(|v| !v.is_finite()) {
+        return None;
+    }
     let mut dl_dn = [0.0f32; 3];
     let mut dl_dx = [0.0f32; 3];
-    for t in &terms {
-        let r = t.i as f64 - rho * s(t) as f64;
-        loss += t.w as f64 * r * r;
-        let dl_ds = (-2.0 * t.w as f64 * rho * r / norm) as f32 * coef;
+    for (t, &dl_ds) in terms.iter().zip(&dl_ds) {
         if dl_ds == 0.0 {
             continue;
         }

@@ -176,7 +176,7 @@ fn default_w_shading() -> f32 {
 }
 
 fn default_shading_pixels() -> usize {
-    512
+    1024
 }
 
 fn default_shading_robust() -> f32 {
@@ -302,6 +302,10 @@ pub struct CueReport {
     /// Median relative residual of the per-pixel Lambertian fit on the surface before the
     /// shading term started, when it was measured.
     pub fit_residual: Option<f32>,
+    /// The same residual with the photos' intensities mapped through the other encoding
+    /// (sRGB read as linear, or linear as sRGB): a check of the capture's `encoding`.
+    #[serde(default)]
+    pub fit_residual_other_encoding: Option<f32>,
 }
 
 /// The bound radius [`ReconConfig::w_shrink`] is given for: fixtures/chair's, where it was
