@@ -149,7 +149,9 @@ pub struct ReconConfig {
     /// The cues to fit.
     #[serde(default)]
     pub cues: Cues,
-    /// Weight of the shading term against the shadow term.
+    /// Weight of the shading term against the shadow term. Chosen on the validation set of
+    /// `docs/recon.md` (0.5, 1 and 3 measured): 0.5 gave the best depth on seven of eight
+    /// scenes and normals within 0.35 deg of the best on all.
     #[serde(default = "default_w_shading")]
     pub w_shading: f32,
     /// Pixels in each step's shading batch (each traces one shadow ray per light).
@@ -172,7 +174,7 @@ pub struct ReconConfig {
 }
 
 fn default_w_shading() -> f32 {
-    1.0
+    0.5
 }
 
 fn default_shading_pixels() -> usize {
