@@ -1,11 +1,18 @@
-//! `umbra masks CAPTURE -o OUT`: shadow masks, confidences, silhouette and an overview picture.
+//! `umbra masks CAPTURE -o OUT`: shadow masks, confidences, silhouette and overview pictures,
+//! through the mask stage of `umbra run` ([`umbra::pipeline::masks_with`]).
+//!
+//! The rig is `--rig FILE`, or the truth's with `--truth-rig` (for testing), or
+//! `OUT/calibration.json`'s, or, when OUT has none, the calibration stage's (written into OUT
+//! first). A capture with no `[board]` and no rig in OUT is split by intensity alone (the
+//! no-geometry split), and the command says so.
 
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{Context, Result};
-use umbra::capture::masks::{score_light, score_silhouette, threshold, write_outputs, MaskOptions};
+use anyhow::Result;
+use umbra::capture::masks::{score_light, score_silhouette, MaskOptions, ShadowObservations};
 use umbra::capture::Capture;
+use umbra::pipeline;
 use umbra::rig::Rig;
 
 /// Arguments of `umbra masks`.
@@ -13,13 +20,16 @@ use umbra::rig::Rig;
 pub struct Args {
     /// The capture folder.
     pub capture: PathBuf,
-    /// Output folder (masks/, silhouette.png, masks_overview.png go there).
+    /// Output folder (masks/, masks.json, silhouette.png, masks_overlay.png,
+    /// masks_overview.png go there; calibration.json is read from there, or written there
+    /// when it is missing).
     #[arg(short, long)]
     pub out: PathBuf,
-    /// A calibrated rig (rig.json) for the ground irradiance model.
+    /// A calibrated rig (rig.json) for the ground irradiance model, instead of
+    /// OUT/calibration.json's.
     #[arg(long, conflicts_with = "truth_rig")]
     pub rig: Option<PathBuf>,
-    /// Take the rig from the capture's gt/truth.json (to test the masks alone).
+    /// Take the rig from the capture's gt/truth.json (for testing: the masks alone).
     #[arg(long)]
     pub truth_rig: bool,
     /// Regions smaller than this many pixels are flipped.
@@ -33,15 +43,37 @@ pub fn run(a: Args) -> Result<()> {
         Some(Rig::read_json(p).map_err(anyhow::Error::msg)?)
     } else if a.truth_rig {
         Some(umbra::recon::input::rig_from_truth(&cap)?)
-    } else {
+    } else if cap.config.board.is_none() && !a.out.join("calibration.json").exists() {
         None
+    } else {
+        Some(super::upstream::rig(&cap, &a.out)?)
     };
+    if pipeline::no_geometry_split(&cap, rig.as_ref()) {
+        eprintln!(
+            "note: {}; each photo is split by its intensity alone (the no-geometry split)",
+            if rig.is_some() { "the rig has no ground plane" } else { "no [board] in capture.toml" }
+        );
+    }
     let opts = MaskOptions { speck_px: a.speck_px, ..MaskOptions::default() };
     let t0 = Instant::now();
-    let obs = threshold(&cap, rig.as_ref(), &opts)?;
+    let (set, thresholds) = pipeline::masks_with(&cap, rig.as_ref(), &opts)?;
     let secs = t0.elapsed().as_secs_f64();
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    write_outputs(&cap, &obs, &a.out)?;
+    std::fs::create_dir_all(&a.out)?;
+    pipeline::write_masks(&set, &cap, &a.out)?;
+    let obs = ShadowObservations {
+        confidence: set
+            .confidence
+            .clone()
+            .unwrap_or_else(|| set.masks.iter().map(|m| vec![1.0; m.len()]).collect()),
+        masks: set.masks,
+        silhouette: set.silhouette,
+        width: set.width,
+        height: set.height,
+        thresholds,
+        given: set.source == "masks/",
+    };
+    let (ow, oh, rgb) = umbra::capture::masks::overview(&cap, &obs)?;
+    umbra::capture::image_io::write_png8(&a.out.join("masks_overview.png"), ow, oh, 3, &rgb)?;
     println!(
         "{} masks ({}) in {secs:.3} s, {} x {}",
         obs.masks.len(),

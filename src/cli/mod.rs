@@ -11,6 +11,7 @@ mod masks;
 mod recon;
 mod run;
 mod synth;
+mod upstream;
 
 use clap::{Parser, Subcommand};
 

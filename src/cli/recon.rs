@@ -1,13 +1,21 @@
-//! `umbra recon <capture> -o OUT`.
+//! `umbra recon CAPTURE -o OUT`: the SDF, through the reconstruction stage of `umbra run`
+//! ([`umbra::pipeline::reconstruct`]).
+//!
+//! The rig is `OUT/calibration.json`'s (else the calibration stage's, written into OUT
+//! first; `--truth-rig`: the truth's, for testing) and the masks `OUT/masks.json`'s (else the
+//! mask stage's, written into OUT first; `--gt-masks`: the truth's, for testing). Writes
+//! `sdf.bin`, `sdf_carved.bin`, `recon_log.csv`, `recon.json`, the depth and normal maps,
+//! and `rig.json` when the rig is the truth's. `OUT/checkpoint.bin` is written every
+//! `--checkpoint-every` steps and on Ctrl-C, read with `--resume`, and removed at the end.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use umbra::capture::Capture;
-use umbra::recon::checkpoint::Checkpoint;
-use umbra::recon::input::{self, MaskSource};
-use umbra::recon::{reconstruct_with, Control, Cues, Outcome, ReconConfig};
+use umbra::pipeline::{self, MaskSet, PipelineError, Progress, Resume};
+use umbra::recon::{Cues, LogRow, ReconConfig};
+use umbra::rig::Rig;
 
 /// Arguments of `umbra recon`.
 #[derive(Debug, clap::Args)]
@@ -17,9 +25,14 @@ pub struct Args {
     /// Output folder.
     #[arg(short, long)]
     pub out: PathBuf,
-    /// Use ground-truth masks (gt/shadow) and silhouette (gt/mask) instead of masks/.
+    /// Use ground-truth masks (gt/shadow) and silhouette (gt/mask) instead of OUT's masks
+    /// (for testing: the reconstruction alone).
     #[arg(long)]
     pub gt_masks: bool,
+    /// Take the rig from the capture's gt/truth.json instead of OUT/calibration.json's (for
+    /// testing: the reconstruction alone); it is written to OUT/rig.json.
+    #[arg(long)]
+    pub truth_rig: bool,
     /// Grid resolutions, coarse to fine (samples along the longest axis).
     #[arg(long, value_delimiter = ',')]
     pub levels: Option<Vec<usize>>,
@@ -63,14 +76,49 @@ pub fn apply_overrides(cfg: &ReconConfig, sets: &[String]) -> Result<ReconConfig
     serde_json::from_value(v).context("--set: a value has the wrong type")
 }
 
+/// The truth's masks and silhouette as a [`MaskSet`] (`--gt-masks`).
+fn truth_mask_set(cap: &Capture) -> Result<MaskSet> {
+    let umbra::recon::input::TruthMasks { masks, silhouette } = umbra::recon::input::truth_masks(cap)?;
+    Ok(MaskSet {
+        names: cap.gt.shadows.iter().map(|s| s.name.clone()).collect(),
+        width: cap.image_size.0,
+        height: cap.image_size.1,
+        masks,
+        confidence: None,
+        silhouette,
+        source: "gt/shadow/".into(),
+        warnings: Vec::new(),
+    })
+}
+
+/// A progress bar of the reconstruction steps; checkpoints as `--checkpoint-every` says.
+struct Bar {
+    bar: ProgressBar,
+    checkpoint_every: usize,
+}
+
+impl Progress for Bar {
+    fn recon_step(&mut self, step: usize, total: usize, row: &LogRow) {
+        self.bar.set_length(total as u64);
+        self.bar.set_position(step as u64 + 1);
+        self.bar.set_message(format!("L{} loss {:.4} agree {:.3}", row.level, row.shadow, row.agreement));
+    }
+    fn checkpoint_every(&self) -> usize {
+        self.checkpoint_every
+    }
+}
+
 pub fn run(a: Args, quiet: bool) -> Result<()> {
     let cap = Capture::load(&a.capture)?;
-    let source = if a.gt_masks { MaskSource::Truth } else { MaskSource::Given };
-    let mut inp = input::from_capture(&cap, source)?;
-    if a.cues != Cues::Shadows {
-        inp.shading = input::shading_images(&cap)?;
-    }
-    let ground = matches!(inp.rig.ground, umbra::rig::Ground::Plane { .. });
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let rig: Rig = if a.truth_rig {
+        umbra::recon::input::rig_from_truth(&cap)?
+    } else {
+        super::upstream::rig(&cap, &a.out)?
+    };
+    let masks = if a.gt_masks { truth_mask_set(&cap)? } else { super::upstream::masks(&cap, &rig, &a.out)? };
+    let shading = if a.cues == Cues::Shadows { None } else { umbra::recon::input::shading_images(&cap)? };
+    let ground = matches!(rig.ground, umbra::rig::Ground::Plane { .. });
     let mut cfg =
         ReconConfig { seed: a.seed, cues: a.cues, ..umbra::pipeline::Quality::Default.recon_config(ground) };
     if let Some(l) = a.levels {
@@ -80,54 +128,44 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         cfg.steps = s;
     }
     let cfg = apply_overrides(&cfg, &a.set)?;
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let ckpt_path = a.out.join("checkpoint.bin");
-    let resume = if a.resume {
-        let bytes = std::fs::read(&ckpt_path).with_context(|| format!("reading {}", ckpt_path.display()))?;
-        Some(Checkpoint::from_bytes(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", ckpt_path.display()))?)
-    } else {
-        None
-    };
     let total: usize = cfg.steps.iter().sum();
     let bar = if quiet { ProgressBar::hidden() } else { ProgressBar::new(total as u64) };
     bar.set_style(
         ProgressStyle::with_template("recon {bar:30} {pos}/{len} {msg} eta {eta}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    if let Some(ck) = &resume {
-        bar.set_position(ck.global_step as u64);
-    }
-    let mut save = |ck: &Checkpoint| {
-        if let Err(e) = umbra::capture::image_io::write_atomic(&ckpt_path, &ck.to_bytes()) {
-            tracing::warn!("could not write {}: {e}", ckpt_path.display());
-        }
-    };
-    let control = Control {
+    let mut progress = Bar { bar, checkpoint_every: a.checkpoint_every };
+    super::run::install_sigint();
+    let resume = if a.resume { Resume::Required } else { Resume::Never };
+    let out = match pipeline::reconstruct(
+        &rig,
+        &masks,
+        shading,
+        &cfg,
+        &super::run::CANCEL,
+        &ckpt_path,
         resume,
-        checkpoint_every: a.checkpoint_every,
-        on_checkpoint: Some(&mut save),
-        ..Control::default()
-    };
-    let outcome = reconstruct_with(&inp, &cfg, control, |_, _, row| {
-        bar.set_message(format!("L{} loss {:.4} agree {:.3}", row.level, row.shadow, row.agreement));
-        bar.inc(1);
-    })?;
-    bar.finish_and_clear();
-    let out = match outcome {
-        Outcome::Done(out) => out,
-        Outcome::Cancelled(_) => {
+        &mut progress,
+    ) {
+        Ok(out) => out,
+        Err(PipelineError::Cancelled { .. }) => {
+            progress.bar.abandon();
             anyhow::bail!("interrupted; resume with `umbra recon ... --resume` from {}", ckpt_path.display())
         }
+        Err(e) => {
+            progress.bar.abandon();
+            return Err(e.into());
+        }
     };
-    out.grid.write(&a.out.join("sdf.bin"))?;
-    out.carved.write(&a.out.join("sdf_carved.bin"))?;
-    inp.rig.write_json(&a.out.join("rig.json"))?;
-    let field = umbra::export::marching::Field::new(&out.grid, umbra::export::clip_for(&inp.rig));
-    let maps = umbra::export::maps::render_maps(&field, &inp.rig);
+    progress.bar.finish_and_clear();
+    pipeline::write_reconstruction(&out, &a.out)?;
+    if a.truth_rig {
+        write_truth_rig(&rig, &a.out)?;
+    }
+    let field = umbra::export::marching::Field::new(&out.grid, umbra::export::clip_for(&rig));
+    let maps = umbra::export::maps::render_maps(&field, &rig);
     umbra::export::maps::write_maps(&maps, &a.out)?;
-    let csv = umbra::recon::log_csv(&out.log);
-    umbra::capture::image_io::write_atomic(&a.out.join("recon_log.csv"), csv.as_bytes())?;
-    let _ = std::fs::remove_file(&ckpt_path);
     eprintln!("recon: {}", out.cues.reason);
     if let Some(last) = out.log.last() {
         eprintln!(
@@ -139,5 +177,17 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
             a.out.display()
         );
     }
+    Ok(())
+}
+
+/// `OUT/rig.json` for `umbra export`, with a warning when it replaces a calibrated rig.
+fn write_truth_rig(rig: &Rig, out: &Path) -> Result<()> {
+    if out.join("calibration.json").exists() {
+        eprintln!(
+            "WARNING: --truth-rig: {} now holds the truth's rig, not the one of calibration.json",
+            out.join("rig.json").display()
+        );
+    }
+    rig.write_json(&out.join("rig.json"))?;
     Ok(())
 }

@@ -39,8 +39,8 @@ pub struct Args {
     pub json: bool,
 }
 
-/// Set by SIGINT; the runner polls it.
-static CANCEL: AtomicBool = AtomicBool::new(false);
+/// Set by SIGINT; the runner (and `umbra recon`) polls it.
+pub(super) static CANCEL: AtomicBool = AtomicBool::new(false);
 
 extern "C" fn on_sigint(_: libc::c_int) {
     // A second Ctrl-C leaves at once; atomic writes keep the outputs whole.
@@ -49,7 +49,7 @@ extern "C" fn on_sigint(_: libc::c_int) {
     }
 }
 
-fn install_sigint() {
+pub(super) fn install_sigint() {
     // SAFETY: the handler only touches an atomic and calls _exit, both async-signal-safe.
     unsafe {
         libc::signal(libc::SIGINT, on_sigint as extern "C" fn(libc::c_int) as libc::sighandler_t);

@@ -11,8 +11,8 @@ use serde::{Deserialize, Serialize};
 use super::cache::{self, CacheRecord, Fnv64};
 use super::{
     calibrate, evaluate, export, masks, read_calibration, read_masks, reconstruct, report, stage_err,
-    write_calibration, write_masks, write_reconstruction, Calibration, MaskSet, PipelineError, Settings,
-    Stage, CACHE_VERSION,
+    write_calibration, write_masks, write_reconstruction, Calibration, MaskSet, PipelineError, Resume,
+    Settings, Stage, CACHE_VERSION,
 };
 use crate::capture::config::GroundKind;
 use crate::capture::Capture;
@@ -297,7 +297,7 @@ pub fn run(
                     crate::recon::input::shading_images(&cap)
                         .map_err(|e| stage_err(Stage::Reconstruction, &cap.root.join("lights"), e))?
                 };
-                let r = reconstruct(&rig, m, shading, &cfg, opts.cancel, &ckpt, progress)?;
+                let r = reconstruct(&rig, m, shading, &cfg, opts.cancel, &ckpt, Resume::IfValid, progress)?;
                 let o = write_reconstruction(&r, out)?;
                 ctx.grid = Some(r.grid);
                 o

@@ -101,32 +101,51 @@ fn silhouette_from(
 /// A reconstruction input from a capture: rig from truth, masks from `source`.
 pub fn from_capture(cap: &Capture, source: MaskSource) -> Result<ReconInput, ReconError> {
     let rig = rig_from_truth(cap)?;
-    let files = match source {
-        MaskSource::Given if !cap.masks.is_empty() => &cap.masks,
+    let (masks, silhouette) = match source {
+        MaskSource::Given if !cap.masks.is_empty() => (load_masks(&cap.masks)?, silhouette(cap, 2)?),
         MaskSource::Given => {
             return Err(ReconError::Input(format!(
                 "{}: no masks/ folder (run `umbra masks` or use ground-truth masks)",
                 cap.root.display()
             )))
         }
-        MaskSource::Truth if !cap.gt.shadows.is_empty() => &cap.gt.shadows,
         MaskSource::Truth => {
-            return Err(ReconError::Input(format!("{}: no gt/shadow/ masks", cap.root.display())))
+            let t = truth_masks(cap)?;
+            (t.masks, t.silhouette)
         }
     };
-    let masks = load_masks(files)?;
     Ok(ReconInput {
         rig,
         width: cap.image_size.0,
         height: cap.image_size.1,
         masks,
         confidence: None,
-        silhouette: match source {
-            MaskSource::Truth if cap.gt.mask.is_some() => silhouette_from(cap, cap.gt.mask.as_deref(), 1)?,
-            _ => silhouette(cap, 2)?,
-        },
+        silhouette,
         shading: None,
     })
+}
+
+/// The ground-truth masks and silhouette of a capture ([`truth_masks`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TruthMasks {
+    /// Per light (`lights/` order), per pixel: 1 lit, 0 shadow.
+    pub masks: Vec<Vec<f32>>,
+    /// Where the object may be seen; `None`: unknown.
+    pub silhouette: Option<Vec<bool>>,
+}
+
+/// The ground-truth masks (`gt/shadow/`) and silhouette (`gt/mask.png` dilated by 1 px, else
+/// [`silhouette`]), to test the reconstruction alone.
+pub fn truth_masks(cap: &Capture) -> Result<TruthMasks, ReconError> {
+    if cap.gt.shadows.is_empty() {
+        return Err(ReconError::Input(format!("{}: no gt/shadow/ masks", cap.root.display())));
+    }
+    let masks = load_masks(&cap.gt.shadows)?;
+    let silhouette = match cap.gt.mask.as_deref() {
+        Some(m) => silhouette_from(cap, Some(m), 1)?,
+        None => silhouette(cap, 2)?,
+    };
+    Ok(TruthMasks { masks, silhouette })
 }
 
 /// The `lights/` photos in linear light for the shading cue: decoded by the capture's

@@ -38,12 +38,16 @@ pub struct Calibration {
     pub warnings: Vec<String>,
 }
 
-/// `calibration.json`: the facts `eval` reads (camera, ground, lights) and the rest.
+/// `calibration.json`: the facts `eval` reads (camera, ground, lights) and the rest. The one
+/// `umbra calibrate CAPTURE -o OUT` writes ([`crate::calib::report::calibration_json`]) reads
+/// too: it has no `sources`, and its `notes` are the warnings.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 struct CalibrationJson {
     #[serde(flatten)]
     facts: CalibrationFile,
+    #[serde(default)]
     sources: CalibSources,
+    #[serde(default, alias = "notes")]
     warnings: Vec<String>,
     #[serde(default)]
     intrinsics: Option<IntrinsicsReport>,

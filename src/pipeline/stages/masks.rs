@@ -7,6 +7,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::capture::config::Encoding;
+use crate::capture::masks::MaskOptions;
 use crate::capture::{image_io, Capture};
 use crate::pipeline::{report, stage_err, PipelineError, Stage};
 use crate::rig::Rig;
@@ -45,13 +46,32 @@ struct MasksJson {
 /// Mask stage: `masks/` when the capture gives them (used as they are), else the lights/
 /// images thresholded against the calibrated rig's expected irradiance
 /// ([`crate::capture::masks::threshold`]), with a confidence per pixel. The silhouette comes
-/// from [`crate::capture::masks::silhouette`].
+/// from [`crate::capture::masks::silhouette`]. Without a rig only a capture with no `[board]`
+/// is thresholded (by the no-geometry split of each photo); a checkerboard is refused, since
+/// its black squares would pass for shadows.
 pub fn masks(cap: &Capture, rig: Option<&Rig>) -> Result<MaskSet, PipelineError> {
+    masks_with(cap, rig, &MaskOptions::default()).map(|(m, _)| m)
+}
+
+/// [`masks`] with other [`MaskOptions`]; also returns each light's ratio threshold (`None`
+/// for given masks).
+pub fn masks_with(
+    cap: &Capture,
+    rig: Option<&Rig>,
+    opts: &MaskOptions,
+) -> Result<(MaskSet, Vec<Option<f32>>), PipelineError> {
     let st = Stage::Masks;
-    let obs = crate::capture::masks::threshold(cap, rig, &crate::capture::masks::MaskOptions::default())
+    if rig.is_none() && cap.masks.is_empty() && cap.config.board.is_some() {
+        return Err(stage_err(
+            st,
+            &cap.root.join("capture.toml"),
+            "a capture with a [board] is thresholded against the calibrated rig; none was given",
+        ));
+    }
+    let obs = crate::capture::masks::threshold(cap, rig, opts)
         .map_err(|e| stage_err(st, &cap.root.join("lights"), e))?;
     let source = if cap.masks.is_empty() { "thresholded" } else { "masks/" };
-    Ok(MaskSet {
+    let set = MaskSet {
         names: cap.lights.iter().map(|l| l.name.clone()).collect(),
         width: obs.width,
         height: obs.height,
@@ -60,7 +80,19 @@ pub fn masks(cap: &Capture, rig: Option<&Rig>) -> Result<MaskSet, PipelineError>
         silhouette: obs.silhouette,
         source: source.into(),
         warnings: Vec::new(),
-    })
+    };
+    Ok((set, obs.thresholds))
+}
+
+/// True when [`masks`] splits each photo by intensity alone (no ground plane to predict the
+/// lit signal): masks are thresholded, and the rig has no ground plane or, without a rig, the
+/// capture has no `[board]`.
+pub fn no_geometry_split(cap: &Capture, rig: Option<&Rig>) -> bool {
+    cap.masks.is_empty()
+        && match rig {
+            Some(r) => matches!(r.ground, crate::rig::Ground::None),
+            None => cap.config.board.is_none(),
+        }
 }
 
 /// Writes `masks/<name>.png` (8 bit, 255 lit), `silhouette.png`, `masks.json` and the

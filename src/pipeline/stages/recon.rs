@@ -1,6 +1,6 @@
 //! The reconstruction stage: [`reconstruct`] (the SDF from the rig and the masks, with
-//! cancelling, checkpoints and resuming) and [`write_reconstruction`] for `sdf.bin`,
-//! `sdf_carved.bin` and `recon_log.csv`.
+//! cancelling, checkpoints and resuming as [`Resume`] says) and [`write_reconstruction`] for
+//! `sdf.bin`, `sdf_carved.bin`, `recon_log.csv` and `recon.json`.
 
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
@@ -11,12 +11,27 @@ use crate::recon::shading::ShadingImages;
 use crate::recon::{LogRow, ReconConfig, ReconInput, ReconOutput};
 use crate::rig::Rig;
 
-/// Reconstruction stage. When `cancel` is set it stops at the next checkpointable step,
-/// writes the checkpoint to `checkpoint` and returns [`PipelineError::Cancelled`]; a later
-/// call with the same inputs and settings resumes from that file and ends with the same
-/// result as an uninterrupted run. A checkpoint is also written every
-/// [`Progress::checkpoint_every`] steps (50 unless the progress says otherwise) and handed to
-/// [`Progress::recon_checkpoint`].
+/// What [`reconstruct`] does with the checkpoint file it is given.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Resume {
+    /// Resume from it when it is there, readable and from the same settings and inputs; else
+    /// start over (`umbra run`).
+    #[default]
+    IfValid,
+    /// Resume from it; a missing or unreadable file, or one from other settings or inputs, is
+    /// an error (`umbra recon --resume`).
+    Required,
+    /// Start over whatever the file holds (`umbra recon`); it is overwritten by the new
+    /// checkpoints.
+    Never,
+}
+
+/// Reconstruction stage. Checkpoints are written to `checkpoint` about every
+/// [`Progress::checkpoint_every`] steps (50 unless the progress says otherwise; 0: never) and
+/// handed to [`Progress::recon_checkpoint`]; `resume` says whether the run starts from that
+/// file. When `cancel` is set it stops at the next checkpointable step, writes the checkpoint
+/// and returns [`PipelineError::Cancelled`]; a later call that resumes from that file ends
+/// with the same result as an uninterrupted run. The file is removed when the run finishes.
 pub fn reconstruct(
     rig: &Rig,
     masks: &MaskSet,
@@ -24,6 +39,7 @@ pub fn reconstruct(
     cfg: &ReconConfig,
     cancel: &AtomicBool,
     checkpoint: &Path,
+    resume: Resume,
     progress: &mut dyn Progress,
 ) -> Result<ReconOutput, PipelineError> {
     use crate::recon::checkpoint::Checkpoint;
@@ -37,12 +53,20 @@ pub fn reconstruct(
         silhouette: masks.silhouette.clone(),
         shading,
     };
-    // A checkpoint from other settings or inputs is ignored (it fails the config check or the
-    // grid check) rather than trusted.
-    let resume = std::fs::read(checkpoint)
-        .ok()
-        .and_then(|b| Checkpoint::from_bytes(&b).ok())
-        .filter(|ck| ck.config == *cfg);
+    let mode = resume;
+    let resume = match mode {
+        // A checkpoint from other settings or inputs is ignored (it fails the config check or
+        // the grid check) rather than trusted.
+        Resume::IfValid => std::fs::read(checkpoint)
+            .ok()
+            .and_then(|b| Checkpoint::from_bytes(&b).ok())
+            .filter(|ck| ck.config == *cfg),
+        Resume::Required => {
+            let bytes = std::fs::read(checkpoint).map_err(|e| stage_err(st, checkpoint, e))?;
+            Some(Checkpoint::from_bytes(&bytes).map_err(|e| stage_err(st, checkpoint, e))?)
+        }
+        Resume::Never => None,
+    };
     let every = progress.checkpoint_every();
     // Both callbacks report to `progress`, never at the same time.
     let progress = std::cell::RefCell::new(progress);
@@ -60,7 +84,7 @@ pub fn reconstruct(
         on_checkpoint: Some(&mut save),
     };
     let outcome = match crate::recon::reconstruct_with(&input, cfg, control, &mut progress) {
-        Err(crate::recon::ReconError::Resume(_)) if resume.is_some() => {
+        Err(crate::recon::ReconError::Resume(_)) if resume.is_some() && mode == Resume::IfValid => {
             let _ = std::fs::remove_file(checkpoint);
             let control = crate::recon::Control {
                 cancel: Some(cancel),
@@ -72,7 +96,10 @@ pub fn reconstruct(
         }
         r => r,
     }
-    .map_err(|e| stage_err(st, Path::new("sdf.bin"), e))?;
+    .map_err(|e| match e {
+        crate::recon::ReconError::Resume(_) => stage_err(st, checkpoint, e),
+        e => stage_err(st, Path::new("sdf.bin"), e),
+    })?;
     match outcome {
         crate::recon::Outcome::Done(out) => {
             let _ = std::fs::remove_file(checkpoint);
