@@ -96,6 +96,12 @@ pub struct RigFile {
     pub r: [[f64; 3]; 3],
     /// World-to-camera translation, metres.
     pub t: [f64; 3],
+    /// The rotation as the unit quaternion `[i, j, k, w]` it is held as, so that the pose reads
+    /// back bit for bit (`R` read back and orthonormalised moves it by about 1e-16, which
+    /// changes later stages' results). Used only while `R` is the matrix it gives, so an edited
+    /// `R` wins; files without it read `R`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub quaternion: Option<[f64; 4]>,
     /// Whether the world frame is the board frame.
     pub has_board: bool,
     /// Ground plane.
@@ -109,10 +115,12 @@ pub struct RigFile {
 impl From<&Rig> for RigFile {
     fn from(r: &Rig) -> Self {
         let (rot, t) = crate::geom::pose_to_rt(&r.cam_from_world);
+        let q = r.cam_from_world.rotation.coords;
         RigFile {
             camera: r.camera.clone(),
             r: rot,
             t,
+            quaternion: Some([q.x, q.y, q.z, q.w]),
             has_board: r.has_board,
             ground: r.ground,
             lights: r.lights.clone(),
@@ -125,11 +133,27 @@ impl From<&RigFile> for Rig {
     fn from(f: &RigFile) -> Self {
         Rig {
             camera: f.camera.clone(),
-            cam_from_world: crate::geom::pose_from_rt(&f.r, &f.t),
+            cam_from_world: f.pose(),
             has_board: f.has_board,
             ground: f.ground,
             lights: f.lights.clone(),
             bound: f.bound,
+        }
+    }
+}
+
+impl RigFile {
+    /// The world-to-camera pose: the quaternion when `R` is its matrix, else `R` made a
+    /// rotation ([`crate::geom::pose_from_rt`]).
+    pub fn pose(&self) -> Pose {
+        let from_r = || crate::geom::pose_from_rt(&self.r, &self.t);
+        let Some([i, j, k, w]) = self.quaternion else { return from_r() };
+        let q = nalgebra::UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(w, i, j, k));
+        let pose = Pose::from_parts(nalgebra::Translation3::new(self.t[0], self.t[1], self.t[2]), q);
+        if crate::geom::pose_to_rt(&pose).0 == self.r {
+            pose
+        } else {
+            from_r()
         }
     }
 }

@@ -222,3 +222,57 @@ fn testing_options_say_so() {
     }
     assert!(flag_help(&help("masks"), "--truth-rig").contains("for testing"));
 }
+
+#[test]
+fn chain_equals_run_at_draft_settings() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cap = capture_without_truth(tmp.path());
+    let (chain, run) = (tmp.path().join("chain"), tmp.path().join("run"));
+    umbra(&[&"calibrate", &cap, &"-o", &chain]);
+    umbra(&[&"masks", &cap, &"-o", &chain]);
+    // The draft preset's reconstruction settings (pipeline::Quality::Draft with a ground plane).
+    let args: [&dyn AsRef<std::ffi::OsStr>; 11] = [
+        &"recon",
+        &cap,
+        &"-o",
+        &chain,
+        &"--levels",
+        &"32,64",
+        &"--steps",
+        &"30,30",
+        &"--set",
+        &"batch=8192",
+        &"-q",
+    ];
+    umbra(&args);
+    umbra(&[&"run", &cap, &"-o", &run, &"--quality", &"draft", &"-q"]);
+    for f in [
+        "rig.json",
+        "masks/000.png",
+        "masks/012.png",
+        "masks/012_confidence.png",
+        "sdf.bin",
+        "sdf_carved.bin",
+    ] {
+        let (a, b) = (std::fs::read(chain.join(f)).unwrap(), std::fs::read(run.join(f)).unwrap());
+        assert!(a == b, "{f} differs between the stage commands and umbra run");
+    }
+}
+
+#[test]
+fn rig_json_reads_back_bit_for_bit() {
+    let cap = umbra::capture::Capture::load(Path::new(FIXTURE)).unwrap();
+    let c = umbra::pipeline::calibrate(&cap).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    umbra::pipeline::write_calibration(&c, tmp.path()).unwrap();
+    let back = umbra::pipeline::read_calibration(tmp.path()).unwrap();
+    assert!(back.rig == c.rig, "{:?}\n{:?}", back.rig, c.rig);
+    // An edited R wins over the quaternion it no longer matches.
+    let p = tmp.path().join("rig.json");
+    let mut f: umbra::rig::RigFile = serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+    let turn = nalgebra::Rotation3::from_axis_angle(&nalgebra::Vector3::z_axis(), 0.1);
+    let r = turn.matrix() * nalgebra::Matrix3::from_fn(|i, j| f.r[i][j]);
+    f.r = std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)]));
+    let edited = umbra::rig::Rig::from(&f);
+    assert!(edited.cam_from_world == umbra::geom::pose_from_rt(&f.r, &f.t));
+}
