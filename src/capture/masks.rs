@@ -167,12 +167,28 @@ pub fn threshold(
         });
     }
 
+    let no_geometry = match rig {
+        Some(r) => matches!(r.ground, Ground::None),
+        None => cap.config.board.is_none(),
+    };
     let paths: Vec<&std::path::Path> = cap.lights.iter().map(|l| l.path.as_path()).collect();
-    let raw = load_grey_all(cap, &paths)?;
-    let dark = match &cap.dark {
+    let mut raw = load_grey_all(cap, &paths)?;
+    let mut dark = match &cap.dark {
         Some(p) => Some(cap.load_grey(p)?.data),
         None => None,
     };
+    // The geometry-free split and its silhouette (`floor_split`, FLOOR_LOG_EPS, FLOOR_FRACTION,
+    // the speck size) were measured on DeepShadow's photos passed through the sRGB curve
+    // (worst light 0.996 cactus, 0.986 sine_surface); read as the linear values they are, the
+    // same constants gave 0.987 and 0.840. So that split works on the curve's contrast
+    // whatever the encoding.
+    if no_geometry && cap.config.encoding == crate::capture::config::Encoding::Linear {
+        let curve = crate::capture::image_io::srgb_to_linear;
+        raw.par_iter_mut().for_each(|l| l.iter_mut().for_each(|v| *v = curve(*v)));
+        if let Some(d) = dark.as_mut() {
+            d.iter_mut().for_each(|v| *v = curve(*v));
+        }
+    }
     // The silhouette reuses the decoded photos (decoding is most of the time).
     let sil = silhouette_from(cap, opts, Some((&raw, dark.as_deref())))?;
     let intensity: Vec<Vec<f32>> = raw
@@ -188,10 +204,6 @@ pub fn threshold(
     // split into its dark (shadow) and bright classes (see `floor_split`). DeepShadow imports
     // carry a bound: the bound-based candidates gave 0.75 / 0.93 worst agreement there
     // against 0.986 / 0.996 for the split.
-    let no_geometry = match rig {
-        Some(r) => matches!(r.ground, Ground::None),
-        None => cap.config.board.is_none(),
-    };
     if no_geometry {
         let speck = opts.speck_px.max(npix / FLOOR_SPECK_DIV);
         let per_light: Vec<(Vec<f32>, Vec<f32>, f32)> = intensity

@@ -564,7 +564,7 @@ figure{{margin:0}} figcaption{{font-size:12px;color:#555}} img{{image-rendering:
             p[2]
         );
     }
-    h += "</table></div><p style='font-size:12px'>Light and pose uncertainties: not available until the rig calibration stage lands.</p>";
+    h += "</table></div><p style='font-size:12px'>Each light's uncertainty (sigma) is in calibration.json.</p>";
     // Masks.
     if let Some(uri) = file_uri(&out.join("masks_overlay.png")) {
         let _ = write!(

@@ -53,8 +53,8 @@ struct CalibrationJson {
     intrinsics: Option<IntrinsicsReport>,
 }
 
-/// Calibration stage: intrinsics, ground plane and lights (see the module doc for the
-/// stand-ins used until the rig calibration lands).
+/// Calibration stage: intrinsics, ground plane and lights, each from what the capture gives
+/// (see the module doc for the order of precedence).
 pub fn calibrate(cap: &Capture) -> Result<Calibration, PipelineError> {
     let st = Stage::Calibration;
     let toml = cap.root.join("capture.toml");
