@@ -53,8 +53,8 @@ struct CalibrationJson {
     intrinsics: Option<IntrinsicsReport>,
 }
 
-/// Calibration stage: intrinsics, ground plane and lights, each from what the capture gives
-/// (see the module doc for the order of precedence).
+/// Calibration stage: intrinsics, ground plane and lights from the rig calibration, or from
+/// `gt/truth.json` when it fails (the module doc).
 pub fn calibrate(cap: &Capture) -> Result<Calibration, PipelineError> {
     let st = Stage::Calibration;
     let toml = cap.root.join("capture.toml");
