@@ -97,15 +97,7 @@ fn interrupted_run_resumes_to_the_same_grid() {
     let full = recon::reconstruct(&inp, &cfg, |_, _, _| {}).unwrap();
 
     // Cancel during the second level; the run stops at the next checkpointable step.
-    let cancel = AtomicBool::new(false);
-    let control = Control { cancel: Some(&cancel), ..Control::default() };
-    let outcome = recon::reconstruct_with(&inp, &cfg, control, |step, _, _| {
-        if step == 24 {
-            cancel.store(true, Ordering::Relaxed);
-        }
-    })
-    .unwrap();
-    let Outcome::Cancelled(ck) = outcome else { panic!("the run should have been cancelled") };
+    let ck = cancelled_at(&inp, &cfg, 24);
     assert_eq!((ck.level, ck.step_in_level, ck.global_step), (1, 10, 30));
     // Through the file format, as a real resume would read it.
     let ck = Checkpoint::from_bytes(&ck.to_bytes()).unwrap();
@@ -127,6 +119,23 @@ fn interrupted_run_resumes_to_the_same_grid() {
         recon::reconstruct_with(&inp, &other, control, |_, _, _| {}),
         Err(recon::ReconError::Resume(_))
     ));
+}
+
+/// The checkpoint of a run whose cancel flag is set after global step `step` (the run stops
+/// at the next checkpointable step).
+fn cancelled_at(inp: &recon::ReconInput, cfg: &ReconConfig, step: usize) -> Checkpoint {
+    let cancel = AtomicBool::new(false);
+    let control = Control { cancel: Some(&cancel), ..Control::default() };
+    let outcome = recon::reconstruct_with(inp, cfg, control, |s, _, _| {
+        if s == step {
+            cancel.store(true, Ordering::Relaxed);
+        }
+    })
+    .unwrap();
+    match outcome {
+        Outcome::Cancelled(ck) => *ck,
+        Outcome::Done(_) => panic!("the run should have been cancelled"),
+    }
 }
 
 fn resumed_checkpoint(inp: &recon::ReconInput, cfg: &ReconConfig) -> Checkpoint {
@@ -195,15 +204,7 @@ fn interrupted_shading_run_resumes_to_the_same_grid() {
         ReconConfig { levels: vec![32, 48], steps: vec![20, 20], batch: 2048, ..ReconConfig::default() };
     let full = recon::reconstruct(&inp, &cfg, |_, _, _| {}).unwrap();
     assert!(full.cues.shading);
-    let cancel = AtomicBool::new(false);
-    let control = Control { cancel: Some(&cancel), ..Control::default() };
-    let outcome = recon::reconstruct_with(&inp, &cfg, control, |step, _, _| {
-        if step == 24 {
-            cancel.store(true, Ordering::Relaxed);
-        }
-    })
-    .unwrap();
-    let Outcome::Cancelled(ck) = outcome else { panic!("the run should have been cancelled") };
+    let ck = cancelled_at(&inp, &cfg, 24);
     let ck = Checkpoint::from_bytes(&ck.to_bytes()).unwrap();
     assert_eq!(ck.cues, full.cues);
     let control = Control { resume: Some(ck), ..Control::default() };

@@ -63,11 +63,7 @@ pub(crate) fn check_fit(
     mut cues: CueReport,
 ) -> CueReport {
     let Some(images) = lin.shading.as_ref() else { return cues };
-    let fit = FitSettings {
-        normal: cfg.shading_normal,
-        robust: cfg.shading_robust,
-        min_intensity: 3.0 * images.noise,
-    };
+    let fit = FitSettings::new(cfg, Some(images));
     let pixels = shading::shading_pixels(hit_list, images, fit.min_intensity);
     let stride = pixels.len().div_ceil(CHECK_PIXELS).max(1);
     let op = Opacity {

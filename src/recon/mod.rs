@@ -218,11 +218,7 @@ pub fn reconstruct_with(
             cues = cues::check_fit(&g, lin, &hit_list, &lights_world, cfg, cues);
         }
         let shading_on = cues.shading && level >= cfg.shading_from_level;
-        let shading_fit = shading::FitSettings {
-            normal: cfg.shading_normal,
-            robust: cfg.shading_robust,
-            min_intensity: lin.shading.as_ref().map_or(0.0, |s| 3.0 * s.noise),
-        };
+        let shading_fit = shading::FitSettings::new(cfg, lin.shading.as_ref());
         let mut shade_px: Vec<u32> = Vec::new();
         let mut adam = Adam::new(g.values.len());
         let mut first_step = 0;

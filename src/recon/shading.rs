@@ -131,6 +131,18 @@ pub(crate) struct FitSettings {
     pub min_intensity: f32,
 }
 
+impl FitSettings {
+    /// The settings of `cfg` for `images` (intensities under three times their noise are
+    /// left out; without photos, nothing is).
+    pub(crate) fn new(cfg: &super::ReconConfig, images: Option<&ShadingImages>) -> Self {
+        FitSettings {
+            normal: cfg.shading_normal,
+            robust: cfg.shading_robust,
+            min_intensity: images.map_or(0.0, |s| 3.0 * s.noise),
+        }
+    }
+}
+
 /// One light's part of a pixel's fit.
 #[derive(Clone, Copy, Debug)]
 struct Term {
