@@ -71,6 +71,63 @@ pub struct Args {
     /// Replace the capture files in a non-empty output folder.
     #[arg(long)]
     pub force: bool,
+    /// Camera and file layout: `rig` (a capture folder: camera at 45 degrees over a board) or
+    /// `deepshadow` (DeepShadow's folder format and geometry: a camera one unit above the
+    /// scene looking down, lights at `--light-distance`; read it with `umbra import
+    /// deepshadow`). The DeepShadow layout renders the validation scenes (`relief`, `terrain`,
+    /// `sine`, `objects`, `stems`, `blob`, `loaves`, `petals`, `arches`, `figures`) and uses
+    /// `--size` (its width), `--lights`, `--seed`, `--noise`, `--elevation`, `--light-distance`.
+    #[arg(long, value_enum, default_value_t = Layout::Rig)]
+    pub layout: Layout,
+    /// DeepShadow layout: light elevations above the floor, degrees, LO,HI.
+    #[arg(long, value_parser = parse_pair, allow_hyphen_values = true, default_value = "10,56")]
+    pub elevation: [f64; 2],
+    /// DeepShadow layout: light distances from the scene centre, DeepShadow units, LO,HI.
+    #[arg(long, value_parser = parse_pair, default_value = "10,40")]
+    pub light_distance: [f64; 2],
+}
+
+/// Camera and file layout of `umbra synth`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Layout {
+    /// A capture folder of the tabletop rig.
+    Rig,
+    /// DeepShadow's folder format and geometry.
+    Deepshadow,
+}
+
+fn parse_pair(s: &str) -> Result<[f64; 2], String> {
+    let (a, b) = s.split_once(',').ok_or_else(|| format!("`{s}`: expected LO,HI"))?;
+    let p = |v: &str| v.trim().parse::<f64>().map_err(|e| format!("`{s}`: {e}"));
+    Ok([p(a)?, p(b)?])
+}
+
+fn run_deepshadow(a: &Args) -> Result<()> {
+    use clap::ValueEnum;
+    use umbra::synth::deepshadow::{write_deepshadow, DeepShadowOptions};
+    use umbra::synth::valset::ValScene;
+    let scene = ValScene::from_str(&a.scene, true).map_err(|_| {
+        let names: Vec<String> =
+            ValScene::value_variants().iter().filter_map(|v| v.to_possible_value()).map(|v| v.get_name().to_string()).collect();
+        anyhow::anyhow!("`{}`: not a scene of the DeepShadow layout (one of {})", a.scene, names.join(", "))
+    })?;
+    if a.output.exists() && std::fs::read_dir(&a.output).map(|mut d| d.next().is_some()).unwrap_or(false) && !a.force {
+        bail!("{}: the output folder is not empty (use --force to write into it)", a.output.display());
+    }
+    let o = DeepShadowOptions {
+        scene,
+        size: a.size.0,
+        lights: a.lights,
+        seed: a.seed,
+        noise: a.noise,
+        elevation_deg: a.elevation,
+        distance: a.light_distance,
+        ..DeepShadowOptions::default()
+    };
+    let start = Instant::now();
+    let n = write_deepshadow(&o, &a.output).with_context(|| format!("umbra synth {} --layout deepshadow", a.scene))?;
+    println!("{}: {} lights ({} x {}, DeepShadow layout) in {:.2} s", a.output.display(), n, o.size, o.size, start.elapsed().as_secs_f64());
+    Ok(())
 }
 
 fn parse_size(s: &str) -> Result<(u32, u32), String> {
@@ -129,6 +186,9 @@ fn prepare_output(dir: &Path, force: bool) -> Result<()> {
 }
 
 pub fn run(a: Args) -> Result<()> {
+    if a.layout == Layout::Deepshadow {
+        return run_deepshadow(&a);
+    }
     let opts = SynthOptions {
         scene: SceneKind::parse(&a.scene),
         keep_obj_coords: a.keep_obj_coords,

@@ -29,8 +29,10 @@
 //! point faces the light (n.l > 0) and nothing blocks the segment to it.
 
 pub mod bvh;
+pub mod deepshadow;
 pub mod render;
 pub mod scenes;
+pub mod valset;
 
 use std::path::{Path, PathBuf};
 

@@ -255,7 +255,7 @@ fn chair() -> Mesh {
 }
 
 /// Subdivided icosahedron on the unit sphere.
-fn icosphere(levels: u32) -> Mesh {
+pub(crate) fn icosphere(levels: u32) -> Mesh {
     let t = (1.0 + 5f64.sqrt()) / 2.0;
     let mut pos: Vec<V3> = [
         [-1.0, t, 0.0],
@@ -318,7 +318,7 @@ fn icosphere(levels: u32) -> Mesh {
 
 /// A closed tube of radius `r` along a closed curve given by `frame(s)` for s in [0, 1):
 /// returns (centre, unit tangent, a unit vector not parallel to the tangent).
-fn tube(n_along: usize, n_around: usize, r: f64, frame: impl Fn(f64) -> (V3, V3, V3)) -> Mesh {
+pub(crate) fn tube(n_along: usize, n_around: usize, r: f64, frame: impl Fn(f64) -> (V3, V3, V3)) -> Mesh {
     let mut positions = Vec::with_capacity(n_along * n_around);
     for i in 0..n_along {
         let (c, tng, hint) = frame(i as f64 / n_along as f64);
