@@ -164,7 +164,8 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         write_truth_rig(&rig, &a.out)?;
     }
     let field = umbra::export::marching::Field::new(&out.grid, umbra::export::clip_for(&rig));
-    let maps = umbra::export::maps::render_maps(&field, &rig);
+    let mut maps = umbra::export::maps::render_maps(&field, &rig);
+    maps.confidence = Some(out.confidence.values.clone());
     umbra::export::maps::write_maps(&maps, &a.out)?;
     eprintln!("recon: {}", out.cues.reason);
     if let Some(last) = out.log.last() {

@@ -114,6 +114,12 @@ pub struct DepthMetrics {
     pub nmze: f64,
     /// The pixels nMZE is taken over.
     pub nmze_over: NmzeRegion,
+    /// False surface: pixels with an estimated depth outside the true object mask, as a share
+    /// of the mask's pixels. Only where the estimate's depth map holds the object alone (a
+    /// known ground, [`NmzeRegion::ObjectMask`]): there a depth outside the mask is a surface
+    /// that is not there, such as a skin grown on the board.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub false_area: Option<f64>,
 }
 
 /// The pixels nMZE is taken over.
@@ -144,6 +150,13 @@ fn estimate_is_object_only(est: &Map, gt: &Map, mask: &[bool]) -> bool {
         }
     }
     gt_out > 0 && (both_out as f64) < COVERS_VIEW * gt_out as f64
+}
+
+/// Pixels of `est` with a depth outside `mask`, over the pixels of `mask`.
+fn false_area(est: &Map, mask: &[bool]) -> f64 {
+    let outside = est.data.iter().zip(mask).filter(|(e, m)| !**m && metrics::depth_valid(**e)).count();
+    let inside = mask.iter().filter(|m| **m).count();
+    outside as f64 / inside.max(1) as f64
 }
 
 /// `map` with the pixels outside `mask` set to no depth.
@@ -388,7 +401,11 @@ pub fn evaluate(out_dir: &Path, gt: &GroundTruthFiles, opts: &EvalOptions) -> Re
                 _ => metrics::nmze(&ed, gd)?,
             };
             let nmze_over = if object_only { NmzeRegion::ObjectMask } else { NmzeRegion::AllPixels };
-            m.depth = Some(DepthMetrics { l1, l1_icp, nmze, nmze_over });
+            let false_area = match (object_only, mask) {
+                (true, Some(mk)) => Some(false_area(&ed, mk)),
+                _ => None,
+            };
+            m.depth = Some(DepthMetrics { l1, l1_icp, nmze, nmze_over, false_area });
         }
         (None, _) => m.skipped.push("depth: no gt/depth.exr".into()),
         (_, false) => m.skipped.push(format!("depth: no {}", est_depth.display())),

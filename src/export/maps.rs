@@ -47,6 +47,9 @@ pub struct Maps {
     pub depth_m: Vec<f32>,
     /// Unit normal, camera frame; zero where no surface.
     pub normal_cam: Vec<[f32; 3]>,
+    /// How firmly the shadows held each pixel's surface, 0 to 1 (the reconstruction's
+    /// `confidence.png`), written as `depth.exr`'s channel `confidence` when known.
+    pub confidence: Option<Vec<f32>>,
 }
 
 /// Renders depth and normal maps of the rig's camera view of `field`.
@@ -87,6 +90,7 @@ pub fn render_maps(field: &Field, rig: &Rig) -> Maps {
         height: h,
         depth_m: pixels.iter().map(|p| p.0).collect(),
         normal_cam: pixels.iter().map(|p| p.1).collect(),
+        confidence: None,
     }
 }
 
@@ -225,12 +229,16 @@ fn trace(
     None
 }
 
-/// Writes `depth.exr` (channel `Z`), `normal.exr` (`R`, `G`, `B` = x, y, z) and the previews
-/// `depth.png` and `normal.png` into `dir`; returns the paths written.
+/// Writes `depth.exr` (channel `Z`, and `confidence` when the maps have it), `normal.exr`
+/// (`R`, `G`, `B` = x, y, z) and the previews `depth.png` and `normal.png` into `dir`; returns
+/// the paths written.
 pub fn write_maps(maps: &Maps, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
     let (w, h) = (maps.width, maps.height);
     let depth = dir.join("depth.exr");
-    write_exr(&depth, w, h, &["Z"], &[&maps.depth_m])?;
+    match maps.confidence.as_deref().filter(|c| c.len() == maps.depth_m.len()) {
+        Some(c) => write_exr(&depth, w, h, &["Z", "confidence"], &[&maps.depth_m, c])?,
+        None => write_exr(&depth, w, h, &["Z"], &[&maps.depth_m])?,
+    }
     let chan = |a: usize| maps.normal_cam.iter().map(|n| n[a]).collect::<Vec<f32>>();
     let (nx, ny, nz) = (chan(0), chan(1), chan(2));
     let normal = dir.join("normal.exr");

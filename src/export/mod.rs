@@ -250,7 +250,23 @@ pub fn write_all(
     }
     let t1 = Instant::now();
     if opts.maps {
-        let m = maps::render_maps(&Field::new(grid, clip), rig);
+        let mut m = maps::render_maps(&Field::new(grid, clip), rig);
+        // The reconstruction's confidence, when it wrote one at the maps' size.
+        let conf_path = out_dir.join(crate::recon::confidence::CONFIDENCE_PNG);
+        if conf_path.is_file() {
+            match crate::recon::confidence::ConfidenceMap::read_png(&conf_path) {
+                Ok(c) if (c.width, c.height) == (m.width, m.height) => m.confidence = Some(c.values),
+                Ok(c) => tracing::warn!(
+                    "{}: {}x{}, the maps are {}x{}; depth.exr gets no confidence channel",
+                    conf_path.display(),
+                    c.width,
+                    c.height,
+                    m.width,
+                    m.height
+                ),
+                Err(e) => tracing::warn!("{e}; depth.exr gets no confidence channel"),
+            }
+        }
         files.extend(maps::write_maps(&m, out_dir).map_err(io(out_dir))?);
     }
     let maps_seconds = t1.elapsed().as_secs_f64();

@@ -14,7 +14,9 @@
 
 pub mod carve;
 pub mod checkpoint;
+pub mod confidence;
 mod cues;
+mod fill;
 pub mod floor;
 pub mod grid;
 mod hits;
@@ -185,6 +187,16 @@ pub fn reconstruct_with(
         // Without ground, the floor seen by the previous level becomes a learned plane
         // (`floor`). Not on a resumed level: its Adam state is for the grid as saved.
         let mut plane: Option<floor::PlaneParams> = None;
+        if level > 0 && resumed.is_none() && cfg.fill_unheld && !world_ground(&input.rig) {
+            if let Some((filled, st)) = fill::fill_unheld(&g, input) {
+                tracing::info!(
+                    "level {level}: {} pixels no shadow holds filled from {} held ones",
+                    st.filled,
+                    st.held
+                );
+                g = filled;
+            }
+        }
         if level > 0 && resumed.is_none() && cfg.floor_plane && !world_ground(&input.rig) {
             let (cam_full, rays_full) = camera_rays(input);
             if let Some(mut fl) = find_floor_of(&g, input, (&cam_full, &rays_full), &bound, cfg) {
@@ -389,5 +401,6 @@ pub fn reconstruct_with(
     }
     let grid = grid.ok_or_else(|| ReconError::Input("no level ran".into()))?;
     let carved = carved_finest.unwrap_or_else(|| grid.clone());
-    Ok(Outcome::Done(Box::new(ReconOutput { grid, carved, log, cues })))
+    let confidence = confidence::shadow_confidence(&grid, input);
+    Ok(Outcome::Done(Box::new(ReconOutput { grid, carved, log, cues, confidence })))
 }

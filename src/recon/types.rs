@@ -146,6 +146,10 @@ pub struct ReconConfig {
     /// normal. Either way the tilt is learned only when this is off.
     #[serde(default = "default_true")]
     pub floor_view_normal: bool,
+    /// Without a ground plane: before each level after the first, give the pixels no shadow
+    /// holds the membrane of the held ones' depths ([`super::fill`]).
+    #[serde(default)]
+    pub fill_unheld: bool,
     /// The cues to fit.
     #[serde(default)]
     pub cues: Cues,
@@ -236,6 +240,7 @@ impl Default for ReconConfig {
             floor_min_share: default_floor_share(),
             floor_lr: default_floor_lr(),
             floor_view_normal: true,
+            fill_unheld: false,
             cues: Cues::Auto,
             w_shading: default_w_shading(),
             shading_pixels: default_shading_pixels(),
@@ -292,6 +297,9 @@ pub struct ReconOutput {
     pub log: Vec<LogRow>,
     /// Which cues were fitted, and why.
     pub cues: CueReport,
+    /// Per pixel of the masks: how firmly the shadows hold the final surface there, 0 to 1
+    /// ([`super::confidence::shadow_confidence`]).
+    pub confidence: super::confidence::ConfidenceMap,
 }
 
 /// Which cues a run fitted, and why.

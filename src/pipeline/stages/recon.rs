@@ -109,14 +109,16 @@ pub fn reconstruct(
     }
 }
 
-/// Writes `sdf.bin`, `sdf_carved.bin`, `recon_log.csv` and `recon.json` (which cues were
-/// fitted, and why); returns their names.
+/// Writes `sdf.bin`, `sdf_carved.bin`, `recon_log.csv`, `recon.json` (which cues were
+/// fitted, and why) and `confidence.png` (which pixels the shadows hold); returns their names.
 pub fn write_reconstruction(r: &ReconOutput, out: &Path) -> Result<Vec<String>, PipelineError> {
     let st = Stage::Reconstruction;
     for (name, g) in [("sdf.bin", &r.grid), ("sdf_carved.bin", &r.carved)] {
         let p = out.join(name);
         g.write(&p).map_err(|e| stage_err(st, &p, e))?;
     }
+    let p = out.join(crate::recon::confidence::CONFIDENCE_PNG);
+    r.confidence.write_png(&p).map_err(|e| stage_err(st, &p, e))?;
     let csv = crate::recon::log_csv(&r.log);
     let p = out.join("recon_log.csv");
     image_io::write_atomic(&p, csv.as_bytes()).map_err(|e| stage_err(st, &p, e))?;
@@ -124,5 +126,11 @@ pub fn write_reconstruction(r: &ReconOutput, out: &Path) -> Result<Vec<String>, 
     let text = serde_json::to_string_pretty(&serde_json::json!({ "cues": r.cues }))
         .map_err(|e| stage_err(st, &p, e))?;
     image_io::write_atomic(&p, text.as_bytes()).map_err(|e| stage_err(st, &p, e))?;
-    Ok(vec!["sdf.bin".into(), "sdf_carved.bin".into(), "recon_log.csv".into(), "recon.json".into()])
+    Ok(vec![
+        "sdf.bin".into(),
+        "sdf_carved.bin".into(),
+        "recon_log.csv".into(),
+        "recon.json".into(),
+        crate::recon::confidence::CONFIDENCE_PNG.into(),
+    ])
 }
