@@ -76,7 +76,10 @@ pub fn masks_with(
         width: obs.width,
         height: obs.height,
         masks: obs.masks,
-        confidence: Some(obs.confidence),
+        // A given mask's soft values are the lit share of the pixel (DeepShadow's anti-aliased
+        // edges), not doubt: weighting them by |2 v - 1| took the shadow edges out of the fit
+        // (cactus nMZE 0.0148 -> 0.0191, sine_surface 0.0256 -> 0.0365, shadows alone).
+        confidence: if cap.masks.is_empty() { Some(obs.confidence) } else { None },
         silhouette: obs.silhouette,
         source: source.into(),
         warnings: Vec::new(),
