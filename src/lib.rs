@@ -5,9 +5,12 @@
 //! umbra: shape from shadows for a tabletop rig.
 //!
 //! Data flows forward through one module per stage:
-//! [`capture`] (folders, images) -> [`calib`] (camera, ground, lights) -> masks (in
-//! [`capture::masks`]) -> [`recon`] (signed distance field) -> [`export`] (meshes, maps).
-//! [`synth`] renders capture folders with exact ground truth; [`eval`] scores results.
+//! [`capture`] (folders, images) -> [`calib`] (camera, ground, lights: the [`rig::Rig`]) ->
+//! [`masks`] (shadow masks) -> [`recon`] (signed distance field) -> [`export`] (meshes, maps)
+//! -> [`eval`] (scores against ground truth), run and cached by [`pipeline`]. Beneath them
+//! sit [`geom`], [`io`] (atomic writes), [`raster`] (image and grid operations), [`mesh`] and
+//! [`rng`]. [`synth`] renders capture folders with exact ground truth; [`bench`] runs the
+//! pipeline over captures. No module uses one later in this order (`tests/layering.rs`).
 //! Frames and units: `docs/conventions.md`.
 
 pub mod bench;
@@ -16,8 +19,11 @@ pub mod capture;
 pub mod eval;
 pub mod export;
 pub mod geom;
+pub mod io;
+pub mod masks;
 pub mod mesh;
 pub mod pipeline;
+pub mod raster;
 pub mod recon;
 pub mod rig;
 pub mod rng;

@@ -134,7 +134,7 @@ impl Mesh {
 
     /// Writes an OBJ file atomically.
     pub fn write_obj(&self, path: &Path) -> std::io::Result<()> {
-        crate::capture::image_io::write_atomic(path, self.to_obj().as_bytes())
+        crate::io::write_atomic(path, self.to_obj().as_bytes())
     }
 
     /// Axis-aligned bounds (min, max); `None` for an empty mesh.

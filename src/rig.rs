@@ -162,7 +162,7 @@ impl Rig {
     /// Writes `rig.json` atomically.
     pub fn write_json(&self, path: &std::path::Path) -> std::io::Result<()> {
         let text = serde_json::to_string_pretty(&RigFile::from(self)).map_err(std::io::Error::other)?;
-        crate::capture::image_io::write_atomic(path, text.as_bytes())
+        crate::io::write_atomic(path, text.as_bytes())
     }
 
     /// Reads `rig.json`.

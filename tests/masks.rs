@@ -3,8 +3,9 @@
 use std::path::Path;
 
 use umbra::capture::config::Encoding;
-use umbra::capture::masks::{otsu, remove_specks, score_light, score_silhouette, threshold, MaskOptions};
 use umbra::capture::{image_io, Capture};
+use umbra::masks::{score_light, score_silhouette, threshold, MaskOptions};
+use umbra::raster::{otsu, remove_specks};
 use umbra::recon::input::rig_from_truth;
 
 mod common;
@@ -73,7 +74,7 @@ fn rig_chair_path_traced() {
 #[test]
 fn chair_silhouette_misses_nothing() {
     let cap = Capture::load(Path::new("fixtures/chair")).unwrap();
-    let sil = umbra::capture::masks::silhouette(&cap, None).unwrap().unwrap();
+    let sil = umbra::capture::silhouette::silhouette(&cap).unwrap().unwrap();
     let truth: Vec<bool> = grey(cap.gt.mask.as_ref().unwrap()).iter().map(|&v| v >= 0.5).collect();
     let s = score_silhouette(&sil, &truth);
     // Measured: no object pixel missed; 6961 px marked for 3876 object px (the |scene - ground|

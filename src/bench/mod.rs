@@ -599,8 +599,7 @@ pub fn run(captures: &[PathBuf], opts: &BenchOptions) -> Result<Vec<SceneResult>
         for (label, run_opts) in runs {
             let r = bench_capture(&label, &capture, &opts.out.join(&label), &run_opts)?;
             let svg_path = opts.out.join(format!("{label}_error.svg"));
-            crate::capture::image_io::write_atomic(&svg_path, svg::error_plot(&r).as_bytes())
-                .map_err(io_err(&svg_path))?;
+            crate::io::write_atomic(&svg_path, svg::error_plot(&r).as_bytes()).map_err(io_err(&svg_path))?;
             results.push(r);
             // Written after every run, so a long bench leaves its results so far.
             write_outputs(&results, opts)?;
@@ -873,8 +872,8 @@ pub fn report_md(results: &[SceneResult], opts: &BenchOptions) -> String {
 
 fn write_outputs(results: &[SceneResult], opts: &BenchOptions) -> Result<(), BenchError> {
     let p = opts.out.join("results.csv");
-    crate::capture::image_io::write_atomic(&p, results_csv(results).as_bytes()).map_err(io_err(&p))?;
+    crate::io::write_atomic(&p, results_csv(results).as_bytes()).map_err(io_err(&p))?;
     let p = opts.out.join("report.md");
-    crate::capture::image_io::write_atomic(&p, report_md(results, opts).as_bytes()).map_err(io_err(&p))?;
+    crate::io::write_atomic(&p, report_md(results, opts).as_bytes()).map_err(io_err(&p))?;
     Ok(())
 }

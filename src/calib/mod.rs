@@ -43,6 +43,9 @@ pub enum CalibError {
     /// The solver did not reach a usable solution.
     #[error("calibration failed: {0}")]
     Solve(String),
+    /// Reading the capture (its ground truth).
+    #[error(transparent)]
+    Capture(#[from] crate::capture::CaptureError),
     /// Reading or writing a camera file.
     #[error("{path}: {msg}")]
     File {

@@ -5,9 +5,10 @@ use std::path::Path;
 use nalgebra::{Point3, Vector2, Vector3};
 use serde_json::{json, Value};
 
-use crate::capture::image_io::{linear_to_srgb, write_atomic, write_png8};
+use crate::capture::image_io::{linear_to_srgb, write_png8};
 use crate::capture::Capture;
 use crate::geom::pose_to_rt;
+use crate::io::write_atomic;
 use crate::rig::Light;
 
 use super::export::CameraJson;

@@ -248,7 +248,7 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
             let to_cam = |v: [f64; 3], point: bool| -> Result<Vector3<f64>, CalibError> {
                 let v = Vector3::from(v);
                 match l.frame {
-                    Frame::Camera => Ok(v),
+                    Frame::Camera => Ok(light),
                     Frame::Board => {
                         let g = ground.as_ref().ok_or_else(|| {
                             CalibError::Underdetermined("lights in the board frame but no board pose".into())

@@ -47,8 +47,8 @@
 use nalgebra::{Matrix3, Matrix4, Point3, Vector3, Vector4};
 
 use crate::capture::config::BoardSpec;
-use crate::capture::masks::dilate;
 use crate::geom::{CameraModel, Pose};
+use crate::raster::dilate;
 
 use super::{median, CalibError};
 
@@ -650,7 +650,7 @@ pub fn fit_capture(
     // The dark frame has the object in it (see above), so even `lightcal/` needs the silhouette.
     let needs_silhouette = source == ShadingSource::Lights || cap.dark.is_some();
     let sil = if needs_silhouette {
-        crate::capture::masks::silhouette(cap, None)
+        crate::capture::silhouette::silhouette(cap)
             .map_err(|e| CalibError::BadImage(format!("silhouette: {e}")))?
             .map(|s| dilate(&s, w, h, SILHOUETTE_MARGIN_PX))
     } else {

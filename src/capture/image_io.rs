@@ -4,10 +4,11 @@
 //! EXR is linear. Colour images are reduced to linear luminance (Rec. 709 weights) by
 //! [`ImageF32::to_grey`], since shadows are a property of light, not colour.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use super::config::Encoding;
 use super::CaptureError;
+use crate::io::{tmp_path, write_atomic};
 
 /// A linear-light image, row-major, `channels` interleaved values per pixel.
 #[derive(Clone, Debug, PartialEq)]
@@ -204,20 +205,6 @@ pub fn load_exr(path: &Path) -> Result<ImageF32, CaptureError> {
         return Err(image_err(path, "EXR channel has the wrong number of samples"));
     }
     Ok(ImageF32 { width: w as u32, height: h as u32, channels: channels as u32, data })
-}
-
-/// Writes `bytes` to `path` through a temporary file in the same folder, then renames, so a
-/// failed or interrupted write never leaves a truncated file in place of a good one.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let tmp = tmp_path(path);
-    std::fs::write(&tmp, bytes)?;
-    std::fs::rename(&tmp, path)
-}
-
-/// The temporary name used by the atomic writers: `.<name>.tmp` beside the target.
-pub fn tmp_path(path: &Path) -> PathBuf {
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    path.with_file_name(format!(".{name}.tmp"))
 }
 
 /// Encodes a PNG in memory: 8-bit grey or RGB (`channels` 1 or 3) or 16-bit grey/RGB.

@@ -8,7 +8,7 @@
 
 pub mod config;
 pub mod image_io;
-pub mod masks;
+pub mod silhouette;
 pub mod truth;
 
 use std::path::{Path, PathBuf};
@@ -402,6 +402,11 @@ impl Capture {
     /// Decodes one image as linear grey.
     pub fn load_grey(&self, path: &Path) -> Result<ImageF32, CaptureError> {
         Ok(self.load_image(path)?.to_grey())
+    }
+
+    /// Decodes several images as linear grey (in parallel), keeping their pixels alone.
+    pub fn load_grey_all(&self, paths: &[&Path]) -> Result<Vec<Vec<f32>>, CaptureError> {
+        paths.par_iter().map(|p| self.load_grey(p).map(|i| i.data)).collect()
     }
 
     /// Decodes every image once (in parallel) and returns the errors, one per broken file.

@@ -222,7 +222,7 @@ pub fn run(a: Args) -> Result<()> {
             r.scene, r.step, r.seconds, r.depth_l1_pct, r.normal_mae_deg, r.chamfer_pct, r.fscore
         );
     }
-    umbra::capture::image_io::write_atomic(&out.join("recon.csv"), csv.as_bytes())?;
+    umbra::io::write_atomic(&out.join("recon.csv"), csv.as_bytes())?;
     println!("wrote {}", out.join("recon.csv").display());
     Ok(())
 }

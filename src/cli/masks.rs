@@ -10,8 +10,8 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Result;
-use umbra::capture::masks::{score_light, score_silhouette, MaskOptions, ShadowObservations};
 use umbra::capture::Capture;
+use umbra::masks::{score_light, score_silhouette, MaskOptions, ShadowObservations};
 use umbra::pipeline;
 use umbra::rig::Rig;
 
@@ -72,7 +72,7 @@ pub fn run(a: Args) -> Result<()> {
         thresholds,
         given: set.source == "masks/",
     };
-    let (ow, oh, rgb) = umbra::capture::masks::overview(&cap, &obs)?;
+    let (ow, oh, rgb) = umbra::masks::overview(&cap, &obs)?;
     umbra::capture::image_io::write_png8(&a.out.join("masks_overview.png"), ow, oh, 3, &rgb)?;
     println!(
         "{} masks ({}) in {secs:.3} s, {} x {}",

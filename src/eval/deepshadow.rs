@@ -415,7 +415,7 @@ pub fn import(scene_dir: &Path, out: &Path) -> Result<ImportReport, EvalError> {
     );
     // Parse what is about to be written, so an importer bug cannot produce an invalid capture.
     CaptureConfig::parse(&text, &toml_path)?;
-    image_io::write_atomic(&toml_path, text.as_bytes()).map_err(io_err(&toml_path))?;
+    crate::io::write_atomic(&toml_path, text.as_bytes()).map_err(io_err(&toml_path))?;
 
     for i in 0..scene.names.len() {
         let src = scene.image(i);
@@ -468,6 +468,6 @@ pub fn import(scene_dir: &Path, out: &Path) -> Result<ImportReport, EvalError> {
     };
     let p = out.join("gt/truth.json");
     let text = serde_json::to_string_pretty(&truth).map_err(|e| EvalError::Invalid(e.to_string()))?;
-    image_io::write_atomic(&p, text.as_bytes()).map_err(io_err(&p))?;
+    crate::io::write_atomic(&p, text.as_bytes()).map_err(io_err(&p))?;
     Ok(ImportReport { lights: scene.names.len(), size: (w, h), camera })
 }

@@ -26,6 +26,7 @@ use super::icp::{icp_point_to_plane, IcpOptions, IcpResult};
 use super::EvalError;
 use crate::geom::CameraModel;
 use crate::mesh::Mesh;
+use crate::raster::near_edge;
 
 /// A single-channel map (depth, mask) of the fixed view.
 #[derive(Clone, Debug, PartialEq)]
@@ -351,41 +352,6 @@ pub fn chamfer_fscore(est: &[[f64; 3]], gt: &[[f64; 3]], threshold_m: f64) -> Me
         threshold_m,
         samples: est.len().min(gt.len()),
     }
-}
-
-/// Pixels within `k` px (Chebyshev distance) of a shadow edge of `lit`: a pixel whose 4-neighbour
-/// has the other label. `k = 0` marks only the edge pixels themselves.
-pub fn near_edge(lit: &[bool], width: u32, height: u32, k: u32) -> Vec<bool> {
-    let (w, h) = (width as usize, height as usize);
-    let mut edge = vec![false; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            let l = lit[y * w + x];
-            let differs = (x > 0 && lit[y * w + x - 1] != l)
-                || (x + 1 < w && lit[y * w + x + 1] != l)
-                || (y > 0 && lit[(y - 1) * w + x] != l)
-                || (y + 1 < h && lit[(y + 1) * w + x] != l);
-            edge[y * w + x] = differs;
-        }
-    }
-    // A square dilation is separable: dilate rows, then columns.
-    let k = k as usize;
-    let dilate_1d = |src: &[bool], len: usize, stride: usize, count: usize, step: usize| {
-        let mut out = vec![false; src.len()];
-        for line in 0..count {
-            let base = line * step;
-            for i in 0..len {
-                if src[base + i * stride] {
-                    for j in i.saturating_sub(k)..(i + k + 1).min(len) {
-                        out[base + j * stride] = true;
-                    }
-                }
-            }
-        }
-        out
-    };
-    let rows = dilate_1d(&edge, w, 1, h, w);
-    dilate_1d(&rows, h, w, w, 1)
 }
 
 /// Shadow-mask agreement for one light.

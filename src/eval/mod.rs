@@ -218,7 +218,7 @@ impl Metrics {
     /// Writes `metrics.json` atomically.
     pub fn write_json(&self, path: &Path) -> Result<(), EvalError> {
         let text = serde_json::to_string_pretty(self).map_err(|e| EvalError::Invalid(e.to_string()))?;
-        image_io::write_atomic(path, text.as_bytes())
+        crate::io::write_atomic(path, text.as_bytes())
             .map_err(|source| EvalError::Io { path: path.into(), source })
     }
 }

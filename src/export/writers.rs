@@ -10,7 +10,7 @@
 
 use std::path::Path;
 
-use crate::capture::image_io::write_atomic;
+use crate::io::write_atomic;
 use crate::mesh::Mesh;
 
 /// The world frame of a mesh, which decides the rotation into glTF's y-up frame.

@@ -96,7 +96,7 @@ pub fn store(out: &Path, stage: &str, rec: &CacheRecord) -> std::io::Result<()> 
         std::fs::create_dir_all(dir)?;
     }
     let text = serde_json::to_string_pretty(rec).map_err(std::io::Error::other)?;
-    crate::capture::image_io::write_atomic(&path, text.as_bytes())
+    crate::io::write_atomic(&path, text.as_bytes())
 }
 
 #[cfg(test)]

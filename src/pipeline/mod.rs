@@ -18,7 +18,7 @@
 //! `lightcal/` pins). When that fails and the capture has `gt/truth.json`, the board pose and
 //! lights come from the truth with a loud warning that travels into `calibration.json`, the
 //! run summary and the report; without truth the failure is the stage's error. [`masks`]
-//! uses `masks/` when given, else thresholds `lights/` ([`crate::capture::masks`]).
+//! uses `masks/` when given, else thresholds `lights/` ([`crate::masks`]).
 //!
 //! **Caching** ([`cache`]): each stage's hash covers its input files' bytes, its settings
 //! and its upstream stages' hashes; the stage is skipped when `OUT/.cache/<stage>.json`

@@ -644,7 +644,7 @@ figure{{margin:0}} figcaption{{font-size:12px;color:#555}} img{{image-rendering:
     }
     h += "<p style='font-size:11px;color:#777'>Written by umbra run. Self-contained: no scripts, no network.</p></body></html>";
     let p = out.join("report.html");
-    image_io::write_atomic(&p, h.as_bytes()).map_err(|e| err(&p, e))
+    crate::io::write_atomic(&p, h.as_bytes()).map_err(|e| err(&p, e))
 }
 
 #[cfg(test)]

@@ -15,6 +15,7 @@ use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 
 use super::ReconInput;
+use crate::raster::squared_distance;
 use crate::rig::{Ground, Light};
 
 /// Where carving reads "lit": a mask value above this with confidence above
@@ -169,86 +170,6 @@ pub fn carve(
     Occupancy { origin, voxel, dims, occupied }
 }
 
-/// Squared Euclidean distance transform along one line (Felzenszwalb and Huttenlocher 2012):
-/// `out[q] = min_p (q - p)^2 + f[p]`.
-fn edt_1d(f: &[f32], out: &mut [f32], v: &mut [usize], z: &mut [f32]) {
-    let n = f.len();
-    let mut k = 0usize;
-    v[0] = 0;
-    z[0] = f32::NEG_INFINITY;
-    z[1] = f32::INFINITY;
-    for q in 1..n {
-        if f[q] == f32::INFINITY {
-            continue;
-        }
-        loop {
-            let p = v[k];
-            let s = if f[p] == f32::INFINITY {
-                f32::NEG_INFINITY
-            } else {
-                ((f[q] + (q * q) as f32) - (f[p] + (p * p) as f32)) / (2.0 * (q as f32 - p as f32))
-            };
-            if s <= z[k] && k > 0 {
-                k -= 1;
-                continue;
-            }
-            if s <= z[k] {
-                // k == 0 and the first parabola is dominated: replace it.
-                v[0] = q;
-                z[0] = f32::NEG_INFINITY;
-                z[1] = f32::INFINITY;
-                break;
-            }
-            k += 1;
-            v[k] = q;
-            z[k] = s;
-            z[k + 1] = f32::INFINITY;
-            break;
-        }
-    }
-    if f[v[0]] == f32::INFINITY {
-        out.iter_mut().for_each(|o| *o = f32::INFINITY);
-        return;
-    }
-    k = 0;
-    for (q, o) in out.iter_mut().enumerate() {
-        while z[k + 1] < q as f32 {
-            k += 1;
-        }
-        let p = v[k];
-        let d = q as f32 - p as f32;
-        *o = d * d + f[p];
-    }
-}
-
-/// Squared distance (in voxels^2) from every point to the nearest point where `seed` is true.
-pub fn squared_distance(seed: &[bool], dims: [usize; 3]) -> Vec<f32> {
-    let mut d: Vec<f32> = seed.iter().map(|&s| if s { 0.0 } else { f32::INFINITY }).collect();
-    let [nx, ny, nz] = dims;
-    let line_pass =
-        |d: &mut Vec<f32>, len: usize, count: usize, index: &(dyn Fn(usize, usize) -> usize + Sync)| {
-            let lines: Vec<Vec<f32>> = (0..count)
-                .into_par_iter()
-                .map(|l| {
-                    let f: Vec<f32> = (0..len).map(|t| d[index(l, t)]).collect();
-                    let mut out = vec![0.0; len];
-                    let (mut v, mut z) = (vec![0usize; len], vec![0f32; len + 1]);
-                    edt_1d(&f, &mut out, &mut v, &mut z);
-                    out
-                })
-                .collect();
-            for (l, line) in lines.iter().enumerate() {
-                for (t, val) in line.iter().enumerate() {
-                    d[index(l, t)] = *val;
-                }
-            }
-        };
-    line_pass(&mut d, nx, ny * nz, &|l, t| t + nx * l);
-    line_pass(&mut d, ny, nx * nz, &|l, t| (l % nx) + nx * (t + ny * (l / nx)));
-    line_pass(&mut d, nz, nx * ny, &|l, t| l + nx * ny * t);
-    d
-}
-
 /// Signed distance (metres, negative inside) of an occupancy grid, from exact Euclidean
 /// distance transforms of both sides; the surface sits half a voxel between them.
 pub fn signed_distance(occ: &Occupancy) -> Vec<f32> {
@@ -261,31 +182,4 @@ pub fn signed_distance(occ: &Occupancy) -> Vec<f32> {
         .zip(inside.iter().zip(&outside))
         .map(|(&o, (&di, &de))| if o { -(de.sqrt() - 0.5) * h } else { (di.sqrt() - 0.5) * h })
         .collect()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn edt_matches_brute_force() {
-        let dims = [9, 7, 5];
-        let n = dims[0] * dims[1] * dims[2];
-        let seed: Vec<bool> = (0..n).map(|i| (i * 7919) % 23 == 0).collect();
-        let d = squared_distance(&seed, dims);
-        for idx in 0..n {
-            let (i, j, k) = (idx % 9, (idx / 9) % 7, idx / 63);
-            let mut best = f32::INFINITY;
-            for s in 0..n {
-                if seed[s] {
-                    let (a, b, c) = (s % 9, (s / 9) % 7, s / 63);
-                    let dd = (i as f32 - a as f32).powi(2)
-                        + (j as f32 - b as f32).powi(2)
-                        + (k as f32 - c as f32).powi(2);
-                    best = best.min(dd);
-                }
-            }
-            assert_eq!(d[idx], best, "at {i} {j} {k}");
-        }
-    }
 }

@@ -17,7 +17,7 @@ use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
 
 use super::hits::hits;
 use super::level::{dense_map, grid_from_dense};
-use super::{carve, ReconConfig, ReconInput, SdfGrid};
+use super::{ReconConfig, ReconInput, SdfGrid};
 use crate::rng::SplitMix64;
 
 /// A plane `n . x = d` (world frame, `n` unit, pointing toward the camera: the empty side).
@@ -329,7 +329,7 @@ pub(crate) fn extract_floor(g: &SdfGrid, input: &ReconInput, fl: &Floor) -> SdfG
         (if c { band } else { f.max((-fl.plane.sd(&Vector3::from(p)) - g.voxel) as f32) }, c)
     });
     let occupied: Vec<bool> = cut.iter().map(|&(f, _)| f < 0.0).collect();
-    let d2 = carve::squared_distance(&occupied, g.dims);
+    let d2 = crate::raster::squared_distance(&occupied, g.dims);
     let voxel = g.voxel as f32;
     let dense: Vec<f32> = cut
         .iter()

@@ -458,7 +458,7 @@ impl SdfGrid {
     /// Writes `sdf.bin` atomically (temporary name, then rename).
     pub fn write(&self, path: &Path) -> Result<(), GridError> {
         let io = |source| GridError::Io { path: path.display().to_string(), source };
-        let tmp = crate::capture::image_io::tmp_path(path);
+        let tmp = crate::io::tmp_path(path);
         let mut f = std::fs::File::create(&tmp).map_err(io)?;
         f.write_all(&self.to_bytes()).map_err(io)?;
         f.sync_all().map_err(io)?;

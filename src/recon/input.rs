@@ -94,7 +94,7 @@ fn silhouette_from(
     } else {
         return Ok(None);
     };
-    let out = crate::capture::masks::dilate(&base, w, h, grow_px);
+    let out = crate::raster::dilate(&base, w, h, grow_px);
     Ok(Some(out))
 }
 

@@ -395,7 +395,7 @@ pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, Synth
     );
     let p = gt_dir.join("truth.json");
     let text = serde_json::to_string_pretty(&truth).map_err(|e| SynthError::Invalid(e.to_string()))?;
-    crate::capture::image_io::write_atomic(&p, text.as_bytes()).map_err(io(p.clone()))?;
+    crate::io::write_atomic(&p, text.as_bytes()).map_err(io(p.clone()))?;
 
     let cfg = capture_config(opts, &view, &bound, &pins, &lights);
     let p = dir.join("capture.toml");
@@ -413,7 +413,7 @@ pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, Synth
         opts.seed,
         cfg.to_toml()
     );
-    crate::capture::image_io::write_atomic(&p, text.as_bytes()).map_err(io(p.clone()))?;
+    crate::io::write_atomic(&p, text.as_bytes()).map_err(io(p.clone()))?;
     Ok(SynthSummary { files, triangles: object.triangles.len(), exposure_lights: exposure })
 }
 

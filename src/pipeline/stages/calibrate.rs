@@ -252,7 +252,7 @@ pub fn write_calibration(c: &Calibration, out: &Path) -> Result<Vec<String>, Pip
         intrinsics: c.intrinsics.clone(),
     };
     let text = serde_json::to_string_pretty(&json).map_err(|e| stage_err(st, &path, e))?;
-    image_io::write_atomic(&path, text.as_bytes()).map_err(|e| stage_err(st, &path, e))?;
+    crate::io::write_atomic(&path, text.as_bytes()).map_err(|e| stage_err(st, &path, e))?;
     let rig = out.join("rig.json");
     c.rig.write_json(&rig).map_err(|e| stage_err(st, &rig, e))?;
     Ok(vec!["calibration.json".into(), "rig.json".into()])

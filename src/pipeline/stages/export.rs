@@ -2,7 +2,6 @@
 
 use std::path::Path;
 
-use crate::capture::image_io;
 use crate::export::{ExportOptions, ExportReport};
 use crate::pipeline::{stage_err, PipelineError, Stage};
 use crate::recon::SdfGrid;
@@ -25,6 +24,6 @@ pub fn export(
         "dims": r.dims, "voxel_m": r.voxel, "bounds": [r.bounds.0, r.bounds.1],
         "mesh_seconds": r.mesh_seconds, "maps_seconds": r.maps_seconds,
     });
-    image_io::write_atomic(&p, json.to_string().as_bytes()).map_err(|e| stage_err(st, &p, e))?;
+    crate::io::write_atomic(&p, json.to_string().as_bytes()).map_err(|e| stage_err(st, &p, e))?;
     Ok(r)
 }

@@ -7,8 +7,8 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::capture::config::Encoding;
-use crate::capture::masks::MaskOptions;
 use crate::capture::{image_io, Capture};
+use crate::masks::MaskOptions;
 use crate::pipeline::{report, stage_err, PipelineError, Stage};
 use crate::rig::Rig;
 
@@ -45,8 +45,8 @@ struct MasksJson {
 
 /// Mask stage: `masks/` when the capture gives them (used as they are), else the lights/
 /// images thresholded against the calibrated rig's expected irradiance
-/// ([`crate::capture::masks::threshold`]), with a confidence per pixel. The silhouette comes
-/// from [`crate::capture::masks::silhouette`]. Without a rig only a capture with no `[board]`
+/// ([`crate::masks::threshold`]), with a confidence per pixel. The silhouette comes
+/// from [`crate::capture::silhouette`]. Without a rig only a capture with no `[board]`
 /// is thresholded (by the no-geometry split of each photo); a checkerboard is refused, since
 /// its black squares would pass for shadows.
 pub fn masks(cap: &Capture, rig: Option<&Rig>) -> Result<MaskSet, PipelineError> {
@@ -68,8 +68,8 @@ pub fn masks_with(
             "a capture with a [board] is thresholded against the calibrated rig; none was given",
         ));
     }
-    let obs = crate::capture::masks::threshold(cap, rig, opts)
-        .map_err(|e| stage_err(st, &cap.root.join("lights"), e))?;
+    let obs =
+        crate::masks::threshold(cap, rig, opts).map_err(|e| stage_err(st, &cap.root.join("lights"), e))?;
     let source = if cap.masks.is_empty() { "thresholded" } else { "masks/" };
     let set = MaskSet {
         names: cap.lights.iter().map(|l| l.name.clone()).collect(),
@@ -147,7 +147,7 @@ pub fn write_masks(m: &MaskSet, cap: &Capture, out: &Path) -> Result<Vec<String>
         confidence: m.confidence.is_some(),
     };
     let text = serde_json::to_string_pretty(&json).map_err(|e| stage_err(st, &p, e))?;
-    image_io::write_atomic(&p, text.as_bytes()).map_err(|e| stage_err(st, &p, e))?;
+    crate::io::write_atomic(&p, text.as_bytes()).map_err(|e| stage_err(st, &p, e))?;
     names.push("masks.json".into());
     Ok(names)
 }

@@ -5,7 +5,6 @@
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
-use crate::capture::image_io;
 use crate::pipeline::{stage_err, MaskSet, PipelineError, Progress, Stage};
 use crate::recon::shading::ShadingImages;
 use crate::recon::{LogRow, ReconConfig, ReconInput, ReconOutput};
@@ -71,7 +70,7 @@ pub fn reconstruct(
     // Both callbacks report to `progress`, never at the same time.
     let progress = std::cell::RefCell::new(progress);
     let mut save = |ck: &Checkpoint| {
-        if let Err(e) = image_io::write_atomic(checkpoint, &ck.to_bytes()) {
+        if let Err(e) = crate::io::write_atomic(checkpoint, &ck.to_bytes()) {
             tracing::warn!("could not write {}: {e}", checkpoint.display());
         }
         progress.borrow_mut().recon_checkpoint(ck);
@@ -119,10 +118,10 @@ pub fn write_reconstruction(r: &ReconOutput, out: &Path) -> Result<Vec<String>, 
     }
     let csv = crate::recon::log_csv(&r.log);
     let p = out.join("recon_log.csv");
-    image_io::write_atomic(&p, csv.as_bytes()).map_err(|e| stage_err(st, &p, e))?;
+    crate::io::write_atomic(&p, csv.as_bytes()).map_err(|e| stage_err(st, &p, e))?;
     let p = out.join("recon.json");
     let text = serde_json::to_string_pretty(&serde_json::json!({ "cues": r.cues }))
         .map_err(|e| stage_err(st, &p, e))?;
-    image_io::write_atomic(&p, text.as_bytes()).map_err(|e| stage_err(st, &p, e))?;
+    crate::io::write_atomic(&p, text.as_bytes()).map_err(|e| stage_err(st, &p, e))?;
     Ok(vec!["sdf.bin".into(), "sdf_carved.bin".into(), "recon_log.csv".into(), "recon.json".into()])
 }

@@ -1,0 +1,176 @@
+//! The silhouette: where the object may be seen, from `object_mask.png` or from what
+//! `ground`, `scene`, `lightcal/` and `lights/` show (see [`silhouette_with`]). It needs the
+//! capture alone (no calibration), so calibration (the shading fit leaves the object out) and
+//! the masks both use it.
+
+use rayon::prelude::*;
+
+use super::config::Encoding;
+use super::{image_io, Capture, CaptureError};
+use crate::raster::{dilate, fill_holes, remove_regions};
+
+/// Settings of the silhouette.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SilhouetteOptions {
+    /// Dilation of the result, pixels (it only has to be generous).
+    pub grow_px: usize,
+    /// `lightcal/` signal (linear, 1 = white) under which a light says nothing about a pixel;
+    /// the default is the linear value of 8/255 in sRGB, a few 8-bit noise steps.
+    pub min_signal: f32,
+}
+
+impl Default for SilhouetteOptions {
+    fn default() -> Self {
+        SilhouetteOptions { grow_px: 2, min_signal: image_io::srgb_to_linear(8.0 / 255.0) }
+    }
+}
+
+/// Where the object may be seen, with the default options. See [`silhouette_with`].
+pub fn silhouette(cap: &Capture) -> Result<Option<Vec<bool>>, CaptureError> {
+    silhouette_with(cap, &SilhouetteOptions::default())
+}
+
+/// Where the object may be seen (generous: it must not miss object pixels); `None` when the
+/// capture cannot tell (no `object_mask.png`, no `ground` and `scene` pair).
+///
+/// `object_mask.png` when given. Else candidates `C` where `scene` differs from `ground` by more
+/// than [`SCENE_CHANGE`] (relative): the object, and the ground darkened around it by its
+/// occlusion of the ambient light. With `lightcal/` (the same view and lights without the
+/// object) each candidate is tested against the shadow hypothesis: on the ground,
+/// `q_i = (L_i - D) / (C_i - D)` is about 1 (lit) or about 0 (shadow) for every light. A
+/// candidate is object when `q_i > 1 + BRIGHTER` for a light (a shadow never brightens),
+/// when `q_i` lies in the band between shadow and lit for more than [`MIDDLE_LIGHTS`]
+/// lights (a ground pixel is in a penumbra for few lights), when no light lights it as it lights
+/// the ground, or where `scene` is brighter than `ground`. The result is grown by [`CLOSE_PX`]
+/// within `C`, its holes are filled, then it is dilated by `grow_px`.
+pub fn silhouette_with(cap: &Capture, opts: &SilhouetteOptions) -> Result<Option<Vec<bool>>, CaptureError> {
+    silhouette_from(cap, opts, None)
+}
+
+/// Decoded `lights/` photos and dark frame, linear grey, when already at hand.
+pub type Decoded<'a> = (&'a [Vec<f32>], Option<&'a [f32]>);
+
+/// [`silhouette_with`], reusing decoded photos when given.
+pub fn silhouette_from(
+    cap: &Capture,
+    opts: &SilhouetteOptions,
+    decoded: Option<Decoded<'_>>,
+) -> Result<Option<Vec<bool>>, CaptureError> {
+    let (w, h) = (cap.image_size.0 as usize, cap.image_size.1 as usize);
+    let npix = w * h;
+    if let Some(p) = &cap.object_mask {
+        let m = image_io::load_linear(p, Encoding::Linear)?.to_grey();
+        return Ok(Some(m.data.iter().map(|&v| v > 0.5).collect()));
+    }
+    let (Some(g), Some(s)) = (&cap.ground, &cap.scene) else { return Ok(None) };
+    let g = cap.load_grey(g)?.data;
+    let s = cap.load_grey(s)?.data;
+    let cand: Vec<bool> =
+        g.iter().zip(&s).map(|(&a, &b)| (a - b).abs() > SCENE_CHANGE * a.max(b).max(0.02)).collect();
+    if cap.lightcal.is_empty() {
+        return Ok(Some(dilate(&cand, w, h, opts.grow_px)));
+    }
+    let cp: Vec<&std::path::Path> = cap.lightcal.iter().map(|l| l.path.as_path()).collect();
+    let cal = cap.load_grey_all(&cp)?;
+    let loaded;
+    let (lights, dark_given) = match decoded {
+        Some(d) => d,
+        None => {
+            let lp: Vec<&std::path::Path> = cap.lights.iter().map(|l| l.path.as_path()).collect();
+            loaded = cap.load_grey_all(&lp)?;
+            (loaded.as_slice(), None)
+        }
+    };
+    let dark_loaded;
+    let dark: &[f32] = match (dark_given, &cap.dark) {
+        (Some(d), _) => d,
+        (None, Some(p)) => {
+            dark_loaded = cap.load_grey(p)?.data;
+            &dark_loaded
+        }
+        (None, None) => {
+            dark_loaded = vec![0.0; npix];
+            &dark_loaded
+        }
+    };
+    let floor = opts.min_signal;
+    let evidence: Vec<bool> = (0..npix)
+        .into_par_iter()
+        .with_min_len(4096)
+        .map(|p| {
+            if !cand[p] {
+                return false;
+            }
+            if s[p] > g[p] * (1.0 + SCENE_CHANGE) {
+                return true;
+            }
+            let (mut middle, mut lit, mut usable) = (0usize, 0usize, 0usize);
+            for i in 0..lights.len() {
+                let c = mean3(&cal[i], dark, w, h, p);
+                if c < floor {
+                    continue;
+                }
+                usable += 1;
+                let q = mean3(&lights[i], dark, w, h, p) / c;
+                if q > 1.0 + BRIGHTER {
+                    return true;
+                }
+                if q > 1.0 - LIT_BAND {
+                    lit += 1;
+                } else if q > SHADOW_BAND {
+                    middle += 1;
+                }
+            }
+            usable > 0 && (lit == 0 || middle > MIDDLE_LIGHTS)
+        })
+        .collect();
+    // Close the evidence within the candidates, so object pixels that happen to look like the
+    // ground under every light but sit between evidence pixels are kept.
+    let grown = dilate(&evidence, w, h, CLOSE_PX);
+    let mut obj: Vec<bool> = (0..npix).map(|p| evidence[p] || (grown[p] && cand[p])).collect();
+    // Sensor noise on dark, weakly lit ground passes the tests above here and there, in
+    // isolated clumps; the object is one large region.
+    // The object's parts may be apart in the evidence (thin legs): regions are measured after a
+    // dilation by SIL_JOIN_PX.
+    let mut joined = dilate(&obj, w, h, SIL_JOIN_PX);
+    remove_regions(&mut joined, w, h, (npix / SIL_SPECK_DIV).max(1), &[true]);
+    for (o, j) in obj.iter_mut().zip(&joined) {
+        *o &= *j;
+    }
+    Ok(Some(dilate(&fill_holes(&obj, w, h), w, h, opts.grow_px)))
+}
+
+/// Relative change between `ground` and `scene` that makes a pixel a candidate: far above sensor
+/// noise (sigma 1-3/255 in sRGB, under 2 % relative on lit white squares).
+pub const SCENE_CHANGE: f32 = 0.15;
+/// `q` above `1 + BRIGHTER` under some light: brighter than the empty view, so object.
+pub const BRIGHTER: f32 = 0.25;
+/// `q` within `LIT_BAND` of 1: lit as the empty ground.
+pub const LIT_BAND: f32 = 0.15;
+/// `q` below this: shadow.
+pub const SHADOW_BAND: f32 = 0.3;
+/// More lights than this with `q` between shadow and lit: object.
+pub const MIDDLE_LIGHTS: usize = 2;
+/// Object regions smaller than the image's pixel count over this are dropped (noise).
+pub const SIL_SPECK_DIV: usize = 1000;
+/// Dilation, pixels, joining parts of the object before small regions are dropped.
+pub const SIL_JOIN_PX: usize = 1;
+/// Closing radius of the evidence within the candidates, pixels.
+pub const CLOSE_PX: usize = 1;
+
+/// 3x3 box mean of `a - b` (clamped at 0) at pixel `p`, the window clipped at the border:
+/// noise on dark squares matters more than sharpness. Computed only where the silhouette test
+/// needs it (the candidates are a small part of the image).
+fn mean3(a: &[f32], b: &[f32], w: usize, h: usize, p: usize) -> f32 {
+    let (x, y) = (p % w, p / w);
+    let (x0, x1) = (x.saturating_sub(1), (x + 2).min(w));
+    let (y0, y1) = (y.saturating_sub(1), (y + 2).min(h));
+    let mut sum = 0f32;
+    for yy in y0..y1 {
+        let row = yy * w;
+        for (&u, &v) in a[row + x0..row + x1].iter().zip(&b[row + x0..row + x1]) {
+            sum += (u - v).max(0.0);
+        }
+    }
+    sum / ((y1 - y0) * (x1 - x0)) as f32
+}
