@@ -8,32 +8,50 @@ use serde::{Deserialize, Serialize};
 
 use crate::geom::{CameraModel, Pose};
 
-/// One light setting, in the camera frame.
+/// One light setting, in the frame of the record that holds it: a [`Rig`]'s lights are in the
+/// camera frame; [`Light::transformed`] gives them in another.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Light {
-    /// Isotropic point light at this camera-frame position, metres.
+    /// Isotropic point light at this position, metres.
     Point {
-        /// Position, camera frame.
-        pos_cam: [f64; 3],
+        /// Position (`pos_cam` in `rig.json`, whose lights are in the camera frame).
+        #[serde(rename = "pos_cam")]
+        position: [f64; 3],
     },
-    /// Directional light: unit vector toward the light, camera frame.
+    /// Directional light: unit vector toward the light.
     Directional {
-        /// Unit direction toward the light, camera frame.
-        dir_cam: [f64; 3],
+        /// Unit direction toward the light (`dir_cam` in `rig.json`).
+        #[serde(rename = "dir_cam")]
+        direction: [f64; 3],
     },
 }
 
 impl Light {
-    /// Unit direction from camera-frame point `x` toward the light, and the distance
+    /// The same light in frame `b`, given `b_from_a` for a light in frame `a`: a position is
+    /// moved by the whole pose, a direction only rotated.
+    pub fn transformed(&self, b_from_a: &Pose) -> Light {
+        match self {
+            Light::Point { position } => {
+                let p = b_from_a * Point3::from(*position);
+                Light::Point { position: [p.x, p.y, p.z] }
+            }
+            Light::Directional { direction } => {
+                let d = b_from_a.rotation * Vector3::from(*direction);
+                Light::Directional { direction: [d.x, d.y, d.z] }
+            }
+        }
+    }
+
+    /// Unit direction from point `x` (in the light's frame) toward the light, and the distance
     /// (`f64::INFINITY` for a directional light).
     pub fn toward(&self, x: &Vector3<f64>) -> (Vector3<f64>, f64) {
         match self {
-            Light::Point { pos_cam } => {
-                let d = Vector3::from(*pos_cam) - x;
+            Light::Point { position } => {
+                let d = Vector3::from(*position) - x;
                 let n = d.norm();
                 (d / n.max(1e-300), n)
             }
-            Light::Directional { dir_cam } => (Vector3::from(*dir_cam).normalize(), f64::INFINITY),
+            Light::Directional { direction } => (Vector3::from(*direction).normalize(), f64::INFINITY),
         }
     }
 }

@@ -67,8 +67,8 @@ fn light_errors(what: &str, cal: &umbra::calib::RigCalibration, truth: &GroundTr
     let mut errs = Vec::new();
     let mut within = 0;
     for ((l, t), lb) in cal.lights.iter().zip(&truth.lights_camera).zip(lights_board) {
-        let Light::Point { pos_cam } = l.light else { panic!("point light expected") };
-        let e = (Vector3::from(pos_cam) - Vector3::from(*t)).norm();
+        let Light::Point { position } = l.light else { panic!("point light expected") };
+        let e = (Vector3::from(position) - Vector3::from(*t)).norm();
         let pct = 100.0 * e / (Vector3::from(*t) - centre).norm();
         errs.push(pct);
         within += usize::from(e <= 3.0 * l.sigma);

@@ -90,8 +90,8 @@ fn run(label: &str, elevation_deg: [f64; 2], distance_m: [f64; 2]) -> Row {
         let t = Vector3::from(*t);
         let range = (t - centre).norm();
         match l.light {
-            Light::Point { pos_cam } => {
-                let p = Vector3::from(pos_cam);
+            Light::Point { position } => {
+                let p = Vector3::from(position);
                 if !(p.iter().all(|v| v.is_finite()) && l.sigma.is_finite()) {
                     row.problems.push(format!("light {}: NaN or infinite", l.name));
                     continue;
@@ -108,8 +108,8 @@ fn run(label: &str, elevation_deg: [f64; 2], distance_m: [f64; 2]) -> Row {
                     ));
                 }
             }
-            Light::Directional { dir_cam } => {
-                let d = Vector3::from(dir_cam).normalize();
+            Light::Directional { direction } => {
+                let d = Vector3::from(direction).normalize();
                 let ang = d.dot(&(t - centre).normalize()).clamp(-1.0, 1.0).acos();
                 row.notes.push(format!("light {} directional, {:.2} deg off", l.name, ang.to_degrees()));
             }

@@ -217,8 +217,8 @@ fn displace_lights(inp: &ReconInput, frac: f64, seed: u64) -> ReconInput {
     let c_cam = (inp.rig.cam_from_world * nalgebra::Point3::from(c)).coords;
     let mut rng = SplitMix64::new(seed);
     for l in &mut out.rig.lights {
-        if let Light::Point { pos_cam } = l {
-            let p = Vector3::from(*pos_cam);
+        if let Light::Point { position } = l {
+            let p = Vector3::from(*position);
             let dir = loop {
                 let v =
                     Vector3::new(rng.next_f64(), rng.next_f64(), rng.next_f64()) * 2.0 - Vector3::repeat(1.0);
@@ -227,7 +227,7 @@ fn displace_lights(inp: &ReconInput, frac: f64, seed: u64) -> ReconInput {
                     break v / n;
                 }
             };
-            *pos_cam = (p + dir * frac * (p - c_cam).norm()).into();
+            *position = (p + dir * frac * (p - c_cam).norm()).into();
         }
     }
     out
@@ -238,8 +238,8 @@ fn scale_rig(rig: &Rig, k: f64) -> Rig {
     let mut r = rig.clone();
     r.cam_from_world.translation.vector *= k;
     for l in &mut r.lights {
-        if let Light::Point { pos_cam } = l {
-            *pos_cam = (Vector3::from(*pos_cam) * k).into();
+        if let Light::Point { position } = l {
+            *position = (Vector3::from(*position) * k).into();
         }
     }
     if let Ground::Plane { d, .. } = &mut r.ground {

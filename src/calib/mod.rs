@@ -12,9 +12,14 @@
 //! - [`lights`]: point and directional lights from the shadows of vertical pins.
 //! - [`shading`]: point lights from the irradiance falloff on the board's white squares.
 //! - [`rig`]: [`calibrate_rig`], the whole rig of a capture (camera, ground, lights).
+//! - [`build`]: [`build_rig`], the one builder of the [`crate::rig::Rig`]: calibrated, given or
+//!   from ground truth.
+//! - [`file`]: the schema of `calibration.json`.
 
+pub mod build;
 pub mod corners;
 pub mod export;
+pub mod file;
 pub mod ground;
 pub mod intrinsics;
 pub mod lights;
@@ -24,6 +29,7 @@ pub mod rig;
 pub mod shading;
 pub mod synthetic;
 
+pub use build::{build_rig, CalibSources, Calibration, RigFrom, TRUTH_CALIBRATION_WARNING};
 pub use corners::{detect_chessboard, BoardDetection, DetectOptions};
 pub use intrinsics::{calibrate, calibrate_from_corners, CalibOptions, IntrinsicsReport, K3Mode};
 pub use rig::{calibrate_rig, CombineShading, RigCalibration, RigOptions};

@@ -64,13 +64,13 @@ pub fn calibration_json(cal: &RigCalibration) -> Value {
                 "tips_used": l.shadows.iter().filter(|s| s.s_tip_m.is_some()).count(),
             });
             match l.light {
-                Light::Point { pos_cam } => {
-                    o["position_camera"] = json!(pos_cam);
+                Light::Point { position } => {
+                    o["position_camera"] = json!(position);
                     o["position_board"] = json!(l.board.map(|b| [b.x, b.y, b.z]));
                     o["sigma_m"] = json!(l.sigma);
                 }
-                Light::Directional { dir_cam } => {
-                    o["direction_camera"] = json!(dir_cam);
+                Light::Directional { direction } => {
+                    o["direction_camera"] = json!(direction);
                     o["direction_board"] = json!(l.board.map(|b| [b.x, b.y, b.z]));
                     o["sigma_rad"] = json!(l.sigma);
                 }

@@ -245,19 +245,14 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
     let mut lights = Vec::with_capacity(cap.lights.len());
     match l.method {
         LightMethod::Given => {
-            let to_cam = |v: [f64; 3], point: bool| -> Result<Vector3<f64>, CalibError> {
-                let v = Vector3::from(v);
+            let to_cam = |light: Light| -> Result<Light, CalibError> {
                 match l.frame {
                     Frame::Camera => Ok(light),
                     Frame::Board => {
                         let g = ground.as_ref().ok_or_else(|| {
                             CalibError::Underdetermined("lights in the board frame but no board pose".into())
                         })?;
-                        Ok(if point {
-                            (g.cam_from_board * Point3::from(v)).coords
-                        } else {
-                            g.cam_from_board.rotation * v
-                        })
+                        Ok(light.transformed(&g.cam_from_board))
                     }
                 }
             };
@@ -274,7 +269,12 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
             }
             for (im, v) in cap.lights.iter().zip(given) {
                 let point = l.kind == LightKind::Point;
-                let c = to_cam(v, point)?;
+                let given =
+                    if point { Light::Point { position: v } } else { Light::Directional { direction: v } };
+                let c = match to_cam(given)? {
+                    Light::Point { position } => Vector3::from(position),
+                    Light::Directional { direction } => Vector3::from(direction),
+                };
                 let board = ground.as_ref().map(|g| {
                     if point {
                         g.cam_from_board.inverse_transform_point(&Point3::from(c)).coords
@@ -283,9 +283,9 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                     }
                 });
                 let light = if point {
-                    Light::Point { pos_cam: c.into() }
+                    Light::Point { position: c.into() }
                 } else {
-                    Light::Directional { dir_cam: c.normalize().into() }
+                    Light::Directional { direction: c.normalize().into() }
                 };
                 lights.push(LightCalibration {
                     name: im.name.clone(),
@@ -336,13 +336,11 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                         .map_err(|e| format!("{}: {e}", lc_im.path.display()))?;
                     let (light, sigma) = match l.kind {
                         LightKind::Point => (
-                            Light::Point {
-                                pos_cam: (g.cam_from_board * Point3::from(pl.board)).coords.into(),
-                            },
+                            Light::Point { position: pl.board.into() }.transformed(&g.cam_from_board),
                             pl.cov_board.trace().max(0.0).sqrt(),
                         ),
                         LightKind::Directional => (
-                            Light::Directional { dir_cam: (g.cam_from_board.rotation * pl.board).into() },
+                            Light::Directional { direction: pl.board.into() }.transformed(&g.cam_from_board),
                             pl.cov_board.trace().max(0.0).sqrt(),
                         ),
                     };
@@ -413,9 +411,7 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
             for (im, f) in cap.lights.iter().zip(fits) {
                 lights.push(LightCalibration {
                     name: im.name.clone(),
-                    light: Light::Point {
-                        pos_cam: (g.cam_from_board * Point3::from(f.pos_board)).coords.into(),
-                    },
+                    light: Light::Point { position: f.pos_board.into() }.transformed(&g.cam_from_board),
                     board: Some(f.pos_board),
                     sigma: f.cov_board.trace().max(0.0).sqrt(),
                     method: LightMethod::Shading,
@@ -614,7 +610,7 @@ pub fn combine_weak_pin_lights(
         lc.board = Some(x);
         lc.cov_board = Some(c);
         lc.sigma = c.trace().max(0.0).sqrt();
-        lc.light = Light::Point { pos_cam: (cam_from_board * Point3::from(x)).coords.into() };
+        lc.light = Light::Point { position: x.into() }.transformed(cam_from_board);
         lc.with_shading = true;
     }
 }
@@ -645,7 +641,7 @@ mod tests {
         let cov = Matrix3::identity() * (sigma_m * sigma_m / 3.0);
         LightCalibration {
             name: name.into(),
-            light: Light::Point { pos_cam: board.into() },
+            light: Light::Point { position: board.into() },
             board: Some(board),
             sigma: cov.trace().sqrt(),
             method: LightMethod::Pins,

@@ -21,14 +21,16 @@ pub mod metrics;
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Point3, Vector3};
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use thiserror::Error;
 
+use crate::calib::file::CalibrationFile;
+use crate::calib::CalibError;
 use crate::capture::config::{BoardSpec, Encoding, LightKind};
 use crate::capture::{image_io, CaptureError, GroundTruth, GroundTruthFiles};
 use crate::geom::{pose_from_rt, CameraModel};
 use crate::mesh::{Mesh, MeshError};
-use crate::rig::{Light, Rig};
+use crate::rig::Rig;
 use icp::IcpOptions;
 use metrics::{Map, NormalMap};
 
@@ -67,6 +69,9 @@ pub enum EvalError {
         /// The cause.
         source: std::io::Error,
     },
+    /// A `calibration.json` that cannot be read.
+    #[error(transparent)]
+    Calibration(#[from] CalibError),
     /// Inputs that cannot be scored together.
     #[error("{0}")]
     Invalid(String),
@@ -220,94 +225,6 @@ impl Metrics {
         let text = serde_json::to_string_pretty(self).map_err(|e| EvalError::Invalid(e.to_string()))?;
         crate::io::write_atomic(path, text.as_bytes())
             .map_err(|source| EvalError::Io { path: path.into(), source })
-    }
-}
-
-/// `calibration.json` as written by calibration: every part optional, unknown fields ignored.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct CalibrationFile {
-    /// Intrinsics.
-    #[serde(default)]
-    pub camera: Option<CalibCamera>,
-    /// Board pose.
-    #[serde(default)]
-    pub ground: Option<CalibGround>,
-    /// Lights, in `lights/` order.
-    #[serde(default)]
-    pub lights: Option<Vec<CalibLight>>,
-}
-
-/// `camera` of `calibration.json`.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct CalibCamera {
-    /// Focal x, px.
-    pub fx: Option<f64>,
-    /// Focal y, px.
-    pub fy: Option<f64>,
-    /// Principal point x, px.
-    pub cx: Option<f64>,
-    /// Principal point y, px.
-    pub cy: Option<f64>,
-    /// Distortion.
-    pub dist: Option<[f64; 5]>,
-}
-
-/// `ground` of `calibration.json`: the board pose, `X_cam = R X_board + t`.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct CalibGround {
-    /// Rotation, row-major.
-    #[serde(rename = "R")]
-    pub r: Option<[[f64; 3]; 3]>,
-    /// Translation, metres.
-    pub t: Option<[f64; 3]>,
-}
-
-/// One light of `calibration.json`.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct CalibLight {
-    /// Point light position, camera frame, metres.
-    #[serde(default)]
-    pub position_camera: Option<[f64; 3]>,
-    /// Directional light: unit vector toward the light, camera frame.
-    #[serde(default)]
-    pub direction_camera: Option<[f64; 3]>,
-}
-
-impl CalibrationFile {
-    /// Reads `calibration.json`.
-    pub fn read(path: &Path) -> Result<Self, EvalError> {
-        let text =
-            std::fs::read_to_string(path).map_err(|source| EvalError::Io { path: path.into(), source })?;
-        serde_json::from_str(&text).map_err(|e| EvalError::BadFile { path: path.into(), msg: e.to_string() })
-    }
-
-    /// The same facts from a `rig.json`.
-    pub fn from_rig(rig: &Rig) -> Self {
-        let (r, t) = crate::geom::pose_to_rt(&rig.cam_from_world);
-        let c = &rig.camera;
-        CalibrationFile {
-            camera: Some(CalibCamera {
-                fx: Some(c.fx),
-                fy: Some(c.fy),
-                cx: Some(c.cx),
-                cy: Some(c.cy),
-                dist: Some(c.dist),
-            }),
-            ground: rig.has_board.then_some(CalibGround { r: Some(r), t: Some(t) }),
-            lights: Some(
-                rig.lights
-                    .iter()
-                    .map(|l| match l {
-                        Light::Point { pos_cam } => {
-                            CalibLight { position_camera: Some(*pos_cam), direction_camera: None }
-                        }
-                        Light::Directional { dir_cam } => {
-                            CalibLight { position_camera: None, direction_camera: Some(*dir_cam) }
-                        }
-                    })
-                    .collect(),
-            ),
-        }
     }
 }
 
@@ -563,6 +480,7 @@ pub fn calibration_errors(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::calib::file::{CalibCamera, CalibGround, CalibLight};
 
     fn truth() -> GroundTruth {
         GroundTruth {

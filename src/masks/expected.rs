@@ -125,7 +125,7 @@ pub(crate) fn expected_signal(
             .lights
             .iter()
             .filter_map(|l| match l {
-                crate::rig::Light::Point { pos_cam } => Some(nalgebra::Vector3::from(*pos_cam).norm()),
+                crate::rig::Light::Point { position } => Some(nalgebra::Vector3::from(*position).norm()),
                 crate::rig::Light::Directional { .. } => None,
             })
             .collect();

@@ -60,9 +60,7 @@ use crate::eval::EvalOptions;
 use crate::export::ExportOptions;
 use crate::recon::ReconConfig;
 
-/// The warning every stand-in stage gives.
-pub const TRUTH_CALIBRATION_WARNING: &str =
-    "calibration taken from ground truth: the rig calibration did not succeed on this capture";
+pub use crate::calib::TRUTH_CALIBRATION_WARNING;
 
 /// Bumped when a stage's outputs change meaning, so old caches are not reused.
 const CACHE_VERSION: u64 = 1;

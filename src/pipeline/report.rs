@@ -11,7 +11,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Point3, Vector3};
+use nalgebra::Vector3;
 
 use super::{Calibration, MaskSet, Settings, StageSummary, Status};
 use crate::capture::config::Encoding;
@@ -213,13 +213,10 @@ fn rig_svg(cap: &Capture, cal: &Calibration) -> String {
     let lights: Vec<(f64, f64, bool)> = rig
         .lights
         .iter()
-        .map(|l| match l {
-            Light::Point { pos_cam } => {
-                let p = world_from_cam * Point3::from(*pos_cam);
-                (p.x, p.y, true)
-            }
-            Light::Directional { dir_cam } => {
-                let d = world_from_cam.rotation * Vector3::from(*dir_cam);
+        .map(|l| match l.transformed(&world_from_cam) {
+            Light::Point { position } => (position[0], position[1], true),
+            Light::Directional { direction } => {
+                let d = Vector3::from(direction);
                 let s = rig.bound.map_or(0.1, |b| 2.0 * b.radius);
                 (center[0] + s * d.x, center[1] + s * d.y, false)
             }
@@ -552,8 +549,8 @@ figure{{margin:0}} figcaption{{font-size:12px;color:#555}} img{{image-rendering:
     let _ = write!(h, "<h3>Rig seen from above</h3><div class='row'>{}<table><tr><th>light</th><th>camera frame (m)</th></tr>", rig_svg(cap, cal));
     for (i, l) in rig.lights.iter().enumerate() {
         let (k, p) = match l {
-            Light::Point { pos_cam } => ("point", pos_cam),
-            Light::Directional { dir_cam } => ("dir", dir_cam),
+            Light::Point { position } => ("point", position),
+            Light::Directional { direction } => ("dir", direction),
         };
         let _ = write!(
             h,

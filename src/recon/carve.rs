@@ -134,17 +134,17 @@ pub fn carve(
             }
             for (j, light) in rig.lights.iter().enumerate() {
                 // Ground shadow of p from light j (world frame, plane z = 0).
-                let g = match light {
-                    Light::Point { pos_cam } => {
-                        let lw = world_from_cam * Point3::from(Vector3::from(*pos_cam));
+                let g = match light.transformed(&world_from_cam) {
+                    Light::Point { position } => {
+                        let lw = Point3::from(position);
                         if lw.z <= p[2] + 1e-9 {
                             continue;
                         }
                         let s = lw.z / (lw.z - p[2]);
                         lw.coords + (pw - lw.coords) * s
                     }
-                    Light::Directional { dir_cam } => {
-                        let dw = world_from_cam.rotation * Vector3::from(*dir_cam);
+                    Light::Directional { direction } => {
+                        let dw = Vector3::from(direction);
                         if dw.z <= 1e-9 {
                             continue;
                         }

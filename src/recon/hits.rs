@@ -238,29 +238,5 @@ pub(crate) fn hidden_samples(
 /// The lights in the world frame.
 pub(crate) fn lights_in_world(rig: &Rig) -> Vec<crate::rig::Light> {
     let world_from_cam = rig.cam_from_world.inverse();
-    rig.lights
-        .iter()
-        .map(|l| match l {
-            crate::rig::Light::Point { pos_cam } => {
-                let p = world_from_cam * Point3::from(Vector3::from(*pos_cam));
-                crate::rig::Light::Point { pos_cam: [p.x, p.y, p.z] }
-            }
-            crate::rig::Light::Directional { dir_cam } => {
-                let d = world_from_cam.rotation * Vector3::from(*dir_cam);
-                crate::rig::Light::Directional { dir_cam: [d.x, d.y, d.z] }
-            }
-        })
-        .collect()
-}
-
-/// Unit direction from world point `x` toward a world-frame light, and its distance.
-pub(crate) fn toward(l: &crate::rig::Light, x: &Vector3<f64>) -> (Vector3<f64>, f64) {
-    match l {
-        crate::rig::Light::Point { pos_cam } => {
-            let d = Vector3::from(*pos_cam) - x;
-            let n = d.norm();
-            (d / n.max(1e-300), n)
-        }
-        crate::rig::Light::Directional { dir_cam } => (Vector3::from(*dir_cam).normalize(), f64::INFINITY),
-    }
+    rig.lights.iter().map(|l| l.transformed(&world_from_cam)).collect()
 }

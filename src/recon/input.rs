@@ -1,14 +1,14 @@
 //! Building a [`ReconInput`] from a capture folder.
 //!
-//! The rig comes from `gt/truth.json` (or a
-//! capture that gives `[camera]`, given lights and `[ground] R t`), and the masks from
-//! `masks/` or, with ground truth, `gt/shadow/`.
+//! The rig comes from `gt/truth.json` ([`rig_from_truth`]) and the masks from `masks/` or, with
+//! ground truth, `gt/shadow/`: the reconstruction on its own, for tests. `umbra recon` and
+//! `umbra run` build theirs from the earlier stages' outputs instead (`pipeline::reconstruct`).
 
 use super::shading::ShadingImages;
 use super::{ReconError, ReconInput};
-use crate::capture::config::{Encoding, GroundKind, LightKind};
+use crate::capture::config::Encoding;
 use crate::capture::{image_io, Capture, NamedImage};
-use crate::rig::{Bound, Ground, Light, Rig};
+use crate::rig::Rig;
 
 /// Where the masks come from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -31,37 +31,12 @@ fn load_masks(files: &[NamedImage]) -> Result<Vec<Vec<f32>>, ReconError> {
         .collect()
 }
 
-/// The rig from ground truth (`gt/truth.json`), with the capture's bound.
+/// The rig from ground truth (`gt/truth.json`), with the capture's bound
+/// ([`crate::calib::build_rig`] with [`crate::calib::RigFrom::Truth`]).
 pub fn rig_from_truth(cap: &Capture) -> Result<Rig, ReconError> {
-    let gt = cap
-        .ground_truth()
-        .map_err(|e| ReconError::Input(e.to_string()))?
-        .ok_or_else(|| ReconError::Input(format!("{}: no gt/truth.json", cap.root.display())))?;
-    let has_board = cap.config.board.is_some() && gt.r.is_some();
-    let cam_from_world =
-        gt.cam_from_board().filter(|_| has_board).unwrap_or_else(crate::geom::Pose::identity);
-    let ground = if has_board && cap.config.ground.kind == GroundKind::Board {
-        let n = cam_from_world.rotation * nalgebra::Vector3::z();
-        let d = -n.dot(&cam_from_world.translation.vector);
-        Ground::Plane { n_cam: [n.x, n.y, n.z], d }
-    } else {
-        Ground::None
-    };
-    let lights = gt
-        .lights_camera
-        .iter()
-        .map(|p| match gt.light_kind {
-            LightKind::Point => Light::Point { pos_cam: *p },
-            LightKind::Directional => Light::Directional { dir_cam: *p },
-        })
-        .collect();
-    let bound = cap
-        .config
-        .object
-        .as_ref()
-        .map(|o| Bound { center: o.center, radius: o.radius })
-        .or(gt.object_bound.as_ref().map(|b| Bound { center: b.center, radius: b.radius }));
-    Ok(Rig { camera: gt.camera(), cam_from_world, has_board, ground, lights, bound })
+    crate::calib::build_rig(cap, crate::calib::RigFrom::Truth, &crate::calib::RigOptions::default())
+        .map(|c| c.rig)
+        .map_err(|e| ReconError::Input(e.to_string()))
 }
 
 /// The silhouette of the object: `object_mask.png`, else where `scene` differs from

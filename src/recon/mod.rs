@@ -37,7 +37,7 @@ pub use level::{auto_image_scale, downsample_input};
 pub use types::*;
 
 use floor::{bake_floor, extract_floor, find_floor_of};
-use hits::{add_edges, camera_rays, hidden_samples, hits, lights_in_world, toward, world_ground, Hit};
+use hits::{add_edges, camera_rays, hidden_samples, hits, lights_in_world, world_ground, Hit};
 use level::{grid_from_dense, hull_floor, level_box, resample};
 use losses::{eikonal, smoothness};
 use optim::Adam;
@@ -66,7 +66,7 @@ pub fn render_shadow_masks(grid: &SdfGrid, input: &ReconInput, cfg: &ReconConfig
             let mut mask = vec![1.0f32; npix];
             let mut samples = Vec::new();
             for h in &hit_list {
-                let (dir, dist) = toward(l, &Vector3::from(h.x));
+                let (dir, dist) = l.toward(&Vector3::from(h.x));
                 mask[h.pixel as usize] =
                     render::shadow_forward(grid, h.x, [dir.x, dir.y, dir.z], dist, &op, &mut samples);
             }

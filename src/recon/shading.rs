@@ -30,7 +30,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::grid::Stencil;
-use super::hits::{toward, Hit};
+use super::hits::Hit;
 use super::render::{self, Opacity, RaySample};
 use super::shadow::CHUNKS;
 use super::SdfGrid;
@@ -189,7 +189,7 @@ pub(crate) fn pixel_fit(
         if w <= 0.0 || i.is_nan() || i <= fit.min_intensity {
             continue;
         }
-        let (dir, dist) = toward(light, &xv);
+        let (dir, dist) = light.toward(&xv);
         let l = [dir.x as f32, dir.y as f32, dir.z as f32];
         let cos = n[0] * l[0] + n[1] * l[1] + n[2] * l[2];
         if cos < MIN_COS {
@@ -402,11 +402,11 @@ mod tests {
             ((q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt() - 1.0) as f32 * 0.55
         });
         let lights = vec![
-            Light::Point { pos_cam: [0.5, 0.3, 2.5] },
-            Light::Point { pos_cam: [-1.5, 0.8, 2.0] },
-            Light::Point { pos_cam: [0.9, -1.6, 1.8] },
-            Light::Directional { dir_cam: [0.2, 0.3, 0.93] },
-            Light::Point { pos_cam: [-0.4, -0.9, 2.6] },
+            Light::Point { position: [0.5, 0.3, 2.5] },
+            Light::Point { position: [-1.5, 0.8, 2.0] },
+            Light::Point { position: [0.9, -1.6, 1.8] },
+            Light::Directional { direction: [0.2, 0.3, 0.93] },
+            Light::Point { position: [-0.4, -0.9, 2.6] },
         ];
         (g, lights)
     }
@@ -541,7 +541,7 @@ mod tests {
             .iter()
             .zip(scale)
             .map(|(l, e)| {
-                let (d, r) = toward(l, &Vector3::from(X));
+                let (d, r) = l.toward(&Vector3::from(X));
                 let f = if r.is_finite() { e as f64 / (r * r) } else { e as f64 };
                 ((0.37 * f * n.dot(&d).max(0.0)) as f32, 1.0)
             })

@@ -6,7 +6,7 @@ use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use super::floor::PlaneParams;
-use super::hits::{toward, Hit};
+use super::hits::Hit;
 use super::losses::huber;
 use super::render::{self, Opacity, RaySample};
 use super::{ReconConfig, ReconInput, SdfGrid};
@@ -22,7 +22,7 @@ pub(crate) fn shadow_pairs(hit_list: &[Hit], lights_world: &[Light], bound: &Bou
     for (hi, h) in hit_list.iter().enumerate() {
         let x = Vector3::from(h.x);
         for (j, l) in lights_world.iter().enumerate() {
-            let (dir, dist) = toward(l, &x);
+            let (dir, dist) = l.toward(&x);
             let ray = crate::geom::Ray { origin: x, dir };
             let meets = crate::geom::ray_sphere(&ray, &Vector3::from(bound.center), bound.radius)
                 .is_some_and(|(t0, t1)| t1 > 0.0 && t0 < dist);
@@ -89,12 +89,12 @@ impl ShadowTerm<'_> {
                     let h = hit_list[hi as usize];
                     let x = Vector3::from(h.x);
                     let light = &lights_world[j as usize];
-                    let (dir, dist) = toward(light, &x);
+                    let (dir, dist) = light.toward(&x);
                     let l = [dir.x, dir.y, dir.z];
                     let vis_self = render::shadow_forward(g, h.x, l, dist, op, &mut samples);
                     // Silhouette pixel: blend with the other visible point by area.
                     let other = h.edge.map(|e| {
-                        let (dir2, dist2) = toward(light, &Vector3::from(e.other));
+                        let (dir2, dist2) = light.toward(&Vector3::from(e.other));
                         let l2 = [dir2.x, dir2.y, dir2.z];
                         let v2 = render::shadow_forward(g, e.other, l2, dist2, op, &mut samples_other);
                         (e, v2, l2, dist2)
