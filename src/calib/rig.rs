@@ -424,7 +424,7 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
         }
         LightMethod::Spheres => {
             return Err(CalibError::Underdetermined(format!(
-                "[lights] method = {:?} is not implemented yet (use \"pins\" or \"given\")",
+                "[lights] method = {:?} is not supported (use \"pins\" or \"given\")",
                 l.method
             )))
         }

@@ -159,7 +159,7 @@ pub fn glb_bytes(mesh: &Mesh, frame: WorldFrame) -> Option<Vec<u8>> {
     });
     let mut json_bytes = json.to_string().into_bytes();
     // Chunks are 4-byte aligned: JSON padded with spaces, BIN with zeros.
-    while json_bytes.len() % 4 != 0 {
+    while !json_bytes.len().is_multiple_of(4) {
         json_bytes.push(b' ');
     }
     while bin.len() % 4 != 0 {

@@ -56,7 +56,7 @@ pub struct RunSummary {
     pub settings: Settings,
     /// Stages in order.
     pub stages: Vec<StageSummary>,
-    /// Stand-ins used and other warnings.
+    /// Ground truth used and other warnings.
     pub warnings: Vec<String>,
     /// `metrics.json` when evaluated.
     pub metrics: Option<serde_json::Value>,

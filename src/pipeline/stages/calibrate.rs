@@ -6,37 +6,12 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::calib::{CalibOptions, IntrinsicsReport};
-use crate::capture::config::{Frame, GroundKind, LightKind, LightMethod};
-use crate::capture::{image_io, Capture};
-use crate::eval::CalibrationFile;
-use crate::geom::{pose_from_rt, Pose};
-use crate::pipeline::{stage_err, PipelineError, Stage, TRUTH_CALIBRATION_WARNING};
-use crate::rig::{Bound, Ground, Light, Rig};
-
-/// Where each part of the rig came from.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct CalibSources {
-    /// `[camera]`, `calib/` or `gt/truth.json`.
-    pub camera: String,
-    /// `[ground] R t`, `gt/truth.json` or `none`.
-    pub ground: String,
-    /// `[lights] positions`, `[lights] directions` or `gt/truth.json`.
-    pub lights: String,
-}
-
-/// Output of [`calibrate`].
-#[derive(Clone, Debug, PartialEq)]
-pub struct Calibration {
-    /// The rig every later stage uses.
-    pub rig: Rig,
-    /// The intrinsics calibration when the camera came from `calib/`.
-    pub intrinsics: Option<IntrinsicsReport>,
-    /// Where each part came from.
-    pub sources: CalibSources,
-    /// Stand-ins used and other problems.
-    pub warnings: Vec<String>,
-}
+use crate::calib::file::CalibrationFile;
+pub use crate::calib::{build_rig, CalibSources, Calibration, RigFrom};
+use crate::calib::{CalibError, IntrinsicsReport, RigOptions};
+use crate::capture::Capture;
+use crate::pipeline::{stage_err, PipelineError, Stage};
+use crate::rig::Rig;
 
 /// `calibration.json`: the facts `eval` reads (camera, ground, lights) and the rest. The one
 /// `umbra calibrate CAPTURE -o OUT` writes ([`crate::calib::report::calibration_json`]) reads

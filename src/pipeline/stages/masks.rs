@@ -29,7 +29,7 @@ pub struct MaskSet {
     pub silhouette: Option<Vec<bool>>,
     /// `masks/` or `gt/shadow/`.
     pub source: String,
-    /// Stand-ins used.
+    /// Problems met while making the masks.
     pub warnings: Vec<String>,
 }
 
