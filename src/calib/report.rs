@@ -5,9 +5,10 @@ use std::path::Path;
 use nalgebra::{Point3, Vector2, Vector3};
 use serde_json::{json, Value};
 
-use crate::capture::image_io::{linear_to_srgb, write_atomic, write_png8};
+use crate::capture::image_io::{linear_to_srgb, write_png8};
 use crate::capture::Capture;
 use crate::geom::pose_to_rt;
+use crate::io::write_atomic;
 use crate::rig::Light;
 
 use super::export::CameraJson;
@@ -63,13 +64,13 @@ pub fn calibration_json(cal: &RigCalibration) -> Value {
                 "tips_used": l.shadows.iter().filter(|s| s.s_tip_m.is_some()).count(),
             });
             match l.light {
-                Light::Point { pos_cam } => {
-                    o["position_camera"] = json!(pos_cam);
+                Light::Point { position } => {
+                    o["position_camera"] = json!(position);
                     o["position_board"] = json!(l.board.map(|b| [b.x, b.y, b.z]));
                     o["sigma_m"] = json!(l.sigma);
                 }
-                Light::Directional { dir_cam } => {
-                    o["direction_camera"] = json!(dir_cam);
+                Light::Directional { direction } => {
+                    o["direction_camera"] = json!(direction);
                     o["direction_board"] = json!(l.board.map(|b| [b.x, b.y, b.z]));
                     o["sigma_rad"] = json!(l.sigma);
                 }

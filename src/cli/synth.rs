@@ -107,11 +107,17 @@ fn run_deepshadow(a: &Args) -> Result<()> {
     use umbra::synth::deepshadow::{write_deepshadow, DeepShadowOptions};
     use umbra::synth::valset::ValScene;
     let scene = ValScene::from_str(&a.scene, true).map_err(|_| {
-        let names: Vec<String> =
-            ValScene::value_variants().iter().filter_map(|v| v.to_possible_value()).map(|v| v.get_name().to_string()).collect();
+        let names: Vec<String> = ValScene::value_variants()
+            .iter()
+            .filter_map(|v| v.to_possible_value())
+            .map(|v| v.get_name().to_string())
+            .collect();
         anyhow::anyhow!("`{}`: not a scene of the DeepShadow layout (one of {})", a.scene, names.join(", "))
     })?;
-    if a.output.exists() && std::fs::read_dir(&a.output).map(|mut d| d.next().is_some()).unwrap_or(false) && !a.force {
+    if a.output.exists()
+        && std::fs::read_dir(&a.output).map(|mut d| d.next().is_some()).unwrap_or(false)
+        && !a.force
+    {
         bail!("{}: the output folder is not empty (use --force to write into it)", a.output.display());
     }
     let o = DeepShadowOptions {
@@ -125,8 +131,16 @@ fn run_deepshadow(a: &Args) -> Result<()> {
         ..DeepShadowOptions::default()
     };
     let start = Instant::now();
-    let n = write_deepshadow(&o, &a.output).with_context(|| format!("umbra synth {} --layout deepshadow", a.scene))?;
-    println!("{}: {} lights ({} x {}, DeepShadow layout) in {:.2} s", a.output.display(), n, o.size, o.size, start.elapsed().as_secs_f64());
+    let n = write_deepshadow(&o, &a.output)
+        .with_context(|| format!("umbra synth {} --layout deepshadow", a.scene))?;
+    println!(
+        "{}: {} lights ({} x {}, DeepShadow layout) in {:.2} s",
+        a.output.display(),
+        n,
+        o.size,
+        o.size,
+        start.elapsed().as_secs_f64()
+    );
     Ok(())
 }
 

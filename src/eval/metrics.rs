@@ -26,6 +26,7 @@ use super::icp::{icp_point_to_plane, IcpOptions, IcpResult};
 use super::EvalError;
 use crate::geom::CameraModel;
 use crate::mesh::Mesh;
+use crate::raster::near_edge;
 
 /// A single-channel map (depth, mask) of the fixed view.
 #[derive(Clone, Debug, PartialEq)]
@@ -353,41 +354,6 @@ pub fn chamfer_fscore(est: &[[f64; 3]], gt: &[[f64; 3]], threshold_m: f64) -> Me
     }
 }
 
-/// Pixels within `k` px (Chebyshev distance) of a shadow edge of `lit`: a pixel whose 4-neighbour
-/// has the other label. `k = 0` marks only the edge pixels themselves.
-pub fn near_edge(lit: &[bool], width: u32, height: u32, k: u32) -> Vec<bool> {
-    let (w, h) = (width as usize, height as usize);
-    let mut edge = vec![false; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            let l = lit[y * w + x];
-            let differs = (x > 0 && lit[y * w + x - 1] != l)
-                || (x + 1 < w && lit[y * w + x + 1] != l)
-                || (y > 0 && lit[(y - 1) * w + x] != l)
-                || (y + 1 < h && lit[(y + 1) * w + x] != l);
-            edge[y * w + x] = differs;
-        }
-    }
-    // A square dilation is separable: dilate rows, then columns.
-    let k = k as usize;
-    let dilate_1d = |src: &[bool], len: usize, stride: usize, count: usize, step: usize| {
-        let mut out = vec![false; src.len()];
-        for line in 0..count {
-            let base = line * step;
-            for i in 0..len {
-                if src[base + i * stride] {
-                    for j in i.saturating_sub(k)..(i + k + 1).min(len) {
-                        out[base + j * stride] = true;
-                    }
-                }
-            }
-        }
-        out
-    };
-    let rows = dilate_1d(&edge, w, 1, h, w);
-    dilate_1d(&rows, h, w, w, 1)
-}
-
 /// Shadow-mask agreement for one light.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct ShadowAgreement {
@@ -417,6 +383,17 @@ pub fn shadow_agreement(est: &Map, gt: &Map, edge_px: Option<u32>) -> Result<Sha
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The published protocol has a depth at every pixel: one the estimate leaves without
+    /// depth (0 in `depth.exr`) counts as the worst error, 1 (#17).
+    #[test]
+    fn nmze_counts_a_missing_pixel_as_one() {
+        let gt = Map { width: 4, height: 1, data: vec![1.0, 2.0, 3.0, 4.0] };
+        assert_eq!(nmze(&gt, &gt).unwrap(), 0.0);
+        let est = Map { width: 4, height: 1, data: vec![1.0, 0.0, 3.0, 4.0] };
+        // Pixels 0, 2, 3 normalise to the same values (range 1..4 in both); pixel 1 is missing.
+        assert!((nmze(&est, &gt).unwrap() - 0.25).abs() < 1e-12);
+    }
 
     /// A bump (sphere cap) in front of a plane: a surface ICP cannot slide along.
     fn bump_depth(w: u32, h: u32) -> Map {

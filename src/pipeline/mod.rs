@@ -18,7 +18,7 @@
 //! `lightcal/` pins). When that fails and the capture has `gt/truth.json`, the board pose and
 //! lights come from the truth with a loud warning that travels into `calibration.json`, the
 //! run summary and the report; without truth the failure is the stage's error. [`masks`]
-//! uses `masks/` when given, else thresholds `lights/` ([`crate::capture::masks`]).
+//! uses `masks/` when given, else thresholds `lights/` ([`crate::masks`]).
 //!
 //! **Caching** ([`cache`]): each stage's hash covers its input files' bytes, its settings
 //! and its upstream stages' hashes; the stage is skipped when `OUT/.cache/<stage>.json`
@@ -60,9 +60,7 @@ use crate::eval::EvalOptions;
 use crate::export::ExportOptions;
 use crate::recon::ReconConfig;
 
-/// The warning every stand-in stage gives.
-pub const TRUTH_CALIBRATION_WARNING: &str =
-    "calibration taken from ground truth: the rig calibration did not succeed on this capture";
+pub use crate::calib::TRUTH_CALIBRATION_WARNING;
 
 /// Bumped when a stage's outputs change meaning, so old caches are not reused.
 const CACHE_VERSION: u64 = 1;

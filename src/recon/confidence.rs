@@ -19,7 +19,7 @@ use std::path::Path;
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 
-use super::hits::{camera_rays, hits, lights_in_world, toward};
+use super::hits::{camera_rays, hits, lights_in_world};
 use super::render::first_hit;
 use super::{ReconInput, SdfGrid};
 use crate::capture::image_io;
@@ -100,13 +100,17 @@ pub fn shadow_confidence(grid: &SdfGrid, input: &ReconInput) -> ConfidenceMap {
                 let (x, y) = (p % w, p / w);
                 let lit_next = [(0i64, -1i64), (0, 1), (-1, 0), (1, 0)].iter().any(|(dx, dy)| {
                     let (a, b) = (x as i64 + dx, y as i64 + dy);
-                    a >= 0 && b >= 0 && (a as usize) < w && (b as usize) < h && mask[b as usize * w + a as usize] >= SHADOW
+                    a >= 0
+                        && b >= 0
+                        && (a as usize) < w
+                        && (b as usize) < h
+                        && mask[b as usize * w + a as usize] >= SHADOW
                 });
                 // The edge's start point: the object's visible point, or with a ground plane
                 // the ground's (shadows on the board are cast by the object too).
                 let start = seen[p].or_else(|| ground_point(input, &cam, rays[p].as_ref()));
                 let (true, Some(xp)) = (lit_next, start) else { continue };
-                let (l, dist) = toward(light, &xp);
+                let (l, dist) = light.toward(&xp);
                 let o = xp + l * (START_VOXELS * grid.voxel);
                 let Some(t) = first_hit(grid, [o.x, o.y, o.z], [l.x, l.y, l.z], step, dist) else { continue };
                 let entry = o + l * t;
@@ -179,7 +183,7 @@ mod tests {
         let rig = Rig {
             camera: camera.clone(),
             cam_from_world,
-            lights: vec![Light::Point { pos_cam: [light_cam.x, light_cam.y, light_cam.z] }],
+            lights: vec![Light::Point { position: [light_cam.x, light_cam.y, light_cam.z] }],
             has_board: false,
             ground: Ground::None,
             bound: None,

@@ -17,11 +17,11 @@
 
 use nalgebra::{Point3, Vector3};
 
-use super::carve::squared_distance;
 use super::confidence::shadow_confidence;
 use super::hits::{camera_rays, hits};
 use super::level::{dense_map, grid_from_dense};
 use super::{ReconInput, SdfGrid};
+use crate::raster::squared_distance;
 
 /// Over-relaxation factor of the membrane solve.
 const SOR_OMEGA: f64 = 1.9;
@@ -171,7 +171,8 @@ mod tests {
     fn membrane_recovers_a_plane_from_its_border() {
         let (w, h) = (64usize, 64usize);
         let plane = |p: usize| 7.0 + 0.01 * (p % w) as f64 - 0.02 * (p / w) as f64;
-        let fixed: Vec<bool> = (0..w * h).map(|p| p % w == 0 || p % w == w - 1 || p / w == 0 || p / w == h - 1).collect();
+        let fixed: Vec<bool> =
+            (0..w * h).map(|p| p % w == 0 || p % w == w - 1 || p / w == 0 || p / w == h - 1).collect();
         let active: Vec<bool> = fixed.iter().map(|f| !f).collect();
         let mut z: Vec<f64> = (0..w * h).map(|p| if fixed[p] { plane(p) } else { 8.0 }).collect();
         solve_membrane(&mut z, &fixed, &active, w, h);

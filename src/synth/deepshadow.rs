@@ -28,8 +28,9 @@ use super::render::{truth_maps, LightSource, Rng, View, World, SURFACE_EPS_M, TA
 use super::scenes::BoardLayout;
 use super::valset::ValScene;
 use super::SynthError;
-use crate::capture::image_io::{write_atomic, write_exr, write_png8};
+use crate::capture::image_io::{write_exr, write_png8};
 use crate::geom::CameraModel;
+use crate::io::write_atomic;
 
 type V3 = Vector3<f64>;
 
@@ -133,15 +134,19 @@ pub fn write_deepshadow(o: &DeepShadowOptions, dir: &Path) -> Result<usize, Synt
     let camera = CameraModel::pinhole(w, h, o.focal_px, o.focal_px, c, c);
     let cam_from_board = Isometry3::from_parts(
         Translation3::new(0.0, 0.0, CAMERA_HEIGHT),
-        UnitQuaternion::from_rotation_matrix(&Rotation3::from_axis_angle(&V3::x_axis(), std::f64::consts::PI)),
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_axis_angle(
+            &V3::x_axis(),
+            std::f64::consts::PI,
+        )),
     );
     let view = View { camera: camera.clone(), cam_from_board };
     let lights_board = light_positions(o);
     let lights: Vec<LightSource> =
         lights_board.iter().map(|p| LightSource::Point { pos: *p, intensity: 1.0, radius: 0.0 }).collect();
 
-    let truth = truth_maps(&world, &view, &lights)
-        .map_err(|(u, v)| SynthError::Invalid(format!("DeepShadow layout: no ray through pixel ({u}, {v})")))?;
+    let truth = truth_maps(&world, &view, &lights).map_err(|(u, v)| {
+        SynthError::Invalid(format!("DeepShadow layout: no ray through pixel ({u}, {v})"))
+    })?;
     let (irradiance, lit) = shade(&world, &view, &lights, o.spp_side);
 
     let d0 = dir.join("0");
@@ -160,8 +165,7 @@ pub fn write_deepshadow(o: &DeepShadowOptions, dir: &Path) -> Result<usize, Synt
         let grey3: Vec<u8> = img.iter().flat_map(|&v| [v, v, v]).collect();
         let p = d0.join(format!("{n}_img.png"));
         write_png8(&p, w, h, 3, &grey3).map_err(io(&p))?;
-        let mask: Vec<u8> =
-            lit[i].iter().flat_map(|&f| [(255.0 * f).round() as u8; 3]).collect();
+        let mask: Vec<u8> = lit[i].iter().flat_map(|&f| [(255.0 * f).round() as u8; 3]).collect();
         let p = d0.join(format!("{n}_shadow1.png"));
         write_png8(&p, w, h, 3, &mask).map_err(io(&p))?;
     }

@@ -138,7 +138,9 @@ fn relief(rng: &mut Rng) -> Mesh {
         })
         .collect();
     let bumps: Vec<([f64; 2], f64, f64)> = (0..6)
-        .map(|_| ([range(rng, -2.5, 2.5), range(rng, -2.5, 2.5)], range(rng, 0.25, 0.6), range(rng, 0.2, 0.6)))
+        .map(|_| {
+            ([range(rng, -2.5, 2.5), range(rng, -2.5, 2.5)], range(rng, 0.25, 0.6), range(rng, 0.2, 0.6))
+        })
         .collect();
     heightfield(PANEL_CELLS, PANEL_HALF, |x, y| {
         let mut z: f64 = 0.1;
@@ -166,11 +168,14 @@ fn terrain(rng: &mut Rng) -> Mesh {
         .flat_map(|o| {
             let k = 0.9 * 2f64.powi(o);
             let amp = 0.45 / 2f64.powi(o);
-            (0..3).map(|_| (k, range(rng, 0.0, PI), range(rng, 0.0, 2.0 * PI), amp / 3f64.sqrt())).collect::<Vec<_>>()
+            (0..3)
+                .map(|_| (k, range(rng, 0.0, PI), range(rng, 0.0, 2.0 * PI), amp / 3f64.sqrt()))
+                .collect::<Vec<_>>()
         })
         .collect();
     heightfield(PANEL_CELLS, PANEL_HALF, |x, y| {
-        let s: f64 = waves.iter().map(|(k, dir, ph, a)| a * (k * (x * dir.cos() + y * dir.sin()) + ph).sin()).sum();
+        let s: f64 =
+            waves.iter().map(|(k, dir, ph, a)| a * (k * (x * dir.cos() + y * dir.sin()) + ph).sin()).sum();
         0.8 + s
     })
 }
@@ -277,15 +282,15 @@ fn petals(rng: &mut Rng) -> Mesh {
     let mut m = Mesh::default();
     m.append(&ellipsoid([0.35; 3], &Rotation3::identity(), V3::new(0.0, 0.0, 1.1)));
     m.append(&pin_mesh([0.0, 0.0], 1.0, 0.08));
-    for (ring, (count, len, tilt_deg, z)) in [(5, 0.5, 30.0, 1.15), (7, 0.75, 45.0, 1.05), (9, 1.0, 60.0, 0.95)]
-        .into_iter()
-        .enumerate()
+    for (ring, (count, len, tilt_deg, z)) in
+        [(5, 0.5, 30.0, 1.15), (7, 0.75, 45.0, 1.05), (9, 1.0, 60.0, 0.95)].into_iter().enumerate()
     {
         let phase = range(rng, 0.0, 2.0 * PI) + ring as f64;
         for k in 0..count {
             let a = phase + 2.0 * PI * k as f64 / count as f64;
             // A thin petal pointing outward along `a`, its outer end tilted down by `tilt`.
-            let tilt = Rotation3::from_axis_angle(&V3::y_axis(), (tilt_deg + range(rng, -8.0, 8.0)).to_radians());
+            let tilt =
+                Rotation3::from_axis_angle(&V3::y_axis(), (tilt_deg + range(rng, -8.0, 8.0)).to_radians());
             let yaw = Rotation3::from_axis_angle(&V3::z_axis(), a);
             let rot = yaw * tilt;
             let c = V3::new(0.0, 0.0, z) + rot * V3::new(0.5 * len, 0.0, 0.0);
