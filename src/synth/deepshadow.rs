@@ -294,9 +294,10 @@ mod tests {
             }
         }
         let depth = s.read_depth().unwrap();
-        // The blob stands on the floor at depth 8: the centre pixel sees the blob's top.
+        // The blob (radius 1.5, lumps up to +20 %) stands on the floor at depth 8: the centre
+        // pixel sees its top, 3 to 3.7 units nearer.
         let centre = depth.data[(16 * 32 + 16) as usize];
-        assert!(centre > 5.0 && centre < 7.5, "centre depth {centre}");
+        assert!(centre > 4.3 && centre < 5.0, "centre depth {centre}");
         assert!(depth.data.iter().all(|d| *d > 0.0 && *d <= 8.0 + 1e-4));
     }
 }

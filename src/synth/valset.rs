@@ -359,7 +359,8 @@ mod tests {
             assert_eq!(a.positions, b.positions, "{s:?}");
             assert!(!a.triangles.is_empty(), "{s:?}");
             let (lo, hi) = a.bounds().unwrap();
-            assert!(lo[2] > -1.0 && hi[2] < 3.5, "{s:?}: z {} .. {}", lo[2], hi[2]);
+            // The arches' rings go below the floor (hidden by it) by up to 1.25 radii + tube.
+            assert!(lo[2] > -1.5 && hi[2] < 3.5, "{s:?}: z {} .. {}", lo[2], hi[2]);
             if s.floorless() {
                 // The panel covers the view's footprint on the floor (half-width 2.9).
                 assert!(lo[0] < -3.0 && hi[0] > 3.0 && lo[1] < -3.0 && hi[1] > 3.0, "{s:?}");
