@@ -7,13 +7,18 @@
 //!   model selection and cross-validation.
 //! - [`synthetic`]: board views through a known camera, for tests and benchmarks.
 //! - [`export`]: `camera.json`, COLMAP `cameras.txt` and mrcal `.cameramodel` files.
+//! - [`colmap`]: a whole COLMAP sparse model (cameras, board poses, corners) and a rig PLY.
+//! - [`corners_file`]: mrcal's corners file (`filename x y level`), written and read.
+//! - [`views`]: a calibration that keeps its corners, and views from a corners file.
 //!
 //! - [`ground`]: the board pose in the fixed view and the ground plane with its uncertainty.
 //! - [`lights`]: point and directional lights from the shadows of vertical pins.
 //! - [`shading`]: point lights from the irradiance falloff on the board's white squares.
 //! - [`rig`]: [`calibrate_rig`], the whole rig of a capture (camera, ground, lights).
 
+pub mod colmap;
 pub mod corners;
+pub mod corners_file;
 pub mod export;
 pub mod ground;
 pub mod intrinsics;
@@ -23,6 +28,7 @@ pub mod report;
 pub mod rig;
 pub mod shading;
 pub mod synthetic;
+pub mod views;
 
 pub use corners::{detect_chessboard, BoardDetection, DetectOptions};
 pub use intrinsics::{calibrate, calibrate_from_corners, CalibOptions, IntrinsicsReport, K3Mode};

@@ -3,8 +3,12 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
-use umbra::calib::export::{write_camera_json, write_colmap, write_mrcal, CameraJson};
-use umbra::calib::{calibrate, CalibOptions, K3Mode};
+use umbra::calib::colmap::SparseModel;
+use umbra::calib::corners_file::{read_corners, write_corners};
+use umbra::calib::export::{write_camera_json, write_mrcal, CameraJson};
+use umbra::calib::intrinsics::board_points;
+use umbra::calib::views::{calibrate_with, views_from_corners};
+use umbra::calib::{calibrate_from_corners, CalibOptions, K3Mode};
 use umbra::capture::config::{BoardSpec, Encoding};
 use umbra::capture::image_io::load_linear;
 use umbra::geom::natural_cmp;
@@ -26,6 +30,10 @@ pub struct Args {
     /// (`weak`: a shadow or tip missing, or a sigma above 1.5 % of the distance).
     #[arg(long, value_enum, default_value = "weak")]
     pub combine_shading: umbra::calib::CombineShading,
+    /// Also write a COLMAP sparse model of the fixed view of the board into DIR, with
+    /// rig.ply (camera and lights, board frame).
+    #[arg(long, value_name = "DIR")]
+    pub colmap: Option<PathBuf>,
 }
 
 /// What to calibrate.
@@ -33,6 +41,17 @@ pub struct Args {
 pub enum What {
     /// Intrinsics and lens distortion from photos of a checkerboard.
     Intrinsics(IntrinsicsArgs),
+    /// Projects camera-frame points (`x y z` lines on stdin) to pixels (`u v` lines), with a
+    /// camera.json, an mrcal .cameramodel or a COLMAP cameras.txt; for the cross-checks.
+    #[command(hide = true)]
+    Project(ProjectArgs),
+}
+
+/// Arguments of `umbra calibrate project`.
+#[derive(Debug, clap::Args)]
+pub struct ProjectArgs {
+    /// camera.json, *.cameramodel or cameras.txt.
+    pub camera: PathBuf,
 }
 
 /// Arguments of `umbra calibrate intrinsics`.
@@ -47,9 +66,17 @@ pub struct IntrinsicsArgs {
     /// Where to write camera.json.
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Also write COLMAP's cameras.txt (FULL_OPENCV).
-    #[arg(long)]
+    /// Also write a COLMAP sparse model into DIR: cameras.txt (FULL_OPENCV), images.txt
+    /// (each view's board pose), points3D.txt (the board corners and their tracks).
+    #[arg(long, value_name = "DIR")]
     pub colmap: Option<PathBuf>,
+    /// Also write the detected corners as an mrcal corners file (`filename x y level`).
+    #[arg(long, value_name = "FILE")]
+    pub corners: Option<PathBuf>,
+    /// Read the corners from an mrcal corners file (mrgingham's output) instead of
+    /// detecting them; the images still give the names and the image size.
+    #[arg(long, value_name = "FILE")]
+    pub corners_from: Option<PathBuf>,
     /// Also write an mrcal .cameramodel (LENSMODEL_OPENCV5).
     #[arg(long)]
     pub mrcal: Option<PathBuf>,
@@ -92,7 +119,8 @@ fn parse_k3(s: &str) -> Result<K3Mode, String> {
 pub fn run(a: Args) -> Result<()> {
     match (a.what, a.capture, a.output) {
         (Some(What::Intrinsics(i)), _, _) => intrinsics(i),
-        (None, Some(c), Some(o)) => rig(&c, &o, a.combine_shading),
+        (Some(What::Project(p)), _, _) => project(&p.camera),
+        (None, Some(c), Some(o)) => rig(&c, &o, a.combine_shading, a.colmap.as_deref()),
         _ => bail!("usage: umbra calibrate <capture> -o OUT, or umbra calibrate intrinsics ..."),
     }
 }
@@ -101,6 +129,7 @@ fn rig(
     capture: &std::path::Path,
     out: &std::path::Path,
     combine: umbra::calib::CombineShading,
+    colmap: Option<&std::path::Path>,
 ) -> Result<()> {
     let cap = umbra::capture::Capture::load(capture)?;
     let t0 = std::time::Instant::now();
@@ -131,6 +160,14 @@ fn rig(
         );
     }
     umbra::calib::report::write_outputs(&cal, &cap, out)?;
+    if let Some(dir) = colmap {
+        let image = cap
+            .ground
+            .as_deref()
+            .and_then(|p| p.file_name())
+            .map_or_else(|| "lights-maximum.png".to_string(), |n| n.to_string_lossy().into_owned());
+        umbra::calib::colmap::write_rig(&cal, &image, dir)?;
+    }
     println!("time: {t_cal:.3} s calibration, {:.3} s with outputs", t0.elapsed().as_secs_f64());
     Ok(())
 }
@@ -165,7 +202,29 @@ fn intrinsics(a: IntrinsicsArgs) -> Result<()> {
         outlier_k: (a.outlier_sigmas > 0.0).then_some(a.outlier_sigmas),
         ..CalibOptions::default()
     };
-    let report = calibrate(&images, &board, &opts)?;
+    let (report, corners) = match &a.corners_from {
+        None => calibrate_with(&images, &board, &opts)?,
+        Some(f) => {
+            let (w, h) = images.first().map(|(_, im)| (im.width, im.height)).context("no images")?;
+            let n = (board.inner_corners[0] * board.inner_corners[1]) as usize;
+            let file = read_corners(f, n)?;
+            // One view per image given, in their order; an image the file lacks has no board.
+            let from_file = views_from_corners(&file, &board);
+            let views: Vec<_> = images
+                .iter()
+                .map(|(name, _)| {
+                    from_file.iter().find(|v| &v.file == name).cloned().unwrap_or(
+                        umbra::calib::intrinsics::ViewCorners {
+                            file: name.clone(),
+                            board_pts: Vec::new(),
+                            pixels: Vec::new(),
+                        },
+                    )
+                })
+                .collect();
+            (calibrate_from_corners(&views, w, h, &opts)?, views)
+        }
+    };
     let t_all = t0.elapsed();
     let c = &report.camera;
     let s = &report.stddev;
@@ -209,11 +268,59 @@ fn intrinsics(a: IntrinsicsArgs) -> Result<()> {
         report.solve_s
     );
     write_camera_json(&a.output, &CameraJson::from_report(&report))?;
-    if let Some(p) = &a.colmap {
-        write_colmap(p, c)?;
+    if let Some(dir) = &a.colmap {
+        let model = SparseModel::from_intrinsics(&report, &corners, board_points(&board))?;
+        model.write(dir)?;
+        println!(
+            "COLMAP model: {} ({} images, rms {:.4} px)",
+            dir.display(),
+            model.views.len(),
+            model.rms_px()
+        );
+    }
+    if let Some(p) = &a.corners {
+        write_corners(p, &corners)?;
     }
     if let Some(p) = &a.mrcal {
         write_mrcal(p, c)?;
+    }
+    Ok(())
+}
+
+fn project(camera: &std::path::Path) -> Result<()> {
+    use std::io::{BufRead, Write};
+    let name = camera.to_string_lossy();
+    let cam = if name.ends_with(".cameramodel") {
+        umbra::calib::export::read_mrcal(camera)?
+    } else if name.ends_with(".txt") {
+        umbra::calib::export::read_colmap(camera)?
+    } else {
+        let text =
+            std::fs::read_to_string(camera).with_context(|| format!("reading {}", camera.display()))?;
+        let j: CameraJson = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a camera.json", camera.display()))?;
+        j.camera()
+    };
+    let stdin = std::io::stdin();
+    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    for (ln, line) in stdin.lock().lines().enumerate() {
+        let line = line.context("reading stdin")?;
+        let f: Vec<f64> = line
+            .split_whitespace()
+            .map(|s| s.parse::<f64>())
+            .collect::<Result<_, _>>()
+            .with_context(|| format!("stdin line {}: {line}", ln + 1))?;
+        if f.is_empty() {
+            continue;
+        }
+        if f.len() != 3 {
+            bail!("stdin line {}: expected `x y z`, got {} numbers", ln + 1, f.len());
+        }
+        // Full precision: the cross-check compares with mrcal to 1e-6 px.
+        match cam.project(&nalgebra::Point3::new(f[0], f[1], f[2])) {
+            Some(p) => writeln!(out, "{:.17e} {:.17e}", p.x, p.y)?,
+            None => writeln!(out, "nan nan")?,
+        }
     }
     Ok(())
 }
