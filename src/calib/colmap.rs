@@ -3,9 +3,9 @@
 //! text models can load what umbra solved.
 //!
 //! **Convention** (COLMAP's): the world is the board frame (metres, `z = 0` on the board).
-//! Each image line holds `cam_from_world` as a unit quaternion `QW QX QY QZ` (Hamilton, `QW
-//! >= 0`) and a translation `TX TY TZ`, so `X_cam = R(q) X_board + t`, the same transform as
-//! umbra's `cam_from_board`. COLMAP's pixel centres are at +0.5 (`docs/conventions.md`): every
+//! Each image line holds `cam_from_world` as a unit quaternion `QW QX QY QZ` (Hamilton,
+//! with `QW` not negative) and a translation `TX TY TZ`, so `X_cam = R(q) X_board + t`, the
+//! same transform as umbra's `cam_from_board`. COLMAP's pixel centres are at +0.5 (`docs/conventions.md`): every
 //! 2D point and the principal point are written as umbra's plus 0.5.
 //!
 //! **Points.** Every board corner that some view uses is one 3D point; its track lists the
