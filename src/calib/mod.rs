@@ -7,6 +7,9 @@
 //!   model selection and cross-validation.
 //! - [`synthetic`]: board views through a known camera, for tests and benchmarks.
 //! - [`export`]: `camera.json`, COLMAP `cameras.txt` and mrcal `.cameramodel` files.
+//! - [`colmap`]: a whole COLMAP sparse model (cameras, board poses, corners) and a rig PLY.
+//! - [`corners_file`]: mrcal's corners file (`filename x y level`), written and read.
+//! - [`views`]: a calibration that keeps its corners, and views from a corners file.
 //!
 //! - [`ground`]: the board pose in the fixed view and the ground plane with its uncertainty.
 //! - [`lights`]: point and directional lights from the shadows of vertical pins.
@@ -17,7 +20,9 @@
 //! - [`file`]: the schema of `calibration.json`.
 
 pub mod build;
+pub mod colmap;
 pub mod corners;
+pub mod corners_file;
 pub mod export;
 pub mod file;
 pub mod ground;
@@ -28,6 +33,7 @@ pub mod report;
 pub mod rig;
 pub mod shading;
 pub mod synthetic;
+pub mod views;
 
 pub use build::{build_rig, CalibSources, Calibration, RigFrom, TRUTH_CALIBRATION_WARNING};
 pub use corners::{detect_chessboard, BoardDetection, DetectOptions};
