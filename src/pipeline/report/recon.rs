@@ -1,0 +1,107 @@
+//! The reconstruction part of the report: the losses and the batch agreement against wall
+//! time, from `recon_log.csv`, as SVG line plots.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use super::esc;
+
+/// A named, coloured polyline.
+type Series<'a> = (&'a str, &'a str, Vec<(f64, f64)>);
+
+/// A line plot of (x, y) series (log y when `log_y`).
+fn line_svg(series: &[Series], x_label: &str, log_y: bool) -> String {
+    let (w, h, m) = (560.0, 260.0, 48.0);
+    let f = |y: f64| if log_y { y.max(1e-12).log10() } else { y };
+    let pts: Vec<(f64, f64)> = series.iter().flat_map(|s| s.2.iter().map(|&(x, y)| (x, f(y)))).collect();
+    if pts.is_empty() {
+        return "<p>no data</p>".into();
+    }
+    let (x0, x1) = pts.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.0), b.max(p.0)));
+    let (y0, y1) = pts.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
+    let (sx, sy) = ((w - 2.0 * m) / (x1 - x0).max(1e-9), (h - 2.0 * m) / (y1 - y0).max(1e-9));
+    let mut g = format!(
+        r##"<svg class="plot" width="{w}" height="{h}" viewBox="0 0 {w} {h}" role="img"><rect x="{m}" y="{m}" width="{}" height="{}" fill="none" stroke="#999"/>"##,
+        w - 2.0 * m,
+        h - 2.0 * m
+    );
+    for (k, (name, colour, s)) in series.iter().enumerate() {
+        let mut d = String::new();
+        for &(x, y) in s {
+            let _ = write!(d, "{:.1},{:.1} ", m + (x - x0) * sx, h - m - (f(y) - y0) * sy);
+        }
+        let _ = write!(
+            g,
+            r#"<polyline fill="none" stroke="{colour}" stroke-width="1.5" points="{d}"/><text x="{:.0}" y="{:.0}" font-size="12" fill="{colour}">{}</text>"#,
+            m + 8.0,
+            m + 16.0 + 14.0 * k as f64,
+            esc(name)
+        );
+    }
+    let lab = |v: f64| if log_y { format!("{:.2e}", 10f64.powf(v)) } else { format!("{v:.3}") };
+    let _ = write!(
+        g,
+        r##"<text x="4" y="{:.0}" font-size="10">{}</text><text x="4" y="{:.0}" font-size="10">{}</text><text x="{m}" y="{:.0}" font-size="10">{x0:.1}</text><text x="{:.0}" y="{:.0}" font-size="10">{x1:.1}</text><text x="{:.0}" y="{:.0}" font-size="11">{}</text></svg>"##,
+        m + 4.0,
+        lab(y1),
+        h - m,
+        lab(y0),
+        h - m + 14.0,
+        w - m - 20.0,
+        h - m + 14.0,
+        w / 2.0 - 30.0,
+        h - 10.0,
+        esc(x_label)
+    );
+    g
+}
+
+pub(super) fn read_log(path: &Path) -> Vec<[f64; 8]> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Vec::new() };
+    text.lines()
+        .skip(1)
+        .filter_map(|l| {
+            let v: Vec<f64> = l.split(',').filter_map(|x| x.trim().parse().ok()).collect();
+            // The shading column is absent from logs of shadows-only runs of older versions.
+            (v.len() == 7 || v.len() == 8)
+                .then(|| [v[0], v[1], v[2], v[3], v[4], v[5], v[6], v.get(7).copied().unwrap_or(0.0)])
+        })
+        .collect()
+}
+
+/// The reconstruction section: which cues were fitted and the loss plots.
+pub(super) fn section(out: &Path) -> String {
+    let log = read_log(&out.join("recon_log.csv"));
+    if log.is_empty() {
+        return String::new();
+    }
+    let shadow: Vec<(f64, f64)> = log.iter().map(|r| (r[2], r[3])).collect();
+    let eik: Vec<(f64, f64)> = log.iter().map(|r| (r[2], r[4])).collect();
+    let shading: Vec<(f64, f64)> = log.iter().filter(|r| r[7] > 0.0).map(|r| (r[2], r[7])).collect();
+    let agree: Vec<(f64, f64)> = log.iter().map(|r| (r[2], 1.0 - r[6])).collect();
+    let cues = std::fs::read_to_string(out.join("recon.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["cues"]["reason"].as_str().map(str::to_string));
+    let last = log.last().map_or(0.0, |r| r[2]);
+    let mut h = String::from("<h2 id='recon'>Reconstruction</h2>");
+    if let Some(c) = cues {
+        let _ = write!(h, "<p>Cues: {}.</p>", esc(&c));
+    }
+    let _ = write!(
+        h,
+        "<div class='row'>{}{}</div><p class='small'>{} steps in {last:.1} s; vertical axes logarithmic. recon_log.csv holds the losses; the error against the truth over time is measured by <code>umbra bench</code>.</p>",
+        line_svg(
+            &[
+                ("shadow loss (Huber)", "#c62828", shadow),
+                ("eikonal", "#2e7d32", eik),
+                ("shading (relative residual)", "#6a1b9a", shading)
+            ],
+            "seconds",
+            true
+        ),
+        line_svg(&[("1 - batch agreement", "#1565c0", agree)], "seconds", true),
+        log.len()
+    );
+    h
+}
