@@ -8,14 +8,15 @@ use clap::Parser;
 
 fn main() -> ExitCode {
     let args = cli::Cli::parse();
-    cli::init_logging(args.verbose, args.quiet);
+    cli::init_logging(args.verbose, args.quiet, args.color);
     match cli::run(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             // One line a person can act on: the chain of causes, outermost first.
             let msg = e.chain().map(|c| c.to_string()).collect::<Vec<_>>().join(": ");
             eprintln!("error: {msg}");
-            ExitCode::from(1)
+            // 128 + SIGINT, as a shell reports a command Ctrl-C ended.
+            ExitCode::from(if e.is::<cli::Interrupted>() { 130 } else { 1 })
         }
     }
 }

@@ -38,6 +38,7 @@ fn cli_writes_the_requested_files() {
         .args(["export", dir.path().to_str().unwrap(), "--format", "stl"])
         .output()
         .unwrap();
-    assert!(!bad.status.success());
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown mesh format"));
+    // A usage error of clap's: exit 2, the choices listed.
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("[possible values: obj, ply, glb]"));
 }

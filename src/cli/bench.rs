@@ -10,7 +10,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{bail, Result};
+use anyhow::Result;
 use umbra::bench::{score_grid, BenchOptions};
 use umbra::capture::Capture;
 use umbra::eval::EvalOptions;
@@ -41,14 +41,14 @@ pub struct RunArgs {
     /// Default: fixtures/chair, fixtures/knot and the two DeepShadow scenes in fixtures/.
     pub captures: Vec<PathBuf>,
     /// Output folder: results.csv, report.md, <scene>_error.svg and each run's outputs.
-    #[arg(short, long, default_value = "bench")]
+    #[arg(short, long, alias = "output", default_value = "bench")]
     pub out: PathBuf,
     /// Reconstruction steps between scored checkpoints.
     #[arg(long, default_value_t = 50)]
     pub every: usize,
-    /// Quality preset of the runs: draft, default or high.
-    #[arg(long, default_value = "default")]
-    pub quality: String,
+    /// Quality preset of the runs.
+    #[arg(long, value_enum, default_value_t = super::QualityArg::Default)]
+    pub quality: super::QualityArg,
     /// Seed of the reconstruction's ray sampler (default: the preset's).
     #[arg(long)]
     pub seed: Option<u64>,
@@ -66,7 +66,7 @@ pub enum What {
         /// Capture folders (default: fixtures/chair).
         captures: Vec<PathBuf>,
         /// Output folder for the CSV.
-        #[arg(short, long, default_value = "bench")]
+        #[arg(short, long, alias = "output", default_value = "bench")]
         out: PathBuf,
         /// Steps between measurements.
         #[arg(long, default_value_t = 50)]
@@ -104,9 +104,7 @@ fn score(
 }
 
 fn run_bench(a: RunArgs) -> Result<()> {
-    let Some(quality) = Quality::parse(&a.quality) else {
-        bail!("--quality {}: expected draft, default or high", a.quality);
-    };
+    let quality: Quality = a.quality.into();
     let mut captures = a.captures;
     if captures.is_empty() {
         captures = DEFAULT_CAPTURES.iter().map(PathBuf::from).collect();
@@ -117,11 +115,15 @@ fn run_bench(a: RunArgs) -> Result<()> {
         every: a.every,
         cues: a.cues,
     };
-    let results = umbra::bench::run(&captures, &opts)?;
-    println!("{:<16} {:<15} {:>8} {:>9}  error", "scene", "stage", "wall s", "peak MiB");
+    let bar = super::progress("bench", None);
+    bar.set_message(format!("{} captures x {} cues", captures.len(), opts.cues.len()));
+    let results = umbra::bench::run(&captures, &opts);
+    bar.finish_and_clear();
+    let results = results?;
+    super::say!("{:<16} {:<15} {:>8} {:>9}  error", "scene", "stage", "wall s", "peak MiB");
     for r in &results {
         for s in &r.stages {
-            println!(
+            super::say!(
                 "{:<16} {:<15} {:>8} {:>9}  {}",
                 r.name,
                 format!("{} {}", s.stage, if s.status == "ran" { "" } else { &s.status }),
@@ -133,7 +135,7 @@ fn run_bench(a: RunArgs) -> Result<()> {
         if let Some(f) = r.checkpoints.iter().find(|c| c.label == "final") {
             let e = &f.scores;
             let show = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.6}"));
-            println!(
+            super::say!(
                 "{:<16} final at {:.1} s: depth L1 ICP {} m, nMZE {}, normal MAE {} deg, Chamfer {} m, F {}",
                 r.name,
                 f.seconds,
@@ -145,7 +147,11 @@ fn run_bench(a: RunArgs) -> Result<()> {
             );
         }
     }
-    println!("wrote {} and {}", opts.out.join("results.csv").display(), opts.out.join("report.md").display());
+    super::say!(
+        "wrote {} and {}",
+        opts.out.join("results.csv").display(),
+        opts.out.join("report.md").display()
+    );
     Ok(())
 }
 
@@ -157,7 +163,9 @@ pub fn run(a: Args) -> Result<()> {
         captures.push(PathBuf::from("fixtures/chair"));
     }
     let mut rows: Vec<Row> = Vec::new();
+    let bar = super::progress("bench recon", Some(captures.len() as u64));
     for path in &captures {
+        bar.set_message(path.display().to_string());
         let cap = Capture::load(path)?;
         let scene =
             path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
@@ -204,25 +212,39 @@ pub fn run(a: Args) -> Result<()> {
                 });
             }
         }
+        bar.inc(1);
     }
+    bar.finish_and_clear();
     std::fs::create_dir_all(&out)?;
     let mut csv =
         String::from("scene,step,seconds,depth_l1_pct_diameter,normal_mae_deg,chamfer_pct_diameter,fscore\n");
-    println!(
+    super::say!(
         "{:<24} {:>6} {:>8} {:>10} {:>10} {:>10} {:>7}",
-        "scene", "step", "seconds", "depth L1 %", "normal deg", "Chamfer %", "F"
+        "scene",
+        "step",
+        "seconds",
+        "depth L1 %",
+        "normal deg",
+        "Chamfer %",
+        "F"
     );
     for r in &rows {
         csv += &format!(
             "{},{},{:.2},{:.4},{:.3},{:.4},{:.4}\n",
             r.scene, r.step, r.seconds, r.depth_l1_pct, r.normal_mae_deg, r.chamfer_pct, r.fscore
         );
-        println!(
+        super::say!(
             "{:<24} {:>6} {:>8.1} {:>10.3} {:>10.2} {:>10.3} {:>7.3}",
-            r.scene, r.step, r.seconds, r.depth_l1_pct, r.normal_mae_deg, r.chamfer_pct, r.fscore
+            r.scene,
+            r.step,
+            r.seconds,
+            r.depth_l1_pct,
+            r.normal_mae_deg,
+            r.chamfer_pct,
+            r.fscore
         );
     }
     umbra::capture::image_io::write_atomic(&out.join("recon.csv"), csv.as_bytes())?;
-    println!("wrote {}", out.join("recon.csv").display());
+    super::say!("wrote {}", out.join("recon.csv").display());
     Ok(())
 }

@@ -9,6 +9,8 @@ use umbra::capture::config::{BoardSpec, Encoding};
 use umbra::capture::image_io::load_linear;
 use umbra::geom::natural_cmp;
 
+use super::{say, tell};
+
 /// Arguments of `umbra calibrate`: `umbra calibrate <capture> -o OUT` (the whole rig) or
 /// `umbra calibrate intrinsics ...`.
 #[derive(Debug, clap::Args)]
@@ -20,12 +22,33 @@ pub struct Args {
     #[arg(required = true)]
     pub capture: Option<PathBuf>,
     /// Output folder: calibration.json, rig.json, calib/*.png.
-    #[arg(short, long, required = true)]
+    #[arg(short, long = "out", alias = "output", required = true)]
     pub output: Option<PathBuf>,
-    /// With `method = "pins"`: which pin lights are combined with their shading fit
-    /// (`weak`: a shadow or tip missing, or a sigma above 1.5 % of the distance).
-    #[arg(long, value_enum, default_value = "weak")]
-    pub combine_shading: umbra::calib::CombineShading,
+    /// With `method = "pins"`: which pin lights are combined with their shading fit.
+    #[arg(long, value_enum, default_value_t = Combine::Weak)]
+    pub combine_shading: Combine,
+}
+
+/// `--combine-shading` (the library's [`umbra::calib::CombineShading`], with help text
+/// written for the command line).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Combine {
+    /// None: the pins alone.
+    Off,
+    /// The weak ones: a pin shadow or tip missing, or a sigma above 1.5 % of the distance.
+    Weak,
+    /// All whose two fits agree.
+    All,
+}
+
+impl From<Combine> for umbra::calib::CombineShading {
+    fn from(c: Combine) -> Self {
+        match c {
+            Combine::Off => Self::Off,
+            Combine::Weak => Self::Weak,
+            Combine::All => Self::All,
+        }
+    }
 }
 
 /// What to calibrate.
@@ -45,7 +68,7 @@ pub struct IntrinsicsArgs {
     #[arg(long)]
     pub square: f64,
     /// Where to write camera.json.
-    #[arg(short, long)]
+    #[arg(short, long = "out", alias = "output")]
     pub output: PathBuf,
     /// Also write COLMAP's cameras.txt (FULL_OPENCV).
     #[arg(long)]
@@ -53,9 +76,9 @@ pub struct IntrinsicsArgs {
     /// Also write an mrcal .cameramodel (LENSMODEL_OPENCV5).
     #[arg(long)]
     pub mrcal: Option<PathBuf>,
-    /// k3: fixed (0), free, or auto (chosen by held-out error).
-    #[arg(long, default_value = "auto", value_parser = parse_k3)]
-    pub k3: K3Mode,
+    /// k3 of the lens model.
+    #[arg(long, value_enum, default_value_t = K3Arg::Auto)]
+    pub k3: K3Arg,
     /// Fix p1 = p2 = 0.
     #[arg(long)]
     pub fix_tangential: bool,
@@ -80,19 +103,31 @@ fn parse_board(s: &str) -> Result<[u32; 2], String> {
     Ok([a, b])
 }
 
-fn parse_k3(s: &str) -> Result<K3Mode, String> {
-    match s {
-        "fixed" => Ok(K3Mode::Fixed),
-        "free" => Ok(K3Mode::Free),
-        "auto" => Ok(K3Mode::Auto),
-        _ => Err(format!("{s}: expected fixed, free or auto")),
+/// `--k3`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum K3Arg {
+    /// k3 = 0.
+    Fixed,
+    /// k3 fitted.
+    Free,
+    /// Fitted when that lowers the held-out error by 1 % or more.
+    Auto,
+}
+
+impl From<K3Arg> for K3Mode {
+    fn from(k: K3Arg) -> Self {
+        match k {
+            K3Arg::Fixed => K3Mode::Fixed,
+            K3Arg::Free => K3Mode::Free,
+            K3Arg::Auto => K3Mode::Auto,
+        }
     }
 }
 
 pub fn run(a: Args) -> Result<()> {
     match (a.what, a.capture, a.output) {
         (Some(What::Intrinsics(i)), _, _) => intrinsics(i),
-        (None, Some(c), Some(o)) => rig(&c, &o, a.combine_shading),
+        (None, Some(c), Some(o)) => rig(&c, &o, a.combine_shading.into()),
         _ => bail!("usage: umbra calibrate <capture> -o OUT, or umbra calibrate intrinsics ..."),
     }
 }
@@ -105,11 +140,13 @@ fn rig(
     let cap = umbra::capture::Capture::load(capture)?;
     let t0 = std::time::Instant::now();
     let opts = umbra::calib::RigOptions { combine_shading: combine, ..Default::default() };
-    let cal = umbra::calib::calibrate_rig(&cap, &opts)
-        .with_context(|| format!("calibrating {}", capture.display()))?;
+    let bar = super::progress("calibration", None);
+    let cal = umbra::calib::calibrate_rig(&cap, &opts);
+    bar.finish_and_clear();
+    let cal = cal.with_context(|| format!("calibrating {}", capture.display()))?;
     let t_cal = t0.elapsed().as_secs_f64();
     if let Some(g) = &cal.ground {
-        println!(
+        say!(
             "ground: normal {:.5?} d {:.5} m  sigma {:.4} deg, {:.3} mm  rms {:.3} px over {} corners",
             g.normal_cam.as_slice(),
             g.d_m,
@@ -121,7 +158,7 @@ fn rig(
     }
     for l in &cal.lights {
         let b = l.board.map(|b| format!("[{:.4}, {:.4}, {:.4}]", b.x, b.y, b.z)).unwrap_or_default();
-        println!(
+        say!(
             "light {:<8} board {b}  sigma {:.2e}  residual {:.2}  pins {} tips {}",
             l.name,
             l.sigma,
@@ -130,8 +167,11 @@ fn rig(
             l.shadows.iter().filter(|s| s.s_tip_m.is_some()).count()
         );
     }
+    for w in &cal.notes {
+        tell!("warning: {w}");
+    }
     umbra::calib::report::write_outputs(&cal, &cap, out)?;
-    println!("time: {t_cal:.3} s calibration, {:.3} s with outputs", t0.elapsed().as_secs_f64());
+    say!("time: {t_cal:.3} s calibration, {:.3} s with outputs", t0.elapsed().as_secs_f64());
     Ok(())
 }
 
@@ -159,49 +199,62 @@ fn intrinsics(a: IntrinsicsArgs) -> Result<()> {
     };
     let t_load = t0.elapsed();
     let opts = CalibOptions {
-        k3: a.k3,
+        k3: a.k3.into(),
         fix_tangential: a.fix_tangential,
         fix_aspect: a.fix_aspect,
         outlier_k: (a.outlier_sigmas > 0.0).then_some(a.outlier_sigmas),
         ..CalibOptions::default()
     };
-    let report = calibrate(&images, &board, &opts)?;
+    let bar = super::progress("calibration", None);
+    let report = calibrate(&images, &board, &opts);
+    bar.finish_and_clear();
+    let report = report?;
     let t_all = t0.elapsed();
     let c = &report.camera;
     let s = &report.stddev;
     for v in &report.views {
         if v.detected {
-            println!(
+            say!(
                 "{:<24} {:>3} corners  rms {:.3} px  tilt {:>4.1} deg",
-                v.file, v.used, v.rms_px, v.tilt_deg
+                v.file,
+                v.used,
+                v.rms_px,
+                v.tilt_deg
             );
         } else {
-            println!("{:<24} board not found", v.file);
+            say!("{:<24} board not found", v.file);
         }
     }
-    println!(
+    say!(
         "fx {:.3} +- {:.3}  fy {:.3} +- {:.3}  cx {:.3} +- {:.3}  cy {:.3} +- {:.3}",
-        c.fx, s.fx, c.fy, s.fy, c.cx, s.cx, c.cy, s.cy
+        c.fx,
+        s.fx,
+        c.fy,
+        s.fy,
+        c.cx,
+        s.cx,
+        c.cy,
+        s.cy
     );
-    println!("dist {:?}", c.dist);
-    println!(
+    say!("dist {:?}", c.dist);
+    say!(
         "rms {:.4} px over used corners; {} outliers; {}",
         report.rms_px,
         report.outliers.len(),
         report.model.reason
     );
     if let Some(cv) = &report.cross_validation {
-        println!(
+        say!(
             "cross-validation (two halves): median {:.3} px, worst {:.3} px where the corners are; whole image median {:.3}, worst {:.3}",
             cv.median_px, cv.worst_px, cv.median_full_image_px, cv.worst_full_image_px
         );
     }
     let u = &report.projection_uncertainty;
-    println!("projection uncertainty: centre {:.3} px, image corners {:.3?} px", u.center_px, u.corners_px);
+    say!("projection uncertainty: centre {:.3} px, image corners {:.3?} px", u.center_px, u.corners_px);
     for w in &report.warnings {
-        println!("warning: {w}");
+        tell!("warning: {w}");
     }
-    println!(
+    say!(
         "time: {:.3} s ({:.3} s reading images, {:.3} s detection, {:.3} s solving)",
         t_all.as_secs_f64(),
         t_load.as_secs_f64(),

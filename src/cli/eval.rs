@@ -43,7 +43,7 @@ pub fn run(a: Args) -> Result<()> {
     let get = |p: &str| json.pointer(p).and_then(serde_json::Value::as_f64);
     let show = |name: &str, v: Option<f64>, unit: &str| {
         if let Some(v) = v {
-            println!("{name:<22}{v:.6}{unit}");
+            super::say!("{name:<22}{v:.6}{unit}");
         }
     };
     show("depth L1", get("/depth/l1/l1_m"), " m");
@@ -59,8 +59,8 @@ pub fn run(a: Args) -> Result<()> {
     show("plane normal error", get("/calibration/plane_normal_deg"), " deg");
     show("plane offset error", get("/calibration/plane_offset_mm"), " mm");
     for s in &metrics.skipped {
-        println!("skipped               {s}");
+        super::say!("skipped               {s}");
     }
-    println!("wrote {}", path.display());
+    super::say!("wrote {}", path.display());
     Ok(())
 }

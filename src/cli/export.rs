@@ -2,18 +2,39 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use umbra::export::marching::Components;
 use umbra::export::{export_folder, ExportOptions, MeshFormat};
+
+/// A mesh format on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Format {
+    /// Wavefront OBJ.
+    Obj,
+    /// Binary PLY.
+    Ply,
+    /// Binary glTF.
+    Glb,
+}
+
+impl From<Format> for MeshFormat {
+    fn from(f: Format) -> Self {
+        match f {
+            Format::Obj => MeshFormat::Obj,
+            Format::Ply => MeshFormat::Ply,
+            Format::Glb => MeshFormat::Glb,
+        }
+    }
+}
 
 /// Arguments of `umbra export`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// The reconstruction output folder (holds sdf.bin and rig.json; the exports go there).
     pub out: PathBuf,
-    /// Mesh formats, comma separated: obj, ply, glb.
-    #[arg(long, default_value = "obj,ply,glb")]
-    pub format: String,
+    /// Mesh formats, comma separated.
+    #[arg(long, value_enum, value_delimiter = ',', default_values_t = [Format::Obj, Format::Ply, Format::Glb])]
+    pub format: Vec<Format>,
     /// Resample the SDF to N samples along its longest axis before meshing.
     #[arg(long, value_name = "N")]
     pub resolution: Option<usize>,
@@ -33,12 +54,11 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<()> {
-    let mut formats = Vec::new();
-    for f in a.format.split(',').filter(|s| !s.trim().is_empty()) {
-        match MeshFormat::parse(f) {
-            Some(m) if !formats.contains(&m) => formats.push(m),
-            Some(_) => {}
-            None => bail!("unknown mesh format `{f}` (expected obj, ply or glb)"),
+    let mut formats: Vec<MeshFormat> = Vec::new();
+    for f in a.format {
+        let m = MeshFormat::from(f);
+        if !formats.contains(&m) {
+            formats.push(m);
         }
     }
     let components = match (a.all_components, a.min_component) {
@@ -53,25 +73,42 @@ pub fn run(a: Args) -> Result<()> {
         clip_ground: !a.no_clip,
         maps: !a.no_maps,
     };
-    let r = export_folder(&a.out, &opts).with_context(|| format!("exporting {}", a.out.display()))?;
-    println!(
+    let bar = super::progress("export", None);
+    let r = export_folder(&a.out, &opts);
+    bar.finish_and_clear();
+    let r = r.with_context(|| format!("exporting {}", a.out.display()))?;
+    super::say!(
         "grid      {} x {} x {} samples, voxel {:.5} m, clip {:?}",
-        r.dims[0], r.dims[1], r.dims[2], r.voxel, r.clip
+        r.dims[0],
+        r.dims[1],
+        r.dims[2],
+        r.voxel,
+        r.clip
     );
-    println!(
+    super::say!(
         "mesh      {} vertices, {} triangles, volume {:.6e} m^3 ({} of {} components kept, {:.3} s)",
-        r.vertices, r.triangles, r.volume_m3, r.components.kept, r.components.found, r.mesh_seconds
+        r.vertices,
+        r.triangles,
+        r.volume_m3,
+        r.components.kept,
+        r.components.found,
+        r.mesh_seconds
     );
     let (lo, hi) = r.bounds;
-    println!(
+    super::say!(
         "bounds    [{:.4}, {:.4}, {:.4}] .. [{:.4}, {:.4}, {:.4}] m",
-        lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]
+        lo[0],
+        lo[1],
+        lo[2],
+        hi[0],
+        hi[1],
+        hi[2]
     );
     if !a.no_maps {
-        println!("maps      {:.3} s", r.maps_seconds);
+        super::say!("maps      {:.3} s", r.maps_seconds);
     }
     for f in &r.files {
-        println!("wrote     {}", f.display());
+        super::say!("wrote     {}", f.display());
     }
     Ok(())
 }

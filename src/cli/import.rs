@@ -19,7 +19,7 @@ pub enum Format {
         /// The scene folder.
         scene: PathBuf,
         /// The capture folder to write.
-        #[arg(short, long)]
+        #[arg(short, long, alias = "output")]
         out: PathBuf,
     },
 }
@@ -29,7 +29,7 @@ pub fn run(a: Args) -> Result<()> {
         Format::Deepshadow { scene, out } => {
             let rep = umbra::eval::deepshadow::import(&scene, &out)?;
             let c = &rep.camera;
-            println!(
+            super::say!(
                 "imported {} lights, {} x {}, fx {} cx {} cy {} into {}",
                 rep.lights,
                 rep.size.0,

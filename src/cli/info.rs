@@ -17,17 +17,19 @@ pub fn run(a: Args) -> Result<()> {
     let cap = Capture::load(&a.capture)?;
     let cfg = &cap.config;
     let (w, h) = cap.image_size;
-    println!("capture   {}", cap.root.display());
-    println!("images    {} light images, {w} x {h}, encoding {:?}", cap.lights.len(), cfg.encoding);
+    super::say!("capture   {}", cap.root.display());
+    super::say!("images    {} light images, {w} x {h}, encoding {:?}", cap.lights.len(), cfg.encoding);
     match &cfg.board {
-        Some(b) => println!(
+        Some(b) => super::say!(
             "board     {} x {} inner corners, square {} m",
-            b.inner_corners[0], b.inner_corners[1], b.square
+            b.inner_corners[0],
+            b.inner_corners[1],
+            b.square
         ),
-        None => println!("board     none (camera frame is the world frame)"),
+        None => super::say!("board     none (camera frame is the world frame)"),
     }
     match (&cfg.camera, cap.calib.len()) {
-        (Some(c), n) => println!(
+        (Some(c), n) => super::say!(
             "camera    given: fx {} fy {} cx {} cy {} dist {:?}{}",
             c.fx,
             c.fy,
@@ -36,8 +38,8 @@ pub fn run(a: Args) -> Result<()> {
             c.dist,
             if n > 0 { format!(" ({n} calib/ photos not used)") } else { String::new() }
         ),
-        (None, 0) => println!("camera    to be calibrated, but calib/ is empty"),
-        (None, n) => println!("camera    to be calibrated from {n} calibration photos in calib/"),
+        (None, 0) => super::say!("camera    to be calibrated, but calib/ is empty"),
+        (None, n) => super::say!("camera    to be calibrated from {n} calibration photos in calib/"),
     }
     let kind = match cfg.lights.kind {
         LightKind::Point => "point",
@@ -55,30 +57,30 @@ pub fn run(a: Args) -> Result<()> {
         LightMethod::Shading => "to be calibrated from shading on the board".into(),
         LightMethod::Spheres => "to be calibrated from mirror spheres".into(),
     };
-    println!("lights    {} {kind} lights, {lights}", cap.lights.len());
+    super::say!("lights    {} {kind} lights, {lights}", cap.lights.len());
     let ground = match (cfg.ground.kind, cfg.ground.r.is_some(), &cap.ground) {
         (GroundKind::None, _, _) => "none (everything seen is reconstructed)".to_string(),
         (GroundKind::Board, true, _) => "board plane, pose given".to_string(),
         (GroundKind::Board, false, Some(p)) => format!("board plane, pose from {}", p.display()),
         (GroundKind::Board, false, None) => "board plane, pose from corners visible in lights/".to_string(),
     };
-    println!("ground    {ground}");
+    super::say!("ground    {ground}");
     let masks = if cap.masks.is_empty() {
         "to be thresholded".to_string()
     } else {
         format!("given ({})", cap.masks.len())
     };
-    println!("masks     {masks}");
+    super::say!("masks     {masks}");
     let mut extra = Vec::new();
     for (name, p) in [("dark", &cap.dark), ("scene", &cap.scene), ("object_mask", &cap.object_mask)] {
         if p.is_some() {
             extra.push(name);
         }
     }
-    println!("extras    {}", if extra.is_empty() { "none".into() } else { extra.join(", ") });
+    super::say!("extras    {}", if extra.is_empty() { "none".into() } else { extra.join(", ") });
     match &cfg.object {
-        Some(o) => println!("object    bound centre {:?} radius {} m", o.center, o.radius),
-        None => println!("object    no bound given (derived from the shadows)"),
+        Some(o) => super::say!("object    bound centre {:?} radius {} m", o.center, o.radius),
+        None => super::say!("object    no bound given (derived from the shadows)"),
     }
     let gt = &cap.gt;
     if gt.any() {
@@ -97,9 +99,9 @@ pub fn run(a: Args) -> Result<()> {
         if !gt.shadows.is_empty() {
             parts.push(format!("{} shadow masks", gt.shadows.len()));
         }
-        println!("truth     {}", parts.join(", "));
+        super::say!("truth     {}", parts.join(", "));
     } else {
-        println!("truth     none");
+        super::say!("truth     none");
     }
     let mut problems: Vec<String> = cap.verify_images().iter().map(|e| e.to_string()).collect();
     if let Err(e) = cap.ground_truth() {
@@ -113,12 +115,12 @@ pub fn run(a: Args) -> Result<()> {
     }
     problems.sort();
     if problems.is_empty() {
-        println!("problems  none");
+        super::say!("problems  none");
         Ok(())
     } else {
-        println!("problems  {}", problems.len());
+        super::say!("problems  {}", problems.len());
         for p in &problems {
-            println!("  - {p}");
+            super::say!("  - {p}");
         }
         bail!("{} problem(s) in {}; first: {}", problems.len(), cap.root.display(), problems[0])
     }

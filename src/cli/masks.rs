@@ -23,7 +23,7 @@ pub struct Args {
     /// Output folder (masks/, masks.json, silhouette.png, masks_overlay.png,
     /// masks_overview.png go there; calibration.json is read from there, or written there
     /// when it is missing).
-    #[arg(short, long)]
+    #[arg(short, long, alias = "output")]
     pub out: PathBuf,
     /// A calibrated rig (rig.json) for the ground irradiance model, instead of
     /// OUT/calibration.json's.
@@ -49,14 +49,17 @@ pub fn run(a: Args) -> Result<()> {
         Some(super::upstream::rig(&cap, &a.out)?)
     };
     if pipeline::no_geometry_split(&cap, rig.as_ref()) {
-        eprintln!(
+        super::tell!(
             "note: {}; each photo is split by its intensity alone (the no-geometry split)",
             if rig.is_some() { "the rig has no ground plane" } else { "no [board] in capture.toml" }
         );
     }
     let opts = MaskOptions { speck_px: a.speck_px, ..MaskOptions::default() };
     let t0 = Instant::now();
-    let (set, thresholds) = pipeline::masks_with(&cap, rig.as_ref(), &opts)?;
+    let bar = super::progress("masks", None);
+    let masks = pipeline::masks_with(&cap, rig.as_ref(), &opts);
+    bar.finish_and_clear();
+    let (set, thresholds) = masks?;
     let secs = t0.elapsed().as_secs_f64();
     std::fs::create_dir_all(&a.out)?;
     pipeline::write_masks(&set, &cap, &a.out)?;
@@ -74,7 +77,7 @@ pub fn run(a: Args) -> Result<()> {
     };
     let (ow, oh, rgb) = umbra::capture::masks::overview(&cap, &obs)?;
     umbra::capture::image_io::write_png8(&a.out.join("masks_overview.png"), ow, oh, 3, &rgb)?;
-    println!(
+    super::say!(
         "{} masks ({}) in {secs:.3} s, {} x {}",
         obs.masks.len(),
         if obs.given { "given" } else { "thresholded" },
@@ -88,7 +91,7 @@ pub fn run(a: Args) -> Result<()> {
                 .to_grey();
             let sc = score_light(&obs.masks[i], &obs.confidence[i], &t.data, obs.width, obs.height, 1);
             worst = worst.min(sc.agreement);
-            println!(
+            super::say!(
                 "{:<12} agreement {:.4}  confident {:.4} of {:.4}  threshold {}",
                 s.name,
                 sc.agreement,
@@ -97,13 +100,13 @@ pub fn run(a: Args) -> Result<()> {
                 obs.thresholds[i].map_or("given".into(), |t| format!("{t:.3}"))
             );
         }
-        println!("worst light agreement {worst:.4} (pixels > 1 px from a true shadow edge)");
+        super::say!("worst light agreement {worst:.4} (pixels > 1 px from a true shadow edge)");
     }
     if let (Some(est), Some(m)) = (&obs.silhouette, &cap.gt.mask) {
         let t = umbra::capture::image_io::load_linear(m, umbra::capture::config::Encoding::Linear)?.to_grey();
         let truth: Vec<bool> = t.data.iter().map(|&v| v >= 0.5).collect();
         let s = score_silhouette(est, &truth);
-        println!(
+        super::say!(
             "silhouette: {} px marked for {} object px; misses {:.4} %, {} extra px",
             s.marked_px,
             s.object_px,
@@ -111,6 +114,6 @@ pub fn run(a: Args) -> Result<()> {
             s.extra_px
         );
     }
-    println!("wrote {}", a.out.display());
+    super::say!("wrote {}", a.out.display());
     Ok(())
 }

@@ -11,7 +11,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use umbra::capture::Capture;
 use umbra::pipeline::{self, MaskSet, PipelineError, Progress, Resume};
 use umbra::recon::{Cues, LogRow, ReconConfig};
@@ -23,7 +23,7 @@ pub struct Args {
     /// The capture folder.
     pub capture: PathBuf,
     /// Output folder.
-    #[arg(short, long)]
+    #[arg(short, long, alias = "output")]
     pub out: PathBuf,
     /// Use ground-truth masks (gt/shadow) and silhouette (gt/mask) instead of OUT's masks
     /// (for testing: the reconstruction alone).
@@ -108,7 +108,7 @@ impl Progress for Bar {
     }
 }
 
-pub fn run(a: Args, quiet: bool) -> Result<()> {
+pub fn run(a: Args) -> Result<()> {
     let cap = Capture::load(&a.capture)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let rig: Rig = if a.truth_rig {
@@ -130,11 +130,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     let cfg = apply_overrides(&cfg, &a.set)?;
     let ckpt_path = a.out.join("checkpoint.bin");
     let total: usize = cfg.steps.iter().sum();
-    let bar = if quiet { ProgressBar::hidden() } else { ProgressBar::new(total as u64) };
-    bar.set_style(
-        ProgressStyle::with_template("recon {bar:30} {pos}/{len} {msg} eta {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = super::progress("recon", Some(total as u64));
     let mut progress = Bar { bar, checkpoint_every: a.checkpoint_every };
     super::run::install_sigint();
     let resume = if a.resume { Resume::Required } else { Resume::Never };
@@ -151,7 +147,13 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         Ok(out) => out,
         Err(PipelineError::Cancelled { .. }) => {
             progress.bar.abandon();
-            anyhow::bail!("interrupted; resume with `umbra recon ... --resume` from {}", ckpt_path.display())
+            return Err(super::Interrupted(format!(
+                "checkpoint written to {}; resume with the same command and --resume: umbra recon {} -o {} --resume",
+                ckpt_path.display(),
+                a.capture.display(),
+                a.out.display()
+            ))
+            .into());
         }
         Err(e) => {
             progress.bar.abandon();
@@ -166,9 +168,9 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     let field = umbra::export::marching::Field::new(&out.grid, umbra::export::clip_for(&rig));
     let maps = umbra::export::maps::render_maps(&field, &rig);
     umbra::export::maps::write_maps(&maps, &a.out)?;
-    eprintln!("recon: {}", out.cues.reason);
+    super::tell!("recon: {}", out.cues.reason);
     if let Some(last) = out.log.last() {
-        eprintln!(
+        super::tell!(
             "recon: {} steps in {:.1} s, final shadow loss {:.4}, batch agreement {:.3}; wrote {}",
             out.log.len(),
             last.seconds,
@@ -183,7 +185,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
 /// `OUT/rig.json` for `umbra export`, with a warning when it replaces a calibrated rig.
 fn write_truth_rig(rig: &Rig, out: &Path) -> Result<()> {
     if out.join("calibration.json").exists() {
-        eprintln!(
+        super::tell!(
             "WARNING: --truth-rig: {} now holds the truth's rig, not the one of calibration.json",
             out.join("rig.json").display()
         );

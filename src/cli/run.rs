@@ -4,10 +4,14 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use anyhow::{bail, Result};
+use anyhow::Result;
 use indicatif::{ProgressBar, ProgressStyle};
-use umbra::pipeline::{self, Progress, Quality, RunOptions, Settings, Stage, StageSummary, Status};
+use umbra::pipeline::{
+    self, PipelineError, Progress, Quality, RunOptions, Settings, Stage, StageSummary, Status,
+};
 use umbra::recon::LogRow;
+
+use super::{tell, Interrupted};
 
 /// Arguments of `umbra run`.
 #[derive(Debug, clap::Args)]
@@ -15,15 +19,14 @@ pub struct Args {
     /// The capture folder.
     pub capture: PathBuf,
     /// Output folder (outputs and the cache in OUT/.cache).
-    #[arg(short, long)]
+    #[arg(short, long, alias = "output")]
     pub out: PathBuf,
-    /// Preset: draft, default or high (README lists time and error of each).
-    #[arg(long, default_value = "default")]
-    pub quality: String,
-    /// Rerun this stage and the stages after it that use its outputs
-    /// (calibration, masks, reconstruction, export, evaluation, report).
-    #[arg(long, value_name = "STAGE")]
-    pub force: Option<String>,
+    /// Preset (README lists time and error of each).
+    #[arg(long, value_enum, default_value_t = super::QualityArg::Default)]
+    pub quality: super::QualityArg,
+    /// Rerun these stages and the stages after them that use their outputs, cached or not.
+    #[arg(long, value_enum, value_name = "STAGE", num_args = 1.., value_delimiter = ',')]
+    pub rerun: Vec<StageArg>,
     /// Seed of the reconstruction's ray sampler (default: the preset's).
     #[arg(long)]
     pub seed: Option<u64>,
@@ -37,6 +40,39 @@ pub struct Args {
     /// Print a machine-readable summary on stdout.
     #[arg(long)]
     pub json: bool,
+}
+
+/// The stages on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum StageArg {
+    /// Camera, board plane, lights.
+    #[value(alias = "calib")]
+    Calibration,
+    /// Shadow masks.
+    Masks,
+    /// The SDF.
+    #[value(alias = "recon")]
+    Reconstruction,
+    /// Meshes and maps.
+    Export,
+    /// Metrics against gt/.
+    #[value(alias = "eval")]
+    Evaluation,
+    /// report.html.
+    Report,
+}
+
+impl From<StageArg> for Stage {
+    fn from(s: StageArg) -> Self {
+        match s {
+            StageArg::Calibration => Stage::Calibration,
+            StageArg::Masks => Stage::Masks,
+            StageArg::Reconstruction => Stage::Reconstruction,
+            StageArg::Export => Stage::Export,
+            StageArg::Evaluation => Stage::Evaluation,
+            StageArg::Report => Stage::Report,
+        }
+    }
 }
 
 /// Set by SIGINT; the runner (and `umbra recon`) polls it.
@@ -115,18 +151,11 @@ impl Progress for Bars {
 }
 
 pub fn run(a: Args, quiet: bool) -> Result<()> {
-    let Some(quality) = Quality::parse(&a.quality) else {
-        bail!("--quality {}: expected draft, default or high", a.quality)
-    };
-    let force = match &a.force {
-        Some(s) => match Stage::parse(s) {
-            Some(st) => Some(st),
-            None => bail!(
-                "--force {s}: expected one of calibration, masks, reconstruction, export, evaluation, report"
-            ),
-        },
-        None => None,
-    };
+    let quality: Quality = a.quality.into();
+    // Every stage reads (directly or not) the outputs of every stage before it, so rerunning
+    // the earliest one named reruns all the others named too.
+    let force =
+        a.rerun.iter().map(|&s| Stage::from(s)).min_by_key(|s| Stage::ALL.iter().position(|x| x == s));
     install_sigint();
     let settings = Settings { quality, seed: a.seed, export_resolution: a.resolution, cues: a.cues };
     let opts = RunOptions { settings, force, cancel: &CANCEL };
@@ -137,15 +166,21 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
             if let Some(b) = bars.bar.take() {
                 b.abandon();
             }
+            if let PipelineError::Cancelled { stage } = e {
+                return Err(Interrupted(format!(
+                    "stopped in {stage}; finished stages are kept; resume with the same command: umbra run {} -o {}",
+                    a.capture.display(),
+                    a.out.display()
+                ))
+                .into());
+            }
             return Err(e.into());
         }
     };
-    if !quiet {
-        for w in &summary.warnings {
-            eprintln!("WARNING: {w}");
-        }
-        eprintln!("done in {:.2} s; report: {}", summary.seconds, a.out.join("report.html").display());
+    for w in &summary.warnings {
+        tell!("WARNING: {w}");
     }
+    tell!("done in {:.2} s; report: {}", summary.seconds, a.out.join("report.html").display());
     if a.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     }

@@ -13,7 +13,7 @@ pub struct Args {
     /// `sphere`, `chair`, `knot`, or the path of an OBJ file.
     pub scene: String,
     /// Output capture folder (must be empty or absent unless --force).
-    #[arg(short, long)]
+    #[arg(short, long = "out", alias = "output")]
     pub output: PathBuf,
     /// Image size, WxH.
     #[arg(long, default_value = "512x512", value_parser = parse_size)]
@@ -161,7 +161,7 @@ pub fn run(a: Args) -> Result<()> {
         s.exposure_lights,
         start.elapsed().as_secs_f64()
     );
-    println!(
+    super::say!(
         "{}: {} images ({} x {}, {} lights) in {:.2} s",
         a.output.display(),
         s.files,

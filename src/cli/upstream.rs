@@ -16,17 +16,17 @@ use umbra::rig::Rig;
 pub fn rig(cap: &Capture, out: &Path) -> Result<Rig> {
     if out.join("calibration.json").exists() {
         let c = pipeline::read_calibration(out)?;
-        eprintln!("calibration: from {}", out.join("calibration.json").display());
+        super::tell!("calibration: from {}", out.join("calibration.json").display());
         return Ok(c.rig);
     }
-    eprintln!("calibration: no {}; running the calibration stage", out.join("calibration.json").display());
+    super::tell!("calibration: no {}; running the calibration stage", out.join("calibration.json").display());
     let c = pipeline::calibrate(cap)?;
     std::fs::create_dir_all(out)?;
     pipeline::write_calibration(&c, out)?;
     for w in &c.warnings {
-        eprintln!("WARNING: {w}");
+        super::tell!("WARNING: {w}");
     }
-    eprintln!("calibration: wrote {} and rig.json", out.join("calibration.json").display());
+    super::tell!("calibration: wrote {} and rig.json", out.join("calibration.json").display());
     Ok(c.rig)
 }
 
@@ -35,10 +35,10 @@ pub fn rig(cap: &Capture, out: &Path) -> Result<Rig> {
 /// what the reconstruction reads, as in `umbra run`).
 pub fn masks(cap: &Capture, rig: &Rig, out: &Path) -> Result<MaskSet> {
     if out.join("masks.json").exists() {
-        eprintln!("masks: from {}", out.join("masks.json").display());
+        super::tell!("masks: from {}", out.join("masks.json").display());
         return Ok(pipeline::read_masks(out)?);
     }
-    eprintln!("masks: no {}; running the mask stage", out.join("masks.json").display());
+    super::tell!("masks: no {}; running the mask stage", out.join("masks.json").display());
     let m = pipeline::masks(cap, Some(rig))?;
     std::fs::create_dir_all(out)?;
     pipeline::write_masks(&m, cap, out)?;
