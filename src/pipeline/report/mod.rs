@@ -256,8 +256,9 @@ fn verdict(
 
 /// The stage table: status, time when made (with a bar), verdict.
 fn stages_html(stages: &[StageSummary], cal: &Calibration, out: &Path, metrics: Option<&Value>) -> String {
-    let mut h =
-        String::from("<table class='stages'><tr><th>stage</th><th>time</th><th></th><th>verdict</th></tr>");
+    let mut h = String::from(
+        "<table class='stages'><tr><th>stage</th><th>time</th><th class='barcell'></th><th>verdict</th></tr>",
+    );
     let tmax = stages.iter().map(|s| s.made_seconds).fold(1e-9, f64::max);
     for s in stages {
         let status = match s.status {
@@ -270,20 +271,20 @@ fn stages_html(stages: &[StageSummary], cal: &Calibration, out: &Path, metrics: 
             if s.stage == Stage::Report { "&nbsp;".to_string() } else { format!("{:.2} s", s.made_seconds) };
         let _ = write!(
             h,
-            r#"<tr><td>{}{status}</td><td class="t">{time}</td><td><div class="bar" style="width:{:.0}px"></div></td><td class="{cls}">{text}</td></tr>"#,
+            r#"<tr><td>{}{status}</td><td class="t">{time}</td><td class="barcell"><div class="bar" style="width:{:.0}px"></div></td><td class="{cls}">{text}</td></tr>"#,
             s.stage,
             80.0 * s.made_seconds / tmax
         );
     }
     let total: f64 = stages.iter().map(|s| s.made_seconds).sum();
-    let _ = write!(h, "<tr><td>total</td><td class='t'>{total:.2} s</td><td></td><td class='small'>time when each output was made</td></tr></table>");
+    let _ = write!(h, "<tr><td>total</td><td class='t'>{total:.2} s</td><td class='barcell'></td><td class='small'>time when each output was made</td></tr></table>");
     h
 }
 
 const STYLE: &str = "body{font-family:system-ui,sans-serif;max-width:1180px;margin:16px auto;padding:0 12px;color:#222;line-height:1.35}
 h1{margin:4px 0}h2{border-bottom:1px solid #ccc;margin-top:26px}p.lead{font-size:17px;margin:6px 0 12px}
 table{border-collapse:collapse;font-size:13px;margin:4px 0}td,th{border:1px solid #ddd;padding:3px 8px;text-align:left;vertical-align:top}
-table.num td{font-variant-numeric:tabular-nums}td.t{text-align:right;font-variant-numeric:tabular-nums}
+table.num td{font-variant-numeric:tabular-nums}td.t{text-align:right;font-variant-numeric:tabular-nums;white-space:nowrap}
 .row{display:flex;gap:14px;flex-wrap:wrap;align-items:flex-start}figure{margin:0;max-width:100%}figcaption,.small{font-size:12px;color:#555}
 img{image-rendering:pixelated;border:1px solid #ccc;max-width:100%;height:auto}.bar{background:#4a90d9;height:10px}
 .cards{display:flex;gap:10px;flex-wrap:wrap;margin:8px 0}.card{border:1px solid #ccd;border-radius:6px;padding:6px 12px;min-width:150px;background:#f7f8fb}
@@ -293,7 +294,7 @@ img{image-rendering:pixelated;border:1px solid #ccc;max-width:100%;height:auto}.
 td.ok{color:#1b5e20}td.warn{color:#8a5a00;font-weight:600}details{margin:6px 0}summary{cursor:pointer}
 details.warn{background:#fff8e1;border:1px solid #e0c060;padding:4px 10px;border-radius:4px}details.warn li{font-size:13px}
 svg.plot{background:#fff;border:1px solid #ccc;max-width:100%;height:auto}.maps img{width:212px}
-@media (max-width:600px){.maps img{width:100%}.card{min-width:40%}}";
+@media (max-width:600px){.maps figure{width:calc(50% - 7px)}.maps img{width:100%}.card{min-width:40%}.barcell{display:none}}";
 
 /// Writes `OUT/report.html`.
 pub fn write_report(

@@ -1,0 +1,109 @@
+//! `report.html` of a draft run of fixtures/chair, read as a browser would: every embedded
+//! image decodes, nothing is fetched from the network, the viewer's mesh data is there and
+//! complete, no text says a stage that exists is missing, and the page stays under 3 MB.
+
+use std::process::Command;
+
+mod common;
+use common::fixture;
+
+/// Decodes standard base64 (RFC 4648, padded); `None` on a character outside the alphabet.
+fn unbase64(s: &str) -> Option<Vec<u8>> {
+    let val = |c: u8| match c {
+        b'A'..=b'Z' => Some(c - b'A'),
+        b'a'..=b'z' => Some(c - b'a' + 26),
+        b'0'..=b'9' => Some(c - b'0' + 52),
+        b'+' => Some(62),
+        b'/' => Some(63),
+        _ => None,
+    };
+    let s = s.trim().trim_end_matches('=').as_bytes();
+    let mut out = Vec::with_capacity(s.len() * 3 / 4);
+    let (mut acc, mut bits) = (0u32, 0);
+    for &c in s {
+        acc = acc << 6 | val(c)? as u32;
+        bits += 6;
+        if bits >= 8 {
+            bits -= 8;
+            out.push((acc >> bits) as u8);
+        }
+    }
+    Some(out)
+}
+
+/// The value of every `attr="..."` in `html`.
+fn attr_values<'a>(html: &'a str, attr: &str) -> Vec<&'a str> {
+    let key = format!(" {attr}=\"");
+    html.match_indices(&key)
+        .filter_map(|(i, _)| {
+            let rest = &html[i + key.len()..];
+            rest.find('"').map(|j| &rest[..j])
+        })
+        .collect()
+}
+
+#[test]
+fn report_of_a_draft_run_is_whole_and_offline() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let o = Command::new(env!("CARGO_BIN_EXE_umbra"))
+        .args(["run", "--quality", "draft", "-q", "-o"])
+        .arg(&out)
+        .arg(fixture("chair"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bytes = std::fs::read(out.join("report.html")).unwrap();
+    // 0.76 MB measured (mesh 0.30 MB of base64, mask sheet 0.33 MB); the issue's bound is 3 MB.
+    assert!(bytes.len() < 3_000_000, "report.html is {} bytes", bytes.len());
+    let html = String::from_utf8(bytes).unwrap();
+
+    // Nothing from the network: every src and href is a data: URI or a fragment.
+    for attr in ["src", "href"] {
+        for v in attr_values(&html, attr) {
+            assert!(v.starts_with("data:") || v.starts_with('#'), "{attr}=\"{}...\"", &v[..v.len().min(60)]);
+        }
+    }
+    // Nor from a stylesheet or a script: no URL at all.
+    assert!(!html.contains("http://") && !html.contains("https://"), "a URL in the page");
+
+    // Every embedded image decodes; the page has at least the photo, depth, normals, two error
+    // maps, the mask sheet and the mesh's still picture.
+    let images: Vec<&str> =
+        attr_values(&html, "src").into_iter().filter(|v| v.starts_with("data:image/")).collect();
+    assert!(images.len() >= 7, "{} images", images.len());
+    for uri in &images {
+        let b64 = uri.split_once(";base64,").expect("base64 data URI").1;
+        let data = unbase64(b64).expect("valid base64");
+        let img = image::load_from_memory(&data).expect("an image that decodes");
+        assert!(img.width() > 0 && img.height() > 0);
+    }
+
+    // The viewer's mesh: as many bytes as its attributes say (u16 positions padded to 4
+    // bytes, u32 indices), every index in range.
+    let start = html.find("id=\"mesh-data\"").expect("mesh data block");
+    let tag_end = start + html[start..].find('>').unwrap();
+    let tag = &html[start..tag_end];
+    let num = |name: &str| -> usize { attr_values(tag, name)[0].parse().unwrap() };
+    let (nv, nt) = (num("data-vertices"), num("data-triangles"));
+    let body_end = tag_end + html[tag_end..].find("</script>").unwrap();
+    let data = unbase64(&html[tag_end + 1..body_end]).expect("mesh base64");
+    let off = (6 * nv).div_ceil(4) * 4;
+    assert_eq!(data.len(), off + 12 * nt);
+    assert!(nt > 1000, "{nt} triangles");
+    let max_index =
+        data[off..].chunks(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).max().unwrap();
+    assert!((max_index as usize) < nv);
+    assert!(html.contains("getContext('webgl'"), "the viewer's script");
+
+    // Result first: the headline errors come before the warnings and the calibration.
+    let pos = |s: &str| html.find(s).unwrap_or_else(|| panic!("no `{s}`"));
+    assert!(pos("class='cards'") < pos("id='warnings'"));
+    assert!(pos("id=\"mesh-view\"") < pos("id='calibration'"));
+
+    // No stale text, no doubled light names.
+    let lower = html.to_lowercase();
+    for stale in ["not available", "until the", "not implemented", "lands", "0 000", "1 001"] {
+        assert!(!lower.contains(stale), "the report says `{stale}`");
+    }
+}
