@@ -10,13 +10,13 @@ prefix=${2:-/tmp/report}
 page=${3:-report}
 html=$(cd "$out" && pwd)/$page.html
 [ -f "$html" ] || { echo "$html: not found (run umbra run first)" >&2; exit 1; }
-for size in 1280,6400 390,12000; do
+for size in 1280,4000 390,9000; do
   w=${size%,*}
   # No network is needed: the page embeds everything; these flags keep Chromium offline.
   # SwiftShader gives headless Chromium WebGL without a GPU, so the mesh viewer draws.
-  chromium --headless --no-sandbox --use-angle=swiftshader --enable-unsafe-swiftshader \
+  timeout 120 chromium --headless --no-sandbox --use-angle=swiftshader --enable-unsafe-swiftshader \
     --disable-background-networking --disable-component-update --disable-sync \
-    --no-first-run --hide-scrollbars --virtual-time-budget=3000 \
+    --no-first-run --hide-scrollbars \
     --screenshot="$prefix-$w.png" --window-size="$size" "file://$html" 2>/dev/null
   echo "wrote $prefix-$w.png"
 done
