@@ -25,8 +25,8 @@ use super::export::colmap_text;
 use super::intrinsics::{IntrinsicsReport, ViewCorners};
 use super::rig::RigCalibration;
 use super::CalibError;
-use crate::capture::image_io::write_atomic;
 use crate::geom::{pose_from_rt, CameraModel, Pose};
+use crate::io::write_atomic;
 use crate::rig::Light;
 
 /// COLMAP's pixel centres are at +0.5 of umbra's.
@@ -235,11 +235,11 @@ pub fn rig_ply(cal: &RigCalibration, distance_m: f64) -> Option<String> {
     let mut pts: Vec<(Vector3<f64>, [u8; 3], String)> = vec![(centre.coords, [255, 0, 0], "camera".into())];
     for l in &cal.lights {
         match l.light {
-            Light::Point { pos_cam } => {
+            Light::Point { position: pos_cam } => {
                 let p = board_from_cam * Point3::from(Vector3::from(pos_cam));
                 pts.push((p.coords, [255, 255, 0], format!("point light {}", l.name)));
             }
-            Light::Directional { dir_cam } => {
+            Light::Directional { direction: dir_cam } => {
                 let d = board_from_cam.rotation * Vector3::from(dir_cam);
                 pts.push((d.normalize() * distance_m, [0, 0, 255], format!("directional light {}", l.name)));
             }

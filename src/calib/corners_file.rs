@@ -15,7 +15,7 @@ use nalgebra::Vector2;
 
 use super::intrinsics::ViewCorners;
 use super::CalibError;
-use crate::capture::image_io::write_atomic;
+use crate::io::write_atomic;
 
 /// One image's corners: every board corner in board order, `None` where not seen; an empty
 /// list when no board was found.
