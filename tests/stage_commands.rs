@@ -204,6 +204,32 @@ fn masks_without_a_board_say_they_split_by_intensity() {
 }
 
 #[test]
+fn masks_never_split_a_checkerboard_without_geometry() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cap = capture_without_truth(tmp.path());
+    let out = tmp.path().join("out");
+    umbra(&[&"calibrate", &cap, &"-o", &out]);
+    // The calibrated rig with its ground plane taken away.
+    let mut rig: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("rig.json")).unwrap()).unwrap();
+    rig["ground"] = serde_json::json!("None");
+    let flat = tmp.path().join("no_ground_rig.json");
+    std::fs::write(&flat, rig.to_string()).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_umbra"))
+        .arg("masks")
+        .arg(&cap)
+        .arg("-o")
+        .arg(&out)
+        .arg("--rig")
+        .arg(&flat)
+        .output()
+        .unwrap();
+    assert!(!o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("no ground plane") && stderr(&o).contains("capture.toml"), "{}", stderr(&o));
+    assert!(!out.join("masks.json").exists());
+}
+
+#[test]
 fn testing_options_say_so() {
     let help = |cmd: &str| {
         let o = Command::new(env!("CARGO_BIN_EXE_umbra")).args([cmd, "--help"]).output().unwrap();
@@ -245,6 +271,7 @@ fn chain_equals_run_at_draft_settings() {
         &"-q",
     ];
     umbra(&args);
+    umbra(&[&"export", &chain]);
     umbra(&[&"run", &cap, &"-o", &run, &"--quality", &"draft", &"-q"]);
     for f in [
         "rig.json",
@@ -253,10 +280,32 @@ fn chain_equals_run_at_draft_settings() {
         "masks/012_confidence.png",
         "sdf.bin",
         "sdf_carved.bin",
+        "mesh.obj",
     ] {
         let (a, b) = (std::fs::read(chain.join(f)).unwrap(), std::fs::read(run.join(f)).unwrap());
         assert!(a == b, "{f} differs between the stage commands and umbra run");
     }
+    // `umbra calibrate` writes the calibration stage's calibration.json (the same apart from
+    // the intrinsics' timings) and cache record.
+    let without_timings = |out: &Path| {
+        let mut v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("calibration.json")).unwrap()).unwrap();
+        for k in ["detect_s", "solve_s"] {
+            v["intrinsics"].as_object_mut().unwrap().remove(k);
+        }
+        v
+    };
+    assert_eq!(without_timings(&chain), without_timings(&run));
+    let hash = |out: &Path| {
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join(".cache/calibration.json")).unwrap())
+                .unwrap();
+        v["hash"].clone()
+    };
+    assert_eq!(hash(&chain), hash(&run));
+    // So `umbra run` on the chain's OUT keeps its calibration.
+    let o = umbra(&[&"run", &cap, &"-o", &chain, &"--quality", &"draft"]);
+    assert!(stderr(&o).contains("calibration cached"), "{}", stderr(&o));
 }
 
 #[test]

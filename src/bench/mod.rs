@@ -438,6 +438,8 @@ pub fn bench_capture(
             (Some((s, _)), _) => *s,
             (None, pipeline::PipelineError::Stage { stage, .. }) => *stage,
             (None, pipeline::PipelineError::Cancelled { stage }) => *stage,
+            // OUT is locked by another run: refused before the first stage.
+            (None, pipeline::PipelineError::Locked(_)) => pipeline::Stage::Calibration,
         };
         let mem = rec.current.take().map(|(_, m)| m);
         let (peak, method) = mem.as_ref().map_or((None, MemMethod::Unavailable), MemStart::peak);

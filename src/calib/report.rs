@@ -88,6 +88,13 @@ pub fn write_outputs(cal: &RigCalibration, cap: &Capture, out: &Path) -> Result<
     write_atomic(&p, text.as_bytes()).map_err(|e| file_err(&p, e))?;
     let p = out.join("rig.json");
     cal.rig.write_json(&p).map_err(|e| file_err(&p, e))?;
+    write_pictures(cal, cap, out)
+}
+
+/// Writes the diagnostic pictures under `out/calib/`: the board corners with their residuals,
+/// and each light's photo with its pin shadows.
+pub fn write_pictures(cal: &RigCalibration, cap: &Capture, out: &Path) -> Result<(), CalibError> {
+    std::fs::create_dir_all(out.join("calib")).map_err(|e| file_err(out, e))?;
     if let (Some(g), Some(gp)) = (&cal.ground, &cap.ground) {
         if !g.corners_px.is_empty() {
             let img = cap.load_grey(gp).map_err(|e| file_err(gp, e))?;

@@ -1,4 +1,6 @@
-//! `umbra calibrate ...`: camera calibration from checkerboard photos.
+//! `umbra calibrate ...`: the calibration stage of `umbra run` on a capture
+//! (`umbra calibrate CAPTURE -o OUT`), or camera calibration from checkerboard photos
+//! (`umbra calibrate intrinsics`).
 
 use std::path::PathBuf;
 
@@ -8,6 +10,7 @@ use umbra::calib::{calibrate, CalibOptions, K3Mode};
 use umbra::capture::config::{BoardSpec, Encoding};
 use umbra::capture::image_io::load_linear;
 use umbra::geom::natural_cmp;
+use umbra::pipeline;
 
 /// Arguments of `umbra calibrate`: `umbra calibrate <capture> -o OUT` (the whole rig) or
 /// `umbra calibrate intrinsics ...`.
@@ -97,17 +100,43 @@ pub fn run(a: Args) -> Result<()> {
     }
 }
 
+/// The calibration stage of `umbra run` ([`pipeline::calibrate_with`]) into `out`: the same
+/// `calibration.json`, `rig.json` and cache record, plus the diagnostic pictures `calib/*.png`
+/// when the rig calibration ran.
 fn rig(
     capture: &std::path::Path,
     out: &std::path::Path,
     combine: umbra::calib::CombineShading,
 ) -> Result<()> {
     let cap = umbra::capture::Capture::load(capture)?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let (_lock, stale) = pipeline::lock::OutLock::acquire(out)?;
+    if let Some(w) = stale {
+        eprintln!("WARNING: {w}");
+    }
     let t0 = std::time::Instant::now();
     let opts = umbra::calib::RigOptions { combine_shading: combine, ..Default::default() };
-    let cal = umbra::calib::calibrate_rig(&cap, &opts)
+    let (c, detail) = pipeline::calibrate_with(&cap, &opts)
         .with_context(|| format!("calibrating {}", capture.display()))?;
     let t_cal = t0.elapsed().as_secs_f64();
+    if let Some(cal) = &detail {
+        print_rig(cal);
+    }
+    pipeline::invalidate_record(out, pipeline::Stage::Calibration)?;
+    let outputs = pipeline::write_calibration(&c, out)?;
+    if let Some(cal) = &detail {
+        umbra::calib::report::write_pictures(cal, &cap, out)?;
+    }
+    pipeline::record_calibration(&cap, combine, out, outputs, t0.elapsed().as_secs_f64())?;
+    for w in &c.warnings {
+        eprintln!("WARNING: {}", pipeline::render_warning(w, &cap.root));
+    }
+    println!("time: {t_cal:.3} s calibration, {:.3} s with outputs", t0.elapsed().as_secs_f64());
+    Ok(())
+}
+
+/// The board pose and each light, one line each.
+fn print_rig(cal: &umbra::calib::RigCalibration) {
     if let Some(g) = &cal.ground {
         println!(
             "ground: normal {:.5?} d {:.5} m  sigma {:.4} deg, {:.3} mm  rms {:.3} px over {} corners",
@@ -130,9 +159,6 @@ fn rig(
             l.shadows.iter().filter(|s| s.s_tip_m.is_some()).count()
         );
     }
-    umbra::calib::report::write_outputs(&cal, &cap, out)?;
-    println!("time: {t_cal:.3} s calibration, {:.3} s with outputs", t0.elapsed().as_secs_f64());
-    Ok(())
 }
 
 fn intrinsics(a: IntrinsicsArgs) -> Result<()> {

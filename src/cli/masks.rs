@@ -39,6 +39,11 @@ pub struct Args {
 
 pub fn run(a: Args) -> Result<()> {
     let cap = Capture::load(&a.capture)?;
+    std::fs::create_dir_all(&a.out)?;
+    let (_lock, stale) = pipeline::lock::OutLock::acquire(&a.out)?;
+    if let Some(w) = stale {
+        eprintln!("WARNING: {w}");
+    }
     let rig: Option<Rig> = if let Some(p) = &a.rig {
         Some(Rig::read_json(p).map_err(anyhow::Error::msg)?)
     } else if a.truth_rig {

@@ -111,6 +111,10 @@ impl Progress for Bar {
 pub fn run(a: Args, quiet: bool) -> Result<()> {
     let cap = Capture::load(&a.capture)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let (_lock, stale) = umbra::pipeline::lock::OutLock::acquire(&a.out)?;
+    if let Some(w) = stale {
+        eprintln!("WARNING: {w}");
+    }
     let rig: Rig = if a.truth_rig {
         umbra::recon::input::rig_from_truth(&cap)?
     } else {

@@ -24,7 +24,7 @@ pub fn rig(cap: &Capture, out: &Path) -> Result<Rig> {
     std::fs::create_dir_all(out)?;
     pipeline::write_calibration(&c, out)?;
     for w in &c.warnings {
-        eprintln!("WARNING: {w}");
+        eprintln!("WARNING: {}", pipeline::render_warning(w, &cap.root));
     }
     eprintln!("calibration: wrote {} and rig.json", out.join("calibration.json").display());
     Ok(c.rig)

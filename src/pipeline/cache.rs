@@ -1,8 +1,14 @@
 //! Stage cache: a 64-bit content hash per stage, stored in `OUT/.cache/<stage>.json`.
 //!
+//! Each stage declares what it reads ([`Reads`], built by the `reads` function next to the
+//! stage's code in `stages/`); its key is the hash of exactly that declaration, the program
+//! version and [`CACHE_VERSION`].
+//!
 //! The hash is FNV-1a (64 bit: offset basis `0xcbf29ce484222325`, prime `0x100000001b3`) over
-//! a tagged stream: every input file contributes its name and length and bytes, every setting
-//! its serialised text, every upstream stage its own hash. A stage's cached outputs are
+//! a tagged stream: every input file contributes its path relative to the capture (not the
+//! capture's folder, so a copied capture keeps its cache), its length and its bytes; every
+//! listing its names; every setting its label and serialised text; every upstream stage its
+//! own hash. A stage's cached outputs are
 //! valid when the stored hash equals the one computed now and every output file listed in
 //! the record exists. FNV is not collision resistant against an adversary, which a cache of
 //! one's own outputs does not need; it is fast (one multiply per byte) and has no dependency.
@@ -10,6 +16,75 @@
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
+
+use super::Stage;
+
+/// Bumped when a stage's outputs change meaning, so old caches are not reused (2: keys are
+/// the stages' declarations, files named relative to the capture).
+pub const CACHE_VERSION: u64 = 2;
+
+/// What one stage reads: the declaration its cache key is the hash of.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Reads {
+    /// Capture files whose bytes the stage reads (absolute or under the capture's folder).
+    pub files: Vec<PathBuf>,
+    /// Listings the stage reads without the files' bytes (e.g. the light names of `lights/`):
+    /// a label and the names.
+    pub names: Vec<(&'static str, Vec<String>)>,
+    /// Settings: a label and the setting serialised as text.
+    pub settings: Vec<(&'static str, String)>,
+    /// The earlier stages whose outputs it reads.
+    pub upstream: &'static [Stage],
+}
+
+impl Reads {
+    /// Adds files (in order; duplicates are kept once, at their first place).
+    pub fn files<I: IntoIterator<Item = PathBuf>>(&mut self, files: I) -> &mut Self {
+        for f in files {
+            if !self.files.contains(&f) {
+                self.files.push(f);
+            }
+        }
+        self
+    }
+
+    /// Adds one setting.
+    pub fn setting(&mut self, label: &'static str, text: impl Into<String>) -> &mut Self {
+        self.settings.push((label, text.into()));
+        self
+    }
+
+    /// The cache key: [`CACHE_VERSION`], the program version, the stage's name, then every
+    /// declared file (path relative to `root`, length, bytes), listing, setting, and the
+    /// hashes of the upstream stages in declaration order (`upstream_hash` gives each).
+    pub fn key(
+        &self,
+        stage: Stage,
+        root: &Path,
+        upstream_hash: impl Fn(Stage) -> u64,
+    ) -> Result<u64, (PathBuf, std::io::Error)> {
+        let mut h = Fnv64::default();
+        h.u64(CACHE_VERSION).text(env!("CARGO_PKG_VERSION")).text(stage.name());
+        for f in &self.files {
+            let rel = f.strip_prefix(root).unwrap_or(f);
+            let bytes = std::fs::read(f).map_err(|e| (f.clone(), e))?;
+            h.text("file").text(&rel.to_string_lossy()).u64(bytes.len() as u64).bytes(&bytes);
+        }
+        for (label, names) in &self.names {
+            h.text("names").text(label).u64(names.len() as u64);
+            for n in names {
+                h.text(n);
+            }
+        }
+        for (label, text) in &self.settings {
+            h.text("setting").text(label).text(text);
+        }
+        for &s in self.upstream {
+            h.text("upstream").text(s.name()).u64(upstream_hash(s));
+        }
+        Ok(h.finish())
+    }
+}
 
 /// FNV-1a, 64 bit.
 #[derive(Clone, Copy, Debug)]
@@ -41,14 +116,6 @@ impl Fnv64 {
     /// Mixes a 64-bit value in.
     pub fn u64(&mut self, v: u64) -> &mut Self {
         self.bytes(&v.to_le_bytes())
-    }
-
-    /// Mixes a file in: its name (not its folder, so a copied capture keeps its cache), its
-    /// length and its bytes.
-    pub fn file(&mut self, path: &Path) -> std::io::Result<&mut Self> {
-        let bytes = std::fs::read(path)?;
-        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        Ok(self.text(&name).u64(bytes.len() as u64).bytes(&bytes))
     }
 
     /// The hash so far.

@@ -4,10 +4,10 @@
 //!
 //! Stages, in order, and what they write into `OUT`:
 //!
-//! | stage | function | inputs | outputs |
+//! | stage | function | inputs (exactly: its `*_reads` declaration) | outputs |
 //! |---|---|---|---|
-//! | calibration | [`calibrate`] | `capture.toml`, `calib/`, `lightcal/`, (`gt/truth.json`) | `calibration.json`, `rig.json` |
-//! | masks | [`masks`] | `lights/` or `masks/`, the rig, silhouette sources | `masks/<name>.png`, `silhouette.png`, `masks_overlay.png`, `masks.json` |
+//! | calibration | [`calibrate`] | `capture.toml`, `calib/`, `ground`, `lightcal/`, `dark`, the shading fit's photos, (`gt/truth.json`) | `calibration.json`, `rig.json` |
+//! | masks | [`masks`] | `lights/` or `masks/`, `dark`, the rig, silhouette sources | `masks/<name>.png`, `silhouette.png`, `masks_overlay.png`, `masks.json` |
 //! | reconstruction | [`reconstruct`] | rig, masks, [`ReconConfig`] | `sdf.bin`, `sdf_carved.bin`, `recon_log.csv` |
 //! | export | [`export`] | `sdf.bin`, rig, [`ExportOptions`] | `mesh.obj`, `mesh.ply`, `mesh.glb`, `depth.exr`, `normal.exr`, `depth.png`, `normal.png`, `export.json` |
 //! | evaluation | [`evaluate`] | the outputs above, `gt/` | `metrics.json` (skipped without `gt/`) |
@@ -20,13 +20,23 @@
 //! run summary and the report; without truth the failure is the stage's error. [`masks`]
 //! uses `masks/` when given, else thresholds `lights/` ([`crate::capture::masks`]).
 //!
-//! **Caching** ([`cache`]): each stage's hash covers its input files' bytes, its settings
-//! and its upstream stages' hashes; the stage is skipped when `OUT/.cache/<stage>.json`
+//! **Caching** ([`cache`]): each stage declares what it reads (`calibration_reads`,
+//! `masks_reads`, ... next to its code in `stages/`: capture files, listings, settings,
+//! upstream stages); its hash covers exactly that and the program version; the stage is
+//! skipped when `OUT/.cache/<stage>.json`
 //! holds the same hash and its outputs exist. A stage also reruns when a stage it depends
 //! on ran in this run (or is forced). The record is removed before a stage runs and written
 //! after its outputs, and every output is written to a temporary name and renamed, so an
 //! interrupted or failed run leaves no truncated file and the next run redoes only the
 //! stages that did not finish.
+//!
+//! **One writer.** [`run`] holds `OUT/.lock` ([`lock`]) while it runs: a second run on the
+//! same OUT is refused with an error naming the file and the process holding it; a lock left
+//! by a process that no longer runs is taken over with a warning.
+//!
+//! **Warnings** name files inside the capture as `$CAPTURE/...` in `calibration.json`, and
+//! the run summary and the report put the capture's folder of this run back in
+//! ([`render_warning`]): a capture copied elsewhere with its OUT is named as it is now.
 //!
 //! **Interruption.** The runner takes a cancel flag (set by the CLI's Ctrl-C handler). It is
 //! checked between stages and by the reconstruction at each checkpointable step (every
@@ -39,6 +49,7 @@
 //! the summaries) is in `runner.rs`. Everything is re-exported here.
 
 pub mod cache;
+pub mod lock;
 pub mod report;
 mod runner;
 mod stages;
@@ -49,6 +60,7 @@ pub use stages::eval::*;
 pub use stages::export::*;
 pub use stages::masks::*;
 pub use stages::recon::*;
+pub use stages::report::*;
 
 use std::path::{Path, PathBuf};
 
@@ -63,9 +75,6 @@ use crate::recon::ReconConfig;
 /// The warning every stand-in stage gives.
 pub const TRUTH_CALIBRATION_WARNING: &str =
     "calibration taken from ground truth: the rig calibration did not succeed on this capture";
-
-/// Bumped when a stage's outputs change meaning, so old caches are not reused.
-const CACHE_VERSION: u64 = 1;
 
 /// The stages, in run order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -121,17 +130,15 @@ impl Stage {
         }
     }
 
-    /// The stages whose outputs this one reads.
+    /// The stages whose outputs this one reads (each stage's declaration, `stages/`).
     pub fn deps(self) -> &'static [Stage] {
         match self {
-            Stage::Calibration => &[],
-            Stage::Masks => &[Stage::Calibration],
-            Stage::Reconstruction => &[Stage::Calibration, Stage::Masks],
-            Stage::Export => &[Stage::Calibration, Stage::Reconstruction],
-            Stage::Evaluation => &[Stage::Calibration, Stage::Masks, Stage::Export],
-            Stage::Report => {
-                &[Stage::Calibration, Stage::Masks, Stage::Reconstruction, Stage::Export, Stage::Evaluation]
-            }
+            Stage::Calibration => CALIBRATION_UPSTREAM,
+            Stage::Masks => MASKS_UPSTREAM,
+            Stage::Reconstruction => RECON_UPSTREAM,
+            Stage::Export => EXPORT_UPSTREAM,
+            Stage::Evaluation => EVAL_UPSTREAM,
+            Stage::Report => REPORT_UPSTREAM,
         }
     }
 
@@ -160,6 +167,9 @@ pub enum PipelineError {
         /// What went wrong.
         cause: String,
     },
+    /// Another run is writing into OUT (`OUT/.lock`).
+    #[error(transparent)]
+    Locked(#[from] lock::LockError),
     /// Ctrl-C.
     #[error("stage {stage}: interrupted; finished stages are kept and the next run redoes this one")]
     Cancelled {

@@ -486,7 +486,8 @@ figure{{margin:0}} figcaption{{font-size:12px;color:#555}} img{{image-rendering:
         )
         .collect();
     for w in &warnings {
-        let _ = write!(h, r#"<p class="warn">warning: {}</p>"#, esc(w));
+        let w = crate::pipeline::render_warning(w, &cap.root);
+        let _ = write!(h, r#"<p class="warn">warning: {}</p>"#, esc(&w));
     }
     // Capture summary.
     let _ = write!(h, "<h2>Capture</h2><table><tr><td>folder</td><td>{}</td></tr><tr><td>fixed view</td><td>{} x {} px</td></tr><tr><td>lights</td><td>{} ({:?}, method {:?})</td></tr><tr><td>calib/ photos</td><td>{}</td></tr><tr><td>lightcal/ photos</td><td>{}</td></tr><tr><td>masks/ given</td><td>{}</td></tr><tr><td>ground truth</td><td>{}</td></tr><tr><td>quality</td><td>{:?}</td></tr></table>",

@@ -8,13 +8,13 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use super::cache::{self, CacheRecord, Fnv64};
+use super::cache::{self, CacheRecord, Reads};
 use super::{
-    calibrate, evaluate, export, masks, read_calibration, read_masks, reconstruct, report, stage_err,
+    calibrate, calibration_reads, eval_reads, evaluate, export, export_reads, masks, masks_reads,
+    read_calibration, read_masks, recon_reads, reconstruct, render_warning, report, report_reads, stage_err,
     write_calibration, write_masks, write_reconstruction, Calibration, MaskSet, PipelineError, Resume,
-    Settings, Stage, CACHE_VERSION,
+    Settings, Stage,
 };
-use crate::capture::config::GroundKind;
 use crate::capture::Capture;
 use crate::recon::{LogRow, SdfGrid};
 
@@ -97,95 +97,53 @@ pub struct RunOptions<'a> {
     pub cancel: &'a AtomicBool,
 }
 
-/// The per-stage hashes of a capture under `settings`.
+/// Each stage's declaration of what it reads, in run order (the `*_reads` functions next to
+/// the stages' code).
+pub fn stage_reads(cap: &Capture, settings: &Settings) -> Vec<(Stage, Reads)> {
+    vec![
+        (Stage::Calibration, calibration_reads(cap, crate::calib::RigOptions::default().combine_shading)),
+        (Stage::Masks, masks_reads(cap)),
+        (Stage::Reconstruction, recon_reads(cap, settings)),
+        (Stage::Export, export_reads(settings)),
+        (Stage::Evaluation, eval_reads(cap, settings)),
+        (Stage::Report, report_reads(cap, settings)),
+    ]
+}
+
+/// The per-stage hashes of a capture under `settings`: each the key of its declaration
+/// ([`stage_reads`], [`Reads::key`]).
 pub fn stage_hashes(cap: &Capture, settings: &Settings) -> Result<Vec<(Stage, u64)>, PipelineError> {
-    let hash_files = |stage: Stage, h: &mut Fnv64, files: &[PathBuf]| -> Result<(), PipelineError> {
-        for f in files {
-            h.file(f).map_err(|e| stage_err(stage, f, e))?;
-        }
-        Ok(())
-    };
-    let base = || {
-        let mut h = Fnv64::default();
-        h.u64(CACHE_VERSION);
-        h
-    };
-    let toml = cap.root.join("capture.toml");
-    let paths = |v: &[crate::capture::NamedImage]| v.iter().map(|i| i.path.clone()).collect::<Vec<_>>();
-
-    let mut h = base();
-    h.text("calibration");
-    let mut files = vec![toml.clone()];
-    files.extend(paths(&cap.calib));
-    files.extend(paths(&cap.lightcal));
-    files.extend(cap.gt.truth.iter().cloned());
-    hash_files(Stage::Calibration, &mut h, &files)?;
-    let h_cal = h.finish();
-
-    let mut h = base();
-    h.text("masks");
-    let mut files = vec![toml.clone()];
-    files.extend(paths(&cap.lights));
-    files.extend(paths(&cap.masks));
-    if cap.masks.is_empty() {
-        files.extend(paths(&cap.gt.shadows));
-        files.extend(cap.gt.mask.iter().cloned());
+    let mut hashes: Vec<(Stage, u64)> = Vec::new();
+    for (stage, reads) in stage_reads(cap, settings) {
+        let upstream = |s: Stage| hashes.iter().find(|(t, _)| *t == s).map_or(0, |(_, h)| *h);
+        let h = reads.key(stage, &cap.root, upstream).map_err(|(f, e)| stage_err(stage, &f, e))?;
+        hashes.push((stage, h));
     }
-    files.extend([&cap.ground, &cap.scene, &cap.object_mask].into_iter().flatten().cloned());
-    hash_files(Stage::Masks, &mut h, &files)?;
-    let h_masks = h.finish();
-
-    let json = |v: &dyn ErasedSer| v.text();
-    // The shading cue reads the photos (in the masks' key already) and the dark frame.
-    let recon_cfg = settings.recon(cap.config.ground.kind == GroundKind::Board);
-    let mut h = base();
-    h.text("recon").u64(h_cal).u64(h_masks).text(&json(&recon_cfg));
-    if recon_cfg.cues != crate::recon::Cues::Shadows {
-        hash_files(Stage::Reconstruction, &mut h, &cap.dark.iter().cloned().collect::<Vec<_>>())?;
-    }
-    let h_recon = h.finish();
-    let h_export =
-        base().text("export").u64(h_cal).u64(h_recon).text(&format!("{:?}", settings.export())).finish();
-    let mut h = base();
-    h.text("evaluation").u64(h_cal).u64(h_masks).u64(h_export).u64(settings.quality.eval_samples() as u64);
-    let mut gt = vec![];
-    gt.extend(
-        [&cap.gt.truth, &cap.gt.depth, &cap.gt.normal, &cap.gt.mask, &cap.gt.mesh]
-            .into_iter()
-            .flatten()
-            .cloned(),
-    );
-    gt.extend(paths(&cap.gt.shadows));
-    hash_files(Stage::Evaluation, &mut h, &gt)?;
-    let h_eval = h.finish();
-    let h_report = base()
-        .text("report")
-        .u64(h_cal)
-        .u64(h_masks)
-        .u64(h_recon)
-        .u64(h_export)
-        .u64(h_eval)
-        .text(&json(settings))
-        .finish();
-    Ok(vec![
-        (Stage::Calibration, h_cal),
-        (Stage::Masks, h_masks),
-        (Stage::Reconstruction, h_recon),
-        (Stage::Export, h_export),
-        (Stage::Evaluation, h_eval),
-        (Stage::Report, h_report),
-    ])
+    Ok(hashes)
 }
 
-/// Serialised settings for the hashes (a serialisation failure hashes as empty text, which
-/// only costs a rerun).
-trait ErasedSer {
-    fn text(&self) -> String;
+/// Writes the cache record of the calibration stage for outputs made outside [`run`] (`umbra
+/// calibrate`, which may use other rig options: `combine` is part of the key), so a later
+/// `umbra run` with the same inputs reuses them.
+pub fn record_calibration(
+    cap: &Capture,
+    combine: crate::calib::CombineShading,
+    out: &Path,
+    outputs: Vec<String>,
+    seconds: f64,
+) -> Result<(), PipelineError> {
+    let st = Stage::Calibration;
+    let hash =
+        calibration_reads(cap, combine).key(st, &cap.root, |_| 0).map_err(|(f, e)| stage_err(st, &f, e))?;
+    let rec = CacheRecord { hash: format!("{hash:016x}"), outputs, seconds };
+    cache::store(out, st.name(), &rec).map_err(|e| stage_err(st, &cache::record_path(out, st.name()), e))
 }
-impl<T: Serialize> ErasedSer for T {
-    fn text(&self) -> String {
-        serde_json::to_string(self).unwrap_or_default()
-    }
+
+/// Removes the cache record of `stage` in `out` (before its outputs are replaced outside
+/// [`run`]).
+pub fn invalidate_record(out: &Path, stage: Stage) -> Result<(), PipelineError> {
+    cache::invalidate(out, stage.name())
+        .map_err(|e| stage_err(stage, &cache::record_path(out, stage.name()), e))
 }
 
 /// Data handed from stage to stage within a run, loaded from OUT when a stage was cached.
@@ -228,11 +186,12 @@ pub fn run(
     let t_run = Instant::now();
     let cap = Capture::load(capture_dir).map_err(|e| stage_err(Stage::Calibration, capture_dir, e))?;
     std::fs::create_dir_all(out).map_err(|e| stage_err(Stage::Calibration, out, e))?;
+    let (_lock, lock_warning) = super::lock::OutLock::acquire(out)?;
     let hashes = stage_hashes(&cap, &opts.settings)?;
     let mut ctx = Ctx::default();
     let mut ran: Vec<Stage> = Vec::new();
     let mut stages = Vec::new();
-    let mut warnings = Vec::new();
+    let mut warnings: Vec<String> = lock_warning.into_iter().collect();
     let has_gt = cap.gt.any();
     for (stage, hash) in hashes {
         if opts.cancel.load(Ordering::Relaxed) {
@@ -340,10 +299,12 @@ pub fn run(
         progress.stage_done(&s);
         stages.push(s);
     }
-    // Warnings are read back from the stage files, so a cached run reports them too.
+    // Warnings are read back from the stage files, so a cached run reports them too, naming
+    // the capture as it is now.
     for (file, key) in [("calibration.json", "warnings"), ("masks.json", "warnings")] {
         if let Some(v) = read_json(&out.join(file)).and_then(|j| j.get(key).cloned()) {
-            warnings.extend(v.as_array().into_iter().flatten().filter_map(|w| w.as_str().map(String::from)));
+            let stored = v.as_array().into_iter().flatten().filter_map(|w| w.as_str());
+            warnings.extend(stored.map(|w| render_warning(w, &cap.root)));
         }
     }
     Ok(RunSummary {

@@ -1,6 +1,7 @@
 //! The calibration stage: [`calibrate`] (camera, ground plane and lights, from the rig
 //! calibration or, when it fails, from `gt/truth.json`), its output [`Calibration`], and
-//! [`write_calibration`] / [`read_calibration`] for `calibration.json` and `rig.json`.
+//! [`write_calibration`] / [`read_calibration`] for `calibration.json` and `rig.json`;
+//! [`calibration_reads`] declares what it reads (its cache key).
 
 use std::path::Path;
 
@@ -11,6 +12,7 @@ use crate::capture::config::{Frame, GroundKind, LightKind, LightMethod};
 use crate::capture::{image_io, Capture};
 use crate::eval::CalibrationFile;
 use crate::geom::{pose_from_rt, Pose};
+use crate::pipeline::cache::Reads;
 use crate::pipeline::{stage_err, PipelineError, Stage, TRUTH_CALIBRATION_WARNING};
 use crate::rig::{Bound, Ground, Light, Rig};
 
@@ -53,9 +55,134 @@ struct CalibrationJson {
     intrinsics: Option<IntrinsicsReport>,
 }
 
+/// The stages whose outputs the calibration stage reads.
+pub const CALIBRATION_UPSTREAM: &[Stage] = &[];
+
+/// What the calibration stage reads of `cap` (the files as [`crate::calib::calibrate_rig`]
+/// and [`calibrate`] open them; [`crate::pipeline::cache::Reads`]):
+///
+/// - `capture.toml`, the names of `lights/` (one light per photo), `gt/truth.json` when
+///   present (parsed for the fallback);
+/// - `calib/*` unless `[camera]` is given;
+/// - when the capture does not give both the board pose and the lights, the rig calibration
+///   proper: `ground.<ext>` when present; `lightcal/*` for `method = "pins"` or `"shading"`;
+///   `lights/*` when the board pose must come from them (a board, no `[ground] R t`, no
+///   ground image); `dark.<ext>` for pins; and the shading fit (point lights on a board,
+///   `pins` as its cross-check or `shading`), see [`shading_fit_reads`];
+/// - the [`RigOptions`](crate::calib::RigOptions) setting `combine_shading`.
+pub fn calibration_reads(cap: &Capture, combine: crate::calib::CombineShading) -> Reads {
+    let cfg = &cap.config;
+    let mut r = Reads { upstream: CALIBRATION_UPSTREAM, ..Reads::default() };
+    r.files([cap.root.join("capture.toml")]);
+    r.names.push(("lights", cap.lights.iter().map(|l| l.name.clone()).collect()));
+    r.files(cap.gt.truth.clone());
+    if cap.given_camera().is_none() {
+        r.files(cap.calib.iter().map(|i| i.path.clone()));
+    }
+    let gives_pose = cfg.ground.r.is_some() || cfg.board.is_none();
+    if !(gives_pose && cfg.lights.method == LightMethod::Given) {
+        r.files(cap.ground.clone());
+        if matches!(cfg.lights.method, LightMethod::Pins | LightMethod::Shading) {
+            r.files(cap.lightcal.iter().map(|i| i.path.clone()));
+        }
+        let on_board = cfg.board.is_some() && cfg.ground.kind == GroundKind::Board;
+        let pose_given = cfg.ground.r.is_some() && cfg.ground.t.is_some();
+        if on_board && !pose_given && cap.ground.is_none() {
+            r.files(cap.lights.iter().map(|i| i.path.clone()));
+        }
+        if cfg.lights.method == LightMethod::Pins {
+            r.files(cap.dark.clone());
+        }
+        let shading_method = matches!(cfg.lights.method, LightMethod::Pins | LightMethod::Shading);
+        if on_board && cfg.lights.kind == LightKind::Point && shading_method {
+            r.files(shading_fit_reads(cap));
+        }
+    }
+    r.setting("combine_shading", format!("{combine:?}"));
+    r
+}
+
+/// What the shading fit of the lights ([`crate::calib::shading::fit_capture`]) reads: the
+/// `lightcal/` photos when there is one per light, else `lights/` and `masks/`; the dark
+/// frame; with `lightcal/` and a dark frame, `ground` and `scene` (the object's halo); and the
+/// silhouette's files ([`super::masks::silhouette_reads`]) when it works on `lights/` or has a
+/// dark frame.
+fn shading_fit_reads(cap: &Capture) -> Vec<std::path::PathBuf> {
+    let paths = |v: &[crate::capture::NamedImage]| v.iter().map(|i| i.path.clone()).collect::<Vec<_>>();
+    let lightcal = !cap.lightcal.is_empty() && cap.lightcal.len() == cap.lights.len();
+    let mut files = Vec::new();
+    if !lightcal || cap.dark.is_some() {
+        files.extend(super::masks::silhouette_reads(cap));
+    }
+    files.extend(cap.dark.clone());
+    if lightcal {
+        if cap.dark.is_some() {
+            files.extend([&cap.ground, &cap.scene].into_iter().flatten().cloned());
+        }
+        files.extend(paths(&cap.lightcal));
+    } else {
+        files.extend(paths(&cap.lights));
+        files.extend(paths(&cap.masks));
+    }
+    files
+}
+
 /// Calibration stage: intrinsics, ground plane and lights from the rig calibration, or from
-/// `gt/truth.json` when it fails (the module doc).
+/// `gt/truth.json` when it fails (the module doc), with the default
+/// [`RigOptions`](crate::calib::RigOptions).
 pub fn calibrate(cap: &Capture) -> Result<Calibration, PipelineError> {
+    calibrate_with(cap, &crate::calib::RigOptions::default()).map(|(c, _)| c)
+}
+
+/// [`calibrate`] with other rig options; also returns the rig calibration's full result when
+/// it ran and succeeded (what `umbra calibrate` prints and draws). The warnings name files
+/// relative to the capture ([`capture_relative`]).
+pub fn calibrate_with(
+    cap: &Capture,
+    opts: &crate::calib::RigOptions,
+) -> Result<(Calibration, Option<crate::calib::RigCalibration>), PipelineError> {
+    let (mut c, rc) = calibrate_inner(cap, opts)?;
+    c.warnings = c.warnings.iter().map(|w| capture_relative(w, &cap.root)).collect();
+    Ok((c, rc))
+}
+
+/// The placeholder for the capture's folder in stored warnings: `calibration.json` is kept
+/// when the capture and OUT are copied elsewhere, so the paths it names are relative to the
+/// capture and [`render_warning`] puts the capture's folder of the run back in.
+pub const CAPTURE_PLACEHOLDER: &str = "$CAPTURE";
+
+/// `warning` with every path under `root` written as `$CAPTURE/...`. A match counts only at
+/// the start of a path (at the start of the text or after a space, `(`, `'`, `"` or `=`).
+pub fn capture_relative(warning: &str, root: &Path) -> String {
+    let root = root.display().to_string();
+    let root = root.trim_end_matches('/');
+    if root.is_empty() {
+        return warning.to_string();
+    }
+    let pat = format!("{root}/");
+    let mut out = String::with_capacity(warning.len());
+    let mut last = 0;
+    for (i, _) in warning.match_indices(&pat) {
+        if warning[..i].chars().next_back().is_none_or(|c| " ('\"=".contains(c)) {
+            out.push_str(&warning[last..i]);
+            out.push_str(CAPTURE_PLACEHOLDER);
+            out.push('/');
+            last = i + pat.len();
+        }
+    }
+    out.push_str(&warning[last..]);
+    out
+}
+
+/// A stored warning with `$CAPTURE` replaced by the capture's folder as it is now.
+pub fn render_warning(warning: &str, root: &Path) -> String {
+    warning.replace(&format!("{CAPTURE_PLACEHOLDER}/"), &format!("{}/", root.display()))
+}
+
+fn calibrate_inner(
+    cap: &Capture,
+    opts: &crate::calib::RigOptions,
+) -> Result<(Calibration, Option<crate::calib::RigCalibration>), PipelineError> {
     let st = Stage::Calibration;
     let toml = cap.root.join("capture.toml");
     let mut warnings = Vec::new();
@@ -69,7 +196,7 @@ pub fn calibrate(cap: &Capture) -> Result<Calibration, PipelineError> {
     let gives_pose = cap.config.ground.r.is_some() || cap.config.board.is_none();
     let gives_lights = cap.config.lights.method == LightMethod::Given;
     if !(gives_pose && gives_lights) {
-        match crate::calib::calibrate_rig(cap, &crate::calib::RigOptions::default()) {
+        match crate::calib::calibrate_rig(cap, opts) {
             Ok(rc) => {
                 let sources = CalibSources {
                     camera: if rc.intrinsics.is_some() { "calib/".into() } else { "[camera]".into() },
@@ -85,12 +212,13 @@ pub fn calibrate(cap: &Capture) -> Result<Calibration, PipelineError> {
                     },
                     lights: format!("{:?}", cap.config.lights.method).to_lowercase(),
                 };
-                return Ok(Calibration {
-                    rig: rc.rig,
-                    intrinsics: rc.intrinsics,
+                let c = Calibration {
+                    rig: rc.rig.clone(),
+                    intrinsics: rc.intrinsics.clone(),
                     sources,
-                    warnings: rc.notes,
-                });
+                    warnings: rc.notes.clone(),
+                };
+                return Ok((c, Some(rc)));
             }
             Err(e) if truth.is_some() => {
                 let msg = format!("rig calibration failed ({e}); falling back to gt/truth.json");
@@ -233,12 +361,13 @@ pub fn calibrate(cap: &Capture) -> Result<Calibration, PipelineError> {
     if let Some(r) = &intrinsics {
         warnings.extend(r.warnings.iter().map(|w| format!("intrinsics: {w}")));
     }
-    Ok(Calibration {
+    let c = Calibration {
         rig: Rig { camera, cam_from_world, has_board, ground, lights, bound },
         intrinsics,
         sources,
         warnings,
-    })
+    };
+    Ok((c, None))
 }
 
 /// Writes `calibration.json` and `rig.json`; returns their names.

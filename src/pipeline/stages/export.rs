@@ -1,12 +1,25 @@
-//! The export stage: [`export`] writes the meshes and maps of the SDF and `export.json`.
+//! The export stage: [`export`] writes the meshes and maps of the SDF and `export.json`;
+//! [`export_reads`] declares what it reads (its cache key).
 
 use std::path::Path;
 
 use crate::capture::image_io;
 use crate::export::{ExportOptions, ExportReport};
-use crate::pipeline::{stage_err, PipelineError, Stage};
+use crate::pipeline::cache::Reads;
+use crate::pipeline::{stage_err, PipelineError, Settings, Stage};
 use crate::recon::SdfGrid;
 use crate::rig::Rig;
+
+/// The stages whose outputs the export stage reads.
+pub const EXPORT_UPSTREAM: &[Stage] = &[Stage::Calibration, Stage::Reconstruction];
+
+/// What the export stage reads: the calibration's outputs (the camera), the reconstruction's
+/// (`sdf.bin`) and the export settings; nothing of the capture.
+pub fn export_reads(settings: &Settings) -> Reads {
+    let mut r = Reads { upstream: EXPORT_UPSTREAM, ..Reads::default() };
+    r.setting("export", format!("{:?}", settings.export()));
+    r
+}
 
 /// Export stage: meshes and maps into `out` (through [`crate::export::write_all`]), plus
 /// `export.json` with the mesh statistics.

@@ -1,14 +1,16 @@
 //! The mask stage: [`masks`] (one shadow mask per light, a confidence per pixel and the
 //! silhouette), its output [`MaskSet`], and [`write_masks`] / [`read_masks`] for `masks/`,
-//! `silhouette.png`, `masks_overlay.png` and `masks.json`.
+//! `silhouette.png`, `masks_overlay.png` and `masks.json`; [`masks_reads`] declares what it reads
+//! (its cache key).
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::capture::config::Encoding;
+use crate::capture::config::{Encoding, GroundKind};
 use crate::capture::masks::MaskOptions;
 use crate::capture::{image_io, Capture};
+use crate::pipeline::cache::Reads;
 use crate::pipeline::{report, stage_err, PipelineError, Stage};
 use crate::rig::Rig;
 
@@ -43,12 +45,50 @@ struct MasksJson {
     confidence: bool,
 }
 
+/// The stages whose outputs the masks stage reads.
+pub const MASKS_UPSTREAM: &[Stage] = &[Stage::Calibration];
+
+/// What the mask stage reads of `cap` (as [`crate::capture::masks::threshold`] and
+/// [`write_masks`] open the files; [`crate::pipeline::cache::Reads`]): `capture.toml`; the
+/// calibration's outputs (the rig); `masks/*` when given, else `lights/*` and `dark.<ext>`;
+/// `lights/*` in any case (the contact sheet draws them); and the silhouette's files
+/// ([`silhouette_reads`]).
+pub fn masks_reads(cap: &Capture) -> Reads {
+    let paths = |v: &[crate::capture::NamedImage]| v.iter().map(|i| i.path.clone()).collect::<Vec<_>>();
+    let mut r = Reads { upstream: MASKS_UPSTREAM, ..Reads::default() };
+    r.files([cap.root.join("capture.toml")]);
+    r.names.push(("lights", cap.lights.iter().map(|l| l.name.clone()).collect()));
+    if cap.masks.is_empty() {
+        r.files(paths(&cap.lights)).files(cap.dark.clone());
+    } else {
+        r.files(paths(&cap.masks));
+    }
+    r.files(silhouette_reads(cap)).files(paths(&cap.lights));
+    r
+}
+
+/// What the silhouette ([`crate::capture::masks::silhouette`]) reads: `object_mask.png` when
+/// given; else, with both `ground` and `scene`, those two, and with `lightcal/` also
+/// `lightcal/*`, `lights/*` and `dark.<ext>`; else nothing.
+pub fn silhouette_reads(cap: &Capture) -> Vec<std::path::PathBuf> {
+    if let Some(m) = &cap.object_mask {
+        return vec![m.clone()];
+    }
+    let (Some(g), Some(s)) = (&cap.ground, &cap.scene) else { return Vec::new() };
+    let mut files = vec![g.clone(), s.clone()];
+    if !cap.lightcal.is_empty() {
+        files.extend(cap.lightcal.iter().chain(&cap.lights).map(|i| i.path.clone()));
+        files.extend(cap.dark.clone());
+    }
+    files
+}
+
 /// Mask stage: `masks/` when the capture gives them (used as they are), else the lights/
 /// images thresholded against the calibrated rig's expected irradiance
 /// ([`crate::capture::masks::threshold`]), with a confidence per pixel. The silhouette comes
-/// from [`crate::capture::masks::silhouette`]. Without a rig only a capture with no `[board]`
-/// is thresholded (by the no-geometry split of each photo); a checkerboard is refused, since
-/// its black squares would pass for shadows.
+/// from [`crate::capture::masks::silhouette`]. Without a rig, or with a rig without a ground
+/// plane, only a capture with no `[board]` in view is thresholded (by the no-geometry split of
+/// each photo); a checkerboard is refused, since its black squares would pass for shadows.
 pub fn masks(cap: &Capture, rig: Option<&Rig>) -> Result<MaskSet, PipelineError> {
     masks_with(cap, rig, &MaskOptions::default()).map(|(m, _)| m)
 }
@@ -66,6 +106,19 @@ pub fn masks_with(
             st,
             &cap.root.join("capture.toml"),
             "a capture with a [board] is thresholded against the calibrated rig; none was given",
+        ));
+    }
+    let board_in_view = cap.config.board.is_some() && cap.config.ground.kind == GroundKind::Board;
+    if cap.masks.is_empty()
+        && board_in_view
+        && rig.is_some_and(|r| matches!(r.ground, crate::rig::Ground::None))
+    {
+        return Err(stage_err(
+            st,
+            &cap.root.join("capture.toml"),
+            "the capture's objects stand on a [board], but the rig has no ground plane: a checkerboard \
+             is thresholded against the board plane, never split by intensity alone (its black \
+             squares would pass for shadows)",
         ));
     }
     let obs = crate::capture::masks::threshold(cap, rig, opts)

@@ -1,15 +1,39 @@
 //! The reconstruction stage: [`reconstruct`] (the SDF from the rig and the masks, with
 //! cancelling, checkpoints and resuming as [`Resume`] says) and [`write_reconstruction`] for
-//! `sdf.bin`, `sdf_carved.bin`, `recon_log.csv` and `recon.json`.
+//! `sdf.bin`, `sdf_carved.bin`, `recon_log.csv` and `recon.json`; [`recon_reads`] declares what it
+//! reads (its cache key).
 
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
 use crate::capture::image_io;
-use crate::pipeline::{stage_err, MaskSet, PipelineError, Progress, Stage};
+use crate::capture::Capture;
+use crate::pipeline::cache::Reads;
+use crate::pipeline::{stage_err, MaskSet, PipelineError, Progress, Settings, Stage};
 use crate::recon::shading::ShadingImages;
 use crate::recon::{LogRow, ReconConfig, ReconInput, ReconOutput};
 use crate::rig::Rig;
+
+/// The stages whose outputs the reconstruction stage reads.
+pub const RECON_UPSTREAM: &[Stage] = &[Stage::Calibration, Stage::Masks];
+
+/// What the reconstruction stage reads (the runner's call of [`reconstruct`];
+/// [`crate::pipeline::cache::Reads`]): the calibration's and the masks' outputs; the
+/// preset's reconstruction settings (with and without a ground plane: the rig says which
+/// applies); and, when the shading may be fitted (cues other than `shadows`), the `lights/`
+/// photos, `dark.<ext>` and the capture's `encoding`
+/// ([`crate::recon::input::shading_images`]).
+pub fn recon_reads(cap: &Capture, settings: &Settings) -> Reads {
+    let mut r = Reads { upstream: RECON_UPSTREAM, ..Reads::default() };
+    for ground in [true, false] {
+        r.setting("recon", serde_json::to_string(&settings.recon(ground)).unwrap_or_default());
+    }
+    if settings.cues != crate::recon::Cues::Shadows {
+        r.files(cap.lights.iter().map(|i| i.path.clone())).files(cap.dark.clone());
+        r.setting("encoding", format!("{:?}", cap.config.encoding));
+    }
+    r
+}
 
 /// What [`reconstruct`] does with the checkpoint file it is given.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
