@@ -12,7 +12,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::rig::{calibrate_rig, GroundSource, RigOptions};
+use super::rig::{calibrate_rig, GroundSource, RigCalibration, RigOptions};
 use super::{CalibError, CalibOptions, IntrinsicsReport};
 use crate::capture::config::{Frame, GroundKind, LightKind, LightMethod};
 use crate::capture::{Capture, GroundTruth};
@@ -65,12 +65,24 @@ fn file_err(path: &Path, msg: impl std::fmt::Display) -> CalibError {
 /// ([`CalibError::File`]); a failed rig calibration without ground truth is returned as it is.
 pub fn build_rig(cap: &Capture, from: RigFrom, opts: &RigOptions) -> Result<Calibration, CalibError> {
     match from {
-        RigFrom::Capture => from_capture(cap, opts),
+        RigFrom::Capture => from_capture(cap, opts).map(|(c, _)| c),
         RigFrom::Truth => from_truth(cap),
     }
 }
 
-fn from_capture(cap: &Capture, opts: &RigOptions) -> Result<Calibration, CalibError> {
+/// [`build_rig`] from the capture, with the rig calibration's full result when it ran and
+/// succeeded (what `umbra calibrate` prints and draws).
+pub fn build_rig_detailed(
+    cap: &Capture,
+    opts: &RigOptions,
+) -> Result<(Calibration, Option<RigCalibration>), CalibError> {
+    from_capture(cap, opts)
+}
+
+fn from_capture(
+    cap: &Capture,
+    opts: &RigOptions,
+) -> Result<(Calibration, Option<RigCalibration>), CalibError> {
     let toml = cap.root.join("capture.toml");
     let mut warnings = Vec::new();
     let mut sources = CalibSources::default();
@@ -95,12 +107,13 @@ fn from_capture(cap: &Capture, opts: &RigOptions) -> Result<Calibration, CalibEr
                     },
                     lights: format!("{:?}", cap.config.lights.method).to_lowercase(),
                 };
-                return Ok(Calibration {
-                    rig: rc.rig,
-                    intrinsics: rc.intrinsics,
+                let c = Calibration {
+                    rig: rc.rig.clone(),
+                    intrinsics: rc.intrinsics.clone(),
                     sources,
-                    warnings: rc.notes,
-                });
+                    warnings: rc.notes.clone(),
+                };
+                return Ok((c, Some(rc)));
             }
             Err(e) if truth.is_some() => {
                 let msg = format!("rig calibration failed ({e}); falling back to gt/truth.json");
@@ -217,12 +230,13 @@ fn from_capture(cap: &Capture, opts: &RigOptions) -> Result<Calibration, CalibEr
     if let Some(r) = &intrinsics {
         warnings.extend(r.warnings.iter().map(|w| format!("intrinsics: {w}")));
     }
-    Ok(Calibration {
+    let c = Calibration {
         rig: Rig { camera, cam_from_world, has_board, ground, lights, bound },
         intrinsics,
         sources,
         warnings,
-    })
+    };
+    Ok((c, None))
 }
 
 fn from_truth(cap: &Capture) -> Result<Calibration, CalibError> {

@@ -35,7 +35,9 @@ pub mod shading;
 pub mod synthetic;
 pub mod views;
 
-pub use build::{build_rig, CalibSources, Calibration, RigFrom, TRUTH_CALIBRATION_WARNING};
+pub use build::{
+    build_rig, build_rig_detailed, CalibSources, Calibration, RigFrom, TRUTH_CALIBRATION_WARNING,
+};
 pub use corners::{detect_chessboard, BoardDetection, DetectOptions};
 pub use intrinsics::{calibrate, calibrate_from_corners, CalibOptions, IntrinsicsReport, K3Mode};
 pub use rig::{calibrate_rig, CombineShading, RigCalibration, RigOptions};

@@ -1,4 +1,6 @@
-//! `umbra calibrate ...`: camera calibration from checkerboard photos.
+//! `umbra calibrate ...`: the calibration stage of `umbra run` on a capture
+//! (`umbra calibrate CAPTURE -o OUT`), or camera calibration from checkerboard photos
+//! (`umbra calibrate intrinsics`).
 
 use std::path::PathBuf;
 
@@ -12,6 +14,7 @@ use umbra::calib::{calibrate_from_corners, CalibOptions, K3Mode};
 use umbra::capture::config::{BoardSpec, Encoding};
 use umbra::capture::image_io::load_linear;
 use umbra::geom::natural_cmp;
+use umbra::pipeline;
 
 use super::{say, tell};
 
@@ -160,6 +163,9 @@ pub fn run(a: Args) -> Result<()> {
     }
 }
 
+/// The calibration stage of `umbra run` ([`pipeline::calibrate_with`]) into `out`: the same
+/// `calibration.json`, `rig.json` and cache record, plus the diagnostic pictures `calib/*.png`
+/// when the rig calibration ran.
 fn rig(
     capture: &std::path::Path,
     out: &std::path::Path,
@@ -167,13 +173,46 @@ fn rig(
     colmap: Option<&std::path::Path>,
 ) -> Result<()> {
     let cap = umbra::capture::Capture::load(capture)?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let (_lock, stale) = pipeline::lock::OutLock::acquire(out)?;
+    if let Some(w) = stale {
+        tell!("warning: {w}");
+    }
     let t0 = std::time::Instant::now();
     let opts = umbra::calib::RigOptions { combine_shading: combine, ..Default::default() };
     let bar = super::progress("calibration", None);
-    let cal = umbra::calib::calibrate_rig(&cap, &opts);
+    let result = pipeline::calibrate_with(&cap, &opts);
     bar.finish_and_clear();
-    let cal = cal.with_context(|| format!("calibrating {}", capture.display()))?;
+    let (c, detail) = result.with_context(|| format!("calibrating {}", capture.display()))?;
     let t_cal = t0.elapsed().as_secs_f64();
+    if let Some(cal) = &detail {
+        print_rig(cal);
+    }
+    pipeline::invalidate_record(out, pipeline::Stage::Calibration)?;
+    let outputs = pipeline::write_calibration(&c, out)?;
+    if let Some(cal) = &detail {
+        umbra::calib::report::write_pictures(cal, &cap, out)?;
+        if let Some(dir) = colmap {
+            let image = cap
+                .ground
+                .as_deref()
+                .and_then(|p| p.file_name())
+                .map_or_else(|| "lights-maximum.png".to_string(), |n| n.to_string_lossy().into_owned());
+            umbra::calib::colmap::write_rig(cal, &image, dir)?;
+        }
+    } else if colmap.is_some() {
+        tell!("warning: --colmap: the rig was not calibrated from the capture's photos (given or from ground truth); no COLMAP model written");
+    }
+    pipeline::record_calibration(&cap, combine, out, outputs, t0.elapsed().as_secs_f64())?;
+    for w in &c.warnings {
+        tell!("warning: {}", pipeline::render_warning(w, &cap.root));
+    }
+    say!("time: {t_cal:.3} s calibration, {:.3} s with outputs", t0.elapsed().as_secs_f64());
+    Ok(())
+}
+
+/// The board pose and each light, one line each.
+fn print_rig(cal: &umbra::calib::RigCalibration) {
     if let Some(g) = &cal.ground {
         say!(
             "ground: normal {:.5?} d {:.5} m  sigma {:.4} deg, {:.3} mm  rms {:.3} px over {} corners",
@@ -196,20 +235,6 @@ fn rig(
             l.shadows.iter().filter(|s| s.s_tip_m.is_some()).count()
         );
     }
-    for w in &cal.notes {
-        tell!("warning: {w}");
-    }
-    umbra::calib::report::write_outputs(&cal, &cap, out)?;
-    if let Some(dir) = colmap {
-        let image = cap
-            .ground
-            .as_deref()
-            .and_then(|p| p.file_name())
-            .map_or_else(|| "lights-maximum.png".to_string(), |n| n.to_string_lossy().into_owned());
-        umbra::calib::colmap::write_rig(&cal, &image, dir)?;
-    }
-    say!("time: {t_cal:.3} s calibration, {:.3} s with outputs", t0.elapsed().as_secs_f64());
-    Ok(())
 }
 
 fn intrinsics(a: IntrinsicsArgs) -> Result<()> {

@@ -373,7 +373,9 @@ pub fn write_report(
     }
     h += "</div>";
     // Warnings, then the stages in detail.
-    let mut warnings = cal.warnings.clone();
+    // Stored warnings name the capture as `$CAPTURE`: the report names it as it is now.
+    let mut warnings: Vec<String> =
+        cal.warnings.iter().map(|w| crate::pipeline::render_warning(w, &cap.root)).collect();
     if let Some(ws) = read_json(&out.join("masks.json")).and_then(|v| v["warnings"].as_array().cloned()) {
         warnings.extend(ws.iter().filter_map(|w| w.as_str().map(String::from)));
     }
