@@ -110,7 +110,7 @@ pub fn light_positions(o: &DeepShadowOptions) -> Vec<V3> {
 /// `all_object_lights.txt`, `all_files.txt`, and in `0/` the images, shadow masks, depth,
 /// normals and silhouette. Returns the number of lights.
 pub fn write_deepshadow(o: &DeepShadowOptions, dir: &Path) -> Result<usize, SynthError> {
-    if o.size < 16 || o.lights == 0 || o.spp_side == 0 || !(o.focal_px > 0.0) {
+    if o.size < 16 || o.lights == 0 || o.spp_side == 0 || !o.focal_px.is_finite() || o.focal_px <= 0.0 {
         return Err(SynthError::Invalid(format!(
             "DeepShadow layout: needs size >= 16, at least one light, spp >= 1 and a positive focal length (got {o:?})"
         )));
