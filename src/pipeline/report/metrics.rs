@@ -149,7 +149,8 @@ mod tests {
     #[test]
     fn headline_in_mm_and_percent_of_the_diameter() {
         let m = serde_json::json!({
-            "depth": {"l1": {"l1_m": 0.004115}},
+            // 4.116 mm: clear of a rounding boundary (4.115 printed as 4.11 or 4.12 by its binary value).
+            "depth": {"l1": {"l1_m": 0.004116}},
             "normal": {"mae_deg": 22.02},
             "mesh": {"chamfer_m": 0.00302, "fscore": 0.505, "threshold_m": 0.00162},
         });
