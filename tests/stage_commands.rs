@@ -110,7 +110,8 @@ fn calibrate_masks_recon_on_one_out() {
     assert!(mean >= MIN_MEAN_AGREEMENT, "mean agreement {mean:.4} (worst {worst:.4})");
     assert!(worst >= MIN_WORST_AGREEMENT, "worst light agreement {worst:.4} (mean {mean:.4})");
 
-    let o = umbra(&[&"recon", &cap, &"-o", &out, &"--levels", &"24,32", &"--steps", &"10,10", &"-q"]);
+    // Not `-q`: it silences everything but errors, and the stage lines are what is checked.
+    let o = umbra(&[&"recon", &cap, &"-o", &out, &"--levels", &"24,32", &"--steps", &"10,10"]);
     let e = stderr(&o);
     assert!(e.contains("calibration: from") && e.contains("masks: from"), "recon recomputed a stage: {e}");
     for f in ["sdf.bin", "sdf_carved.bin", "recon_log.csv", "recon.json", "depth.exr"] {
@@ -143,7 +144,7 @@ fn recon_alone_runs_the_earlier_stages() {
     let tmp = tempfile::tempdir().unwrap();
     let cap = capture_without_truth(tmp.path());
     let out = tmp.path().join("out");
-    let o = umbra(&[&"recon", &cap, &"-o", &out, &"--levels", &"24,32", &"--steps", &"10,10", &"-q"]);
+    let o = umbra(&[&"recon", &cap, &"-o", &out, &"--levels", &"24,32", &"--steps", &"10,10"]);
     let e = stderr(&o);
     assert!(e.contains("running the calibration stage") && e.contains("running the mask stage"), "{e}");
     for f in ["calibration.json", "rig.json", "masks.json", "masks/000.png", "sdf.bin"] {
