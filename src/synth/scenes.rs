@@ -344,22 +344,7 @@ pub(crate) fn tube(n_along: usize, n_around: usize, r: f64, frame: impl Fn(f64) 
 /// A (2, 3) torus knot tube, tilted 55 degrees about x so it stands up (about 0.07 m tall),
 /// resting on its lowest vertex at [`OBJECT_AT`].
 fn knot() -> Mesh {
-    let (p, q) = (2.0, 3.0);
-    let (big_r, a, tube_r) = (0.028, 0.013, 0.0075);
-    let curve = |s: f64| {
-        let t = 2.0 * PI * s;
-        let rr = big_r + a * (q * t).cos();
-        V3::new(rr * (p * t).cos(), rr * (p * t).sin(), -a * (q * t).sin())
-    };
-    let mut m = tube(360, 18, tube_r, |s| {
-        let t = 2.0 * PI * s;
-        let h = 1e-6;
-        let c = curve(s);
-        let tng = (curve(s + h) - curve(s - h)).normalize();
-        // From the torus core circle to the knot: never parallel to the tangent, and periodic.
-        let core = V3::new(big_r * (p * t).cos(), big_r * (p * t).sin(), 0.0);
-        (c, tng, c - core)
-    });
+    let mut m = knot_tube(0.028, 0.013, 0.0075, 360, 18);
     let rot = Rotation3::from_axis_angle(&Vector3::x_axis(), 55f64.to_radians());
     let pts: Vec<V3> = m.positions.iter().map(|p| rot * V3::from(*p)).collect();
     let zmin = pts.iter().map(|p| p.z).fold(f64::INFINITY, f64::min);
@@ -370,6 +355,26 @@ fn knot() -> Mesh {
     m.positions =
         pts.iter().map(|p| [p.x - c.x + OBJECT_AT[0], p.y - c.y + OBJECT_AT[1], p.z - zmin]).collect();
     m
+}
+
+/// A (2, 3) torus knot tube around the z axis: core radius `big_r`, the knot's swing `a` about
+/// it, tube radius `tube_r`, `n_along` rings of `n_around` vertices.
+pub(crate) fn knot_tube(big_r: f64, a: f64, tube_r: f64, n_along: usize, n_around: usize) -> Mesh {
+    let (p, q) = (2.0, 3.0);
+    let curve = |s: f64| {
+        let t = 2.0 * PI * s;
+        let rr = big_r + a * (q * t).cos();
+        V3::new(rr * (p * t).cos(), rr * (p * t).sin(), -a * (q * t).sin())
+    };
+    tube(n_along, n_around, tube_r, |s| {
+        let t = 2.0 * PI * s;
+        let h = 1e-6;
+        let c = curve(s);
+        let tng = (curve(s + h) - curve(s - h)).normalize();
+        // From the torus core circle to the knot: never parallel to the tangent, and periodic.
+        let core = V3::new(big_r * (p * t).cos(), big_r * (p * t).sin(), 0.0);
+        (c, tng, c - core)
+    })
 }
 
 /// A vertical pin: a closed cylinder standing on the board.

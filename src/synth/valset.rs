@@ -15,7 +15,7 @@ use std::f64::consts::PI;
 use nalgebra::{Rotation3, Unit, Vector3};
 
 use super::render::Rng;
-use super::scenes::{icosphere, pin_mesh, tube};
+use super::scenes::{icosphere, knot_tube, pin_mesh, tube};
 use crate::mesh::Mesh;
 
 type V3 = Vector3<f64>;
@@ -322,21 +322,7 @@ fn arches(rng: &mut Rng) -> Mesh {
 
 fn figures(rng: &mut Rng) -> Mesh {
     let mut m = Mesh::default();
-    let (p, q) = (2.0, 3.0);
-    let (big_r, a, tube_r) = (0.7, 0.3, 0.18);
-    let curve = |s: f64| {
-        let t = 2.0 * PI * s;
-        let rr = big_r + a * (q * t).cos();
-        V3::new(rr * (p * t).cos(), rr * (p * t).sin(), -a * (q * t).sin())
-    };
-    let mut knot = tube(240, 14, tube_r, |s| {
-        let t = 2.0 * PI * s;
-        let h = 1e-6;
-        let c = curve(s);
-        let tng = (curve(s + h) - curve(s - h)).normalize();
-        let core = V3::new(big_r * (p * t).cos(), big_r * (p * t).sin(), 0.0);
-        (c, tng, c - core)
-    });
+    let mut knot = knot_tube(0.7, 0.3, 0.18, 240, 14);
     let rot = Rotation3::from_axis_angle(&V3::x_axis(), range(rng, 0.6, 1.1));
     let pts: Vec<V3> = knot.positions.iter().map(|p| rot * V3::from(*p)).collect();
     let zmin = pts.iter().map(|p| p.z).fold(f64::INFINITY, f64::min);

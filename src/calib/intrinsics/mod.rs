@@ -67,7 +67,7 @@ use crate::capture::config::BoardSpec;
 use crate::capture::image_io::ImageF32;
 use crate::geom::{pose_from_rt, pose_to_rt, CameraModel, Pose};
 
-use super::corners::{detect_chessboard, fit_homography, DetectOptions};
+use super::corners::{fit_homography, DetectOptions};
 use super::CalibError;
 use bundle::{bundle, heldout_rms, residuals};
 use model::{camera_from, project_normalized, rotation};
@@ -557,19 +557,7 @@ pub fn calibrate(
             first.0
         )));
     }
-    let t0 = std::time::Instant::now();
-    let detections: Vec<Result<Option<Vec<Vector2<f64>>>, CalibError>> = images
-        .par_iter()
-        .map(|(_, im)| detect_chessboard(im, board, &opts.detect).map(|d| d.map(|d| d.corners_px)))
-        .collect();
-    let pts = board_points(board);
-    let mut views = Vec::with_capacity(images.len());
-    for ((name, _), det) in images.iter().zip(detections) {
-        let pixels = det?.unwrap_or_default();
-        let board_pts = if pixels.is_empty() { Vec::new() } else { pts.clone() };
-        views.push(ViewCorners { file: name.clone(), board_pts, pixels });
-    }
-    let detect_s = t0.elapsed().as_secs_f64();
+    let (views, detect_s) = crate::calib::views::detect_views(images, board, &opts.detect)?;
     let mut report = calibrate_from_corners(&views, width, height, opts)?;
     report.detect_s = detect_s;
     Ok(report)
