@@ -27,6 +27,10 @@
 //! Ground truth (`gt/`) comes from one ray through each pixel centre: camera z-depth, the
 //! camera-frame normal facing the camera, the object mask, and per light 255 where the seen
 //! point faces the light (n.l > 0) and nothing blocks the segment to it.
+//!
+//! This file holds the options, the camera and [`synthesize`], which renders and writes each
+//! folder; [`lights`] places the lamps, [`calib_views`] poses the board for `calib/`, and
+//! [`writer`] encodes the photos and writes `capture.toml` and `gt/truth.json`.
 
 pub mod bvh;
 pub mod deepshadow;
@@ -34,24 +38,27 @@ pub mod render;
 pub mod scenes;
 pub mod valset;
 
+mod calib_views;
+mod lights;
+mod writer;
+
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Point3, Rotation3, Vector2, Vector3};
-use serde_json::json;
+use nalgebra::{Point3, Vector2, Vector3};
 use thiserror::Error;
 
-use crate::capture::config::{
-    BoardSpec, CameraSpec, CaptureConfig, Encoding, Frame, LightKind, LightMethod, LightsSpec, ObjectSpec,
-    PinSpec,
-};
-use crate::capture::image_io::{linear_to_srgb, write_exr, write_png16_best, write_png8_best};
-use crate::capture::truth::{BoundSphere, GroundTruth, PinTruth, PoseTruth};
-use crate::geom::{pose_from_rt, pose_to_rt, CameraModel, Pose};
+use crate::capture::image_io::{write_exr, write_png8_best};
+use crate::capture::truth::{BoundSphere, PinTruth};
+use crate::geom::{pose_from_rt, CameraModel, Pose};
 use crate::mesh::{Mesh, MeshError};
 
 use render::{LightSource, Rendered, Streams, View, World, TAG_OBJECT, TAG_PIN};
 pub use render::{ObjectMaterial, Texture};
 use scenes::{BoardLayout, SceneKind};
+
+use calib_views::calib_views;
+use lights::place_lights;
+use writer::{capture_config, truth_json, Writer};
 
 type V3 = Vector3<f64>;
 
@@ -536,111 +543,6 @@ fn pin_feet(b: &BoardLayout) -> Vec<[f64; 2]> {
         .collect()
 }
 
-/// A placed light, before it becomes a [`LightSource`].
-#[derive(Clone, Debug)]
-struct PlacedLight {
-    pos: V3,
-    distance: f64,
-    elevation_deg: f64,
-    azimuth_deg: f64,
-    rotated_deg: f64,
-    usable_pins: usize,
-}
-
-impl PlacedLight {
-    fn source(&self, o: &SynthOptions, centre: &V3) -> LightSource {
-        if o.directional {
-            LightSource::Directional {
-                dir: (self.pos - centre).normalize(),
-                irradiance: LIGHT_INTENSITY / (self.distance * self.distance),
-                angular_radius: (o.light_radius / self.distance).atan(),
-            }
-        } else {
-            LightSource::Point { pos: self.pos, intensity: LIGHT_INTENSITY, radius: o.light_radius }
-        }
-    }
-}
-
-/// A step coprime with `n` near 7/16 of it, so consecutive lights jump across the elevation
-/// range (rig-chair's order for 16 lights: 0, 7, 14, 5, ...).
-fn elevation_step(n: usize) -> usize {
-    let gcd = |mut a: usize, mut b: usize| {
-        while b != 0 {
-            (a, b) = (b, a % b);
-        }
-        a
-    };
-    let base = (n as f64 * 7.0 / 16.0).round() as usize;
-    (0..n).flat_map(|k| [base + k, base.saturating_sub(k)]).find(|&p| p > 0 && gcd(p, n) == 1).unwrap_or(1)
-}
-
-/// The light ring around the object centre (board frame); a light whose pin tip shadows
-/// mostly miss the paper is turned in azimuth until at least two land on it.
-fn place_lights(
-    o: &SynthOptions,
-    centre: &V3,
-    board: &BoardLayout,
-    view: &View,
-    pins: &[PinTruth],
-) -> Vec<PlacedLight> {
-    let n = o.lights;
-    let step = elevation_step(n);
-    (0..n)
-        .map(|i| {
-            let mut rng = render::Rng::new(o.seed, STREAM_LIGHT_JITTER, i as u64);
-            let frac = if n > 1 { ((i * step) % n) as f64 / (n - 1) as f64 } else { 0.5 };
-            let [e0, e1] = o.light_elevation_deg;
-            let [d0, d1] = o.light_distance_m;
-            let el = e0 + (e1 - e0) * frac;
-            let az0 = LIGHT_AZIMUTH_OFFSET_DEG
-                + 360.0 * i as f64 / n as f64
-                + LIGHT_AZIMUTH_JITTER_DEG * (2.0 * rng.uniform() - 1.0);
-            let dist =
-                (d0 + (d1 - d0) * frac + LIGHT_DISTANCE_JITTER_M * (2.0 * rng.uniform() - 1.0)).clamp(d0, d1);
-            let at = |rot: f64| {
-                let pos = centre + spherical(el, az0 + rot) * dist;
-                let l = PlacedLight {
-                    pos,
-                    distance: dist,
-                    elevation_deg: el,
-                    azimuth_deg: wrap_deg(az0 + rot),
-                    rotated_deg: rot,
-                    usable_pins: 0,
-                };
-                let usable = usable_pin_shadows(&l.source(o, centre), board, view, pins);
-                PlacedLight { usable_pins: usable, ..l }
-            };
-            let need = MIN_USABLE_PIN_SHADOWS.min(pins.len());
-            [0.0, -10.0, 10.0, -20.0, 20.0, -30.0, 30.0, -40.0, 40.0]
-                .iter()
-                .map(|&r| at(r))
-                .find(|l| l.usable_pins >= need)
-                .unwrap_or_else(|| at(0.0))
-        })
-        .collect()
-}
-
-fn wrap_deg(a: f64) -> f64 {
-    (a + 180.0).rem_euclid(360.0) - 180.0
-}
-
-/// Pins whose tip shadow falls on the paper and inside the image.
-fn usable_pin_shadows(light: &LightSource, board: &BoardLayout, view: &View, pins: &[PinTruth]) -> usize {
-    let [x0, x1, y0, y1] = board.paper_rect();
-    pins.iter()
-        .filter(|p| {
-            let tip = V3::new(p.at[0], p.at[1], p.height);
-            let (l, _) = light.toward(&tip);
-            if l.z <= 0.0 {
-                return false;
-            }
-            let s = tip - l * (tip.z / l.z);
-            let on_paper = s.x > x0 && s.x < x1 && s.y > y0 && s.y < y1;
-            on_paper && projects_inside(view, &s, 2.0)
-        })
-        .count()
-}
-
 fn projects_inside(view: &View, p_board: &V3, border: f64) -> bool {
     let p_cam = view.cam_from_board * Point3::from(*p_board);
     view.camera.project(&p_cam).is_some_and(|q: Vector2<f64>| {
@@ -662,62 +564,6 @@ fn paper_fits(board: &BoardLayout, view: &View, border: f64) -> bool {
             .iter()
             .all(|p| projects_inside(view, p, border))
     })
-}
-
-/// One `calib/` photo's pose and how it was chosen.
-#[derive(Clone, Debug)]
-struct CalibView {
-    pose: Pose,
-    distance: f64,
-    tilt_deg: f64,
-    roll_deg: f64,
-}
-
-/// Tilts of the board against the optical axis (rig-chair's spread, 15-50 degrees).
-const CALIB_TILTS_DEG: [f64; 11] = [20.0, 35.0, 50.0, 45.0, 25.0, 40.0, 30.0, 15.0, 45.0, 35.0, 50.0];
-
-/// Board poses for `calib/`: the first looks straight down; the others tilt 15-50 degrees in
-/// golden-angle steps of direction, roll up to 30 degrees (every fourth upside down), aim near
-/// the board centre, and stand as close as the paper allows, then up to 30 per cent farther.
-fn calib_views(o: &SynthOptions, board: &BoardLayout, camera: &CameraModel) -> Vec<CalibView> {
-    (0..o.calib_views)
-        .map(|k| {
-            let mut rng = render::Rng::new(o.seed, STREAM_CALIB_POSES, k as u64);
-            let (tilt, roll) = if k == 0 {
-                (0.0, 0.0)
-            } else {
-                let tilt = CALIB_TILTS_DEG[(k - 1) % CALIB_TILTS_DEG.len()] + 4.0 * rng.uniform() - 2.0;
-                let roll = 60.0 * rng.uniform() - 30.0 + if k % 4 == 2 { 180.0 } else { 0.0 };
-                (tilt, roll)
-            };
-            let phi = (k as f64 * 137.507_764).to_radians();
-            let target = board.centre()
-                + if k == 0 {
-                    V3::zeros()
-                } else {
-                    V3::new(0.03 * (rng.uniform() - 0.5), 0.02 * (rng.uniform() - 0.5), 0.0)
-                };
-            let dir = V3::new(
-                tilt.to_radians().sin() * phi.cos(),
-                tilt.to_radians().sin() * phi.sin(),
-                tilt.to_radians().cos(),
-            );
-            let up = Rotation3::from_axis_angle(&V3::z_axis(), roll.to_radians()) * V3::y();
-            let pose_at = |d: f64| look_at(&(target + dir * d), &target, &up, 0.0);
-            let mut d = 0.15;
-            while d < 5.0
-                && !paper_fits(
-                    board,
-                    &View { camera: camera.clone(), cam_from_board: pose_at(d) },
-                    CALIB_BORDER_PX,
-                )
-            {
-                d *= 1.02;
-            }
-            let d = d * (1.0 + 0.3 * rng.uniform());
-            CalibView { pose: pose_at(d), distance: d, tilt_deg: tilt, roll_deg: roll }
-        })
-        .collect()
 }
 
 /// `direct_i + L_sky * sky` for each light.
@@ -745,314 +591,6 @@ fn image_names(n: usize) -> Vec<String> {
     (0..n).map(|i| format!("{i:0digits$}.png")).collect()
 }
 
-/// Encodes linear images into photos.
-struct Writer {
-    w: u32,
-    h: u32,
-    bits: u8,
-    sigma: f64,
-    seed: u64,
-}
-
-impl Writer {
-    /// Writes photos in parallel (noise and PNG encoding); returns how many.
-    fn batch<'a>(
-        &self,
-        jobs: impl IntoIterator<Item = (PathBuf, &'a [f32], f64, u64)>,
-    ) -> Result<usize, SynthError> {
-        use rayon::prelude::*;
-        let jobs: Vec<_> = jobs.into_iter().collect();
-        jobs.par_iter().map(|(p, img, e, s)| self.photo(p, img, *e, *s)).collect::<Result<Vec<()>, _>>()?;
-        Ok(jobs.len())
-    }
-
-    fn photo(&self, path: &Path, linear: &[f32], exposure: f64, stream: u64) -> Result<(), SynthError> {
-        let max = if self.bits == 16 { 65535.0 } else { 255.0 };
-        let sigma = self.sigma * max / 255.0;
-        let values: Vec<f64> = linear
-            .iter()
-            .enumerate()
-            .map(|(i, &v)| {
-                let x = max * linear_to_srgb((exposure * v as f64) as f32) as f64;
-                let noise = if sigma > 0.0 {
-                    sigma * render::Rng::new(self.seed, stream, i as u64).gaussian()
-                } else {
-                    0.0
-                };
-                (x + noise).round().clamp(0.0, max)
-            })
-            .collect();
-        let res = if self.bits == 16 {
-            let d: Vec<u16> = values.iter().map(|&v| v as u16).collect();
-            write_png16_best(path, self.w, self.h, 1, &d)
-        } else {
-            let d: Vec<u8> = values.iter().map(|&v| v as u8).collect();
-            write_png8_best(path, self.w, self.h, 1, &d)
-        };
-        res.map_err(|source| SynthError::Io { path: path.to_path_buf(), source })
-    }
-}
-
-/// Largest error of project(pixel_ray(u, v)) against (u, v) on a grid of pixels.
-fn lens_round_trip_px(c: &CameraModel) -> f64 {
-    let mut worst = 0.0f64;
-    for v in (0..c.height).step_by(7) {
-        for u in (0..c.width).step_by(7) {
-            if let Some(q) = c.pixel_ray(u as f64, v as f64).and_then(|r| c.project(&Point3::from(r))) {
-                worst = worst.max((q - Vector2::new(u as f64, v as f64)).norm());
-            }
-        }
-    }
-    worst
-}
-
-fn capture_config(
-    o: &SynthOptions,
-    view: &View,
-    bound: &BoundSphere,
-    pins: &[PinTruth],
-    lights: &[LightSource],
-) -> CaptureConfig {
-    let c = &view.camera;
-    let camera = o.given_camera.then_some(CameraSpec {
-        width: c.width,
-        height: c.height,
-        fx: c.fx,
-        fy: c.fy,
-        cx: c.cx,
-        cy: c.cy,
-        dist: c.dist,
-    });
-    let cam_lights = lights_camera(view, lights);
-    let kind = if o.directional { LightKind::Directional } else { LightKind::Point };
-    let lights = LightsSpec {
-        kind,
-        method: if o.given_lights { LightMethod::Given } else { LightMethod::Pins },
-        frame: Frame::Camera,
-        positions: (o.given_lights && !o.directional).then(|| cam_lights.clone()),
-        directions: (o.given_lights && o.directional).then_some(cam_lights),
-        pins: pins.iter().map(PinSpec::from).collect(),
-    };
-    CaptureConfig {
-        encoding: Encoding::Srgb,
-        board: Some(BoardSpec { inner_corners: [9, 6], square: 0.02 }),
-        camera,
-        lights,
-        object: Some(ObjectSpec { center: bound.center, radius: bound.radius }),
-        ground: Default::default(),
-    }
-}
-
-fn lights_camera(view: &View, lights: &[LightSource]) -> Vec<[f64; 3]> {
-    lights
-        .iter()
-        .map(|l| {
-            let v = match l {
-                LightSource::Point { pos, .. } => (view.cam_from_board * Point3::from(*pos)).coords,
-                LightSource::Directional { dir, .. } => view.cam_from_board.rotation * dir,
-            };
-            [v.x, v.y, v.z]
-        })
-        .collect()
-}
-
-fn truth_json(
-    o: &SynthOptions,
-    board: &BoardLayout,
-    view: &View,
-    object: &Mesh,
-    bound: &BoundSphere,
-    pins: &[PinTruth],
-    placed: &[PlacedLight],
-    lights: &[LightSource],
-    calib: &[CalibView],
-    exposure: f64,
-    exposure_ground: f64,
-    sky_radiance: f64,
-    typical_lit_white: f64,
-) -> serde_json::Value {
-    let c = &view.camera;
-    let (r, t) = pose_to_rt(&view.cam_from_board);
-    let lights_board: Vec<[f64; 3]> = lights
-        .iter()
-        .map(|l| match l {
-            LightSource::Point { pos, .. } => [pos.x, pos.y, pos.z],
-            LightSource::Directional { dir, .. } => [dir.x, dir.y, dir.z],
-        })
-        .collect();
-    let truth = GroundTruth {
-        k: [[c.fx, 0.0, c.cx], [0.0, c.fy, c.cy], [0.0, 0.0, 1.0]],
-        dist: c.dist,
-        width: c.width,
-        height: c.height,
-        r: Some(r),
-        t: Some(t),
-        lights_camera: lights_camera(view, lights),
-        lights_board: Some(lights_board),
-        light_kind: if o.directional { LightKind::Directional } else { LightKind::Point },
-        pins: pins.to_vec(),
-        object_bound: Some(bound.clone()),
-        calib_poses: Some(
-            calib
-                .iter()
-                .map(|v| {
-                    let (r, t) = pose_to_rt(&v.pose);
-                    PoseTruth { r, t }
-                })
-                .collect(),
-        ),
-    };
-    let mut j = serde_json::to_value(&truth).unwrap_or_default();
-    let names = image_names(calib.len());
-    if let Some(poses) = j.get_mut("calib_poses").and_then(|p| p.as_array_mut()) {
-        for (k, p) in poses.iter_mut().enumerate() {
-            if let Some(m) = p.as_object_mut() {
-                m.insert("file".into(), json!(format!("calib/{}", names[k])));
-                m.insert("distance_m".into(), json!(calib[k].distance));
-                m.insert("tilt_deg".into(), json!(calib[k].tilt_deg));
-                m.insert("roll_deg".into(), json!(calib[k].roll_deg));
-            }
-        }
-    }
-    let cam_centre = view.cam_from_board.inverse().translation.vector;
-    let (lo, hi) = object.bounds().unwrap_or_default();
-    let [nx, ny] = board.inner_corners;
-    let extra = json!({
-        "camera_centre_board": [cam_centre.x, cam_centre.y, cam_centre.z],
-        "board": {
-            "inner_corners": board.inner_corners,
-            "square": board.square,
-            "margin": board.margin,
-            "square_rule": format!(
-                "square (a,b) = [a*s,(a+1)*s] x [b*s,(b+1)*s], a=-1..{}, b=-1..{}, black iff a+b even; origin = inner corner next to the black corner square (-1,-1)",
-                nx - 1, ny - 1),
-            "albedo_black": board.albedo_black,
-            "albedo_white": board.albedo_white,
-            "albedo_margin": board.albedo_margin,
-            "table_albedo": board.albedo_table,
-        },
-        "objects": [{
-            "type": o.scene.name(),
-            "bbox_min": lo,
-            "bbox_max": hi,
-            "vertices": object.positions.len(),
-            "faces": object.triangles.len(),
-            "albedo": scenes::OBJECT_ALBEDO,
-        }],
-        "object_albedo": [scenes::OBJECT_ALBEDO],
-        "pin_albedo": scenes::PIN_ALBEDO,
-        "lights_info": placed.iter().map(|l| json!({
-            "distance_from_object_centre": l.distance,
-            "elevation_deg": l.elevation_deg,
-            "azimuth_deg": l.azimuth_deg,
-        })).collect::<Vec<_>>(),
-        "pin_tip_shadows_usable": placed.iter().map(|l| l.usable_pins).collect::<Vec<_>>(),
-        "lights_rotated_for_pins_deg": placed.iter().map(|l| l.rotated_deg).collect::<Vec<_>>(),
-        "radiometry": {
-            "light_intensity_W_per_sr": LIGHT_INTENSITY,
-            "directional_irradiance": "intensity / distance^2 of the light's placement",
-            "light_radius_m": o.light_radius,
-            "exposure_lights": exposure,
-            "ambient": "uniform sky with occlusion (radiance ambient_radiance, x exposure_lights) in lights/, lightcal/, dark",
-            "ambient_radiance": sky_radiance,
-            "ambient_fraction": o.ambient,
-            "typical_lit_white": typical_lit_white * exposure,
-            "exposure_ground_calib": exposure_ground,
-            "ground_calib_light": "uniform sky with occlusion, radiance 1 (x exposure_ground_calib), no lamp",
-            "pixel_value": if o.bits == 16 {
-                "16-bit = clip(round(65535*srgb(exposure*radiance) + N(0, sigma*257)))"
-            } else {
-                "8-bit = clip(round(255*srgb(exposure*radiance) + N(0, sigma)))"
-            },
-            "noise_sigma_8bit": o.noise_sigma,
-        },
-        "images": {"format": "png", "bits": o.bits, "channels": "greyscale (1 channel)", "encoding": "srgb"},
-        "lens": {
-            "model": if c.is_pinhole() { "pinhole, no distortion" } else { "opencv5 (k1 k2 p1 p2 k3)" },
-            "method": "each sample's ray is the Newton inverse of the distortion at the sample position",
-            "undistort_roundtrip_max_px": lens_round_trip_px(c),
-        },
-        "gt_files": {
-            "depth.exr": "float32, one channel 'Y': camera z-depth in metres, every pixel (one ray through the pixel centre's ideal point)",
-            "normal.exr": "float32, channels R,G,B = x,y,z of the unit normal in the OpenCV camera frame, oriented toward the camera",
-            "mask.png": "255 where an object is seen",
-            "shadow/NNN.png": "255 where the seen point is unoccluded toward light NNN and faces it (n.l > 0)",
-            "mesh.obj": "all objects, board frame, metres, outward winding",
-        },
-        "render": {
-            "renderer": concat!("umbra synth ", env!("CARGO_PKG_VERSION"), " (CPU ray tracer, f64, BVH)"),
-            "integrator": "direct light + sky occlusion, no interreflection",
-            "spp_lights": side(o.spp).pow(2),
-            "spp_ambient_ground_calib": side(o.spp_ambient).pow(2),
-            "sampler": "stratified (jittered grid)",
-            "rfilter": "box",
-            "materials": "Lambertian; objects and pins two-sided; face normals (flat triangles)",
-        },
-        "scene_config": {
-            "name": o.scene.name(),
-            "seed": o.seed,
-            "image": {"width": c.width, "height": c.height, "format": "png", "bits": o.bits},
-            "camera": {
-                "fx": c.fx, "cx": c.cx, "cy": c.cy, "dist": c.dist,
-                "elevation_deg": CAMERA_ELEVATION_DEG, "azimuth_deg": CAMERA_AZIMUTH_DEG,
-                "distance": CAMERA_DISTANCE_M, "target_z": CAMERA_TARGET_Z_M, "roll_deg": CAMERA_ROLL_DEG,
-            },
-            "lights": {
-                "count": o.lights,
-                "kind": if o.directional { "directional" } else { "point" },
-                "elevation_deg": o.light_elevation_deg,
-                "distance": o.light_distance_m,
-                "azimuth_offset_deg": LIGHT_AZIMUTH_OFFSET_DEG,
-                "azimuth_jitter_deg": LIGHT_AZIMUTH_JITTER_DEG,
-                "distance_jitter": LIGHT_DISTANCE_JITTER_M,
-            },
-            "calib": {"count": o.calib_views},
-            "capture_toml": {"camera": o.given_camera, "lights_method": if o.given_lights { "given" } else { "pins" }, "given_frame": "camera"},
-            "exposure": {"peak": PEAK_LIT, "ambient_fraction": o.ambient, "ground_white": GROUND_WHITE, "noise_sigma_8bit": o.noise_sigma},
-        },
-    });
-    if let (Some(m), serde_json::Value::Object(e)) = (j.as_object_mut(), extra) {
-        m.extend(e);
-        let material = o.object_material();
-        if !material.is_plain() {
-            m.insert("object_material".into(), material_json(&material, scenes::OBJECT_ALBEDO));
-            if let Some(r) = m.get_mut("render").and_then(|r| r.as_object_mut()) {
-                r.insert(
-                    "materials".into(),
-                    json!("object: see object_material; board, table and pins Lambertian; objects and pins two-sided; face normals (flat triangles)"),
-                );
-            }
-        }
-    }
-    j
-}
-
-/// `object_material` of `gt/truth.json`: the object's texture and gloss, for base albedo
-/// `albedo` (written only when the object is not uniform Lambertian).
-fn material_json(m: &ObjectMaterial, albedo: f64) -> serde_json::Value {
-    let texture = match m.texture {
-        Texture::None => json!({"kind": "none"}),
-        Texture::Mottled => json!({
-            "kind": "mottled",
-            "rule": "albedo(p) = albedo * m(p), m(p) = lo + (hi - lo) * (1 + sum_i weight_i * sin(2 pi (unit(dir_i) . p) / wavelength_i + phase_i)) / 2, p the board-frame point in metres",
-            "range": render::MOTTLED_RANGE,
-            "terms": render::MOTTLED_TERMS.iter().map(|(d, wavelength, phase, weight)| json!({
-                "dir": d, "wavelength_m": wavelength, "phase": phase, "weight": weight,
-            })).collect::<Vec<_>>(),
-        }),
-    };
-    json!({
-        "applies_to": "object triangles only (board, table and pins stay uniform Lambertian)",
-        "texture": texture,
-        "albedo_base": albedo,
-        "albedo_mean": m.mean_albedo(albedo),
-        "gloss": m.gloss,
-        "brdf": "albedo(p) / pi + gloss * albedo_mean * (e + 8) / (8 pi) * max(0, n.h)^e, h = normalize(l + v), l toward the light sample, v toward the camera; lamp terms only, the sky term is diffuse",
-        "blinn_exponent": render::BLINN_EXPONENT,
-        "specular_weight": m.gloss * m.mean_albedo(albedo),
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1067,17 +605,6 @@ mod tests {
         let p = pose * Point3::from(target);
         assert!(p.x.abs() < 1e-12 && p.y.abs() < 1e-12 && p.z > 0.0);
         assert!((pose * Point3::from(c)).coords.norm() < 1e-12);
-    }
-
-    #[test]
-    fn elevation_order_matches_rig_chair_for_16() {
-        assert_eq!(elevation_step(16), 7);
-        for n in 1..40 {
-            let s = elevation_step(n);
-            let mut seen: Vec<usize> = (0..n).map(|i| (i * s) % n).collect();
-            seen.sort();
-            assert_eq!(seen, (0..n).collect::<Vec<_>>(), "n = {n}");
-        }
     }
 
     #[test]
