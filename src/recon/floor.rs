@@ -8,10 +8,12 @@
 //! Between levels, the plane that best explains the constrained pixels (shadowed in at least
 //! one image) is found by RANSAC on their camera hits (inliers within `tol` of
 //! `n . x = d`, refined by least squares on the inliers), and when it explains at least a given
-//! share of the image, the columns of the stale pixels (lit in every image, surface at or
-//! behind the start) are rebuilt as that plane's half-space: `f(x) = max(n . x - d,
-//! |x - c| - r)` (the plane cut by the bound, like the start). A scene without such pixels
-//! (sine_surface: 99.8 % of its pixels are shadowed somewhere) is left as it is.
+//! share of the image (its inliers and the stale pixels, lit in every image with the surface
+//! at or behind the start), the floor's columns are rebuilt as that plane's half-space cut by
+//! the bound. A floor shadowed everywhere (a blob's, whose shadows at 10 deg sweep the whole
+//! view) is a floor too: it is held only weakly by the shadows on it and comes out streaked
+//! otherwise. A scene with no dominant plane (sine_surface: 29 % of its pixels within the
+//! tolerance of the best one) is left as it is.
 
 use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
 
@@ -210,6 +212,7 @@ pub fn find_floor(
     tol: f64,
     column_tol: f64,
     min_share: f64,
+    min_stale: f64,
     seed: u64,
 ) -> Option<Floor> {
     let npix = (input.width * input.height) as usize;
@@ -227,11 +230,20 @@ pub fn find_floor(
         }
     }
     let n_stale = columns.iter().filter(|&&s| s).count();
-    if n_stale * 100 < npix {
+    if (n_stale as f64) < min_stale * npix as f64 {
+        tracing::debug!(
+            "no floor plane: {:.2} % of the pixels are stale",
+            100.0 * n_stale as f64 / npix as f64
+        );
         return None;
     }
     let (plane, inliers) = fit_plane(&constrained, &cam, tol, seed)?;
     if ((inliers + n_stale) as f64) < min_share * npix as f64 {
+        tracing::debug!(
+            "no floor plane: inliers {:.1} % and stale pixels {:.1} % of the image",
+            100.0 * inliers as f64 / npix as f64,
+            100.0 * n_stale as f64 / npix as f64
+        );
         return None;
     }
     for (p, x) in hits {
@@ -243,11 +255,13 @@ pub fn find_floor(
 }
 
 /// Largest angle between a fitted floor's normal and the optical axis at which
-/// `floor_view_normal` sets it on the axis. Cactus's fitted floor is 0.82 deg off (nMZE 0.043
-/// with that normal kept, 0.0148 on the axis); a floor seen obliquely, as a board is in a
-/// tabletop rig, is tens of degrees off and keeps its fitted normal instead of being forced
-/// to face the camera.
-pub const SNAP_TO_AXIS_DEG: f64 = 2.0;
+/// `floor_view_normal` sets it on the axis (the default of `ReconConfig::floor_snap_deg`).
+/// Cactus's fitted floor is 0.82 deg off (nMZE 0.043 with that normal kept, 0.0148 on the
+/// axis); the validation set's blob, whose floor is shadowed everywhere and streaked at the
+/// first fit, 3.1 deg (nMZE 0.123 kept, 0.073 on the axis); the other floors 0.4 to 1.8 deg.
+/// A floor seen obliquely, as a board is in a tabletop rig, is tens of degrees off and keeps
+/// its fitted normal instead of being forced to face the camera.
+pub const SNAP_TO_AXIS_DEG: f64 = 5.0;
 
 /// The plane facing the camera (normal on the optical axis, toward the camera) through the
 /// median camera depth of `fl`'s plane over the pixel rays `rays` (world frame, from the
@@ -302,6 +316,7 @@ pub(crate) fn find_floor_of(
         cfg.floor_tol * bound.radius,
         g.voxel,
         cfg.floor_min_share,
+        cfg.floor_min_stale,
         cfg.seed ^ 0x5EED_F100,
     )
 }
@@ -401,5 +416,62 @@ mod tests {
         // Scattered points near the plane count too (its z spans 4.2 to 5.8, theirs 2 to 4.5).
         assert!((600..=650).contains(&k), "inliers {k}");
         assert!(pl.sd(&cam) > 0.0);
+    }
+
+    /// A floor that fills the view, every pixel of it shadowed in one of two images (no pixel
+    /// is lit in every image, as on a blob's floor), with a raised box: the floor is found
+    /// with `min_stale` 0, and not when stale pixels are required.
+    #[test]
+    fn a_floor_shadowed_everywhere_is_found() {
+        use crate::geom::{CameraModel, Pose};
+        use crate::rig::{Ground, Rig};
+        use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+        let (w, h) = (48u32, 48u32);
+        let camera = CameraModel::pinhole(w, h, 48.0, 48.0, 23.5, 23.5);
+        // Camera 4 units above the world origin looking down -z.
+        let cam_from_world: Pose = Isometry3::from_parts(
+            Translation3::new(0.0, 0.0, 4.0),
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+        );
+        let rig = Rig {
+            camera,
+            cam_from_world,
+            lights: vec![],
+            has_board: false,
+            ground: Ground::None,
+            bound: None,
+        };
+        let npix = (w * h) as usize;
+        // Image 0 shadows the left half, image 1 the right half.
+        let masks: Vec<Vec<f32>> = (0..2)
+            .map(|k| {
+                (0..npix)
+                    .map(|p| if ((p % w as usize) < w as usize / 2) == (k == 0) { 0.0 } else { 1.0 })
+                    .collect()
+            })
+            .collect();
+        let input =
+            ReconInput { rig, width: w, height: h, masks, confidence: None, silhouette: None, shading: None };
+        let (cam, rays) = super::super::hits::camera_rays(&input);
+        // Hits: the floor z = 0, and a box top at z = 0.5 over the central quarter.
+        let list: Vec<(usize, Vector3<f64>)> = rays
+            .iter()
+            .enumerate()
+            .filter_map(|(p, d)| {
+                let d = (*d)?;
+                let (u, v) = (p % w as usize, p / w as usize);
+                let z = if (18..30).contains(&u) && (18..30).contains(&v) { 0.5 } else { 0.0 };
+                Some((p, cam + d * ((z - cam.z) / d.z)))
+            })
+            .collect();
+        // Start depth 4 (the floor's own depth): nothing is stale, since nothing is lit
+        // everywhere.
+        let found = find_floor(&input, &list, 4.0, 0.1, 0.01, 0.05, 0.4, 0.0, 3).expect("a floor");
+        assert!((found.plane.n - Vector3::z()).norm() < 1e-6, "normal {:?}", found.plane.n);
+        assert!(found.plane.d.abs() < 1e-6, "offset {}", found.plane.d);
+        // The floor's columns are the floor pixels, not the box top.
+        let cols = found.columns.iter().filter(|&&c| c).count();
+        assert_eq!(cols, npix - 144);
+        assert!(find_floor(&input, &list, 4.0, 0.1, 0.01, 0.05, 0.4, 0.01, 3).is_none());
     }
 }

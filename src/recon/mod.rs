@@ -202,7 +202,7 @@ pub fn reconstruct_with(
             if let Some(mut fl) = find_floor_of(&g, input, (&cam_full, &rays_full), &bound, cfg) {
                 let facing = floor::facing_camera(&fl, input, &cam_full, &rays_full);
                 let off_axis_deg = fl.plane.n.dot(&facing.n).clamp(-1.0, 1.0).acos().to_degrees();
-                let snap = cfg.floor_view_normal && off_axis_deg <= floor::SNAP_TO_AXIS_DEG;
+                let snap = cfg.floor_view_normal && off_axis_deg <= cfg.floor_snap_deg;
                 tracing::info!(
                     "level {level}: floor plane found, normal {off_axis_deg:.2} deg off the optical axis{}",
                     if snap { ", set on the axis" } else { "" }

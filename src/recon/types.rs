@@ -135,17 +135,30 @@ pub struct ReconConfig {
     /// Share of the image the floor plane must explain (inliers plus stale pixels).
     #[serde(default = "default_floor_share")]
     pub floor_min_share: f64,
+    /// Share of the image that must be stale (lit in every image and still at the start)
+    /// before a floor plane is looked for. 0 (default): a plane explaining
+    /// `floor_min_share` of the image is a floor whether or not some pixels are lit in every
+    /// image. Measured on the validation set (`docs/recon.md`): at 1 % the floor of a blob,
+    /// of figures and the base of a grazing relief were missed (every pixel shadowed in some
+    /// image), nMZE 0.151 / 0.123 / 0.122, against 0.073 / 0.0125 / 0.028 at 0; the other
+    /// eleven scenes find the same floor (or none) either way.
+    #[serde(default = "default_floor_min_stale")]
+    pub floor_min_stale: f64,
     /// Learning rate of the floor plane relative to the grid's (0: the plane stays where
     /// each level's fit put it). Measured on cactus (`docs/recon.md`): 0, 0.1, 0.3, 1 gave
     /// nMZE 0.0137 / 0.0146 / 0.0148 / 0.0158, normal MAE 14.3 / 14.1 / 13.9 / 14.3 deg.
     #[serde(default = "default_floor_lr")]
     pub floor_lr: f64,
     /// Set the floor plane's normal on the camera's optical axis when the fitted one is
-    /// within [`super::floor::SNAP_TO_AXIS_DEG`] of it (only its distance is then learned), as in
+    /// within `floor_snap_deg` of it (only its distance is then learned), as in
     /// DeepShadow's scenes, whose floor faces the camera; a floor farther off keeps its fitted
     /// normal. Either way the tilt is learned only when this is off.
     #[serde(default = "default_true")]
     pub floor_view_normal: bool,
+    /// Largest angle between a fitted floor's normal and the optical axis at which
+    /// `floor_view_normal` sets it on the axis, degrees.
+    #[serde(default = "default_floor_snap_deg")]
+    pub floor_snap_deg: f64,
     /// Without a ground plane: before each level after the first, give the pixels no shadow
     /// holds the membrane of the held ones' depths ([`super::fill`]).
     #[serde(default)]
@@ -205,7 +218,13 @@ pub(crate) fn default_floor_tol() -> f64 {
     0.02
 }
 
-pub(crate) fn default_floor_share() -> f64 {
+pub(crate) fn default_floor_min_stale() -> f64 {
+    0.0
+}
+fn default_floor_snap_deg() -> f64 {
+    super::floor::SNAP_TO_AXIS_DEG
+}
+fn default_floor_share() -> f64 {
     0.4
 }
 
@@ -238,6 +257,8 @@ impl Default for ReconConfig {
             floor_plane: true,
             floor_tol: default_floor_tol(),
             floor_min_share: default_floor_share(),
+            floor_min_stale: default_floor_min_stale(),
+            floor_snap_deg: default_floor_snap_deg(),
             floor_lr: default_floor_lr(),
             floor_view_normal: true,
             fill_unheld: false,
