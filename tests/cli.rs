@@ -72,9 +72,26 @@ fn a_wrong_choice_exits_2_and_lists_the_choices() {
 
 #[test]
 fn help_is_plain_text_and_version_names_the_commit() {
-    let o = umbra(&["calibrate", "--help"]);
-    let help = String::from_utf8_lossy(&o.stdout);
-    assert!(!help.contains("[`"), "a rustdoc link in calibrate --help:\n{help}");
+    let commands: [&[&str]; 12] = [
+        &["run"],
+        &["calibrate"],
+        &["masks"],
+        &["recon"],
+        &["export"],
+        &["eval"],
+        &["bench"],
+        &["synth"],
+        &["import"],
+        &["import", "deepshadow"],
+        &["info"],
+        &["completions"],
+    ];
+    for cmd in commands {
+        let o = umbra(&[cmd, &["--help"]].concat());
+        let help = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success(), "{cmd:?} --help failed");
+        assert!(!help.contains("[`"), "a rustdoc link in {cmd:?} --help:\n{help}");
+    }
     let v = String::from_utf8_lossy(&umbra(&["--version"]).stdout).into_owned();
     assert!(v.starts_with(&format!("umbra {} (commit ", env!("CARGO_PKG_VERSION"))), "{v}");
     let bash = umbra(&["completions", "bash"]);

@@ -58,8 +58,8 @@ pub struct ReconInput {
 #[serde(rename_all = "lowercase")]
 pub enum Cues {
     /// Shading and shadows when the photos' shading fits the Lambertian model on the first
-    /// level's surface ([`ReconConfig::shading_max_residual`]); shadows alone when there
-    /// are no photos or the fit fails.
+    /// level's surface (median relative residual at most `shading_max_residual`, 30 %);
+    /// shadows alone when there are no photos or the fit fails.
     #[default]
     Auto,
     /// The binary shadows alone.

@@ -73,8 +73,9 @@ pub enum Texture {
     /// Uniform albedo.
     #[default]
     None,
-    /// Smooth blotches: the albedo times `m(p)` in [`MOTTLED_RANGE`], a weighted sum of the
-    /// [`MOTTLED_TERMS`] sines of the board-frame point `p` mapped into that range.
+    /// Smooth blotches: the albedo times a factor between 0.35 and 1 (`MOTTLED_RANGE`), a
+    /// weighted sum of four sines of the board-frame point (`MOTTLED_TERMS`) mapped into that
+    /// range.
     Mottled,
 }
 
