@@ -1,6 +1,7 @@
 //! The stage commands on a capture without `gt/` (every real capture): `umbra calibrate`,
 //! `umbra masks` and `umbra recon`, one after another on the same OUT or each alone on a
-//! fresh one, read the earlier stages' outputs from OUT or compute them there.
+//! fresh one, read the earlier stages' outputs from OUT or compute them there; `umbra export`,
+//! like them, refuses an OUT that another process is writing.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -307,6 +308,23 @@ fn chain_equals_run_at_draft_settings() {
     // So `umbra run` on the chain's OUT keeps its calibration.
     let o = umbra(&[&"run", &cap, &"-o", &chain, &"--quality", &"draft"]);
     assert!(stderr(&o).contains("calibration cached"), "{}", stderr(&o));
+}
+
+#[test]
+fn export_refuses_an_out_another_process_writes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    // This test's process is alive: the lock is held.
+    let lock = out.join(".lock");
+    let pid = std::process::id();
+    std::fs::write(&lock, format!("{pid}\n")).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_umbra")).arg("export").arg(&out).output().unwrap();
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains(&*lock.to_string_lossy()) && err.contains(&format!("held by process {pid}")), "{err}");
+    assert!(lock.is_file(), "the refused export removed the other process's lock");
+    assert!(!out.join("mesh.obj").exists());
 }
 
 #[test]

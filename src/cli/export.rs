@@ -1,4 +1,9 @@
-//! `umbra export OUT`.
+//! `umbra export OUT`: meshes and maps from `OUT/sdf.bin` and `OUT/rig.json`.
+//!
+//! It holds `OUT/.lock` while it writes, as `umbra run` and the other stage commands do, so
+//! two writers never interleave their files in one OUT. It removes the export stage's cache
+//! record before replacing the stage's outputs (its options may differ from `umbra run`'s),
+//! so a later `umbra run` exports again rather than keep files it did not make.
 
 use std::path::PathBuf;
 
@@ -54,6 +59,15 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<()> {
+    // The lock file lives in OUT: a missing OUT is named as such, not as a lock that could
+    // not be made.
+    if !a.out.is_dir() {
+        anyhow::bail!("{}: no such output folder (it holds the reconstruction's sdf.bin)", a.out.display());
+    }
+    let (_lock, stale) = umbra::pipeline::lock::OutLock::acquire(&a.out)?;
+    if let Some(w) = stale {
+        super::tell!("WARNING: {w}");
+    }
     let mut formats: Vec<MeshFormat> = Vec::new();
     for f in a.format {
         let m = MeshFormat::from(f);
@@ -73,6 +87,7 @@ pub fn run(a: Args) -> Result<()> {
         clip_ground: !a.no_clip,
         maps: !a.no_maps,
     };
+    umbra::pipeline::invalidate_record(&a.out, umbra::pipeline::Stage::Export)?;
     let bar = super::progress("export", None);
     let r = export_folder(&a.out, &opts);
     bar.finish_and_clear();
