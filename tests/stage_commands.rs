@@ -1,7 +1,8 @@
 //! The stage commands on a capture without `gt/` (every real capture): `umbra calibrate`,
 //! `umbra masks` and `umbra recon`, one after another on the same OUT or each alone on a
-//! fresh one, read the earlier stages' outputs from OUT or compute them there; `umbra export`,
-//! like them, refuses an OUT that another process is writing.
+//! fresh one, read the earlier stages' outputs from OUT or compute them there, and write the
+//! cache records `umbra run` writes for what they made as it makes it; `umbra export`, like
+//! them, refuses an OUT that another process is writing.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -288,7 +289,7 @@ fn chain_equals_run_at_draft_settings() {
         assert!(a == b, "{f} differs between the stage commands and umbra run");
     }
     // `umbra calibrate` writes the calibration stage's calibration.json (the same apart from
-    // the intrinsics' timings) and cache record.
+    // the intrinsics' timings).
     let without_timings = |out: &Path| {
         let mut v: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(out.join("calibration.json")).unwrap()).unwrap();
@@ -298,16 +299,43 @@ fn chain_equals_run_at_draft_settings() {
         v
     };
     assert_eq!(without_timings(&chain), without_timings(&run));
-    let hash = |out: &Path| {
-        let v: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(out.join(".cache/calibration.json")).unwrap())
-                .unwrap();
-        v["hash"].clone()
-    };
-    assert_eq!(hash(&chain), hash(&run));
-    // So `umbra run` on the chain's OUT keeps its calibration.
+    // The masks and the SDF of the stage commands have the records of the run's.
+    for stage in ["calibration", "masks", "reconstruction"] {
+        assert_eq!(record(&chain, stage)["hash"], record(&run, stage)["hash"], "{stage}");
+    }
+    // `umbra export` removed the export stage's record (its options need not be the run's).
+    assert!(!chain.join(".cache/export.json").exists());
+    // So `umbra run` on the chain's OUT keeps the calibration, the masks and the SDF, and
+    // exports again.
     let o = umbra(&[&"run", &cap, &"-o", &chain, &"--quality", &"draft"]);
-    assert!(stderr(&o).contains("calibration cached"), "{}", stderr(&o));
+    let e = stderr(&o);
+    for stage in ["calibration", "masks", "reconstruction"] {
+        assert!(e.contains(&format!("{stage} cached")), "{stage} not cached: {e}");
+    }
+    assert!(e.contains("export ran"), "{e}");
+    assert!(std::fs::read(chain.join("sdf.bin")).unwrap() == std::fs::read(run.join("sdf.bin")).unwrap());
+
+    // `umbra masks` alone on a fresh OUT calibrates first, and records both as the run does.
+    let alone = tmp.path().join("alone");
+    umbra(&[&"masks", &cap, &"-o", &alone]);
+    for stage in ["calibration", "masks"] {
+        assert_eq!(record(&alone, stage)["hash"], record(&run, stage)["hash"], "{stage}");
+    }
+    // Masks made with options the run does not use replace the run's and remove its record,
+    // as does an SDF made with other settings: the next `umbra run` remakes them.
+    let o = umbra(&[&"masks", &cap, &"-o", &chain, &"--speck-px", &"3"]);
+    assert!(stderr(&o).contains("no cache record written"), "{}", stderr(&o));
+    assert!(!chain.join(".cache/masks.json").exists());
+    let o = umbra(&[&"recon", &cap, &"-o", &alone, &"--levels", &"24,32", &"--steps", &"10,10"]);
+    assert!(stderr(&o).contains("no cache record written"), "{}", stderr(&o));
+    assert!(!alone.join(".cache/reconstruction.json").exists());
+}
+
+/// `OUT/.cache/<stage>.json`.
+fn record(out: &Path, stage: &str) -> serde_json::Value {
+    let p = out.join(".cache").join(format!("{stage}.json"));
+    serde_json::from_str(&std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display())))
+        .unwrap()
 }
 
 #[test]

@@ -5,6 +5,11 @@
 //! `OUT/calibration.json`'s, or, when OUT has none, the calibration stage's (written into OUT
 //! first). A capture with no `[board]` and no rig in OUT is split by intensity alone (the
 //! no-geometry split), and the command says so.
+//!
+//! With the rig of OUT's calibration and the default options, the masks are the ones `umbra
+//! run` makes, and the command writes the stage's cache record as `run` does
+//! ([`pipeline::record_stage`]), so a later `umbra run` keeps them; with `--rig`,
+//! `--truth-rig` or another `--speck-px` it writes none, and `umbra run` makes its own.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -44,14 +49,15 @@ pub fn run(a: Args) -> Result<()> {
     if let Some(w) = stale {
         eprintln!("WARNING: {w}");
     }
-    let rig: Option<Rig> = if let Some(p) = &a.rig {
-        Some(Rig::read_json(p).map_err(anyhow::Error::msg)?)
+    // Whether the rig is OUT's calibration (the one `umbra run` thresholds against).
+    let (rig, rig_from_out): (Option<Rig>, bool) = if let Some(p) = &a.rig {
+        (Some(Rig::read_json(p).map_err(anyhow::Error::msg)?), false)
     } else if a.truth_rig {
-        Some(umbra::recon::input::rig_from_truth(&cap)?)
+        (Some(umbra::recon::input::rig_from_truth(&cap)?), false)
     } else if cap.config.board.is_none() && !a.out.join("calibration.json").exists() {
-        None
+        (None, false)
     } else {
-        Some(super::upstream::rig(&cap, &a.out)?)
+        (Some(super::upstream::rig(&cap, &a.out)?), true)
     };
     if pipeline::no_geometry_split(&cap, rig.as_ref()) {
         super::tell!(
@@ -66,8 +72,18 @@ pub fn run(a: Args) -> Result<()> {
     bar.finish_and_clear();
     let (set, thresholds) = masks?;
     let secs = t0.elapsed().as_secs_f64();
-    std::fs::create_dir_all(&a.out)?;
-    pipeline::write_masks(&set, &cap, &a.out)?;
+    // The record goes before the outputs are replaced, so an interrupted write leaves none.
+    pipeline::invalidate_record(&a.out, pipeline::Stage::Masks)?;
+    let outputs = pipeline::write_masks(&set, &cap, &a.out)?;
+    let as_run = rig_from_out && opts == MaskOptions::default();
+    let settings = pipeline::Settings::default();
+    if !(as_run && pipeline::record_stage(&cap, &settings, &a.out, pipeline::Stage::Masks, outputs, secs)?) {
+        super::tell!(
+            "note: no cache record written for these masks ({}); a later umbra run on {} makes its own",
+            if as_run { "OUT's calibration has no valid cache record" } else { "not the rig or options of umbra run" },
+            a.out.display()
+        );
+    }
     let obs = ShadowObservations {
         confidence: set
             .confidence

@@ -7,13 +7,19 @@
 //! `sdf.bin`, `sdf_carved.bin`, `recon_log.csv`, `recon.json`, the depth and normal maps,
 //! and `rig.json` when the rig is the truth's. `OUT/checkpoint.bin` is written every
 //! `--checkpoint-every` steps and on Ctrl-C, read with `--resume`, and removed at the end.
+//!
+//! When the rig and masks are OUT's and the settings are those of a preset of `umbra run`
+//! ([`pipeline::Settings::matching_recon`]), the SDF is the one `umbra run` makes, and the
+//! command writes the stage's cache record as `run` does ([`pipeline::record_stage`]), so a
+//! later `umbra run` keeps it. It removes the export stage's record in any case: the depth and
+//! normal maps it writes are the export's files.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use indicatif::ProgressBar;
 use umbra::capture::Capture;
-use umbra::pipeline::{self, MaskSet, PipelineError, Progress, Resume};
+use umbra::pipeline::{self, MaskSet, PipelineError, Progress, Resume, Settings, Stage};
 use umbra::recon::{Cues, LogRow, ReconConfig};
 use umbra::rig::Rig;
 
@@ -120,7 +126,11 @@ pub fn run(a: Args) -> Result<()> {
     } else {
         super::upstream::rig(&cap, &a.out)?
     };
-    let masks = if a.gt_masks { truth_mask_set(&cap)? } else { super::upstream::masks(&cap, &rig, &a.out)? };
+    let masks = if a.gt_masks {
+        truth_mask_set(&cap)?
+    } else {
+        super::upstream::masks(&cap, &rig, &a.out, !a.truth_rig)?
+    };
     let shading = if a.cues == Cues::Shadows { None } else { umbra::recon::input::shading_images(&cap)? };
     let ground = matches!(rig.ground, umbra::rig::Ground::Plane { .. });
     let mut cfg =
@@ -138,6 +148,10 @@ pub fn run(a: Args) -> Result<()> {
     let mut progress = Bar { bar, checkpoint_every: a.checkpoint_every };
     super::run::install_sigint();
     let resume = if a.resume { Resume::Required } else { Resume::Never };
+    // The records go before the outputs are replaced, so an interrupted run leaves none.
+    pipeline::invalidate_record(&a.out, Stage::Reconstruction)?;
+    pipeline::invalidate_record(&a.out, Stage::Export)?;
+    let t0 = std::time::Instant::now();
     let out = match pipeline::reconstruct(
         &rig,
         &masks,
@@ -165,7 +179,30 @@ pub fn run(a: Args) -> Result<()> {
         }
     };
     progress.bar.finish_and_clear();
-    pipeline::write_reconstruction(&out, &a.out)?;
+    let outputs = pipeline::write_reconstruction(&out, &a.out)?;
+    let as_run = (!a.truth_rig && !a.gt_masks).then(|| Settings::matching_recon(&cfg, ground)).flatten();
+    let recorded = match &as_run {
+        Some(settings) => pipeline::record_stage(
+            &cap,
+            settings,
+            &a.out,
+            Stage::Reconstruction,
+            outputs,
+            t0.elapsed().as_secs_f64(),
+        )?,
+        None => false,
+    };
+    if !recorded {
+        super::tell!(
+            "note: no cache record written for this SDF ({}); a later umbra run on {} makes its own",
+            if as_run.is_some() {
+                "OUT's calibration or masks have no valid cache record"
+            } else {
+                "not the rig, masks or settings of an umbra run preset"
+            },
+            a.out.display()
+        );
+    }
     if a.truth_rig {
         write_truth_rig(&rig, &a.out)?;
     }
@@ -195,6 +232,8 @@ fn write_truth_rig(rig: &Rig, out: &Path) -> Result<()> {
             out.join("rig.json").display()
         );
     }
+    // rig.json is the calibration stage's output: its record no longer holds.
+    pipeline::invalidate_record(out, Stage::Calibration)?;
     rig.write_json(&out.join("rig.json"))?;
     Ok(())
 }

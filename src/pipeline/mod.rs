@@ -276,6 +276,16 @@ impl Settings {
         c
     }
 
+    /// The settings of a run whose reconstruction, on a rig with (`ground`) or without a
+    /// ground plane, is `cfg`: a preset with `cfg`'s seed and cues, if one gives exactly
+    /// `cfg`. What `umbra recon` makes with `cfg` is then what `umbra run` makes with them.
+    pub fn matching_recon(cfg: &ReconConfig, ground: bool) -> Option<Settings> {
+        [Quality::Draft, Quality::Default, Quality::High]
+            .into_iter()
+            .map(|quality| Settings { quality, seed: Some(cfg.seed), cues: cfg.cues, ..Settings::default() })
+            .find(|s| s.recon(ground) == *cfg)
+    }
+
     /// Export settings.
     pub fn export(&self) -> ExportOptions {
         ExportOptions {

@@ -139,6 +139,32 @@ pub fn record_calibration(
     cache::store(out, st.name(), &rec).map_err(|e| stage_err(st, &cache::record_path(out, st.name()), e))
 }
 
+/// Writes the cache record of `stage` for outputs made outside [`run`] by the stage's own
+/// function (`umbra masks`, `umbra recon`, the earlier stages those make first), so that a
+/// later `umbra run` under `settings` keeps them. The caller vouches that the stage ran with
+/// the options `run` under `settings` gives it; this function checks the rest: the record is
+/// written only when every stage it reads holds a valid record in `out` under `settings`
+/// (its inputs in OUT are the ones `run` would have used). Otherwise none is written, and the
+/// next `run` redoes the stage. Returns whether the record was written.
+pub fn record_stage(
+    cap: &Capture,
+    settings: &Settings,
+    out: &Path,
+    stage: Stage,
+    outputs: Vec<String>,
+    seconds: f64,
+) -> Result<bool, PipelineError> {
+    let hashes = stage_hashes(cap, settings)?;
+    let hash_of = |s: Stage| hashes.iter().find(|(t, _)| *t == s).map(|(_, h)| *h);
+    let upstream_valid =
+        stage.deps().iter().all(|&d| hash_of(d).is_some_and(|h| cache::valid_record(out, d.name(), h).is_some()));
+    let Some(hash) = hash_of(stage).filter(|_| upstream_valid) else { return Ok(false) };
+    let rec = CacheRecord { hash: format!("{hash:016x}"), outputs, seconds };
+    let name = stage.name();
+    cache::store(out, name, &rec).map_err(|e| stage_err(stage, &cache::record_path(out, name), e))?;
+    Ok(true)
+}
+
 /// Removes the cache record of `stage` in `out` (before its outputs are replaced outside
 /// [`run`]).
 pub fn invalidate_record(out: &Path, stage: Stage) -> Result<(), PipelineError> {
