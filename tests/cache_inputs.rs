@@ -10,6 +10,12 @@
 //! calibration reads nearly every photo), `given` (no `gt/`; camera, board pose and lights given in
 //! capture.toml, so calibration reads capture.toml alone) and `given-masks` (`given` with
 //! `masks/`, the fixture's true shadows). Runs at the draft preset with the shadow cue alone.
+//!
+//! Every input is checked against the runner's own decision, [`pipeline::plan`] (what `run`
+//! follows, told without running a stage: hashing and record checks, milliseconds). One input
+//! per capture and per set of stages (`reruns_run`) is also run for real, which checks that
+//! `run` does what the plan says; the reconstruction (3.5 s of a 4.3 s draft run of
+//! fixtures/chair) is what made every input a real run cost 128 s of test time.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -136,12 +142,27 @@ fn case(v: Variant) -> Case {
     Case { _tmp: tmp, cap, out }
 }
 
-/// Changes one file of a copy of `v` and checks which stages the next run reruns.
-fn reruns(v: Variant, change: impl FnOnce(&Path), expected: &[Stage]) {
+/// The stages the next run of `cap` into `out` would run ([`pipeline::plan`]).
+fn planned(cap: &Path, out: &Path) -> Vec<Stage> {
+    let c = umbra::capture::Capture::load(cap).unwrap();
+    let plan = pipeline::plan(&c, out, &settings(), None).unwrap();
+    plan.into_iter().filter(|(_, _, d)| *d == pipeline::Decision::Run).map(|(s, _, _)| s).collect()
+}
+
+/// Changes one file of a copy of `v` and checks which stages the next run would rerun.
+fn reruns(v: Variant, change: impl FnOnce(&Path), expected: &[Stage]) -> Case {
     let c = case(v);
     change(&c.cap);
+    assert_eq!(planned(&c.cap, &c.out), expected, "{v:?}: planned");
+    c
+}
+
+/// [`reruns`], then the run itself: it reruns what was planned.
+fn reruns_run(v: Variant, change: impl FnOnce(&Path), expected: &[Stage]) {
+    let c = reruns(v, change, expected);
     let s = run(&c.cap, &c.out);
-    assert_eq!(ran(&s), expected, "{v:?}");
+    assert_eq!(ran(&s), expected, "{v:?}: ran");
+    assert!(planned(&c.cap, &c.out).is_empty(), "{v:?}: a run leaves nothing to rerun");
 }
 
 /// Flips the lowest bit of the first channel of pixel (0, 0).
@@ -195,7 +216,7 @@ fn pins_lightcal() {
 
 #[test]
 fn pins_lights() {
-    reruns(Variant::Pins, |c| nudge_png(&c.join("lights/007.png")), ALL);
+    reruns_run(Variant::Pins, |c| nudge_png(&c.join("lights/007.png")), ALL);
 }
 
 #[test]
@@ -211,7 +232,7 @@ fn pins_gt_mask() {
 
 #[test]
 fn pins_gt_shadow() {
-    reruns(Variant::Pins, |c| nudge_png(&c.join("gt/shadow/005.png")), &[Eval, Report]);
+    reruns_run(Variant::Pins, |c| nudge_png(&c.join("gt/shadow/005.png")), &[Eval, Report]);
 }
 
 // The given capture: calibration reads capture.toml alone; the masks read lights/, dark and
@@ -219,17 +240,17 @@ fn pins_gt_shadow() {
 
 #[test]
 fn given_capture_toml() {
-    reruns(Variant::Given, |c| append(&c.join("capture.toml"), "\n# edited\n"), ALL_NO_GT);
+    reruns_run(Variant::Given, |c| append(&c.join("capture.toml"), "\n# edited\n"), ALL_NO_GT);
 }
 
 #[test]
 fn given_calib_is_read_by_no_stage() {
-    reruns(Variant::Given, |c| nudge_png(&c.join("calib/003.png")), &[]);
+    reruns_run(Variant::Given, |c| nudge_png(&c.join("calib/003.png")), &[]);
 }
 
 #[test]
 fn given_ground() {
-    reruns(Variant::Given, |c| nudge_png(&c.join("ground.png")), FROM_MASKS);
+    reruns_run(Variant::Given, |c| nudge_png(&c.join("ground.png")), FROM_MASKS);
 }
 
 #[test]
@@ -254,7 +275,7 @@ fn given_lights() {
 
 #[test]
 fn given_masks() {
-    reruns(Variant::GivenMasks, |c| nudge_png(&c.join("masks/007.png")), FROM_MASKS);
+    reruns_run(Variant::GivenMasks, |c| nudge_png(&c.join("masks/007.png")), FROM_MASKS);
 }
 
 #[test]

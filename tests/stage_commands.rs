@@ -350,7 +350,10 @@ fn export_refuses_an_out_another_process_writes() {
     let o = Command::new(env!("CARGO_BIN_EXE_umbra")).arg("export").arg(&out).output().unwrap();
     let err = stderr(&o);
     assert!(!o.status.success(), "{err}");
-    assert!(err.contains(&*lock.to_string_lossy()) && err.contains(&format!("held by process {pid}")), "{err}");
+    assert!(
+        err.contains(&*lock.to_string_lossy()) && err.contains(&format!("held by process {pid}")),
+        "{err}"
+    );
     assert!(lock.is_file(), "the refused export removed the other process's lock");
     assert!(!out.join("mesh.obj").exists());
 }

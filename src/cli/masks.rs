@@ -80,7 +80,11 @@ pub fn run(a: Args) -> Result<()> {
     if !(as_run && pipeline::record_stage(&cap, &settings, &a.out, pipeline::Stage::Masks, outputs, secs)?) {
         super::tell!(
             "note: no cache record written for these masks ({}); a later umbra run on {} makes its own",
-            if as_run { "OUT's calibration has no valid cache record" } else { "not the rig or options of umbra run" },
+            if as_run {
+                "OUT's calibration has no valid cache record"
+            } else {
+                "not the rig or options of umbra run"
+            },
             a.out.display()
         );
     }

@@ -1,6 +1,6 @@
 //! The runner: [`run`] takes a capture through every stage into `OUT`, skipping the stages
-//! whose cache record ([`stage_hashes`]) still holds, and returns the [`RunSummary`];
-//! [`Progress`] is how it reports while it goes.
+//! whose cache record ([`stage_hashes`]) still holds, as [`plan`] decides, and returns the
+//! [`RunSummary`]; [`Progress`] is how it reports while it goes.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -122,6 +122,51 @@ pub fn stage_hashes(cap: &Capture, settings: &Settings) -> Result<Vec<(Stage, u6
     Ok(hashes)
 }
 
+/// What [`run`] does with a stage ([`plan`]).
+#[derive(Clone, Debug, PartialEq)]
+pub enum Decision {
+    /// Its outputs in OUT hold; the record that says so.
+    Cached(CacheRecord),
+    /// It runs.
+    Run,
+    /// Not needed for this capture (evaluation without `gt/`).
+    Skip,
+}
+
+/// What [`run`] of `cap` into `out` under `settings` (rerunning `force` and what reads it) does
+/// with each stage, in run order, with each stage's hash: [`run`] follows this plan, so it is
+/// also what a run would do, told without running anything. A stage runs when it is forced,
+/// when a stage it reads runs, or when `OUT/.cache/<stage>.json` does not hold its hash or
+/// an output it lists is missing; evaluation is skipped without `gt/`.
+pub fn plan(
+    cap: &Capture,
+    out: &Path,
+    settings: &Settings,
+    force: Option<Stage>,
+) -> Result<Vec<(Stage, u64, Decision)>, PipelineError> {
+    let has_gt = cap.gt.any();
+    let mut runs: Vec<Stage> = Vec::new();
+    let mut plan = Vec::new();
+    for (stage, hash) in stage_hashes(cap, settings)? {
+        let decision = if stage == Stage::Evaluation && !has_gt {
+            Decision::Skip
+        } else {
+            let forced = force.is_some_and(|f| stage.depends_on(f));
+            let upstream_runs = stage.deps().iter().any(|d| runs.contains(d));
+            match (!forced && !upstream_runs).then(|| cache::valid_record(out, stage.name(), hash)).flatten()
+            {
+                Some(rec) => Decision::Cached(rec),
+                None => {
+                    runs.push(stage);
+                    Decision::Run
+                }
+            }
+        };
+        plan.push((stage, hash, decision));
+    }
+    Ok(plan)
+}
+
 /// Writes the cache record of the calibration stage for outputs made outside [`run`] (`umbra
 /// calibrate`, which may use other rig options: `combine` is part of the key), so a later
 /// `umbra run` with the same inputs reuses them.
@@ -156,8 +201,10 @@ pub fn record_stage(
 ) -> Result<bool, PipelineError> {
     let hashes = stage_hashes(cap, settings)?;
     let hash_of = |s: Stage| hashes.iter().find(|(t, _)| *t == s).map(|(_, h)| *h);
-    let upstream_valid =
-        stage.deps().iter().all(|&d| hash_of(d).is_some_and(|h| cache::valid_record(out, d.name(), h).is_some()));
+    let upstream_valid = stage
+        .deps()
+        .iter()
+        .all(|&d| hash_of(d).is_some_and(|h| cache::valid_record(out, d.name(), h).is_some()));
     let Some(hash) = hash_of(stage).filter(|_| upstream_valid) else { return Ok(false) };
     let rec = CacheRecord { hash: format!("{hash:016x}"), outputs, seconds };
     let name = stage.name();
@@ -213,44 +260,43 @@ pub fn run(
     let cap = Capture::load(capture_dir).map_err(|e| stage_err(Stage::Calibration, capture_dir, e))?;
     std::fs::create_dir_all(out).map_err(|e| stage_err(Stage::Calibration, out, e))?;
     let (_lock, lock_warning) = super::lock::OutLock::acquire(out)?;
-    let hashes = stage_hashes(&cap, &opts.settings)?;
+    let plan = plan(&cap, out, &opts.settings, opts.force)?;
     let mut ctx = Ctx::default();
-    let mut ran: Vec<Stage> = Vec::new();
     let mut stages = Vec::new();
     let mut warnings: Vec<String> = lock_warning.into_iter().collect();
     let has_gt = cap.gt.any();
-    for (stage, hash) in hashes {
+    for (stage, hash, decision) in plan {
         if opts.cancel.load(Ordering::Relaxed) {
             return Err(PipelineError::Cancelled { stage });
         }
         let t0 = Instant::now();
         let name = stage.name();
-        if stage == Stage::Evaluation && !has_gt {
-            let s = StageSummary {
-                stage,
-                status: Status::Skipped,
-                seconds: 0.0,
-                made_seconds: 0.0,
-                outputs: vec![],
-            };
-            progress.stage_done(&s);
-            stages.push(s);
-            continue;
-        }
-        let forced = opts.force.is_some_and(|f| stage.depends_on(f));
-        let upstream_ran = stage.deps().iter().any(|d| ran.contains(d));
-        let cached = (!forced && !upstream_ran).then(|| cache::valid_record(out, name, hash)).flatten();
-        if let Some(rec) = cached {
-            let s = StageSummary {
-                stage,
-                status: Status::Cached,
-                seconds: t0.elapsed().as_secs_f64(),
-                made_seconds: rec.seconds,
-                outputs: rec.outputs,
-            };
-            progress.stage_done(&s);
-            stages.push(s);
-            continue;
+        match decision {
+            Decision::Skip => {
+                let s = StageSummary {
+                    stage,
+                    status: Status::Skipped,
+                    seconds: 0.0,
+                    made_seconds: 0.0,
+                    outputs: vec![],
+                };
+                progress.stage_done(&s);
+                stages.push(s);
+                continue;
+            }
+            Decision::Cached(rec) => {
+                let s = StageSummary {
+                    stage,
+                    status: Status::Cached,
+                    seconds: t0.elapsed().as_secs_f64(),
+                    made_seconds: rec.seconds,
+                    outputs: rec.outputs,
+                };
+                progress.stage_done(&s);
+                stages.push(s);
+                continue;
+            }
+            Decision::Run => {}
         }
         cache::invalidate(out, name).map_err(|e| stage_err(stage, &cache::record_path(out, name), e))?;
         progress.stage_start(stage);
@@ -320,7 +366,6 @@ pub fn run(
         let seconds = t0.elapsed().as_secs_f64();
         let rec = CacheRecord { hash: format!("{hash:016x}"), outputs: outputs.clone(), seconds };
         cache::store(out, name, &rec).map_err(|e| stage_err(stage, &cache::record_path(out, name), e))?;
-        ran.push(stage);
         let s = StageSummary { stage, status: Status::Ran, seconds, made_seconds: seconds, outputs };
         progress.stage_done(&s);
         stages.push(s);
