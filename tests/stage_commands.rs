@@ -165,6 +165,33 @@ fn recon_alone_runs_the_earlier_stages() {
     assert!(stderr(&o).contains("checkpoint.bin"), "{}", stderr(&o));
 }
 
+/// Outputs of other inputs in OUT are not reused: after a photo of `lights/` changes, `umbra
+/// recon` on the same OUT makes the masks again; after one pixel of `ground.png` changes, the
+/// calibration and the masks.
+#[test]
+fn recon_redoes_what_a_changed_capture_made_stale() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cap = capture_without_truth(tmp.path());
+    let out = tmp.path().join("out");
+    let draft = ["--levels", "16", "--steps", "2"];
+    let recon = || stderr(&umbra(&[&"recon", &cap, &"-o", &out, &draft[0], &draft[1], &draft[2], &draft[3]]));
+    let e = recon();
+    assert!(e.contains("running the calibration stage") && e.contains("running the mask stage"), "{e}");
+    let e = recon();
+    assert!(e.contains("calibration: from") && e.contains("masks: from"), "{e}");
+    std::fs::copy(cap.join("lights/001.png"), cap.join("lights/000.png")).unwrap();
+    let e = recon();
+    assert!(e.contains("masks.json was made from other inputs"), "{e}");
+    // One pixel of the ground photo in a corner, away from the board and the pins.
+    let mut ground = image::open(cap.join("ground.png")).unwrap().to_rgb8();
+    let p = ground.get_pixel_mut(0, 0);
+    p.0[0] = p.0[0].wrapping_add(7);
+    ground.save(cap.join("ground.png")).unwrap();
+    let e = recon();
+    assert!(e.contains("calibration.json was made from other inputs"), "{e}");
+    assert!(e.contains("masks.json was made from other inputs"), "{e}");
+}
+
 #[test]
 fn recon_with_truth_rig_and_masks() {
     let tmp = tempfile::tempdir().unwrap();

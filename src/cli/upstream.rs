@@ -10,19 +10,33 @@ use std::time::Instant;
 
 use anyhow::Result;
 use umbra::capture::Capture;
-use umbra::pipeline::{self, MaskSet, Settings, Stage};
+use umbra::pipeline::{self, MaskSet, Settings, Stage, Upstream};
 use umbra::rig::Rig;
 
 /// The rig of `OUT/calibration.json` and `OUT/rig.json` when `OUT/calibration.json` exists,
 /// else of the calibration stage ([`pipeline::calibrate`]), whose outputs and cache record
 /// are written into `out` first. The stage's warnings are printed on stderr.
 pub fn rig(cap: &Capture, out: &Path) -> Result<Rig> {
-    if out.join("calibration.json").exists() {
-        let c = pipeline::read_calibration(out)?;
-        super::tell!("calibration: from {}", out.join("calibration.json").display());
-        return Ok(c.rig);
+    let file = out.join("calibration.json");
+    if file.exists() {
+        match pipeline::upstream_state(cap, out, Stage::Calibration)? {
+            Upstream::Current => {
+                super::tell!("calibration: from {}", file.display());
+                return Ok(pipeline::read_calibration(out)?.rig);
+            }
+            Upstream::Unrecorded => {
+                super::tell!("calibration: from {} (no cache record: used as it is)", file.display());
+                return Ok(pipeline::read_calibration(out)?.rig);
+            }
+            Upstream::Stale => super::tell!(
+                "calibration: {} was made from other inputs than {} has now; running the calibration stage",
+                file.display(),
+                cap.root.display()
+            ),
+        }
+    } else {
+        super::tell!("calibration: no {}; running the calibration stage", file.display());
     }
-    super::tell!("calibration: no {}; running the calibration stage", out.join("calibration.json").display());
     let t0 = Instant::now();
     let c = pipeline::calibrate(cap)?;
     std::fs::create_dir_all(out)?;
@@ -42,11 +56,32 @@ pub fn rig(cap: &Capture, out: &Path) -> Result<Rig> {
 /// what the reconstruction reads, as in `umbra run`). `rig_from_out` says that `rig` is OUT's
 /// calibration ([`rig`]); only then is the stage's cache record written.
 pub fn masks(cap: &Capture, rig: &Rig, out: &Path, rig_from_out: bool) -> Result<MaskSet> {
-    if out.join("masks.json").exists() {
-        super::tell!("masks: from {}", out.join("masks.json").display());
-        return Ok(pipeline::read_masks(out)?);
+    let file = out.join("masks.json");
+    if file.exists() {
+        match pipeline::upstream_state(cap, out, Stage::Masks)? {
+            Upstream::Current => {
+                super::tell!("masks: from {}", file.display());
+                return Ok(pipeline::read_masks(out)?);
+            }
+            // Masks made outside the presets are kept, unless the calibration they were
+            // made against has been replaced since.
+            Upstream::Unrecorded if !newer(&out.join("calibration.json"), &file) => {
+                super::tell!("masks: from {} (no cache record: used as they are)", file.display());
+                return Ok(pipeline::read_masks(out)?);
+            }
+            Upstream::Unrecorded => super::tell!(
+                "masks: {} is older than the calibration beside it; running the mask stage",
+                file.display()
+            ),
+            Upstream::Stale => super::tell!(
+                "masks: {} was made from other inputs than {} has now; running the mask stage",
+                file.display(),
+                cap.root.display()
+            ),
+        }
+    } else {
+        super::tell!("masks: no {}; running the mask stage", file.display());
     }
-    super::tell!("masks: no {}; running the mask stage", out.join("masks.json").display());
     let t0 = Instant::now();
     let m = pipeline::masks(cap, Some(rig))?;
     std::fs::create_dir_all(out)?;
@@ -57,4 +92,10 @@ pub fn masks(cap: &Capture, rig: &Rig, out: &Path, rig_from_out: bool) -> Result
         pipeline::record_stage(cap, &Settings::default(), out, Stage::Masks, outputs, secs)?;
     }
     Ok(pipeline::read_masks(out)?)
+}
+
+/// True when `a` was modified after `b` (false when either time is unknown).
+fn newer(a: &Path, b: &Path) -> bool {
+    let mtime = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+    matches!((mtime(a), mtime(b)), (Some(ta), Some(tb)) if ta > tb)
 }

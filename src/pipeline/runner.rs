@@ -212,6 +212,44 @@ pub fn record_stage(
     Ok(true)
 }
 
+/// What OUT's cache record says of a stage's outputs there ([`upstream_state`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Upstream {
+    /// The record holds the stage's hash for the capture as it is now.
+    Current,
+    /// A record exists, for other inputs: the capture's files (or the program) changed since
+    /// the outputs were made, or they are another capture's.
+    Stale,
+    /// No record: the outputs were made with options outside the presets (`umbra masks
+    /// --speck-px`, `umbra calibrate --combine-shading`, given files), so nothing says what
+    /// they were made from.
+    Unrecorded,
+}
+
+/// Whether the outputs of `stage` in `out` were made from `cap` as it is now, by its cache
+/// record. The calibration counts as current under any `--combine-shading` (a choice of
+/// `umbra calibrate`'s, part of its key); the masks under the default settings, the only
+/// ones `umbra masks` records.
+pub fn upstream_state(cap: &Capture, out: &Path, stage: Stage) -> Result<Upstream, PipelineError> {
+    if !cache::record_path(out, stage.name()).exists() {
+        return Ok(Upstream::Unrecorded);
+    }
+    let current = if stage == Stage::Calibration {
+        let mut any = false;
+        for &combine in <crate::calib::CombineShading as clap::ValueEnum>::value_variants() {
+            let h = calibration_reads(cap, combine)
+                .key(stage, &cap.root, |_| 0)
+                .map_err(|(f, e)| stage_err(stage, &f, e))?;
+            any |= cache::valid_record(out, stage.name(), h).is_some();
+        }
+        any
+    } else {
+        let hashes = stage_hashes(cap, &Settings::default())?;
+        hashes.iter().any(|&(s, h)| s == stage && cache::valid_record(out, stage.name(), h).is_some())
+    };
+    Ok(if current { Upstream::Current } else { Upstream::Stale })
+}
+
 /// Removes the cache record of `stage` in `out` (before its outputs are replaced outside
 /// [`run`]).
 pub fn invalidate_record(out: &Path, stage: Stage) -> Result<(), PipelineError> {
