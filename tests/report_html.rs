@@ -101,6 +101,23 @@ fn report_of_a_draft_run_is_whole_and_offline() {
     assert!(pos("class='cards'") < pos("id='warnings'"));
     assert!(pos("id=\"mesh-view\"") < pos("id='calibration'"));
 
+    // Each light with its sigma: calibration.json keeps the rig calibration's, and the
+    // report's light table shows them (position sigma in mm, as printed there).
+    let cal: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("calibration.json")).unwrap()).unwrap();
+    let lights = cal["lights"].as_array().expect("lights in calibration.json");
+    assert_eq!(lights.len(), 16);
+    let table = &html[html.find("<summary>Lights (").expect("the lights table")..];
+    for (i, l) in lights.iter().enumerate() {
+        let sigma_m = l["sigma_m"].as_f64().unwrap_or_else(|| panic!("light {i}: no sigma_m"));
+        assert!(sigma_m > 0.0 && sigma_m < 0.05, "light {i}: sigma {sigma_m} m");
+        let row = format!("<tr><td>{i:03}</td>");
+        let at = table.find(&row).unwrap_or_else(|| panic!("no row for light {i:03}"));
+        let row_end = at + table[at..].find("</tr>").unwrap();
+        let cell = format!("<td>{:.1} mm (", sigma_m * 1e3);
+        assert!(table[at..row_end].contains(&cell), "light {i:03}: no `{cell}` in its row");
+    }
+
     // No stale text, no doubled light names.
     let lower = html.to_lowercase();
     for stale in ["not available", "until the", "not implemented", "lands", "0 000", "1 001"] {

@@ -45,6 +45,10 @@ pub struct Calibration {
     pub sources: CalibSources,
     /// Ground truth used and other problems.
     pub warnings: Vec<String>,
+    /// Each light's reported 1-sigma uncertainty, in `lights/` order: the RMS position
+    /// uncertainty in metres (point lights) or the direction uncertainty in radians
+    /// (directional); `None` where the light was given or taken from the truth.
+    pub light_sigma: Vec<Option<f64>>,
 }
 
 /// What [`build_rig`] builds the rig from.
@@ -112,6 +116,11 @@ fn from_capture(
                     intrinsics: rc.intrinsics.clone(),
                     sources,
                     warnings: rc.notes.clone(),
+                    light_sigma: rc
+                        .lights
+                        .iter()
+                        .map(|l| (l.method != LightMethod::Given).then_some(l.sigma))
+                        .collect(),
                 };
                 return Ok((c, Some(rc)));
             }
@@ -235,6 +244,7 @@ fn from_capture(
         intrinsics,
         sources,
         warnings,
+        light_sigma: Vec::new(),
     };
     Ok((c, None))
 }
@@ -256,6 +266,7 @@ fn from_truth(cap: &Capture) -> Result<Calibration, CalibError> {
         intrinsics: None,
         sources: CalibSources { camera: truth.clone(), ground: truth.clone(), lights: truth },
         warnings: Vec::new(),
+        light_sigma: Vec::new(),
     })
 }
 

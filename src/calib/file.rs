@@ -59,6 +59,19 @@ pub struct CalibLight {
     /// Directional light: unit vector toward the light, camera frame.
     #[serde(default)]
     pub direction_camera: Option<[f64; 3]>,
+    /// Point light: RMS position uncertainty (1 sigma), metres; absent for given lights.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_m: Option<f64>,
+    /// Directional light: direction uncertainty (1 sigma), radians; absent for given lights.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_rad: Option<f64>,
+}
+
+impl CalibLight {
+    /// The sigma in the light's own unit (metres or radians), whichever is present.
+    pub fn sigma(&self) -> Option<f64> {
+        self.sigma_m.or(self.sigma_rad)
+    }
 }
 
 impl CalibrationFile {
@@ -67,6 +80,21 @@ impl CalibrationFile {
         let err = |msg: String| CalibError::File { path: path.into(), msg };
         let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
         serde_json::from_str(&text).map_err(|e| err(e.to_string()))
+    }
+
+    /// The same facts from a `rig.json`, with each light's sigma from `light_sigma` (metres
+    /// for a point light, radians for a directional one; `lights/` order, missing or `None`
+    /// where not known).
+    pub fn from_rig_with_sigmas(rig: &Rig, light_sigma: &[Option<f64>]) -> Self {
+        let mut f = Self::from_rig(rig);
+        for (l, s) in f.lights.iter_mut().flatten().zip(light_sigma) {
+            if l.position_camera.is_some() {
+                l.sigma_m = *s;
+            } else {
+                l.sigma_rad = *s;
+            }
+        }
+        f
     }
 
     /// The same facts from a `rig.json`.
@@ -87,10 +115,10 @@ impl CalibrationFile {
                     .iter()
                     .map(|l| match l {
                         Light::Point { position } => {
-                            CalibLight { position_camera: Some(*position), direction_camera: None }
+                            CalibLight { position_camera: Some(*position), ..CalibLight::default() }
                         }
                         Light::Directional { direction } => {
-                            CalibLight { position_camera: None, direction_camera: Some(*direction) }
+                            CalibLight { direction_camera: Some(*direction), ..CalibLight::default() }
                         }
                     })
                     .collect(),

@@ -550,9 +550,9 @@ mod tests {
             lights: Some(vec![
                 CalibLight {
                     position_camera: Some([l0.x + 0.05 * dist0, l0.y, l0.z]),
-                    direction_camera: None,
+                    ..CalibLight::default()
                 },
-                CalibLight { position_camera: None, direction_camera: None },
+                CalibLight::default(),
             ]),
         };
         let m = calibration_errors(&est, &t, Some(&board), None);

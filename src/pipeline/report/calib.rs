@@ -1,7 +1,7 @@
 //! The calibration part of the report: the intrinsics with their sigmas and held-out error,
 //! the board detections per view, the rig drawn from above and from the side, and each light
-//! with its position, its reported uncertainty (where `calibration.json` carries it) and,
-//! with ground truth, its error.
+//! with its position, its reported uncertainty ([`Calibration::light_sigma`], kept in
+//! `calibration.json`) and, with ground truth, its error.
 
 use std::fmt::Write as _;
 
@@ -151,14 +151,8 @@ fn pm(x: f64) -> String {
     format!("&plusmn;{x:.digits$}")
 }
 
-/// The calibration section. `file` is `calibration.json` (read for the light sigmas, which
-/// `umbra calibrate` writes), `metrics` the evaluation's, for the errors against the truth.
-pub(super) fn section(
-    cap: &Capture,
-    cal: &Calibration,
-    file: Option<&serde_json::Value>,
-    metrics: Option<&serde_json::Value>,
-) -> String {
+/// The calibration section; `metrics` the evaluation's, for the errors against the truth.
+pub(super) fn section(cap: &Capture, cal: &Calibration, metrics: Option<&serde_json::Value>) -> String {
     let rig = &cal.rig;
     let c = &rig.camera;
     let mut h = String::from("<h2 id='calibration'>Calibration</h2>");
@@ -241,29 +235,26 @@ pub(super) fn section(
         rig_svg(cap, cal, View::Top),
         rig_svg(cap, cal, View::Side)
     );
-    h += &lights_table(cap, cal, file, metrics);
+    h += &lights_table(cap, cal, metrics);
     h
 }
 
-/// One row per light: position, distance to the bound centre, sigma and error where known.
-fn lights_table(
-    cap: &Capture,
-    cal: &Calibration,
-    file: Option<&serde_json::Value>,
-    metrics: Option<&serde_json::Value>,
-) -> String {
+/// One row per light: position, distance to the bound centre, its reported 1-sigma
+/// uncertainty (position in mm and in % of the distance, or direction in degrees) and, with
+/// ground truth, its error.
+fn lights_table(cap: &Capture, cal: &Calibration, metrics: Option<&serde_json::Value>) -> String {
     let rig = &cal.rig;
-    let lights_json = file.and_then(|f| f["lights"].as_array());
-    let sigma = |i: usize| lights_json.and_then(|l| l.get(i)).and_then(|l| l["sigma_m"].as_f64());
+    let sigma = |i: usize| cal.light_sigma.get(i).copied().flatten().filter(|s| s.is_finite());
     let err_pct = |i: usize| metrics.and_then(|m| m["calibration"]["light_position_pct"].get(i)?.as_f64());
     let has_sigma = (0..rig.lights.len()).any(|i| sigma(i).is_some());
     let has_err = (0..rig.lights.len()).any(|i| err_pct(i).is_some());
     let world_from_cam = rig.cam_from_world.inverse();
     let center = rig.bound.map_or(Vector3::zeros(), |b| Vector3::from(b.center));
     let mut h = format!(
-        "<details><summary>Lights ({}, {:?})</summary><table class='num'><tr><th>light</th><th>position, camera frame (m)</th><th>distance to the object</th>{}{}</tr>",
+        "<details><summary>Lights ({}, {:?}{})</summary><table class='num'><tr><th>light</th><th>position, camera frame (m)</th><th>distance to the object</th>{}{}</tr>",
         rig.lights.len(),
         cap.config.lights.kind,
+        sigma_summary(cal),
         if has_sigma { "<th>1 &sigma;</th>" } else { "" },
         if has_err { "<th>error vs truth</th>" } else { "" }
     );
@@ -285,16 +276,12 @@ fn lights_table(
             if dist.is_finite() { format!("{:.0} mm", dist * 1e3) } else { "at infinity".into() }
         );
         if has_sigma {
-            let s = sigma(i);
-            let _ = write!(
-                h,
-                "<td>{}</td>",
-                s.map_or("?".into(), |s| format!(
-                    "{:.1} mm ({:.1} %)",
-                    s * 1e3,
-                    if dist.is_finite() { 100.0 * s / dist } else { f64::NAN }
-                ))
-            );
+            let cell = match (sigma(i), l) {
+                (None, _) => "given".to_string(),
+                (Some(s), Light::Point { .. }) => format!("{:.1} mm ({:.1} %)", s * 1e3, 100.0 * s / dist),
+                (Some(s), Light::Directional { .. }) => format!("{:.2} deg", s.to_degrees()),
+            };
+            let _ = write!(h, "<td>{cell}</td>");
         }
         if has_err {
             let _ = write!(
@@ -307,8 +294,26 @@ fn lights_table(
     }
     h += "</table>";
     if !has_sigma {
-        h += "<p class='small'>The run's calibration.json holds the lights' positions, not their sigmas; the weak pin lights' sigmas are in the warnings above, and <code>umbra calibrate CAPTURE -o OUT</code> writes every light's.</p>";
+        let _ =
+            write!(h, "<p class='small'>No sigmas: the lights are from {}.</p>", esc(&cal.sources.lights));
     }
     h += "</details>";
     h
+}
+
+/// `; sigma median X, worst Y` over the lights with a sigma (in the summary line, so the
+/// folded table still says how well the lights are known), or nothing.
+fn sigma_summary(cal: &Calibration) -> String {
+    let point = cal.rig.lights.first().is_some_and(|l| matches!(l, Light::Point { .. }));
+    let mut s: Vec<f64> = cal.light_sigma.iter().flatten().copied().filter(|s| s.is_finite()).collect();
+    if s.is_empty() {
+        return String::new();
+    }
+    s.sort_by(f64::total_cmp);
+    let (median, worst) = (s[s.len() / 2], s[s.len() - 1]);
+    if point {
+        format!("; 1 &sigma; median {:.1} mm, worst {:.1} mm", median * 1e3, worst * 1e3)
+    } else {
+        format!("; 1 &sigma; median {:.2} deg, worst {:.2} deg", median.to_degrees(), worst.to_degrees())
+    }
 }

@@ -310,7 +310,6 @@ pub fn write_report(
         .file_name()
         .map_or_else(|| cap.root.display().to_string(), |n| n.to_string_lossy().into_owned());
     let metrics = read_json(&out.join("metrics.json"));
-    let calib_file = read_json(&out.join("calibration.json"));
     let diameter_m = rig.bound.map(|b| 2.0 * b.radius);
     let mesh = Mesh::read_obj(&out.join("mesh.obj")).ok();
     let mut h = String::new();
@@ -380,7 +379,7 @@ pub fn write_report(
         warnings.extend(ws.iter().filter_map(|w| w.as_str().map(String::from)));
     }
     h += &warnings_html(&warnings);
-    h += &calib::section(cap, cal, calib_file.as_ref(), metrics.as_ref());
+    h += &calib::section(cap, cal, metrics.as_ref());
     h += &masks::section(out, metrics.as_ref());
     h += &recon::section(out);
     if let Some(m) = &metrics {

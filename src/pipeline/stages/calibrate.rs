@@ -175,7 +175,7 @@ pub fn write_calibration(c: &Calibration, out: &Path) -> Result<Vec<String>, Pip
     let st = Stage::Calibration;
     let path = out.join("calibration.json");
     let json = CalibrationJson {
-        facts: CalibrationFile::from_rig(&c.rig),
+        facts: CalibrationFile::from_rig_with_sigmas(&c.rig, &c.light_sigma),
         sources: c.sources.clone(),
         warnings: c.warnings.clone(),
         intrinsics: c.intrinsics.clone(),
@@ -195,5 +195,12 @@ pub fn read_calibration(out: &Path) -> Result<Calibration, PipelineError> {
     let path = out.join("calibration.json");
     let text = std::fs::read_to_string(&path).map_err(|e| stage_err(st, &path, e))?;
     let json: CalibrationJson = serde_json::from_str(&text).map_err(|e| stage_err(st, &path, e))?;
-    Ok(Calibration { rig, intrinsics: json.intrinsics, sources: json.sources, warnings: json.warnings })
+    let light_sigma = json.facts.lights.iter().flatten().map(|l| l.sigma()).collect();
+    Ok(Calibration {
+        rig,
+        intrinsics: json.intrinsics,
+        sources: json.sources,
+        warnings: json.warnings,
+        light_sigma,
+    })
 }
