@@ -1,6 +1,7 @@
 //! `report.html` of a draft run of fixtures/chair, read as a browser would: every embedded
 //! image decodes, nothing is fetched from the network, the viewer's mesh data is there and
-//! complete, no text says a stage that exists is missing, and the page stays under 3 MB.
+//! complete, the board detections and the lights' sigmas are shown, no text says a stage that
+//! exists is missing, and the page stays under 3 MB.
 
 use std::process::Command;
 
@@ -42,6 +43,38 @@ fn attr_values<'a>(html: &'a str, attr: &str) -> Vec<&'a str> {
         .collect()
 }
 
+/// Asserts that `html` loads nothing from the network (every src and href a data: URI or a
+/// fragment, no URL anywhere) and that every embedded image decodes; returns their number.
+fn assert_offline_with_images(html: &str) -> usize {
+    for attr in ["src", "href"] {
+        for v in attr_values(html, attr) {
+            assert!(v.starts_with("data:") || v.starts_with('#'), "{attr}=\"{}...\"", &v[..v.len().min(60)]);
+        }
+    }
+    // Nor from a stylesheet or a script: no URL at all.
+    assert!(!html.contains("http://") && !html.contains("https://"), "a URL in the page");
+    let images: Vec<&str> =
+        attr_values(html, "src").into_iter().filter(|v| v.starts_with("data:image/")).collect();
+    for uri in &images {
+        let b64 = uri.split_once(";base64,").expect("base64 data URI").1;
+        let data = unbase64(b64).expect("valid base64");
+        let img = image::load_from_memory(&data).expect("an image that decodes");
+        assert!(img.width() > 0 && img.height() > 0);
+    }
+    images.len()
+}
+
+/// The board detections: one SVG per calib/ view (fixtures/chair has 12, all drawn), each with
+/// one residual arrow per corner (9 x 6 = 54) and a scale arrow; the magnification stated.
+fn assert_board_views(html: &str) {
+    let at = html.find("<h3>Board detections</h3>").expect("the board detections");
+    let part = &html[at..at + html[at..].find("<h3>The rig</h3>").expect("the rig after them")];
+    assert_eq!(part.matches("<svg").count(), 12, "one drawing per calib/ view");
+    // 54 corner arrows and the scale arrow per view.
+    assert_eq!(part.matches("marker-end=").count(), 12 * 55);
+    assert!(part.contains("magnified ") && part.contains(" px of residual"), "the arrows' scale");
+}
+
 #[test]
 fn report_of_a_draft_run_is_whole_and_offline() {
     let tmp = tempfile::tempdir().unwrap();
@@ -58,26 +91,10 @@ fn report_of_a_draft_run_is_whole_and_offline() {
     assert!(bytes.len() < 3_000_000, "report.html is {} bytes", bytes.len());
     let html = String::from_utf8(bytes).unwrap();
 
-    // Nothing from the network: every src and href is a data: URI or a fragment.
-    for attr in ["src", "href"] {
-        for v in attr_values(&html, attr) {
-            assert!(v.starts_with("data:") || v.starts_with('#'), "{attr}=\"{}...\"", &v[..v.len().min(60)]);
-        }
-    }
-    // Nor from a stylesheet or a script: no URL at all.
-    assert!(!html.contains("http://") && !html.contains("https://"), "a URL in the page");
-
-    // Every embedded image decodes; the page has at least the photo, depth, normals, two error
-    // maps, the mask sheet and the mesh's still picture.
-    let images: Vec<&str> =
-        attr_values(&html, "src").into_iter().filter(|v| v.starts_with("data:image/")).collect();
-    assert!(images.len() >= 7, "{} images", images.len());
-    for uri in &images {
-        let b64 = uri.split_once(";base64,").expect("base64 data URI").1;
-        let data = unbase64(b64).expect("valid base64");
-        let img = image::load_from_memory(&data).expect("an image that decodes");
-        assert!(img.width() > 0 && img.height() > 0);
-    }
+    // Nothing from the network; every embedded image decodes; the page has at least the
+    // photo, depth, normals, two error maps, the mask sheet and the mesh's still picture.
+    let images = assert_offline_with_images(&html);
+    assert!(images >= 7, "{images} images");
 
     // The viewer's mesh: as many bytes as its attributes say (u16 positions padded to 4
     // bytes, u32 indices), every index in range.
@@ -100,6 +117,8 @@ fn report_of_a_draft_run_is_whole_and_offline() {
     let pos = |s: &str| html.find(s).unwrap_or_else(|| panic!("no `{s}`"));
     assert!(pos("class='cards'") < pos("id='warnings'"));
     assert!(pos("id=\"mesh-view\"") < pos("id='calibration'"));
+
+    assert_board_views(&html);
 
     // Each light with its sigma: calibration.json keeps the rig calibration's, and the
     // report's light table shows them (position sigma in mm, as printed there).

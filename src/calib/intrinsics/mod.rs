@@ -217,6 +217,30 @@ pub struct ViewReport {
     /// Board pose (absent when not detected).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pose: Option<ViewPose>,
+    /// Each detected corner's reprojection residual at the final solve (projected minus
+    /// detected, pixels, in the view's corner order: board order `j * n0 + i`), outliers
+    /// included; rounded to [`RESIDUAL_STEP_PX`] and written on one line, so a view costs
+    /// about 13 bytes a corner in `calibration.json`. Empty when not detected.
+    #[serde(default, skip_serializing_if = "Vec::is_empty", serialize_with = "one_line")]
+    pub residuals_px: Vec<[f64; 2]>,
+}
+
+/// The step the stored residuals are rounded to, pixels: they are kept for drawing (arrows
+/// magnified to a few pixels), where 0.001 px is under 5 % of the 0.03 px RMS of a synthetic
+/// capture such as fixtures/chair.
+pub const RESIDUAL_STEP_PX: f64 = 1e-3;
+
+/// `residual` rounded to [`RESIDUAL_STEP_PX`]: a whole number of steps divided by their count
+/// per pixel, so that it prints as a short decimal (`0.013`, not `0.013000000000000001`).
+fn stored_residual(residual: &Vector2<f64>) -> [f64; 2] {
+    let per_px = RESIDUAL_STEP_PX.recip().round();
+    [residual.x, residual.y].map(|v| (v * per_px).round() / per_px)
+}
+
+/// Serialises `v` as compact JSON, kept on one line inside a pretty-printed document.
+fn one_line<T: Serialize, S: serde::Serializer>(v: &T, s: S) -> Result<S::Ok, S::Error> {
+    let text = serde_json::to_string(v).map_err(serde::ser::Error::custom)?;
+    serde_json::value::RawValue::from_string(text).map_err(serde::ser::Error::custom)?.serialize(s)
 }
 
 /// A rejected corner.
@@ -459,6 +483,7 @@ pub fn calibrate_from_corners(
                 rms_px: if n > 0 { (s / n as f64).sqrt() } else { f64::NAN },
                 tilt_deg: tilt,
                 pose: Some(ViewPose { r, t }),
+                residuals_px: res[ui].iter().map(stored_residual).collect(),
             });
             ui += 1;
         } else {
@@ -469,6 +494,7 @@ pub fn calibrate_from_corners(
                 rms_px: f64::NAN,
                 tilt_deg: f64::NAN,
                 pose: None,
+                residuals_px: Vec::new(),
             });
         }
     }

@@ -225,7 +225,10 @@ pub(super) fn section(cap: &Capture, cal: &Calibration, metrics: Option<&serde_j
                 120.0 * v.rms_px / vmax
             );
         }
-        h += "</table><p class='small'>calibration.json keeps each view's RMS, not its corners, so no residual arrows are drawn here; <code>umbra calibrate CAPTURE -o OUT</code> draws the ground image's residuals in OUT/calib/board_corners.png.</p></details>";
+        h += "</table></details>";
+        if let Some(board) = &cap.config.board {
+            h += &super::residuals::board_views_html(ir, board, &ir.camera);
+        }
     } else {
         h += "</div>";
     }

@@ -24,6 +24,7 @@ mod masks;
 mod metrics;
 mod recon;
 mod render;
+mod residuals;
 mod viewer;
 
 pub use masks::overlay_sheet;
