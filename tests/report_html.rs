@@ -1,7 +1,8 @@
 //! `report.html` of a draft run of fixtures/chair, read as a browser would: every embedded
 //! image decodes, nothing is fetched from the network, the viewer's mesh data is there and
 //! complete, the board detections and the lights' sigmas are shown, no text says a stage that
-//! exists is missing, and the page stays under 3 MB.
+//! exists is missing, and the page stays under 3 MB; and `calibration.html` of `umbra
+//! calibrate`, the same checks on the calibration part alone.
 
 use std::process::Command;
 
@@ -73,6 +74,32 @@ fn assert_board_views(html: &str) {
     // 54 corner arrows and the scale arrow per view.
     assert_eq!(part.matches("marker-end=").count(), 12 * 55);
     assert!(part.contains("magnified ") && part.contains(" px of residual"), "the arrows' scale");
+}
+
+#[test]
+fn calibrate_writes_a_whole_offline_calibration_page() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let o = Command::new(env!("CARGO_BIN_EXE_umbra"))
+        .args(["calibrate", "-q", "-o"])
+        .arg(&out)
+        .arg(fixture("chair"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let html = std::fs::read_to_string(out.join("calibration.html")).unwrap();
+    // The ground image with its corner residuals (calib/board_corners.png).
+    assert_eq!(assert_offline_with_images(&html), 1);
+    assert!(
+        html.contains("id='calibration'") && html.contains("<summary>Lights (16"),
+        "the calibration section"
+    );
+    assert_board_views(&html);
+    // No stale text.
+    let lower = html.to_lowercase();
+    for stale in ["not available", "until the", "not implemented", "lands"] {
+        assert!(!lower.contains(stale), "the page says `{stale}`");
+    }
 }
 
 #[test]

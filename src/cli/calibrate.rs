@@ -28,7 +28,7 @@ pub struct Args {
     /// The capture folder (rig calibration: camera, ground plane, lights).
     #[arg(required = true)]
     pub capture: Option<PathBuf>,
-    /// Output folder: calibration.json, rig.json, calib/*.png.
+    /// Output folder: calibration.json, rig.json, calibration.html, calib/*.png.
     #[arg(short, long = "out", alias = "output", required = true)]
     pub output: Option<PathBuf>,
     /// With `method = "pins"`: which pin lights are combined with their shading fit.
@@ -165,7 +165,7 @@ pub fn run(a: Args) -> Result<()> {
 
 /// The calibration stage of `umbra run` ([`pipeline::calibrate_with`]) into `out`: the same
 /// `calibration.json`, `rig.json` and cache record, plus the diagnostic pictures `calib/*.png`
-/// when the rig calibration ran.
+/// when the rig calibration ran and `calibration.html` (the report's calibration part).
 fn rig(
     capture: &std::path::Path,
     out: &std::path::Path,
@@ -203,6 +203,8 @@ fn rig(
     } else if colmap.is_some() {
         tell!("warning: --colmap: the rig was not calibrated from the capture's photos (given or from ground truth); no COLMAP model written");
     }
+    pipeline::report::write_calibration_page(&cap, out, &c)
+        .map_err(|(p, e)| anyhow::anyhow!("writing {}: {e}", p.display()))?;
     pipeline::record_calibration(&cap, combine, out, outputs, t0.elapsed().as_secs_f64())?;
     for w in &c.warnings {
         tell!("warning: {}", pipeline::render_warning(w, &cap.root));

@@ -7,7 +7,8 @@
 //! photo, depth, normals and error maps side by side; the warnings grouped by kind and
 //! folded; then the calibration ([`calib`]), the masks ([`masks`]), the reconstruction's
 //! losses ([`recon`]), the full metrics table and the capture's details. The still picture
-//! of the mesh comes from a CPU rasteriser ([`render`]).
+//! of the mesh comes from a CPU rasteriser ([`render`]). [`write_calibration_page`] writes the
+//! calibration part alone, for `umbra calibrate`.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -297,6 +298,48 @@ details.warn{background:#fff8e1;border:1px solid #e0c060;padding:4px 10px;border
 svg.plot{background:#fff;border:1px solid #ccc;max-width:100%;height:auto}.maps img{width:212px}
 @media (max-width:600px){.maps figure{width:calc(50% - 7px)}.maps img{width:100%}.card{min-width:40%}.barcell{display:none}}";
 
+/// The capture's folder name (the whole path when it has none).
+fn capture_name(cap: &Capture) -> String {
+    cap.root.file_name().map_or_else(|| cap.root.display().to_string(), |n| n.to_string_lossy().into_owned())
+}
+
+/// The start of a page: doctype, head with `title` and the style, `<body>` and `<h1>`.
+fn page_head(title: &str, heading: &str) -> String {
+    format!(
+        r#"<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><meta name="viewport" content="width=device-width,initial-scale=1"><title>{}</title><style>{STYLE}</style></head><body><h1>{}</h1>"#,
+        esc(title),
+        esc(heading)
+    )
+}
+
+/// Writes `OUT/calibration.html` (`umbra calibrate CAPTURE -o OUT`): the calibration part of
+/// the report on a page of its own, self-contained as the report is. `cal` as the calibration
+/// stage returns it; `OUT/calib/board_corners.png`, when there, is shown with the ground
+/// image's corner residuals.
+pub fn write_calibration_page(cap: &Capture, out: &Path, cal: &Calibration) -> Result<(), ReportError> {
+    let name = capture_name(cap);
+    let mut h = page_head(&format!("umbra calibration: {name}"), &format!("umbra calibrate: {name}"));
+    let _ = write!(
+        h,
+        "<p class='lead'>The camera, the board pose and {} lights of {}, as <code>umbra run</code> calibrates them.</p>",
+        cal.rig.lights.len(),
+        esc(&cap.root.display().to_string())
+    );
+    let warnings: Vec<String> =
+        cal.warnings.iter().map(|w| crate::pipeline::render_warning(w, &cap.root)).collect();
+    h += &warnings_html(&warnings);
+    h += &calib::section(cap, cal, None);
+    if let Some(uri) = file_uri(&out.join("calib").join("board_corners.png")) {
+        let _ = write!(
+            h,
+            r#"<h3>The ground image</h3><figure><img src="{uri}" alt="board corners in the ground image"><figcaption>calib/board_corners.png: each corner's cross (green under 0.2 px, yellow under 0.5 px, red above) and its residual magnified 20 times</figcaption></figure>"#
+        );
+    }
+    h += "<p class='small'>Written by umbra calibrate. Self-contained: everything is in this file, nothing is loaded from the network.</p></body></html>";
+    let p = out.join("calibration.html");
+    crate::io::write_atomic(&p, h.as_bytes()).map_err(|e| err(&p, e))
+}
+
 /// Writes `OUT/report.html`.
 pub fn write_report(
     cap: &Capture,
@@ -306,20 +349,11 @@ pub fn write_report(
     settings: &Settings,
 ) -> Result<(), ReportError> {
     let rig = &cal.rig;
-    let name = cap
-        .root
-        .file_name()
-        .map_or_else(|| cap.root.display().to_string(), |n| n.to_string_lossy().into_owned());
+    let name = capture_name(cap);
     let metrics = read_json(&out.join("metrics.json"));
     let diameter_m = rig.bound.map(|b| 2.0 * b.radius);
     let mesh = Mesh::read_obj(&out.join("mesh.obj")).ok();
-    let mut h = String::new();
-    let _ = write!(
-        h,
-        r#"<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><meta name="viewport" content="width=device-width,initial-scale=1"><title>umbra report: {}</title><style>{STYLE}</style></head><body><h1>umbra: {}</h1>"#,
-        esc(&name),
-        esc(&name)
-    );
+    let mut h = page_head(&format!("umbra report: {name}"), &format!("umbra: {name}"));
     // What was made.
     let what = match &mesh {
         Some(m) => format!("A mesh of {} vertices and {} triangles", m.positions.len(), m.triangles.len()),
