@@ -296,7 +296,7 @@ img{image-rendering:pixelated;border:1px solid #ccc;max-width:100%;height:auto}.
 td.ok{color:#1b5e20}td.warn{color:#8a5a00;font-weight:600}details{margin:6px 0}summary{cursor:pointer}
 details.warn{background:#fff8e1;border:1px solid #e0c060;padding:4px 10px;border-radius:4px}details.warn li{font-size:13px}
 svg.plot{background:#fff;border:1px solid #ccc;max-width:100%;height:auto}.maps img{width:212px}
-@media (max-width:600px){.maps figure{width:calc(50% - 7px)}.maps img{width:100%}.card{min-width:40%}.barcell{display:none}}";
+@media (max-width:600px){.maps figure,.boards figure{width:calc(50% - 7px)}.maps img,.boards svg{width:100%}.card{min-width:40%}.barcell{display:none}}";
 
 /// The capture's folder name (the whole path when it has none).
 fn capture_name(cap: &Capture) -> String {

@@ -7,8 +7,8 @@
 //! A photo pixel `(u, v)` (pixel centres at integers, `docs/conventions.md`) is drawn at
 //! `((u + 0.5) s, (v + 0.5) s)` with `s = THUMB_WIDTH_PX / width`; a residual `r` (projected
 //! minus detected) is an arrow from `detected` to `detected + M r`, `M` chosen so that the
-//! 95th percentile residual is about [`ARROW_TARGET_PX`] long on screen, rounded down to 1, 2
-//! or 5 times a power of ten.
+//! median residual is about [`ARROW_TARGET_PX`] long on screen, rounded down to 1, 2 or 5 times
+//! a power of ten.
 
 use std::fmt::Write as _;
 
@@ -27,13 +27,15 @@ pub(super) const MAX_VIEWS: usize = 12;
 /// Width of one view's drawing, CSS pixels.
 const THUMB_WIDTH_PX: f64 = 200.0;
 
-/// On-screen length of the 95th percentile residual's arrow, CSS pixels: long enough to read
-/// its direction, short against the 20 px or so between corners of a 9 x 6 board at this size.
-const ARROW_TARGET_PX: f64 = 12.0;
+/// On-screen length of the median residual's arrow, CSS pixels: longer than its 3 px head, so
+/// that most arrows show a direction (scaled by the 95th percentile instead, fixtures/chair's
+/// median arrow was 1.5 px, shorter than its head), and short against the 13 px between
+/// corners of its board at this size.
+const ARROW_TARGET_PX: f64 = 5.0;
 
-/// A residual this large or larger is drawn clipped (the solver's 1e6 px for a corner behind
-/// the camera), so one bad corner does not cover the drawing.
-const MAX_DRAWN_PX: f64 = 3.0 * ARROW_TARGET_PX;
+/// Arrows are clipped to this length (an outlier, or the solver's 1e6 px for a corner behind
+/// the camera), so a few bad corners do not cover the drawing; their colour marks outliers.
+const MAX_DRAWN_PX: f64 = 4.0 * ARROW_TARGET_PX;
 
 /// The largest of 1, 2, 5 times a power of ten that is at most `x` (`x > 0`).
 fn nice_floor(x: f64) -> f64 {
@@ -74,14 +76,15 @@ pub(super) fn board_views_html(ir: &IntrinsicsReport, board: &BoardSpec, cam: &C
         .filter(|n| n.is_finite() && *n < 1e5)
         .collect();
     norms.sort_by(f64::total_cmp);
-    let p95 = norms.get(norms.len().saturating_sub(1) * 95 / 100).copied().unwrap_or(0.0);
-    let magnify = if p95 > 0.0 { nice_floor(ARROW_TARGET_PX / (p95 * s)) } else { 1.0 };
-    // The scale arrow: a round residual near the 95th percentile.
-    let scale_px = if p95 > 0.0 { nice_floor(p95) } else { 1.0 };
+    let median = norms.get(norms.len() / 2).copied().unwrap_or(0.0);
+    let magnify = if median > 0.0 { nice_floor(ARROW_TARGET_PX / (median * s)) } else { 1.0 };
+    // The scale arrow: a round residual drawn up to the clipping length, long enough to
+    // measure the others by.
+    let scale_px = nice_floor(MAX_DRAWN_PX / (magnify * s));
     let (n0, n1) = (board.inner_corners[0] as usize, board.inner_corners[1] as usize);
     let outline = [0, n0 - 1, n0 * n1 - 1, n0 * (n1 - 1)];
     let mut h = format!(
-        "<h3>Board detections</h3><p class='small'>{} of the {} calib/ views{}: the board's inner corners where the calibrated camera puts them, each with an arrow from the detected corner toward the model's reprojection, magnified {magnify} times (the scale arrow under each view is {scale_px} px of residual); red: corners rejected as outliers.</p><div class='row'>",
+        "<h3>Board detections</h3><p class='small'>{} of the {} calib/ views{}: the board's inner corners where the calibrated camera puts them, each with an arrow from the detected corner toward the model's reprojection, magnified {magnify} times (the scale arrow under each view is {scale_px} px of residual); red: corners rejected as outliers; arrows longer than {MAX_DRAWN_PX:.0} px are cut to that.</p><div class='row boards'>",
         views.len(),
         ir.views.len(),
         if views.len() < ir.views.iter().filter(|v| drawable(v, pts.len())).count() {
@@ -107,7 +110,7 @@ pub(super) fn board_views_html(ir: &IntrinsicsReport, board: &BoardSpec, cam: &C
         for (tag, colour) in [("b", "#1565c0"), ("r", "#d32f2f"), ("k", "#000")] {
             let _ = write!(
                 h,
-                r##"<marker id="{id}{tag}" viewBox="0 0 6 6" refX="5" refY="3" markerWidth="5" markerHeight="5" orient="auto"><path d="M0,0L6,3L0,6z" fill="{colour}"/></marker>"##
+                r##"<marker id="{id}{tag}" viewBox="0 0 6 6" refX="5" refY="3" markerWidth="3" markerHeight="3" orient="auto"><path d="M0,0L6,3L0,6z" fill="{colour}"/></marker>"##
             );
         }
         h += "</defs>";
@@ -129,7 +132,7 @@ pub(super) fn board_views_html(ir: &IntrinsicsReport, board: &BoardSpec, cam: &C
             let (colour, tag) = if outlier(ci) { ("#d32f2f", "r") } else { ("#1565c0", "b") };
             let _ = write!(
                 h,
-                r##"<circle cx="{x0:.1}" cy="{y0:.1}" r="1" fill="#555"/><line x1="{x0:.1}" y1="{y0:.1}" x2="{:.1}" y2="{:.1}" stroke="{colour}" stroke-width="1.2" marker-end="url(#{id}{tag})"/>"##,
+                r##"<circle cx="{x0:.1}" cy="{y0:.1}" r="0.8" fill="#555"/><line x1="{x0:.1}" y1="{y0:.1}" x2="{:.1}" y2="{:.1}" stroke="{colour}" stroke-width="1.2" marker-end="url(#{id}{tag})"/>"##,
                 x0 + arrow.x,
                 y0 + arrow.y
             );
