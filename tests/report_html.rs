@@ -1,6 +1,8 @@
 //! `report.html` of a draft run of fixtures/chair, read as a browser would: every embedded
 //! image decodes, nothing is fetched from the network, the viewer's mesh data is there and
-//! complete, no text says a stage that exists is missing, and the page stays under 3 MB.
+//! complete, the board detections and the lights' sigmas are shown, no text says a stage that
+//! exists is missing, and the page stays under 3 MB; and `calibration.html` of `umbra
+//! calibrate`, the same checks on the calibration part alone.
 
 use std::process::Command;
 
@@ -42,6 +44,64 @@ fn attr_values<'a>(html: &'a str, attr: &str) -> Vec<&'a str> {
         .collect()
 }
 
+/// Asserts that `html` loads nothing from the network (every src and href a data: URI or a
+/// fragment, no URL anywhere) and that every embedded image decodes; returns their number.
+fn assert_offline_with_images(html: &str) -> usize {
+    for attr in ["src", "href"] {
+        for v in attr_values(html, attr) {
+            assert!(v.starts_with("data:") || v.starts_with('#'), "{attr}=\"{}...\"", &v[..v.len().min(60)]);
+        }
+    }
+    // Nor from a stylesheet or a script: no URL at all.
+    assert!(!html.contains("http://") && !html.contains("https://"), "a URL in the page");
+    let images: Vec<&str> =
+        attr_values(html, "src").into_iter().filter(|v| v.starts_with("data:image/")).collect();
+    for uri in &images {
+        let b64 = uri.split_once(";base64,").expect("base64 data URI").1;
+        let data = unbase64(b64).expect("valid base64");
+        let img = image::load_from_memory(&data).expect("an image that decodes");
+        assert!(img.width() > 0 && img.height() > 0);
+    }
+    images.len()
+}
+
+/// The board detections: one SVG per calib/ view (fixtures/chair has 12, all drawn), each with
+/// one residual arrow per corner (9 x 6 = 54) and a scale arrow; the magnification stated.
+fn assert_board_views(html: &str) {
+    let at = html.find("<h3>Board detections</h3>").expect("the board detections");
+    let part = &html[at..at + html[at..].find("<h3>The rig</h3>").expect("the rig after them")];
+    assert_eq!(part.matches("<svg").count(), 12, "one drawing per calib/ view");
+    // 54 corner arrows and the scale arrow per view.
+    assert_eq!(part.matches("marker-end=").count(), 12 * 55);
+    assert!(part.contains("magnified ") && part.contains(" px of residual"), "the arrows' scale");
+}
+
+#[test]
+fn calibrate_writes_a_whole_offline_calibration_page() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let o = Command::new(env!("CARGO_BIN_EXE_umbra"))
+        .args(["calibrate", "-q", "-o"])
+        .arg(&out)
+        .arg(fixture("chair"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let html = std::fs::read_to_string(out.join("calibration.html")).unwrap();
+    // The ground image with its corner residuals (calib/board_corners.png).
+    assert_eq!(assert_offline_with_images(&html), 1);
+    assert!(
+        html.contains("id='calibration'") && html.contains("<summary>Lights (16"),
+        "the calibration section"
+    );
+    assert_board_views(&html);
+    // No stale text.
+    let lower = html.to_lowercase();
+    for stale in ["not available", "until the", "not implemented", "lands"] {
+        assert!(!lower.contains(stale), "the page says `{stale}`");
+    }
+}
+
 #[test]
 fn report_of_a_draft_run_is_whole_and_offline() {
     let tmp = tempfile::tempdir().unwrap();
@@ -58,26 +118,10 @@ fn report_of_a_draft_run_is_whole_and_offline() {
     assert!(bytes.len() < 3_000_000, "report.html is {} bytes", bytes.len());
     let html = String::from_utf8(bytes).unwrap();
 
-    // Nothing from the network: every src and href is a data: URI or a fragment.
-    for attr in ["src", "href"] {
-        for v in attr_values(&html, attr) {
-            assert!(v.starts_with("data:") || v.starts_with('#'), "{attr}=\"{}...\"", &v[..v.len().min(60)]);
-        }
-    }
-    // Nor from a stylesheet or a script: no URL at all.
-    assert!(!html.contains("http://") && !html.contains("https://"), "a URL in the page");
-
-    // Every embedded image decodes; the page has at least the photo, depth, normals, two error
-    // maps, the mask sheet and the mesh's still picture.
-    let images: Vec<&str> =
-        attr_values(&html, "src").into_iter().filter(|v| v.starts_with("data:image/")).collect();
-    assert!(images.len() >= 7, "{} images", images.len());
-    for uri in &images {
-        let b64 = uri.split_once(";base64,").expect("base64 data URI").1;
-        let data = unbase64(b64).expect("valid base64");
-        let img = image::load_from_memory(&data).expect("an image that decodes");
-        assert!(img.width() > 0 && img.height() > 0);
-    }
+    // Nothing from the network; every embedded image decodes; the page has at least the
+    // photo, depth, normals, two error maps, the mask sheet and the mesh's still picture.
+    let images = assert_offline_with_images(&html);
+    assert!(images >= 7, "{images} images");
 
     // The viewer's mesh: as many bytes as its attributes say (u16 positions padded to 4
     // bytes, u32 indices), every index in range.
@@ -100,6 +144,25 @@ fn report_of_a_draft_run_is_whole_and_offline() {
     let pos = |s: &str| html.find(s).unwrap_or_else(|| panic!("no `{s}`"));
     assert!(pos("class='cards'") < pos("id='warnings'"));
     assert!(pos("id=\"mesh-view\"") < pos("id='calibration'"));
+
+    assert_board_views(&html);
+
+    // Each light with its sigma: calibration.json keeps the rig calibration's, and the
+    // report's light table shows them (position sigma in mm, as printed there).
+    let cal: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("calibration.json")).unwrap()).unwrap();
+    let lights = cal["lights"].as_array().expect("lights in calibration.json");
+    assert_eq!(lights.len(), 16);
+    let table = &html[html.find("<summary>Lights (").expect("the lights table")..];
+    for (i, l) in lights.iter().enumerate() {
+        let sigma_m = l["sigma_m"].as_f64().unwrap_or_else(|| panic!("light {i}: no sigma_m"));
+        assert!(sigma_m > 0.0 && sigma_m < 0.05, "light {i}: sigma {sigma_m} m");
+        let row = format!("<tr><td>{i:03}</td>");
+        let at = table.find(&row).unwrap_or_else(|| panic!("no row for light {i:03}"));
+        let row_end = at + table[at..].find("</tr>").unwrap();
+        let cell = format!("<td>{:.1} mm (", sigma_m * 1e3);
+        assert!(table[at..row_end].contains(&cell), "light {i:03}: no `{cell}` in its row");
+    }
 
     // No stale text, no doubled light names.
     let lower = html.to_lowercase();
