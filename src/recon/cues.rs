@@ -15,6 +15,14 @@ use crate::rig::Light;
 /// At most this many pixels are fitted to check the model (evenly spread over the image).
 const CHECK_PIXELS: usize = 4000;
 
+/// Fewer pixels than this with a usable fit (three or more lights) and `auto` does not use
+/// the shading: the surface the camera sees is too small for its normals to be resolved on
+/// the grid. Measured on the validation set (`docs/recon.md`): the thin stems (one or two
+/// pixels wide) gave 101 such pixels, and with shading their surface was lost (normal MAE
+/// 28.5 -> 34.9 deg, nMZE 0.036 -> 0.96, everything became floor); the next fewest, the
+/// petals, 582 (normals 13.5 -> 11.8 deg with shading); the other scenes 889 to 3527.
+const MIN_FIT_PIXELS: usize = 256;
+
 /// The cues before any level ran: what the settings and the inputs allow.
 pub(crate) fn initial(input: &ReconInput, cfg: &ReconConfig) -> Result<CueReport, ReconError> {
     if let Some(s) = &input.shading {
@@ -109,11 +117,12 @@ pub(crate) fn check_fit(
         r
     };
     let residuals = median_residual(&|v| v);
-    if residuals.len() < 16 {
+    let too_few = if cfg.cues == Cues::Auto { MIN_FIT_PIXELS } else { 16 };
+    if residuals.len() < too_few {
         if cfg.cues == Cues::Auto {
             cues.shading = false;
             cues.reason = format!(
-                "shadows only: {} pixels have three or more usable lights, too few to check the shading",
+                "shadows only: {} pixels have three or more usable lights, fewer than {too_few}: too small a surface for the shading",
                 residuals.len()
             );
         }
