@@ -164,6 +164,18 @@ fn report_of_a_draft_run_is_whole_and_offline() {
         assert!(table[at..row_end].contains(&cell), "light {i:03}: no `{cell}` in its row");
     }
 
+    // The carved hull beside the result: metrics.json scores it, the headline shows it, and
+    // the optimisation beats it (on the default preset's chair the hull's normal MAE is
+    // 32.9 deg against 8.2; the draft's margin is smaller but the order holds).
+    let metrics: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    let (ours, hull) =
+        (metrics["normal"]["mae_deg"].as_f64().unwrap(), metrics["hull"]["normal"]["mae_deg"].as_f64());
+    let hull = hull.expect("metrics.json scores the carved hull");
+    assert!(ours < hull, "normal MAE {ours} deg, carved hull {hull} deg");
+    assert!(html.contains("carved hull"), "the headline shows the hull's errors");
+    assert!(!out.join(".hull-eval").exists(), "the hull's scratch folder is removed");
+
     // No stale text, no doubled light names.
     let lower = html.to_lowercase();
     for stale in ["not available", "until the", "not implemented", "lands", "0 000", "1 001"] {

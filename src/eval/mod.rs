@@ -230,6 +230,10 @@ pub struct Metrics {
     pub calibration: Option<CalibrationMetrics>,
     /// Metrics not computed, and why.
     pub skipped: Vec<String>,
+    /// The carved hull (the reconstruction's start, `sdf_carved.bin`) exported and scored the
+    /// same way, for comparison; written by the pipeline's evaluation stage.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hull: Option<Box<Metrics>>,
 }
 
 impl Metrics {

@@ -10,7 +10,7 @@
 //! | masks | [`masks`] | `lights/` or `masks/`, `dark`, the rig, silhouette sources | `masks/<name>.png`, `silhouette.png`, `masks_overlay.png`, `masks.json` |
 //! | reconstruction | [`reconstruct`] | rig, masks, [`ReconConfig`] | `sdf.bin`, `sdf_carved.bin`, `recon_log.csv` |
 //! | export | [`export`] | `sdf.bin`, rig, [`ExportOptions`] | `mesh.obj`, `mesh.ply`, `mesh.glb`, `depth.exr`, `normal.exr`, `depth.png`, `normal.png`, `export.json` |
-//! | evaluation | [`evaluate`] | the outputs above, `gt/` | `metrics.json` (skipped without `gt/`) |
+//! | evaluation | [`evaluate`] | the outputs above, `sdf_carved.bin`, `gt/` | `metrics.json` (skipped without `gt/`; `hull` scores the carved start the same way) |
 //! | report | [`report::write_report`] | everything | `report.html` |
 //!
 //! **Fallbacks.** [`calibrate`] runs [`crate::calib::calibrate_rig`] (camera from `[camera]`

@@ -383,7 +383,7 @@ pub fn run(
                 o
             }
             Stage::Evaluation => {
-                evaluate(&cap, &opts.settings.eval(&cap), out)?;
+                evaluate(&cap, &opts.settings.eval(&cap), &opts.settings.export(), out)?;
                 vec!["metrics.json".into()]
             }
             Stage::Report => {

@@ -5,6 +5,7 @@ use std::path::Path;
 
 use crate::capture::Capture;
 use crate::eval::{EvalOptions, Metrics};
+use crate::export::ExportOptions;
 use crate::pipeline::cache::Reads;
 use crate::pipeline::{stage_err, PipelineError, Settings, Stage};
 
@@ -29,11 +30,51 @@ pub(crate) fn gt_files(cap: &Capture) -> Vec<std::path::PathBuf> {
     files
 }
 
-/// Evaluation stage: scores `out` against the capture's `gt/`, writes `metrics.json`.
-pub fn evaluate(cap: &Capture, opts: &EvalOptions, out: &Path) -> Result<Metrics, PipelineError> {
+/// Evaluation stage: scores `out` against the capture's `gt/`, and the carved hull beside it
+/// when `out` holds one (`sdf_carved.bin`, exported with `export` into a scratch folder that
+/// is removed after), writes `metrics.json`.
+pub fn evaluate(
+    cap: &Capture,
+    opts: &EvalOptions,
+    export: &ExportOptions,
+    out: &Path,
+) -> Result<Metrics, PipelineError> {
     let st = Stage::Evaluation;
-    let m = crate::eval::evaluate(out, &cap.gt, opts).map_err(|e| stage_err(st, &cap.root.join("gt"), e))?;
+    let mut m =
+        crate::eval::evaluate(out, &cap.gt, opts).map_err(|e| stage_err(st, &cap.root.join("gt"), e))?;
+    let carved = out.join("sdf_carved.bin");
+    if carved.is_file() {
+        m.hull = Some(Box::new(score_hull(cap, opts, export, out, &carved)?));
+    }
     let p = out.join("metrics.json");
     m.write_json(&p).map_err(|e| stage_err(st, &p, e))?;
+    Ok(m)
+}
+
+/// The carved hull `carved` exported beside `out` and scored: depth, normals and mesh (its
+/// masks and calibration are the reconstruction's own, so those are not repeated).
+fn score_hull(
+    cap: &Capture,
+    opts: &EvalOptions,
+    export: &ExportOptions,
+    out: &Path,
+    carved: &Path,
+) -> Result<Metrics, PipelineError> {
+    let st = Stage::Evaluation;
+    let grid = crate::recon::SdfGrid::read(carved).map_err(|e| stage_err(st, carved, e))?;
+    let rig_path = out.join("rig.json");
+    let rig = crate::rig::Rig::read_json(&rig_path).map_err(|e| stage_err(st, &rig_path, e))?;
+    let scratch = out.join(".hull-eval");
+    let _ = std::fs::remove_dir_all(&scratch);
+    std::fs::create_dir_all(&scratch).map_err(|e| stage_err(st, &scratch, e))?;
+    let export = ExportOptions { formats: vec![crate::export::MeshFormat::Obj], ..export.clone() };
+    let scored = crate::export::write_all(&grid, &rig, &scratch, &export)
+        .map_err(|e| stage_err(st, carved, e))
+        .and_then(|_| crate::eval::evaluate(&scratch, &cap.gt, opts).map_err(|e| stage_err(st, carved, e)));
+    let _ = std::fs::remove_dir_all(&scratch);
+    let mut m = scored?;
+    m.shadow = None;
+    m.calibration = None;
+    m.skipped.clear();
     Ok(m)
 }
