@@ -44,3 +44,41 @@ fn eval_writes_metrics_for_an_offset_depth() {
     assert!(get("/normal/mae_deg") < 1e-3);
     assert!(m.get("mesh").is_none() && m.get("shadow").is_none());
 }
+
+/// With `sdf_carved.bin` and `rig.json` in OUT (as `umbra recon` leaves them), `umbra eval`
+/// scores the carved hull beside the result, as `umbra run`'s evaluation stage does.
+#[test]
+fn eval_scores_the_carved_hull_beside_the_result() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let chair = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/chair");
+    let umbra = |args: &[&dyn AsRef<std::ffi::OsStr>]| {
+        let o =
+            Command::new(env!("CARGO_BIN_EXE_umbra")).args(args.iter().map(|a| a.as_ref())).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        o
+    };
+    umbra(&[
+        &"recon",
+        &chair,
+        &"-o",
+        &out,
+        &"--truth-rig",
+        &"--gt-masks",
+        &"--levels",
+        &"24,32",
+        &"--steps",
+        &"20,20",
+        &"-q",
+    ]);
+    umbra(&[&"export", &out, &"-q"]);
+    let o = umbra(&[&"eval", &out, &"--gt", &chair.join("gt")]);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("carved hull"));
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    let get = |p: &str| m.pointer(p).and_then(|v| v.as_f64()).unwrap_or_else(|| panic!("{p} missing: {m}"));
+    // 40 steps already beat the hull's normals (the hull's are 32.9 deg on fixtures/chair at the default preset).
+    assert!(get("/normal/mae_deg") < get("/hull/normal/mae_deg"));
+    assert!(get("/hull/depth/l1/l1_m") > 0.0 && get("/hull/mesh/chamfer_m") > 0.0);
+    assert!(!out.join(".hull-eval").exists());
+}

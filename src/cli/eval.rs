@@ -36,7 +36,13 @@ pub fn run(a: Args) -> Result<()> {
         }
         _ => gt_files_in(&a.gt)?,
     };
-    let metrics = evaluate(&a.out, &gt, &opts)?;
+    let mut metrics = evaluate(&a.out, &gt, &opts)?;
+    // The carved start beside the result, as the evaluation stage of `umbra run` scores it
+    // (exported with the default export settings).
+    if a.out.join("sdf_carved.bin").is_file() && a.out.join("rig.json").is_file() {
+        let export = umbra::pipeline::Settings::default().export();
+        metrics.hull = Some(Box::new(umbra::pipeline::score_hull(&gt, &opts, &export, &a.out)?));
+    }
     let path = a.out.join("metrics.json");
     metrics.write_json(&path).with_context(|| format!("writing {}", path.display()))?;
     let json = serde_json::to_value(&metrics)?;
@@ -51,6 +57,7 @@ pub fn run(a: Args) -> Result<()> {
     let over = json.pointer("/depth/nmze_over").and_then(serde_json::Value::as_str);
     show("nMZE", get("/depth/nmze"), if over == Some("object_mask") { " (object mask)" } else { "" });
     show("normal MAE", get("/normal/mae_deg"), " deg");
+    show("  carved hull", get("/hull/normal/mae_deg"), " deg");
     show("Chamfer", get("/mesh/chamfer_m"), " m");
     show("F-score", get("/mesh/fscore"), "");
     show("shadow agreement", get("/shadow/agreement"), "");

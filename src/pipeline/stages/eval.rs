@@ -4,6 +4,7 @@
 use std::path::Path;
 
 use crate::capture::Capture;
+use crate::capture::GroundTruthFiles;
 use crate::eval::{EvalOptions, Metrics};
 use crate::export::ExportOptions;
 use crate::pipeline::cache::Reads;
@@ -44,23 +45,26 @@ pub fn evaluate(
         crate::eval::evaluate(out, &cap.gt, opts).map_err(|e| stage_err(st, &cap.root.join("gt"), e))?;
     let carved = out.join("sdf_carved.bin");
     if carved.is_file() {
-        m.hull = Some(Box::new(score_hull(cap, opts, export, out, &carved)?));
+        m.hull = Some(Box::new(score_hull(&cap.gt, opts, export, out)?));
     }
     let p = out.join("metrics.json");
     m.write_json(&p).map_err(|e| stage_err(st, &p, e))?;
     Ok(m)
 }
 
-/// The carved hull `carved` exported beside `out` and scored: depth, normals and mesh (its
-/// masks and calibration are the reconstruction's own, so those are not repeated).
-fn score_hull(
-    cap: &Capture,
+/// The carved hull of `out` (`sdf_carved.bin`, with `rig.json`) exported into a scratch
+/// folder beside it with `export` and scored against `gt`: depth, normals and mesh (its masks
+/// and calibration are the reconstruction's own, so those are not repeated). `umbra eval`
+/// calls it as the evaluation stage does.
+pub fn score_hull(
+    gt: &GroundTruthFiles,
     opts: &EvalOptions,
     export: &ExportOptions,
     out: &Path,
-    carved: &Path,
 ) -> Result<Metrics, PipelineError> {
     let st = Stage::Evaluation;
+    let carved = out.join("sdf_carved.bin");
+    let carved = carved.as_path();
     let grid = crate::recon::SdfGrid::read(carved).map_err(|e| stage_err(st, carved, e))?;
     let rig_path = out.join("rig.json");
     let rig = crate::rig::Rig::read_json(&rig_path).map_err(|e| stage_err(st, &rig_path, e))?;
@@ -70,7 +74,7 @@ fn score_hull(
     let export = ExportOptions { formats: vec![crate::export::MeshFormat::Obj], ..export.clone() };
     let scored = crate::export::write_all(&grid, &rig, &scratch, &export)
         .map_err(|e| stage_err(st, carved, e))
-        .and_then(|_| crate::eval::evaluate(&scratch, &cap.gt, opts).map_err(|e| stage_err(st, carved, e)));
+        .and_then(|_| crate::eval::evaluate(&scratch, gt, opts).map_err(|e| stage_err(st, carved, e)));
     let _ = std::fs::remove_dir_all(&scratch);
     let mut m = scored?;
     m.shadow = None;
