@@ -63,6 +63,9 @@ pub enum BenchError {
     /// Scoring a grid failed.
     #[error("scoring: {0}")]
     Score(String),
+    /// Exporting or evaluating a grid to score it.
+    #[error("scoring: {0}")]
+    Pipeline(#[from] pipeline::PipelineError),
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> BenchError + '_ {
@@ -138,8 +141,8 @@ impl ErrorScores {
     }
 }
 
-/// Exports `grid` into `scratch` (emptied first and removed after) and scores it against
-/// `gt`: the error of an intermediate grid as `umbra export` + `umbra eval` would give it.
+/// The error of `grid` as `umbra export` + `umbra eval` would give it
+/// ([`pipeline::score_grid`], in `scratch`).
 pub fn score_grid(
     grid: &SdfGrid,
     rig: &Rig,
@@ -148,14 +151,9 @@ pub fn score_grid(
     eval: &EvalOptions,
     scratch: &Path,
 ) -> Result<ErrorScores, BenchError> {
-    let _ = std::fs::remove_dir_all(scratch);
-    std::fs::create_dir_all(scratch).map_err(io_err(scratch))?;
-    let r = crate::export::write_all(grid, rig, scratch, export)
-        .map_err(|e| BenchError::Score(e.to_string()))
-        .and_then(|_| crate::eval::evaluate(scratch, gt, eval).map_err(|e| BenchError::Score(e.to_string())))
-        .and_then(|m| serde_json::to_value(&m).map_err(|e| BenchError::Score(e.to_string())));
-    let _ = std::fs::remove_dir_all(scratch);
-    Ok(ErrorScores::from_json(&r?))
+    let m = pipeline::score_grid(grid, rig, gt, export, eval, scratch)?;
+    let json = serde_json::to_value(&m).map_err(|e| BenchError::Score(e.to_string()))?;
+    Ok(ErrorScores::from_json(&json))
 }
 
 // ---------------------------------------------------------------------------------------
@@ -494,10 +492,6 @@ pub fn bench_capture(
                     Err(e) => errors.push(format!("{label} at step {step}: {e}")),
                 }
             };
-            let carved = out.join("sdf_carved.bin");
-            if carved.is_file() {
-                score("hull", None, 0, 0.0, &carved);
-            }
             for ck in &rec.saved {
                 score("checkpoint", Some(ck.level), ck.step, ck.recon_seconds, &ck.path);
             }
@@ -506,6 +500,18 @@ pub fn bench_capture(
     let metrics = std::fs::read_to_string(out.join("metrics.json"))
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+    // The carved hull, as the run's evaluation stage scored it (`metrics.json` `hull`).
+    if let Some(hull) = metrics.as_ref().and_then(|m| m.get("hull")) {
+        let row = CheckpointRow {
+            label: "hull".into(),
+            level: None,
+            step: 0,
+            recon_seconds: 0.0,
+            seconds: before_recon,
+            scores: ErrorScores::from_json(hull),
+        };
+        checkpoints.insert(0, row);
+    }
     let recon_done = rec.stages.iter().any(|r| r.stage == Stage::Export && r.status == "ran");
     if let (Some(m), true) = (metrics, recon_done) {
         let ground = cap.as_ref().is_none_or(|c| c.config.ground.kind == GroundKind::Board);

@@ -20,12 +20,10 @@ pub fn rig(cap: &Capture, out: &Path) -> Result<Rig> {
     let file = out.join("calibration.json");
     if file.exists() {
         match pipeline::upstream_state(cap, out, Stage::Calibration)? {
-            Upstream::Current => {
-                super::tell!("calibration: from {}", file.display());
-                return Ok(pipeline::read_calibration(out)?.rig);
-            }
-            Upstream::Unrecorded => {
-                super::tell!("calibration: from {} (no cache record: used as it is)", file.display());
+            state @ (Upstream::Current | Upstream::Unrecorded) => {
+                let note =
+                    if state == Upstream::Unrecorded { " (no cache record: used as it is)" } else { "" };
+                super::tell!("calibration: from {}{note}", file.display());
                 return Ok(pipeline::read_calibration(out)?.rig);
             }
             Upstream::Stale => super::tell!(

@@ -113,11 +113,23 @@ pub fn stage_reads(cap: &Capture, settings: &Settings) -> Vec<(Stage, Reads)> {
 /// The per-stage hashes of a capture under `settings`: each the key of its declaration
 /// ([`stage_reads`], [`Reads::key`]).
 pub fn stage_hashes(cap: &Capture, settings: &Settings) -> Result<Vec<(Stage, u64)>, PipelineError> {
+    hashes_through(cap, settings, Stage::Report)
+}
+
+/// [`stage_hashes`] up to and including `last` (the later stages' files are not read).
+fn hashes_through(
+    cap: &Capture,
+    settings: &Settings,
+    last: Stage,
+) -> Result<Vec<(Stage, u64)>, PipelineError> {
     let mut hashes: Vec<(Stage, u64)> = Vec::new();
     for (stage, reads) in stage_reads(cap, settings) {
         let upstream = |s: Stage| hashes.iter().find(|(t, _)| *t == s).map_or(0, |(_, h)| *h);
         let h = reads.key(stage, &cap.root, upstream).map_err(|(f, e)| stage_err(stage, &f, e))?;
         hashes.push((stage, h));
+        if stage == last {
+            break;
+        }
     }
     Ok(hashes)
 }
@@ -199,7 +211,7 @@ pub fn record_stage(
     outputs: Vec<String>,
     seconds: f64,
 ) -> Result<bool, PipelineError> {
-    let hashes = stage_hashes(cap, settings)?;
+    let hashes = hashes_through(cap, settings, stage)?;
     let hash_of = |s: Stage| hashes.iter().find(|(t, _)| *t == s).map(|(_, h)| *h);
     let upstream_valid = stage
         .deps()
@@ -244,7 +256,7 @@ pub fn upstream_state(cap: &Capture, out: &Path, stage: Stage) -> Result<Upstrea
         }
         any
     } else {
-        let hashes = stage_hashes(cap, &Settings::default())?;
+        let hashes = hashes_through(cap, &Settings::default(), stage)?;
         hashes.iter().any(|&(s, h)| s == stage && cache::valid_record(out, stage.name(), h).is_some())
     };
     Ok(if current { Upstream::Current } else { Upstream::Stale })

@@ -52,10 +52,10 @@ pub fn evaluate(
     Ok(m)
 }
 
-/// The carved hull of `out` (`sdf_carved.bin`, with `rig.json`) exported into a scratch
-/// folder beside it with `export` and scored against `gt`: depth, normals and mesh (its masks
-/// and calibration are the reconstruction's own, so those are not repeated). `umbra eval`
-/// calls it as the evaluation stage does.
+/// The carved hull of `out` (`sdf_carved.bin`, with `rig.json`) scored against `gt` by
+/// [`score_grid`] in a scratch folder beside it: depth, normals and mesh (its masks and
+/// calibration are the reconstruction's own, so those are not repeated). `umbra eval` calls
+/// it as the evaluation stage does.
 pub fn score_hull(
     gt: &GroundTruthFiles,
     opts: &EvalOptions,
@@ -64,21 +64,34 @@ pub fn score_hull(
 ) -> Result<Metrics, PipelineError> {
     let st = Stage::Evaluation;
     let carved = out.join("sdf_carved.bin");
-    let carved = carved.as_path();
-    let grid = crate::recon::SdfGrid::read(carved).map_err(|e| stage_err(st, carved, e))?;
+    let grid = crate::recon::SdfGrid::read(&carved).map_err(|e| stage_err(st, &carved, e))?;
     let rig_path = out.join("rig.json");
     let rig = crate::rig::Rig::read_json(&rig_path).map_err(|e| stage_err(st, &rig_path, e))?;
-    let scratch = out.join(".hull-eval");
-    let _ = std::fs::remove_dir_all(&scratch);
-    std::fs::create_dir_all(&scratch).map_err(|e| stage_err(st, &scratch, e))?;
-    let export = ExportOptions { formats: vec![crate::export::MeshFormat::Obj], ..export.clone() };
-    let scored = crate::export::write_all(&grid, &rig, &scratch, &export)
-        .map_err(|e| stage_err(st, carved, e))
-        .and_then(|_| crate::eval::evaluate(&scratch, gt, opts).map_err(|e| stage_err(st, carved, e)));
-    let _ = std::fs::remove_dir_all(&scratch);
-    let mut m = scored?;
+    let mut m = score_grid(&grid, &rig, gt, export, opts, &out.join(".hull-eval"))?;
     m.shadow = None;
     m.calibration = None;
     m.skipped.clear();
     Ok(m)
+}
+
+/// Exports `grid` (OBJ and maps, else as `export`) into `scratch` (emptied first and removed
+/// after) and scores it against `gt`: the error of a grid as `umbra export` + `umbra eval`
+/// would give it.
+pub fn score_grid(
+    grid: &crate::recon::SdfGrid,
+    rig: &crate::rig::Rig,
+    gt: &GroundTruthFiles,
+    export: &ExportOptions,
+    opts: &EvalOptions,
+    scratch: &Path,
+) -> Result<Metrics, PipelineError> {
+    let st = Stage::Evaluation;
+    let _ = std::fs::remove_dir_all(scratch);
+    std::fs::create_dir_all(scratch).map_err(|e| stage_err(st, scratch, e))?;
+    let export = ExportOptions { formats: vec![crate::export::MeshFormat::Obj], ..export.clone() };
+    let scored = crate::export::write_all(grid, rig, scratch, &export)
+        .map_err(|e| stage_err(st, scratch, e))
+        .and_then(|_| crate::eval::evaluate(scratch, gt, opts).map_err(|e| stage_err(st, scratch, e)));
+    let _ = std::fs::remove_dir_all(scratch);
+    scored
 }
