@@ -8,8 +8,9 @@
 //! [`capture`] (folders, images) -> [`calib`] (camera, ground, lights: the [`rig::Rig`]) ->
 //! [`masks`] (shadow masks) -> [`recon`] (signed distance field) -> [`export`] (meshes, maps)
 //! -> [`eval`] (scores against ground truth), run and cached by [`pipeline`]. Beneath them
-//! sit [`geom`], [`io`] (atomic writes), [`raster`] (image and grid operations), [`mesh`] and
-//! [`rng`]. [`synth`] renders capture folders with exact ground truth; [`bench`] runs the
+//! sit [`geom`], [`io`] (atomic writes), [`raster`] (image and grid operations), [`mesh`],
+//! [`plot`] (SVG plots of error against time) and [`rng`]. [`synth`] renders capture folders
+//! with exact ground truth; [`bench`] runs the
 //! pipeline over captures. No module uses one later in this order (`tests/layering.rs`).
 //! Frames and units: `docs/conventions.md`.
 
@@ -23,6 +24,7 @@ pub mod io;
 pub mod masks;
 pub mod mesh;
 pub mod pipeline;
+pub mod plot;
 pub mod raster;
 pub mod recon;
 pub mod rig;

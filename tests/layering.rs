@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 /// The layers, first to last. Modules in one layer may use each other.
 ///
-/// - bottom: maths, random numbers, atomic writes, raster operations, meshes;
+/// - bottom: maths, random numbers, atomic writes, raster operations, meshes, SVG plots;
 /// - `capture`: the capture folder and its images;
 /// - `rig`: the calibrated rig record (camera, ground, lights) every later stage reads;
 /// - `calib`: camera, ground and light calibration;
@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 /// - `pipeline`: the cached runner of the stages;
 /// - `bench`: runs the pipeline over captures and tabulates it.
 const LAYERS: &[&[&str]] = &[
-    &["geom", "rng", "io", "raster", "mesh"],
+    &["geom", "rng", "io", "raster", "mesh", "plot"],
     &["capture"],
     &["rig"],
     &["calib"],

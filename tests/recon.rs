@@ -94,18 +94,30 @@ fn interrupted_run_resumes_to_the_same_grid() {
     let inp = input::from_capture(&cap, MaskSource::Truth).unwrap();
     let cfg =
         ReconConfig { levels: vec![32, 48], steps: vec![20, 20], batch: 2048, ..ReconConfig::default() };
-    let full = recon::reconstruct(&inp, &cfg, |_, _, _| {}).unwrap();
+    let control = Control { snapshot_every: SNAPSHOT_EVERY, ..Control::default() };
+    let Outcome::Done(full) = recon::reconstruct_with(&inp, &cfg, control, |_, _, _| {}).unwrap() else {
+        panic!("the run should finish")
+    };
+    // Every 10 steps and at the end of the first level (20), not at the start of the second.
+    let steps: Vec<(usize, usize)> = full.snapshots.iter().map(|s| (s.level, s.step)).collect();
+    assert_eq!(steps, [(0, 10), (0, 20), (1, 30)]);
 
     // Cancel during the second level; the run stops at the next checkpointable step.
     let ck = cancelled_at(&inp, &cfg, 24);
     assert_eq!((ck.level, ck.step_in_level, ck.global_step), (1, 10, 30));
     // Through the file format, as a real resume would read it.
     let ck = Checkpoint::from_bytes(&ck.to_bytes()).unwrap();
-    let control = Control { resume: Some(ck), ..Control::default() };
+    assert_eq!(ck.snapshots.len(), 3, "the snapshots so far travel in the checkpoint");
+    let control = Control { resume: Some(ck), snapshot_every: SNAPSHOT_EVERY, ..Control::default() };
     let Outcome::Done(resumed) = recon::reconstruct_with(&inp, &cfg, control, |_, _, _| {}).unwrap() else {
         panic!("the resumed run should finish")
     };
     assert_eq!(resumed.grid, full.grid, "resumed grid differs from the uninterrupted one");
+    assert_eq!(resumed.snapshots.len(), full.snapshots.len());
+    for (a, b) in resumed.snapshots.iter().zip(&full.snapshots) {
+        assert_eq!((a.level, a.step), (b.level, b.step));
+        assert_eq!(a.grid, b.grid, "snapshot at step {}", a.step);
+    }
     assert_eq!(resumed.log.len(), full.log.len());
     for (a, b) in resumed.log.iter().zip(&full.log) {
         assert_eq!((a.step, a.shadow, a.eikonal, a.smooth), (b.step, b.shadow, b.eikonal, b.smooth));
@@ -121,11 +133,15 @@ fn interrupted_run_resumes_to_the_same_grid() {
     ));
 }
 
+/// Snapshot interval of the interrupted runs (their grids must not depend on it: the shading
+/// test compares with a run that takes none).
+const SNAPSHOT_EVERY: usize = 10;
+
 /// The checkpoint of a run whose cancel flag is set after global step `step` (the run stops
 /// at the next checkpointable step).
 fn cancelled_at(inp: &recon::ReconInput, cfg: &ReconConfig, step: usize) -> Checkpoint {
     let cancel = AtomicBool::new(false);
-    let control = Control { cancel: Some(&cancel), ..Control::default() };
+    let control = Control { cancel: Some(&cancel), snapshot_every: SNAPSHOT_EVERY, ..Control::default() };
     let outcome = recon::reconstruct_with(inp, cfg, control, |s, _, _| {
         if s == step {
             cancel.store(true, Ordering::Relaxed);

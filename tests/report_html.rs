@@ -176,9 +176,73 @@ fn report_of_a_draft_run_is_whole_and_offline() {
     assert!(html.contains("carved hull"), "the headline shows the hull's errors");
     assert!(!out.join(".hull-eval").exists(), "the hull's scratch folder is removed");
 
+    // The error against time: metrics.json's series runs from the hull to the result through
+    // the snapshots (draft: the end of level 0 at step 30 and step 50), and its last point is
+    // the result's own score.
+    let series = metrics["error_vs_time"].as_array().expect("metrics.json error_vs_time");
+    let labels: Vec<&str> = series.iter().map(|p| p["label"].as_str().unwrap()).collect();
+    assert_eq!(labels, ["hull", "snapshot", "snapshot", "final"]);
+    let steps: Vec<u64> = series.iter().map(|p| p["step"].as_u64().unwrap()).collect();
+    assert_eq!(steps, [0, 30, 50, 60]);
+    let secs: Vec<f64> = series.iter().map(|p| p["secs"].as_f64().unwrap()).collect();
+    assert!(secs.windows(2).all(|w| w[0] <= w[1]), "time runs forward: {secs:?}");
+    let last = series.last().unwrap();
+    assert_eq!(last["normal_deg"].as_f64(), Some(ours));
+    assert_eq!(last["depth_l1_mm"].as_f64(), metrics["depth"]["l1"]["l1_m"].as_f64().map(|m| m * 1e3));
+    for p in series {
+        let deg = p["normal_deg"].as_f64().expect("every point has a normal MAE");
+        assert!(deg > 0.0 && deg < 90.0, "{p}");
+    }
+    let dir = out.join("recon_snapshots");
+    let index: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("index.json")).unwrap()).unwrap();
+    assert_eq!(index["snapshots"].as_array().map(Vec::len), Some(2));
+
+    // ... and the report draws it: one panel per metric, a point per entry, well-formed SVG.
+    let at = html.find("<div id='recon-error'>").expect("the error-against-time plot");
+    let plot = &html[at..at + html[at..].find("</svg>").expect("the plot's end") + "</svg>".len()];
+    assert!(pos("id='recon'") < at, "in the reconstruction section");
+    assert_eq!(plot.matches("<polyline").count(), 3, "normal MAE, depth L1, missing");
+    assert_eq!(plot.matches("<circle").count(), 3 * series.len());
+    assert_balanced_svg(&plot[plot.find("<svg").unwrap()..]);
+
     // No stale text, no doubled light names.
     let lower = html.to_lowercase();
     for stale in ["not available", "until the", "not implemented", "lands", "0 000", "1 001"] {
         assert!(!lower.contains(stale), "the report says `{stale}`");
     }
+}
+
+/// Asserts that `svg` is one `<svg>` element whose tags open and close in order (what an XML
+/// parser needs of it: no text with a bare `<` or `&`, every element closed).
+fn assert_balanced_svg(svg: &str) {
+    let mut stack: Vec<String> = Vec::new();
+    let mut rest = svg;
+    let mut first = true;
+    while let Some(i) = rest.find('<') {
+        let text = &rest[..i];
+        assert!(!text.contains('>'), "a stray `>` in `{text}`");
+        for (j, _) in text.match_indices('&') {
+            let ent = &text[j..];
+            assert!(["&amp;", "&lt;", "&gt;", "&quot;"].iter().any(|e| ent.starts_with(e)), "a bare & in `{text}`");
+        }
+        let end = rest[i..].find('>').expect("an unclosed tag") + i;
+        let tag = &rest[i + 1..end];
+        let name: String = tag.trim_start_matches('/').chars().take_while(|c| c.is_ascii_alphanumeric()).collect();
+        if first {
+            assert_eq!(name, "svg", "the plot starts with <svg>");
+            first = false;
+        }
+        if tag.starts_with('/') {
+            assert_eq!(stack.pop().as_deref(), Some(name.as_str()), "</{name}> closes another element");
+            if stack.is_empty() {
+                assert!(rest[end + 1..].trim().is_empty(), "content after </svg>");
+                return;
+            }
+        } else if !tag.ends_with('/') {
+            stack.push(name);
+        }
+        rest = &rest[end + 1..];
+    }
+    panic!("the svg is not closed: {stack:?} open");
 }

@@ -43,6 +43,11 @@ pub fn run(a: Args) -> Result<()> {
         let export = umbra::pipeline::Settings::default().export();
         metrics.hull = Some(Box::new(umbra::pipeline::score_hull(&gt, &opts, &export, &a.out)?));
     }
+    // And the error against time, when OUT holds the reconstruction's snapshots.
+    if a.out.join("rig.json").is_file() {
+        let export = umbra::pipeline::Settings::default().export();
+        metrics.error_vs_time = umbra::pipeline::error_vs_time(&gt, &export, &a.out, &metrics)?;
+    }
     let path = a.out.join("metrics.json");
     metrics.write_json(&path).with_context(|| format!("writing {}", path.display()))?;
     let json = serde_json::to_value(&metrics)?;

@@ -234,6 +234,59 @@ pub struct Metrics {
     /// same way, for comparison; written by the pipeline's evaluation stage.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub hull: Option<Box<Metrics>>,
+    /// The reconstruction's error against its clock: the hull at 0 s, its snapshots, the
+    /// result at the end; written by the pipeline's evaluation stage when `OUT` holds the
+    /// reconstruction's snapshots.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub error_vs_time: Vec<ErrorPoint>,
+}
+
+/// One point of `metrics.json` `error_vs_time`: the errors `umbra eval` takes from the depth
+/// and normal maps (no mesh), of one grid of the reconstruction.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ErrorPoint {
+    /// `hull` (the carved start, `sdf_carved.bin`), `snapshot` or `final` (`sdf.bin`).
+    pub label: String,
+    /// Level of a snapshot's grid.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub level: Option<usize>,
+    /// Reconstruction steps done.
+    pub step: usize,
+    /// Seconds of the reconstruction's clock (that of `recon_log.csv`).
+    pub secs: f64,
+    /// Normal MAE inside the true mask, degrees.
+    pub normal_deg: Option<f64>,
+    /// Depth L1 inside the true mask, millimetres.
+    pub depth_l1_mm: Option<f64>,
+    /// Pixels of the true mask with a true depth where the grid shows no surface, percent.
+    pub missing_pct: Option<f64>,
+}
+
+impl ErrorPoint {
+    /// The point of a grid whose depth and normal scores are `depth` and `normal`.
+    pub fn new(
+        label: &str,
+        level: Option<usize>,
+        step: usize,
+        secs: f64,
+        depth: Option<&metrics::DepthL1>,
+        normal: Option<&metrics::NormalMae>,
+    ) -> Self {
+        ErrorPoint {
+            label: label.into(),
+            level,
+            step,
+            secs,
+            normal_deg: normal.and_then(|n| n.mae_deg),
+            depth_l1_mm: depth.and_then(|d| d.l1_m).map(|m| m * 1e3),
+            missing_pct: depth.map(|d| d.missing_fraction * 100.0),
+        }
+    }
+
+    /// The point of a scored result (`metrics.json`, or its `hull`).
+    pub fn from_metrics(label: &str, step: usize, secs: f64, m: &Metrics) -> Self {
+        Self::new(label, None, step, secs, m.depth.as_ref().map(|d| &d.l1), m.normal.as_ref())
+    }
 }
 
 impl Metrics {

@@ -5,16 +5,19 @@
 //! holds (grid values, Adam moments, generator state, level and step) is all a resumed run
 //! needs to repeat exactly the steps the first run would have taken.
 //!
-//! File (`checkpoint.bin`, little endian): 8 bytes `UMBRACKP`, u32 version (1), u32 length N
+//! File (`checkpoint.bin`, little endian): 8 bytes `UMBRACKP`, u32 version (2), u32 length N
 //! of a JSON header ([`CheckpointHeader`]), the header, u64 length of the grid's `sdf.bin`
-//! bytes, those bytes, then the Adam first and second moments (one f32 per grid value each).
+//! bytes, those bytes, the Adam first and second moments (one f32 per grid value each), then
+//! the snapshots' grids so far ([`super::snapshot`]), each in the `sdf.bin` format, of the
+//! lengths the header lists. Version 1 (no snapshots) is read too.
 
 use serde::{Deserialize, Serialize};
 
+use super::snapshot::Snapshot;
 use super::{CueReport, LogRow, ReconConfig, SdfGrid};
 
 const MAGIC: &[u8; 8] = b"UMBRACKP";
-const VERSION: u32 = 1;
+const VERSION: u32 = 2;
 
 /// The optimisation state between two steps.
 #[derive(Clone, Debug)]
@@ -43,6 +46,17 @@ pub struct Checkpoint {
     pub log: Vec<LogRowOwned>,
     /// The cues chosen so far.
     pub cues: CueReport,
+    /// The snapshots taken so far.
+    pub snapshots: Vec<Snapshot>,
+}
+
+/// A snapshot's place in the header: its grid's bytes follow the Adam moments.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct SnapshotMeta {
+    level: usize,
+    step: usize,
+    seconds: f64,
+    bytes: usize,
 }
 
 /// A log row as stored in a checkpoint.
@@ -61,11 +75,14 @@ pub struct CheckpointHeader {
     log: Vec<LogRow>,
     #[serde(default)]
     cues: CueReport,
+    #[serde(default)]
+    snapshots: Vec<SnapshotMeta>,
 }
 
 impl Checkpoint {
     /// Serialises to the `checkpoint.bin` format.
     pub fn to_bytes(&self) -> Vec<u8> {
+        let snapshot_bytes: Vec<Vec<u8>> = self.snapshots.iter().map(|s| s.grid.to_bytes()).collect();
         let header = CheckpointHeader {
             level: self.level,
             step_in_level: self.step_in_level,
@@ -76,6 +93,17 @@ impl Checkpoint {
             adam_t: self.adam_t,
             log: self.log.clone(),
             cues: self.cues.clone(),
+            snapshots: self
+                .snapshots
+                .iter()
+                .zip(&snapshot_bytes)
+                .map(|(s, b)| SnapshotMeta {
+                    level: s.level,
+                    step: s.step,
+                    seconds: s.seconds,
+                    bytes: b.len(),
+                })
+                .collect(),
         };
         let h = serde_json::to_vec(&header).unwrap_or_default();
         let grid = self.grid.to_bytes();
@@ -89,6 +117,9 @@ impl Checkpoint {
         for v in self.adam_m.iter().chain(&self.adam_v) {
             out.extend_from_slice(&v.to_le_bytes());
         }
+        for b in &snapshot_bytes {
+            out.extend_from_slice(b);
+        }
         out
     }
 
@@ -100,7 +131,7 @@ impl Checkpoint {
             return Err("not an umbra checkpoint (magic)".into());
         }
         let u32_at = |at: usize| rd.u32_at(at);
-        if u32_at(8)? != VERSION {
+        if !(1..=VERSION).contains(&u32_at(8)?) {
             return Err("checkpoint version not supported".into());
         }
         let hlen = u32_at(12)? as usize;
@@ -114,7 +145,15 @@ impl Checkpoint {
         at += glen;
         let n = grid.values.len();
         let floats = rd.f32s(at, 2 * n)?;
-        if bytes.len() != at + 8 * n {
+        at += 8 * n;
+        let mut snapshots = Vec::with_capacity(header.snapshots.len());
+        for s in &header.snapshots {
+            let grid = SdfGrid::from_bytes(take(at, s.bytes)?)
+                .map_err(|e| format!("snapshot at step {}: {e}", s.step))?;
+            at += s.bytes;
+            snapshots.push(Snapshot { level: s.level, step: s.step, seconds: s.seconds, grid });
+        }
+        if bytes.len() != at {
             return Err("checkpoint has trailing bytes".into());
         }
         if floats.iter().any(|v| !v.is_finite()) {
@@ -133,6 +172,7 @@ impl Checkpoint {
             grid,
             log: header.log,
             cues: header.cues,
+            snapshots,
         })
     }
 }

@@ -27,6 +27,7 @@ mod optim;
 pub mod render;
 pub mod shading;
 mod shadow;
+pub mod snapshot;
 mod types;
 
 use std::time::Instant;
@@ -124,6 +125,7 @@ pub fn reconstruct_with(
     let mut resume = control.resume.take();
     let mut clock_offset = 0.0;
     let mut cues = cues::initial(input, cfg)?;
+    let mut snapshots: Vec<snapshot::Snapshot> = Vec::new();
     if let Some(ck) = &resume {
         if ck.config != *cfg {
             return Err(ReconError::Resume(
@@ -138,10 +140,13 @@ pub fn reconstruct_with(
         global_step = ck.global_step;
         clock_offset = ck.seconds;
         cues = ck.cues.clone();
+        snapshots = ck.snapshots.clone();
     }
     let rehit = cfg.rehit_every.max(1);
     let ckpt_every =
         if control.checkpoint_every == 0 { 0 } else { control.checkpoint_every.div_ceil(rehit) * rehit };
+    let snap_every =
+        if control.snapshot_every == 0 { 0 } else { control.snapshot_every.div_ceil(rehit) * rehit };
     for (level, (&res, &steps)) in cfg.levels.iter().zip(&cfg.steps).enumerate() {
         if resume.as_ref().is_some_and(|ck| level < ck.level) {
             continue;
@@ -248,6 +253,18 @@ pub fn reconstruct_with(
             if step % rehit == 0 {
                 let cancel = control.cancel.is_some_and(|c| c.load(std::sync::atomic::Ordering::Relaxed));
                 let due = ckpt_every > 0 && step > first_step && global_step % ckpt_every == 0;
+                // Not at the resumed step itself: the interrupted run took that one already.
+                let snap_due = snap_every > 0 && step > first_step && global_step % snap_every == 0;
+                if snap_due {
+                    snapshots.push(snapshot::Snapshot {
+                        level,
+                        step: global_step,
+                        seconds: clock_offset + start.elapsed().as_secs_f64(),
+                        grid: plane
+                            .as_ref()
+                            .map_or_else(|| g.clone(), |p| bake_floor(&g, &p.plane(), &bound)),
+                    });
+                }
                 if cancel || due {
                     let ck = checkpoint::Checkpoint {
                         level,
@@ -264,6 +281,7 @@ pub fn reconstruct_with(
                             .map_or_else(|| g.clone(), |p| bake_floor(&g, &p.plane(), &bound)),
                         log: log.clone(),
                         cues: cues.clone(),
+                        snapshots: snapshots.clone(),
                     };
                     if let Some(cb) = control.on_checkpoint.as_mut() {
                         cb(&ck);
@@ -394,13 +412,19 @@ pub fn reconstruct_with(
             log.push(row);
             global_step += 1;
         }
-        grid = Some(match &plane {
+        let done = match &plane {
             Some(pp) => bake_floor(&g, &pp.plane(), &bound),
             None => g,
-        });
+        };
+        // The last level's grid is the result itself (`sdf.bin`).
+        if snap_every > 0 && level + 1 < cfg.levels.len() {
+            let seconds = clock_offset + start.elapsed().as_secs_f64();
+            snapshots.push(snapshot::Snapshot { level, step: global_step, seconds, grid: done.clone() });
+        }
+        grid = Some(done);
     }
     let grid = grid.ok_or_else(|| ReconError::Input("no level ran".into()))?;
     let carved = carved_finest.unwrap_or_else(|| grid.clone());
     let confidence = confidence::shadow_confidence(&grid, input);
-    Ok(Outcome::Done(Box::new(ReconOutput { grid, carved, log, cues, confidence })))
+    Ok(Outcome::Done(Box::new(ReconOutput { grid, carved, log, cues, confidence, snapshots })))
 }

@@ -321,6 +321,8 @@ pub struct ReconOutput {
     /// Per pixel of the masks: how firmly the shadows hold the final surface there, 0 to 1
     /// ([`super::confidence::shadow_confidence`]).
     pub confidence: super::confidence::ConfidenceMap,
+    /// The grid during the optimisation, in step order ([`Control::snapshot_every`]).
+    pub snapshots: Vec<super::snapshot::Snapshot>,
 }
 
 /// Which cues a run fitted, and why.
@@ -355,6 +357,10 @@ pub struct Control<'a> {
     pub checkpoint_every: usize,
     /// Called with each checkpoint (e.g. to write it to disk).
     pub on_checkpoint: Option<&'a mut dyn FnMut(&checkpoint::Checkpoint)>,
+    /// Keep a [`super::snapshot::Snapshot`] of the grid about every this many steps (rounded to
+    /// the camera-hit refresh interval) and at the end of every level but the last (0: none);
+    /// they are in [`ReconOutput::snapshots`].
+    pub snapshot_every: usize,
 }
 
 /// How a run ended.

@@ -416,7 +416,7 @@ pub fn write_report(
     h += &warnings_html(&warnings);
     h += &calib::section(cap, cal, metrics.as_ref());
     h += &masks::section(out, metrics.as_ref());
-    h += &recon::section(out);
+    h += &recon::section(out, metrics.as_ref());
     if let Some(m) = &metrics {
         let _ = write!(h, "<h2 id='metrics'>Metrics against the truth</h2>{}", metrics::table(m, diameter_m));
         h += "<p class='small'>metrics.json holds these and the rest (ICP pose, per-light agreement) for programs.</p>";

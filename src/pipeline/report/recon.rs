@@ -1,5 +1,6 @@
 //! The reconstruction part of the report: the losses and the batch agreement against wall
-//! time, from `recon_log.csv`, as SVG line plots.
+//! time, from `recon_log.csv`, as SVG line plots, and beside them the error against the truth
+//! over the same clock (`metrics.json` `error_vs_time`, drawn by [`crate::plot`]).
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -69,8 +70,41 @@ pub(super) fn read_log(path: &Path) -> Vec<[f64; 8]> {
         .collect()
 }
 
-/// The reconstruction section: which cues were fitted and the loss plots.
-pub(super) fn section(out: &Path) -> String {
+/// The error against time of `metrics.json` (`error_vs_time`) as [`crate::plot`] draws it,
+/// inline (no XML namespace: the HTML parser gives inline SVG its own); or why there is none.
+fn error_plot(metrics: Option<&serde_json::Value>) -> String {
+    let Some(series) = metrics.and_then(|m| m["error_vs_time"].as_array()).filter(|s| !s.is_empty()) else {
+        let why = if metrics.is_some() {
+            "metrics.json has no error against time (this OUT holds no recon_snapshots/)"
+        } else {
+            "the capture has no gt/, so the reconstruction's snapshots (recon_snapshots/) were not scored"
+        };
+        return format!("<p class='small' id='recon-error'>Error against time: none; {why}.</p>");
+    };
+    let panel = |key: &str| -> Vec<crate::plot::Point> {
+        series
+            .iter()
+            .filter_map(|p| Some((p["secs"].as_f64()?, p[key].as_f64()?, p["label"].as_str().unwrap_or(""))))
+            .collect()
+    };
+    let panels = [
+        ("normal MAE (deg)", panel("normal_deg")),
+        ("depth L1 (mm)", panel("depth_l1_mm")),
+        ("missing (% of the true mask)", panel("missing_pct")),
+    ];
+    let svg = crate::plot::error_against_time(
+        "error against the truth",
+        &panels,
+        "no point was scored",
+        "reconstruction seconds",
+    )
+    .replacen(" xmlns=\"http://www.w3.org/2000/svg\"", "", 1);
+    format!("<div id='recon-error'>{svg}</div>")
+}
+
+/// The reconstruction section: which cues were fitted, the loss plots and the error against
+/// time (`metrics`: `metrics.json`, when the capture has `gt/`).
+pub(super) fn section(out: &Path, metrics: Option<&serde_json::Value>) -> String {
     let log = read_log(&out.join("recon_log.csv"));
     if log.is_empty() {
         return String::new();
@@ -90,7 +124,7 @@ pub(super) fn section(out: &Path) -> String {
     }
     let _ = write!(
         h,
-        "<div class='row'>{}{}</div><p class='small'>{} steps in {last:.1} s; vertical axes logarithmic. recon_log.csv holds the losses; the error against the truth over time is measured by <code>umbra bench</code>.</p>",
+        "<div class='row'>{}{}{}</div><p class='small'>{} steps in {last:.1} s; the losses' vertical axes logarithmic. recon_log.csv holds the losses. The error against the truth is that of the depth and normal maps (inside the true mask) of the carved hull at 0 s, of the grid every {} steps and at each level's end (recon_snapshots/), and of the result; metrics.json <code>error_vs_time</code> holds it.</p>",
         line_svg(
             &[
                 ("shadow loss (Huber)", "#c62828", shadow),
@@ -101,7 +135,9 @@ pub(super) fn section(out: &Path) -> String {
             true
         ),
         line_svg(&[("1 - batch agreement", "#1565c0", agree)], "seconds", true),
-        log.len()
+        error_plot(metrics),
+        log.len(),
+        crate::pipeline::SNAPSHOT_EVERY_STEPS
     );
     h
 }

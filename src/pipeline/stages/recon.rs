@@ -1,7 +1,8 @@
 //! The reconstruction stage: [`reconstruct`] (the SDF from the rig and the masks, with
-//! cancelling, checkpoints and resuming as [`Resume`] says) and [`write_reconstruction`] for
-//! `sdf.bin`, `sdf_carved.bin`, `recon_log.csv` and `recon.json`; [`recon_reads`] declares what it
-//! reads (its cache key).
+//! cancelling, checkpoints and resuming as [`Resume`] says, and a snapshot of the grid every
+//! [`SNAPSHOT_EVERY_STEPS`] steps and at each level's end) and [`write_reconstruction`] for
+//! `sdf.bin`, `sdf_carved.bin`, `recon_log.csv`, `recon.json` and `recon_snapshots/`;
+//! [`recon_reads`] declares what it reads (its cache key).
 
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
@@ -33,6 +34,11 @@ pub fn recon_reads(cap: &Capture, settings: &Settings) -> Reads {
     }
     r
 }
+
+/// Steps between the snapshots of the grid that the evaluation stage scores against time
+/// (`recon_snapshots/`; rounded up to the camera-hit refresh). fixtures/chair at the default
+/// preset: 5 snapshots (steps 50 to 250), 1.8 MB.
+pub const SNAPSHOT_EVERY_STEPS: usize = 50;
 
 /// What [`reconstruct`] does with the checkpoint file it is given.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -105,6 +111,7 @@ pub fn reconstruct(
         resume: resume.clone(),
         checkpoint_every: every,
         on_checkpoint: Some(&mut save),
+        snapshot_every: SNAPSHOT_EVERY_STEPS,
     };
     let outcome = match crate::recon::reconstruct_with(&input, cfg, control, &mut progress) {
         Err(crate::recon::ReconError::Resume(_)) if resume.is_some() && mode == Resume::IfValid => {
@@ -113,6 +120,7 @@ pub fn reconstruct(
                 cancel: Some(cancel),
                 checkpoint_every: every,
                 on_checkpoint: Some(&mut save),
+                snapshot_every: SNAPSHOT_EVERY_STEPS,
                 ..Default::default()
             };
             crate::recon::reconstruct_with(&input, cfg, control, &mut progress)
@@ -133,7 +141,8 @@ pub fn reconstruct(
 }
 
 /// Writes `sdf.bin`, `sdf_carved.bin`, `recon_log.csv`, `recon.json` (which cues were
-/// fitted, and why) and `confidence.png` (which pixels the shadows hold); returns their names.
+/// fitted, and why), `confidence.png` (which pixels the shadows hold) and the snapshots
+/// (`recon_snapshots/`, [`crate::recon::snapshot`]); returns their names.
 pub fn write_reconstruction(r: &ReconOutput, out: &Path) -> Result<Vec<String>, PipelineError> {
     let st = Stage::Reconstruction;
     for (name, g) in [("sdf.bin", &r.grid), ("sdf_carved.bin", &r.carved)] {
@@ -149,11 +158,16 @@ pub fn write_reconstruction(r: &ReconOutput, out: &Path) -> Result<Vec<String>, 
     let text = serde_json::to_string_pretty(&serde_json::json!({ "cues": r.cues }))
         .map_err(|e| stage_err(st, &p, e))?;
     crate::io::write_atomic(&p, text.as_bytes()).map_err(|e| stage_err(st, &p, e))?;
-    Ok(vec![
+    let mut files: Vec<String> = vec![
         "sdf.bin".into(),
         "sdf_carved.bin".into(),
         "recon_log.csv".into(),
         "recon.json".into(),
         crate::recon::confidence::CONFIDENCE_PNG.into(),
-    ])
+    ];
+    use crate::recon::snapshot::{write_snapshots, SNAPSHOT_DIR};
+    let dir = out.join(SNAPSHOT_DIR);
+    let snaps = write_snapshots(&r.snapshots, &r.log, &dir).map_err(|e| stage_err(st, &dir, e))?;
+    files.extend(snaps.into_iter().map(|f| format!("{SNAPSHOT_DIR}/{f}")));
+    Ok(files)
 }
