@@ -211,6 +211,25 @@ fn report_of_a_draft_run_is_whole_and_offline() {
     for stale in ["not available", "until the", "not implemented", "lands", "0 000", "1 001"] {
         assert!(!lower.contains(stale), "the report says `{stale}`");
     }
+
+    // The snapshots are the cached reconstruction's outputs: a rerun evaluation scores them
+    // again to the same series.
+    let o = Command::new(env!("CARGO_BIN_EXE_umbra"))
+        .args(["run", "--quality", "draft", "--rerun", "evaluation", "--json", "-q", "-o"])
+        .arg(&out)
+        .arg(fixture("chair"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let summary: serde_json::Value = serde_json::from_slice(&o.stdout).expect("the --json summary");
+    let status = |name: &str| {
+        let stages = summary["stages"].as_array().unwrap();
+        stages.iter().find(|s| s["stage"] == name).unwrap()["status"].as_str().unwrap().to_string()
+    };
+    assert_eq!((status("reconstruction"), status("evaluation")), ("cached".into(), "ran".into()));
+    let again: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(again["error_vs_time"], metrics["error_vs_time"]);
 }
 
 /// Asserts that `svg` is one `<svg>` element whose tags open and close in order (what an XML
@@ -224,11 +243,15 @@ fn assert_balanced_svg(svg: &str) {
         assert!(!text.contains('>'), "a stray `>` in `{text}`");
         for (j, _) in text.match_indices('&') {
             let ent = &text[j..];
-            assert!(["&amp;", "&lt;", "&gt;", "&quot;"].iter().any(|e| ent.starts_with(e)), "a bare & in `{text}`");
+            assert!(
+                ["&amp;", "&lt;", "&gt;", "&quot;"].iter().any(|e| ent.starts_with(e)),
+                "a bare & in `{text}`"
+            );
         }
         let end = rest[i..].find('>').expect("an unclosed tag") + i;
         let tag = &rest[i + 1..end];
-        let name: String = tag.trim_start_matches('/').chars().take_while(|c| c.is_ascii_alphanumeric()).collect();
+        let name: String =
+            tag.trim_start_matches('/').chars().take_while(|c| c.is_ascii_alphanumeric()).collect();
         if first {
             assert_eq!(name, "svg", "the plot starts with <svg>");
             first = false;
