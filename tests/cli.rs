@@ -59,6 +59,22 @@ fn a_wrong_choice_exits_2_and_lists_the_choices() {
         ),
         (&["export", "x", "--format", "stl"][..], "obj, ply, glb"),
         (&["--color", "sometimes", "info", "x"][..], "auto, always, never"),
+        (
+            &[
+                "calibrate",
+                "intrinsics",
+                "--board",
+                "9x6",
+                "--square",
+                "0.025",
+                "-o",
+                "x",
+                "--detector",
+                "cv",
+                "y",
+            ][..],
+            "builtin, opencv",
+        ),
     ] {
         let o = umbra(args);
         let err = String::from_utf8_lossy(&o.stderr);
@@ -68,6 +84,33 @@ fn a_wrong_choice_exits_2_and_lists_the_choices() {
     // Several stages to rerun parse.
     let o = umbra(&["run", "--help"]);
     assert!(String::from_utf8_lossy(&o.stdout).contains("--rerun <STAGE>..."));
+}
+
+#[cfg(not(feature = "opencv"))]
+#[test]
+fn the_opencv_detector_without_the_feature_says_how_to_build_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("camera.json");
+    let o = umbra(&[
+        "calibrate",
+        "intrinsics",
+        "--board",
+        "9x6",
+        "--square",
+        "0.025",
+        "-o",
+        out.to_str().unwrap(),
+        "--detector",
+        "opencv",
+        "fixtures/opencv-left/left01.jpg",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("cargo build --release --features opencv") && err.contains("libopencv-dev"),
+        "{err}"
+    );
+    assert!(!out.exists());
 }
 
 #[test]

@@ -38,7 +38,7 @@ pub mod views;
 pub use build::{
     build_rig, build_rig_detailed, CalibSources, Calibration, RigFrom, TRUTH_CALIBRATION_WARNING,
 };
-pub use corners::{detect_chessboard, BoardDetection, DetectOptions};
+pub use corners::{detect_chessboard, BoardDetection, DetectOptions, Detector};
 pub use intrinsics::{calibrate, calibrate_from_corners, CalibOptions, IntrinsicsReport, K3Mode};
 pub use rig::{calibrate_rig, CombineShading, RigCalibration, RigOptions};
 
@@ -60,6 +60,16 @@ pub enum CalibError {
     /// Reading the capture (its ground truth).
     #[error(transparent)]
     Capture(#[from] crate::capture::CaptureError),
+    /// OpenCV's chessboard detector failed on a photo.
+    #[cfg(feature = "opencv")]
+    #[error("{file}: OpenCV chessboard detector")]
+    OpenCv {
+        /// The photo's name.
+        file: String,
+        /// What OpenCV or the hand-over to it reported.
+        #[source]
+        source: corners::opencv::OpenCvError,
+    },
     /// Reading or writing a camera file.
     #[error("{path}: {msg}")]
     File {

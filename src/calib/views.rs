@@ -7,24 +7,34 @@
 use nalgebra::Vector2;
 use rayon::prelude::*;
 
-use super::corners::{detect_chessboard, DetectOptions};
+use super::corners::{detect_chessboard, DetectOptions, Detector};
 use super::corners_file::ImageCorners;
 use super::intrinsics::{board_points, calibrate_from_corners, CalibOptions, IntrinsicsReport, ViewCorners};
 use super::CalibError;
 use crate::capture::config::BoardSpec;
 use crate::capture::image_io::ImageF32;
 
-/// Detects the board in every image (in parallel): one entry per image, in order, with no
-/// corners where no board was found. Also returns the detection's wall time, seconds.
+/// Detects the board in every image (in parallel) with `detector` (`opts` are the built-in
+/// detector's settings): one entry per image, in order, with no corners where no board was
+/// found. Also returns the detection's wall time, seconds.
 pub fn detect_views(
     images: &[(String, ImageF32)],
     board: &BoardSpec,
+    detector: Detector,
     opts: &DetectOptions,
 ) -> Result<(Vec<ViewCorners>, f64), CalibError> {
     let t0 = std::time::Instant::now();
     let found: Vec<Result<Option<Vec<Vector2<f64>>>, CalibError>> = images
         .par_iter()
-        .map(|(_, im)| Ok(detect_chessboard(im, board, opts)?.map(|d| d.corners_px)))
+        .map(|(_name, im)| {
+            let det = match detector {
+                Detector::Builtin => detect_chessboard(im, board, opts)?,
+                #[cfg(feature = "opencv")]
+                Detector::OpenCv => super::corners::opencv::detect_chessboard_opencv(im, board)
+                    .map_err(|source| CalibError::OpenCv { file: _name.clone(), source })?,
+            };
+            Ok(det.map(|d| d.corners_px))
+        })
         .collect();
     let pts = board_points(board);
     let mut views = Vec::with_capacity(images.len());
@@ -64,7 +74,7 @@ pub fn calibrate_with(
             first.0
         )));
     }
-    let (views, detect_s) = detect_views(images, board, &opts.detect)?;
+    let (views, detect_s) = detect_views(images, board, opts.detector, &opts.detect)?;
     let mut report = calibrate_from_corners(&views, width, height, opts)?;
     report.detect_s = detect_s;
     Ok((report, views))

@@ -121,6 +121,10 @@ pub struct IntrinsicsArgs {
     /// Images are linear rather than sRGB-encoded.
     #[arg(long)]
     pub linear: bool,
+    /// Chessboard detector: umbra's own, or OpenCV's findChessboardCornersSB (in a build with
+    /// the cargo feature `opencv` only). Not used with --corners-from.
+    #[arg(long, value_enum, default_value_t = DetectorArg::Builtin)]
+    pub detector: DetectorArg,
     /// The checkerboard photos.
     #[arg(required = true)]
     pub images: Vec<PathBuf>,
@@ -131,6 +135,33 @@ fn parse_board(s: &str) -> Result<[u32; 2], String> {
     let a = a.trim().parse::<u32>().map_err(|e| format!("{s}: {e}"))?;
     let b = b.trim().parse::<u32>().map_err(|e| format!("{s}: {e}"))?;
     Ok([a, b])
+}
+
+/// `--detector`. Both values are offered in every build, so that `--detector opencv` in a
+/// build without the feature says how to get it rather than only that the value is unknown.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum DetectorArg {
+    /// umbra's own detector (saddle points, grid growing, gradient refinement).
+    Builtin,
+    /// OpenCV's findChessboardCornersSB (needs a build with `--features opencv`).
+    Opencv,
+}
+
+impl DetectorArg {
+    /// The library's detector, or the error that says how to build with OpenCV.
+    fn detector(self) -> Result<umbra::calib::Detector> {
+        match self {
+            DetectorArg::Builtin => Ok(umbra::calib::Detector::Builtin),
+            #[cfg(feature = "opencv")]
+            DetectorArg::Opencv => Ok(umbra::calib::Detector::OpenCv),
+            #[cfg(not(feature = "opencv"))]
+            DetectorArg::Opencv => bail!(
+                "--detector opencv: this umbra was built without the `opencv` cargo feature; \
+                 install OpenCV (`apt-get install -y libopencv-dev clang libclang-dev`) and build with \
+                 `cargo build --release --features opencv` (README, \"The OpenCV detector\")"
+            ),
+        }
+    }
 }
 
 /// `--k3`.
@@ -243,6 +274,7 @@ fn intrinsics(a: IntrinsicsArgs) -> Result<()> {
     if a.square.is_nan() || a.square <= 0.0 {
         bail!("--square must be positive (metres), got {}", a.square);
     }
+    let detector = a.detector.detector()?;
     let board = BoardSpec { inner_corners: a.board, square: a.square };
     let mut paths = a.images.clone();
     paths.sort_by(|x, y| natural_cmp(&x.to_string_lossy(), &y.to_string_lossy()));
@@ -267,6 +299,7 @@ fn intrinsics(a: IntrinsicsArgs) -> Result<()> {
         fix_tangential: a.fix_tangential,
         fix_aspect: a.fix_aspect,
         outlier_k: (a.outlier_sigmas > 0.0).then_some(a.outlier_sigmas),
+        detector,
         ..CalibOptions::default()
     };
     let bar = super::progress("calibration", None);

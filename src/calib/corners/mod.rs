@@ -33,7 +33,9 @@
 //!    the independently rendered rig-chair photos (`tests/calib_intrinsics.rs`).
 //!
 //! Steps 1-2 are in [`saddle`], 3-4 in [`grid`], 5 in [`refine`]; this file holds the
-//! options, the image planes and [`detect_chessboard`], which runs them in order.
+//! options, the image planes and [`detect_chessboard`], which runs them in order. With the
+//! cargo feature `opencv`, `opencv` holds the alternative: OpenCV's `findChessboardCornersSB`,
+//! ordered by the same board-frame rule (a [`Detector`] picks one).
 
 use nalgebra::{Matrix2, Matrix3, SMatrix, Vector2, Vector3};
 
@@ -43,6 +45,8 @@ use crate::capture::image_io::ImageF32;
 use super::CalibError;
 
 mod grid;
+#[cfg(feature = "opencv")]
+pub mod opencv;
 mod refine;
 mod saddle;
 
@@ -80,14 +84,26 @@ impl Default for DetectOptions {
     }
 }
 
+/// Which chessboard detector finds the corners of the calibration photos.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Detector {
+    /// umbra's own ([`detect_chessboard`]).
+    #[default]
+    Builtin,
+    /// OpenCV's `findChessboardCornersSB` (`opencv::detect_chessboard_opencv`).
+    #[cfg(feature = "opencv")]
+    OpenCv,
+}
+
 /// A detected board: every inner corner, in board order.
 #[derive(Clone, Debug)]
 pub struct BoardDetection {
     /// Pixel positions; corner `(i, j)` (board point `(i s, j s, 0)`) is at `j * n0 + i`.
     pub corners_px: Vec<Vector2<f64>>,
-    /// Median distance between neighbouring corners, pixels.
+    /// Median over the corners of the distance to the nearest grid neighbour, pixels.
     pub square_px: f64,
-    /// Sub-pixel window half-size used for each corner, pixels.
+    /// Sub-pixel window half-size used for each corner, pixels; empty from a detector that
+    /// has no such window (OpenCV's).
     pub window_px: Vec<usize>,
     /// True when the board's symmetry leaves the origin ambiguous (both counts odd or both
     /// even): the corner order is then one of two, picked deterministically.
@@ -240,7 +256,24 @@ pub fn detect_chessboard(
     let rows_px: Vec<Vec<Vector2<f64>>> =
         rows.iter().map(|r| r.iter().map(|&k| cand[k].pos).collect()).collect();
     let Some((mut corners, ambiguous)) = order_board(&rows_px, &light, n0, n1) else { return Ok(None) };
-    // Local square size: the shortest edge to a grid neighbour.
+    let local = local_square_px(&corners, n0, n1);
+    let square_px = median_square_px(&local);
+    let (wmin, wmax) = opts.window_limits;
+    let window_px: Vec<usize> = local
+        .iter()
+        .map(|&m| ((opts.window_fraction * m).floor() as usize).clamp(wmin, wmax.max(wmin)))
+        .collect();
+    if opts.refine {
+        for (c, &hw) in corners.iter_mut().zip(&window_px) {
+            *c = refine_in_patch(&linear, *c, hw, opts.refine_sigma_px * scale);
+        }
+    }
+    Ok(Some(BoardDetection { corners_px: corners, square_px, window_px, ambiguous }))
+}
+
+/// Local square size at each corner of a board-ordered grid (`n0` per row): the shortest edge
+/// to a grid neighbour, pixels.
+fn local_square_px(corners: &[Vector2<f64>], n0: usize, n1: usize) -> Vec<f64> {
     let mut local = vec![f64::MAX; corners.len()];
     for y in 0..n1 {
         for x in 0..n0 {
@@ -261,20 +294,14 @@ pub fn detect_chessboard(
             local[y * n0 + x] = m;
         }
     }
-    let mut sorted = local.clone();
+    local
+}
+
+/// [`BoardDetection::square_px`]: the upper median of the local square sizes.
+fn median_square_px(local: &[f64]) -> f64 {
+    let mut sorted = local.to_vec();
     sorted.sort_by(f64::total_cmp);
-    let square_px = sorted[sorted.len() / 2];
-    let (wmin, wmax) = opts.window_limits;
-    let window_px: Vec<usize> = local
-        .iter()
-        .map(|&m| ((opts.window_fraction * m).floor() as usize).clamp(wmin, wmax.max(wmin)))
-        .collect();
-    if opts.refine {
-        for (c, &hw) in corners.iter_mut().zip(&window_px) {
-            *c = refine_in_patch(&linear, *c, hw, opts.refine_sigma_px * scale);
-        }
-    }
-    Ok(Some(BoardDetection { corners_px: corners, square_px, window_px, ambiguous }))
+    sorted[sorted.len() / 2]
 }
 
 /// The corner-detection images of one photo, for detectors of partial boards

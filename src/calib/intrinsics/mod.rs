@@ -67,7 +67,7 @@ use crate::capture::config::BoardSpec;
 use crate::capture::image_io::ImageF32;
 use crate::geom::{pose_from_rt, pose_to_rt, CameraModel, Pose};
 
-use super::corners::{fit_homography, DetectOptions};
+use super::corners::{fit_homography, DetectOptions, Detector};
 use super::CalibError;
 use bundle::{bundle, heldout_rms, residuals};
 use model::{camera_from, project_normalized, rotation};
@@ -112,7 +112,9 @@ pub enum K3Mode {
 /// Settings of [`calibrate`].
 #[derive(Clone, Debug)]
 pub struct CalibOptions {
-    /// Corner detection settings.
+    /// Which detector finds the corners.
+    pub detector: Detector,
+    /// Settings of the built-in corner detector.
     pub detect: DetectOptions,
     /// `k3` fixed, free, or chosen by held-out error.
     pub k3: K3Mode,
@@ -129,6 +131,7 @@ pub struct CalibOptions {
 impl Default for CalibOptions {
     fn default() -> Self {
         Self {
+            detector: Detector::default(),
             detect: DetectOptions::default(),
             k3: K3Mode::Auto,
             fix_tangential: false,
@@ -583,7 +586,7 @@ pub fn calibrate(
             first.0
         )));
     }
-    let (views, detect_s) = crate::calib::views::detect_views(images, board, &opts.detect)?;
+    let (views, detect_s) = crate::calib::views::detect_views(images, board, opts.detector, &opts.detect)?;
     let mut report = calibrate_from_corners(&views, width, height, opts)?;
     report.detect_s = detect_s;
     Ok(report)
