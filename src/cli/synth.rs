@@ -39,6 +39,12 @@ pub struct Args {
     /// Number of calib/ photos.
     #[arg(long, default_value_t = 12)]
     pub calib_views: usize,
+    /// Gaussian blur of the calib/ photos, sigma in pixels (defocus; for the detector checks).
+    #[arg(long, default_value_t = 0.0)]
+    pub calib_blur: f64,
+    /// Radius of a grey disc hiding part of the board in each calib/ photo, pixels.
+    #[arg(long, default_value_t = 0.0)]
+    pub calib_occluder: f64,
     /// Light radius in metres (soft shadows); 0 gives hard shadows.
     #[arg(long, default_value_t = 0.0)]
     pub light_radius: f64,
@@ -215,6 +221,8 @@ pub fn run(a: Args) -> Result<()> {
         ambient: a.ambient,
         bits: a.bits,
         calib_views: a.calib_views,
+        calib_blur_px: a.calib_blur,
+        calib_occluder_px: a.calib_occluder,
         light_radius: a.light_radius,
         directional: a.directional,
         given_camera: a.given_camera,

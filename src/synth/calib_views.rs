@@ -59,3 +59,35 @@ pub(super) fn calib_views(o: &SynthOptions, board: &BoardLayout, camera: &Camera
         })
         .collect()
 }
+
+/// Makes a rendered `calib/` photo (linear radiance, `w x h`) harder for a corner detector:
+/// a Gaussian blur of `o.calib_blur_px` (a stand-in for defocus), then, with
+/// `o.calib_occluder_px > 0`, a flat disc of that radius at the image's mean radiance (a
+/// hand or a clip over the board), centred on a random point of the inner-corner area, so it
+/// hides at least one corner. Leaves the photo as it is when both are 0.
+pub(super) fn harden(o: &SynthOptions, k: usize, view: &View, board: &BoardLayout, img: &mut Vec<f32>) {
+    let (w, h) = (o.width as usize, o.height as usize);
+    if o.calib_blur_px > 0.0 {
+        let plane = crate::calib::corners::Plane { w, h, data: std::mem::take(img) };
+        *img = crate::calib::corners::gaussian_blur(&plane, o.calib_blur_px).data;
+    }
+    if o.calib_occluder_px > 0.0 {
+        let mut rng = render::Rng::new(o.seed, STREAM_CALIB_OCCLUDER, k as u64);
+        let [n0, n1] = board.inner_corners;
+        let on_board = Point3::new(
+            rng.uniform() * (n0 - 1) as f64 * board.square,
+            rng.uniform() * (n1 - 1) as f64 * board.square,
+            0.0,
+        );
+        let Some(c) = view.camera.project(&(view.cam_from_board * on_board)) else { return };
+        let grey = img.iter().sum::<f32>() / img.len().max(1) as f32;
+        let r = o.calib_occluder_px;
+        for y in (c.y - r).floor().max(0.0) as usize..((c.y + r).ceil().max(0.0) as usize).min(h) {
+            for x in (c.x - r).floor().max(0.0) as usize..((c.x + r).ceil().max(0.0) as usize).min(w) {
+                if (Vector2::new(x as f64, y as f64) - c).norm() <= r {
+                    img[y * w + x] = grey;
+                }
+            }
+        }
+    }
+}

@@ -56,7 +56,7 @@ use render::{LightSource, Rendered, Streams, View, World, TAG_OBJECT, TAG_PIN};
 pub use render::{ObjectMaterial, Texture};
 use scenes::{BoardLayout, SceneKind};
 
-use calib_views::calib_views;
+use calib_views::{calib_views, harden};
 use lights::place_lights;
 use writer::{capture_config, truth_json, Writer};
 
@@ -106,6 +106,11 @@ pub struct SynthOptions {
     pub bits: u8,
     /// Number of `calib/` photos.
     pub calib_views: usize,
+    /// Gaussian blur of the `calib/` photos (a stand-in for defocus), sigma in pixels; 0: sharp.
+    pub calib_blur_px: f64,
+    /// Radius of a flat grey disc over a random point of the board in each `calib/` photo
+    /// (a partly hidden board), pixels; 0: none.
+    pub calib_occluder_px: f64,
     /// Radius of the lights (0: hard shadows), metres.
     pub light_radius: f64,
     /// Directional lights instead of point lights.
@@ -149,6 +154,8 @@ impl Default for SynthOptions {
             ambient: 0.02,
             bits: 8,
             calib_views: 12,
+            calib_blur_px: 0.0,
+            calib_occluder_px: 0.0,
             light_radius: 0.0,
             directional: false,
             given_camera: false,
@@ -183,6 +190,7 @@ const STREAM_GROUND: u64 = 30_001;
 const STREAM_SCENE: u64 = 30_002;
 const STREAM_LIGHT_JITTER: u64 = 40_000;
 const STREAM_CALIB_POSES: u64 = 40_001;
+const STREAM_CALIB_OCCLUDER: u64 = 40_002;
 const STREAM_VIEW_FIXED: u64 = 50_000;
 const STREAM_VIEW_FIXED_SKY: u64 = 50_001;
 const STREAM_VIEW_CALIB: u64 = 60_000;
@@ -354,7 +362,10 @@ pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, Synth
         .map(|(k, c)| {
             let v = View { camera: camera.clone(), cam_from_board: c.pose };
             let st = streams(STREAM_VIEW_CALIB + k as u64, 0);
-            render::render(&world_board, &v, &[], true, spp_sky_side, &st).sky.unwrap_or_default()
+            let mut img =
+                render::render(&world_board, &v, &[], true, spp_sky_side, &st).sky.unwrap_or_default();
+            harden(opts, k, &v, &board, &mut img);
+            img
         })
         .collect();
     let calib_dir = dir.join("calib");
@@ -453,6 +464,12 @@ fn check_options(o: &SynthOptions) -> Result<(), SynthError> {
     }
     if !(o.light_radius.is_finite() && o.light_radius >= 0.0 && o.light_radius < d0) {
         return bad(format!("light radius {} m: must be in [0, {d0})", o.light_radius));
+    }
+    if !(o.calib_blur_px.is_finite() && (0.0..=100.0).contains(&o.calib_blur_px)) {
+        return bad(format!("calib blur {} px: must be in [0, 100]", o.calib_blur_px));
+    }
+    if !(o.calib_occluder_px.is_finite() && o.calib_occluder_px >= 0.0) {
+        return bad(format!("calib occluder radius {} px: must be >= 0", o.calib_occluder_px));
     }
     if o.distortion.iter().any(|d| !d.is_finite()) {
         return bad("distortion coefficients must be finite".into());

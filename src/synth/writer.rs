@@ -281,6 +281,13 @@ pub(super) fn truth_json(
             "exposure": {"peak": PEAK_LIT, "ambient_fraction": o.ambient, "ground_white": GROUND_WHITE, "noise_sigma_8bit": o.noise_sigma},
         },
     });
+    // Only when set, so the truth of every capture made without them stays as it was.
+    if o.calib_blur_px > 0.0 || o.calib_occluder_px > 0.0 {
+        if let Some(c) = j.pointer_mut("/scene_config/calib").and_then(|c| c.as_object_mut()) {
+            c.insert("blur_sigma_px".into(), json!(o.calib_blur_px));
+            c.insert("occluder_radius_px".into(), json!(o.calib_occluder_px));
+        }
+    }
     if let (Some(m), serde_json::Value::Object(e)) = (j.as_object_mut(), extra) {
         m.extend(e);
         let material = o.object_material();
