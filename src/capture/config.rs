@@ -97,6 +97,25 @@ pub struct PinSpec {
     pub height: f64,
 }
 
+/// A mirror sphere seen in the `lightcal/` photos (`method = "spheres"`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SphereSpec {
+    /// Radius of the sphere, metres: needed for point lights and for `at`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub radius_m: Option<f64>,
+    /// Centre of the sphere's outline in the photos, pixels (pixel centres at integers);
+    /// given together with `radius_px`, else the outline is detected.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub centre_px: Option<[f64; 2]>,
+    /// Radius of the outline, pixels.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub radius_px: Option<f64>,
+    /// Where the sphere rests on the board, board x y, metres.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub at: Option<[f64; 2]>,
+}
+
 /// `[lights]`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -119,6 +138,9 @@ pub struct LightsSpec {
     /// Calibration pins (`method = "pins"`).
     #[serde(default)]
     pub pins: Vec<PinSpec>,
+    /// Mirror spheres (`method = "spheres"`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub spheres: Vec<SphereSpec>,
 }
 
 /// `[object]`: a bounding sphere in the board frame.
@@ -227,14 +249,18 @@ impl CaptureConfig {
                 )));
             }
         } else {
-            let boardless = self.camera.is_some()
-                && self.lights.method == LightMethod::Given
-                && self.lights.frame == Frame::Camera
-                && self.ground.kind == GroundKind::None;
+            let given = self.lights.method == LightMethod::Given && self.lights.frame == Frame::Camera;
+            // Directional lights from spheres need no camera: the view is then taken as
+            // orthographic (with a warning at calibration).
+            let spheres = self.lights.method == LightMethod::Spheres
+                && (self.camera.is_some() || self.lights.kind == LightKind::Directional);
+            let boardless =
+                (self.camera.is_some() && given || spheres) && self.ground.kind == GroundKind::None;
             if !boardless {
                 return Err(bad(
-                    "[board] is missing; it may be left out only when [camera] is given, lights \
-                     are given in the camera frame and [ground] kind = \"none\""
+                    "[board] is missing; it may be left out only with [ground] kind = \"none\" and \
+                     either [camera] with lights given in the camera frame, or [lights] method = \
+                     \"spheres\" ([camera] needed for point lights)"
                         .into(),
                 ));
             }
@@ -289,6 +315,14 @@ impl CaptureConfig {
                 )));
             }
         }
+        if l.method == LightMethod::Spheres {
+            self.check_spheres(&bad)?;
+        } else if !l.spheres.is_empty() {
+            return Err(bad(format!(
+                "[[lights.spheres]] given but [lights] method = \"{}\" (spheres need method = \"spheres\")",
+                format!("{:?}", l.method).to_lowercase()
+            )));
+        }
         if let Some(o) = &self.object {
             if !(o.radius.is_finite() && o.radius > 0.0) || o.center.iter().any(|v| !v.is_finite()) {
                 return Err(bad(format!("[object] radius {} must be positive and center finite", o.radius)));
@@ -302,6 +336,57 @@ impl CaptureConfig {
             let err = (m.transpose() * m - nalgebra::Matrix3::identity()).norm();
             if !err.is_finite() || err > 1e-3 || m.determinant() < 0.0 {
                 return Err(bad("[ground] R is not a rotation matrix (R^T R != I or det < 0)".into()));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl CaptureConfig {
+    /// The `[[lights.spheres]]` rules of `docs/capture-format.md`.
+    fn check_spheres(&self, bad: &dyn Fn(String) -> CaptureError) -> Result<(), CaptureError> {
+        let l = &self.lights;
+        if l.spheres.is_empty() {
+            return Err(bad("[lights] method = \"spheres\" needs at least one [[lights.spheres]]".into()));
+        }
+        if l.kind == LightKind::Point && l.spheres.len() < 2 {
+            return Err(bad(format!(
+                "[lights] kind = \"point\" from spheres needs two or more [[lights.spheres]] (got {}): one \
+                 sphere gives a direction, not a distance",
+                l.spheres.len()
+            )));
+        }
+        for (k, s) in l.spheres.iter().enumerate() {
+            let pos = |v: Option<f64>| v.is_none_or(|v| v.is_finite() && v > 0.0);
+            if !pos(s.radius_m) || !pos(s.radius_px) {
+                return Err(bad(format!(
+                    "[[lights.spheres]] #{}: radius_m and radius_px must be positive (got {:?}, {:?})",
+                    k + 1,
+                    s.radius_m,
+                    s.radius_px
+                )));
+            }
+            if s.centre_px.is_some() != s.radius_px.is_some() {
+                return Err(bad(format!(
+                    "[[lights.spheres]] #{}: centre_px and radius_px must be given together",
+                    k + 1
+                )));
+            }
+            if s.centre_px.iter().chain(s.at.iter()).flatten().any(|v| !v.is_finite()) {
+                return Err(bad(format!("[[lights.spheres]] #{}: centre_px and at must be finite", k + 1)));
+            }
+            if s.radius_m.is_none() && (l.kind == LightKind::Point || s.at.is_some()) {
+                return Err(bad(format!(
+                    "[[lights.spheres]] #{}: radius_m is needed {}",
+                    k + 1,
+                    if s.at.is_some() { "with `at`" } else { "for point lights" }
+                )));
+            }
+            if s.at.is_some() && (self.board.is_none() || self.ground.kind == GroundKind::None) {
+                return Err(bad(format!(
+                    "[[lights.spheres]] #{}: `at` is a board point and needs a [board] with [ground] kind = \"board\"",
+                    k + 1
+                )));
             }
         }
         Ok(())

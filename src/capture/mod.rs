@@ -138,6 +138,10 @@ impl GroundTruthFiles {
     }
 }
 
+/// Stem of the optional `lightcal/spheres.<ext>` (`method = "spheres"`): the spheres under
+/// ambient light, for their outlines.
+pub const SPHERES_IMAGE_STEM: &str = "spheres";
+
 /// A validated capture folder. Holds paths, not pixels.
 #[derive(Clone, Debug)]
 pub struct Capture {
@@ -272,7 +276,13 @@ impl Capture {
             Some(v) => v,
         };
         let lightcal = match list_images(&root.join("lightcal"))? {
-            Some(v) => check_same_names(&root.join("lightcal"), &v, &lights)?,
+            Some(mut v) => {
+                if config.lights.method == config::LightMethod::Spheres {
+                    // The ambient photo of the spheres is not a light's photo.
+                    v.retain(|im| im.name != SPHERES_IMAGE_STEM);
+                }
+                check_same_names(&root.join("lightcal"), &v, &lights)?
+            }
             None => Vec::new(),
         };
         let masks = match list_images(&root.join("masks"))? {
@@ -422,6 +432,14 @@ impl Capture {
             Some(p) => GroundTruth::read(p).map(Some),
             None => Ok(None),
         }
+    }
+
+    /// `lightcal/spheres.<ext>` with `method = "spheres"`: the spheres under ambient light.
+    pub fn spheres_image(&self) -> Option<PathBuf> {
+        if self.config.lights.method != config::LightMethod::Spheres {
+            return None;
+        }
+        find_single(&self.root.join("lightcal"), SPHERES_IMAGE_STEM)
     }
 
     /// The camera model given by `[camera]`, if any.

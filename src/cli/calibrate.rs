@@ -71,6 +71,22 @@ pub enum What {
     /// camera.json, an mrcal .cameramodel or a COLMAP cameras.txt; for the cross-checks.
     #[command(hide = true)]
     Project(ProjectArgs),
+    /// The lights alone of a `method = "spheres"` capture, as JSON (outlines, highlights,
+    /// directions or positions, sigmas, residuals); with no `[camera]` the view is taken as
+    /// orthographic (directional lights only). For measurements on captures made only to
+    /// find the lights.
+    #[command(hide = true)]
+    Lights(LightsArgs),
+}
+
+/// Arguments of `umbra calibrate lights`.
+#[derive(Debug, clap::Args)]
+pub struct LightsArgs {
+    /// The capture folder (`[lights] method = "spheres"`).
+    pub capture: PathBuf,
+    /// The JSON file to write.
+    #[arg(short, long = "out", alias = "output")]
+    pub output: PathBuf,
 }
 
 /// Arguments of `umbra calibrate project`.
@@ -158,6 +174,7 @@ pub fn run(a: Args) -> Result<()> {
     match (a.what, a.capture, a.output) {
         (Some(What::Intrinsics(i)), _, _) => intrinsics(i),
         (Some(What::Project(p)), _, _) => project(&p.camera),
+        (Some(What::Lights(l)), _, _) => sphere_lights(&l),
         (None, Some(c), Some(o)) => rig(&c, &o, a.combine_shading.into(), a.colmap.as_deref()),
         _ => bail!("usage: umbra calibrate <capture> -o OUT, or umbra calibrate intrinsics ..."),
     }
@@ -404,5 +421,24 @@ fn project(camera: &std::path::Path) -> Result<()> {
             None => writeln!(out, "nan nan")?,
         }
     }
+    Ok(())
+}
+
+/// `umbra calibrate lights CAPTURE -o FILE`: [`umbra::calib::lights::spheres::calibrate_capture`]
+/// with the capture's `[camera]` (none: orthographic) and no board pose.
+fn sphere_lights(a: &LightsArgs) -> Result<()> {
+    let cap = umbra::capture::Capture::load(&a.capture)?;
+    if cap.config.lights.method != umbra::capture::config::LightMethod::Spheres {
+        bail!("{}: [lights] method is not \"spheres\"", a.capture.join("capture.toml").display());
+    }
+    let cam = cap.given_camera();
+    let cal = umbra::calib::lights::spheres::calibrate_capture(&cap, cam.as_ref(), None)?;
+    for w in &cal.warnings {
+        tell!("warning: {w}");
+    }
+    let json = serde_json::to_string_pretty(&cal)?;
+    umbra::io::write_atomic(&a.output, json.as_bytes())
+        .with_context(|| format!("writing {}", a.output.display()))?;
+    say!("{} lights from {} sphere(s) -> {}", cal.lights.len(), cal.outlines.len(), a.output.display());
     Ok(())
 }

@@ -403,6 +403,7 @@ pub fn import(scene_dir: &Path, out: &Path) -> Result<ImportReport, EvalError> {
             positions: Some(lights_cam.clone()),
             directions: None,
             pins: vec![],
+            spheres: vec![],
         },
         object: Some(bound),
         ground: GroundSpec { kind: GroundKind::None, r: None, t: None },

@@ -102,6 +102,7 @@ pub(super) fn capture_config(
         positions: (o.given_lights && !o.directional).then(|| cam_lights.clone()),
         directions: (o.given_lights && o.directional).then_some(cam_lights),
         pins: pins.iter().map(PinSpec::from).collect(),
+        spheres: Vec::new(),
     };
     CaptureConfig {
         encoding: Encoding::Srgb,

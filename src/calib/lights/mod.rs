@@ -1,4 +1,5 @@
-//! Point and directional lights from the shadows of vertical pins on the board.
+//! Point and directional lights from the shadows of vertical pins on the board, and from
+//! mirror spheres ([`spheres`], a method of its own).
 //!
 //! - [`shadow`]: the shadow ratio image and each pin's shadow line and tip in it;
 //! - [`solve`]: the light (point or directional) from the lines and tips, with its covariance.
@@ -14,6 +15,7 @@
 
 mod shadow;
 mod solve;
+pub mod spheres;
 
 pub use shadow::PinShadow;
 pub(crate) use shadow::{pin_images, ratio_image, PinImage};

@@ -1,0 +1,411 @@
+//! Lights from mirror spheres (`[lights] method = "spheres"`): one `lightcal/` photo per
+//! light, each showing the same spheres, optionally `lightcal/spheres.<ext>` under ambient
+//! light for the outlines.
+//!
+//! - [`outline`]: each sphere's outline (given `centre_px`/`radius_px`, else detected in the
+//!   ambient photo, else in the per-pixel maximum of the photos), with its sigma;
+//! - [`highlight`]: the lamp's highlight on each sphere in each photo, sub-pixel;
+//! - [`solve`]: the sphere in 3D, the mirror direction, the point-light fit.
+//!
+//! This file joins them. Per light and sphere, the highlight taken is the strongest blob, or
+//! with two or more spheres the candidate whose mirror direction is nearest the other
+//! spheres' strongest (a window or the object reflected in one ball does not repeat in the
+//! others at the same direction); a warning says which was taken and why whenever it is not
+//! the only clear one. A directional light is the mean of the spheres' directions weighted
+//! by `1 / sigma^2`; each sphere's sigma comes from moving its highlight and its outline by
+//! their sigmas (in quadrature). A point light is the fit of [`solve::fit_point`]. Each
+//! sphere's residual is the image distance, in px, between its highlight and the one the
+//! solved light predicts.
+
+pub mod highlight;
+pub mod outline;
+pub mod solve;
+
+use std::path::PathBuf;
+
+use nalgebra::{Point3, Vector3};
+
+use crate::capture::config::{LightKind, SphereSpec};
+use crate::geom::{CameraModel, Pose};
+
+use crate::calib::CalibError;
+use highlight::{find_highlights, Highlight, EQUAL_STRENGTH};
+use outline::{detect_outlines, Outline};
+use solve::{predict_directional, reflect, Sphere3, View};
+
+/// Candidates per sphere considered for the consistency choice.
+const MAX_CANDIDATES: usize = 3;
+
+/// What [`calibrate_spheres`] reads.
+pub struct SpheresInput<'a> {
+    /// Point or directional.
+    pub kind: LightKind,
+    /// `[[lights.spheres]]`.
+    pub specs: &'a [SphereSpec],
+    /// The camera; `None`: orthographic (directional lights only).
+    pub camera: Option<&'a CameraModel>,
+    /// The board pose, for `at`.
+    pub cam_from_board: Option<&'a Pose>,
+    /// One linear grey photo per light, with its file.
+    pub photos: &'a [(PathBuf, Vec<f32>)],
+    /// `lightcal/spheres.<ext>`, linear grey.
+    pub ambient: Option<(PathBuf, Vec<f32>)>,
+    /// Image width and height.
+    pub size: (usize, usize),
+}
+
+/// One sphere's part in one light.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct SphereHit {
+    /// Index of the sphere in `[[lights.spheres]]`.
+    pub sphere: usize,
+    /// The highlight taken.
+    pub highlight: Highlight,
+    /// Mirror direction toward the light from this sphere, camera frame.
+    pub direction_cam: [f64; 3],
+    /// Its sigma, degrees.
+    pub sigma_deg: f64,
+    /// Image distance between the highlight and the one the solved light predicts, px.
+    pub residual_px: f64,
+}
+
+/// One light from the spheres.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct SphereLight {
+    /// The photo.
+    pub photo: PathBuf,
+    /// Unit direction toward the light (directional), camera frame.
+    pub direction_cam: Option<[f64; 3]>,
+    /// Position (point), camera frame, metres.
+    pub position_cam: Option<[f64; 3]>,
+    /// Covariance of the position (point), camera frame.
+    pub cov_cam: Option<[[f64; 3]; 3]>,
+    /// Sigma: radians (directional) or RMS metres (point).
+    pub sigma: f64,
+    /// Each sphere used.
+    pub hits: Vec<SphereHit>,
+}
+
+/// Every light of a `spheres` capture.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct SpheresCalibration {
+    /// One outline per `[[lights.spheres]]`.
+    pub outlines: Vec<Outline>,
+    /// Sphere centres, camera frame (perspective only).
+    pub centres_cam: Vec<Option<[f64; 3]>>,
+    /// The view was taken as orthographic (no camera model).
+    pub orthographic: bool,
+    /// One per photo.
+    pub lights: Vec<SphereLight>,
+    /// Choices and problems, each naming its photo.
+    pub warnings: Vec<String>,
+}
+
+fn file_err(path: &std::path::Path, msg: String) -> CalibError {
+    CalibError::File { path: path.to_path_buf(), msg }
+}
+
+/// The outlines of every sphere: given, or detected left to right.
+fn outlines(inp: &SpheresInput) -> Result<Vec<Outline>, CalibError> {
+    let (w, h) = inp.size;
+    let wanted = inp.specs.iter().filter(|s| s.centre_px.is_none()).count();
+    let mut detected = if wanted == 0 {
+        Vec::new()
+    } else {
+        let (path, img) = match &inp.ambient {
+            Some((p, img)) => (p.clone(), img.clone()),
+            None => {
+                let mut mx = vec![0f32; w * h];
+                for (_, im) in inp.photos {
+                    for (m, v) in mx.iter_mut().zip(im) {
+                        *m = m.max(*v);
+                    }
+                }
+                let p = inp.photos.first().map_or_else(PathBuf::new, |(p, _)| p.with_file_name("*"));
+                (p, mx)
+            }
+        };
+        if img.len() != w * h {
+            return Err(file_err(&path, format!("is not {w}x{h} as the other photos")));
+        }
+        detect_outlines(&img, w, h, wanted)
+            .map_err(|e| file_err(&path, format!("sphere outlines: {e} (give centre_px and radius_px)")))?
+    }
+    .into_iter();
+    inp.specs
+        .iter()
+        .map(|s| match (s.centre_px, s.radius_px) {
+            (Some(c), Some(r)) => Ok(Outline {
+                centre_px: c,
+                radius_px: r,
+                sigma_centre_px: 0.0,
+                sigma_radius_px: 0.0,
+                rms_px: 0.0,
+                edge_points: 0,
+                detected: false,
+            }),
+            _ => detected.next().ok_or_else(|| CalibError::Underdetermined("sphere outline missing".into())),
+        })
+        .collect()
+}
+
+/// The 3D sphere of each outline (perspective only).
+fn spheres_3d(inp: &SpheresInput, outlines: &[Outline]) -> Result<Vec<Option<Sphere3>>, CalibError> {
+    let Some(cam) = inp.camera else { return Ok(vec![None; outlines.len()]) };
+    inp.specs
+        .iter()
+        .zip(outlines)
+        .enumerate()
+        .map(|(k, (s, o))| {
+            let radius = s.radius_m.unwrap_or(1.0);
+            if let (Some(at), Some(pose)) = (s.at, inp.cam_from_board) {
+                let c = pose * Point3::new(at[0], at[1], radius);
+                return Ok(Some(Sphere3 { centre_cam: c.coords, radius }));
+            }
+            solve::sphere_from_outline(cam, o, radius).map(Some).ok_or_else(|| {
+                CalibError::Solve(format!("[[lights.spheres]] #{}: its outline gives no sphere", k + 1))
+            })
+        })
+        .collect()
+}
+
+/// Angle sigma, radians, of a sphere's direction: the highlight and the outline each moved
+/// by their sigmas along x and y (and the radius by its own), changes added in quadrature.
+fn direction_sigma(view: View, o: &Outline, s: Option<&Sphere3>, h: &Highlight, l: &Vector3<f64>) -> f64 {
+    let mut var = 0.0;
+    let mut add = |o2: &Outline, px: [f64; 2]| {
+        if let Some(l2) = reflect(view, o2, s, px) {
+            var += l2.angle(l).powi(2);
+        }
+    };
+    for (du, dv) in [(1.0, 0.0), (0.0, 1.0)] {
+        add(o, [h.pos_px[0] + du * h.sigma_px, h.pos_px[1] + dv * h.sigma_px]);
+        let mut o2 = o.clone();
+        o2.centre_px = [o.centre_px[0] + du * o.sigma_centre_px, o.centre_px[1] + dv * o.sigma_centre_px];
+        add(&o2, h.pos_px);
+    }
+    let mut o2 = o.clone();
+    o2.radius_px += o.sigma_radius_px;
+    add(&o2, h.pos_px);
+    var.sqrt()
+}
+
+/// Calibrates every light from its photo's highlights (see the module doc).
+pub fn calibrate_spheres(inp: &SpheresInput) -> Result<SpheresCalibration, CalibError> {
+    let (w, h) = inp.size;
+    if inp.kind == LightKind::Point && inp.camera.is_none() {
+        return Err(CalibError::Underdetermined(
+            "point lights from spheres need a camera model ([camera] or calib/)".into(),
+        ));
+    }
+    let mut warnings = Vec::new();
+    let orthographic = inp.camera.is_none();
+    if orthographic {
+        warnings.push(
+            "no camera model: the spheres are seen as through an orthographic camera (a far camera with a long lens)"
+                .to_string(),
+        );
+    }
+    let view = inp.camera.map_or(View::Orthographic, View::Perspective);
+    let outlines = outlines(inp)?;
+    let spheres = spheres_3d(inp, &outlines)?;
+    let mut lights = Vec::with_capacity(inp.photos.len());
+    for (path, img) in inp.photos {
+        if img.len() != w * h {
+            return Err(file_err(path, format!("is not {w}x{h}")));
+        }
+        // Candidates per sphere with their mirror directions.
+        let mut cands: Vec<Vec<(Highlight, Vector3<f64>)>> = Vec::with_capacity(outlines.len());
+        for (k, (o, s)) in outlines.iter().zip(&spheres).enumerate() {
+            let hs = match find_highlights(img, w, h, o) {
+                Ok(hs) => hs,
+                Err(e) => {
+                    warnings.push(format!("{}: sphere #{}: {e}", path.display(), k + 1));
+                    Vec::new()
+                }
+            };
+            cands.push(
+                hs.into_iter()
+                    .take(MAX_CANDIDATES)
+                    .filter_map(|hl| reflect(view, o, s.as_ref(), hl.pos_px).map(|l| (hl, l)))
+                    .collect(),
+            );
+        }
+        let used = cands.iter().filter(|c| !c.is_empty()).count();
+        let need = if inp.kind == LightKind::Point { 2 } else { 1 };
+        if used < need {
+            return Err(file_err(
+                path,
+                format!(
+                    "a highlight on {used} of {} sphere(s), {need} needed: no light found",
+                    outlines.len()
+                ),
+            ));
+        }
+        let mut hits = Vec::new();
+        for (k, c) in cands.iter().enumerate() {
+            if c.is_empty() {
+                continue;
+            }
+            let others: Vec<Vector3<f64>> = cands
+                .iter()
+                .enumerate()
+                .filter(|(j, cj)| *j != k && !cj.is_empty())
+                .map(|(_, cj)| cj[0].1)
+                .collect();
+            let pick = if others.is_empty() {
+                0
+            } else {
+                let spread = |l: &Vector3<f64>| others.iter().map(|m| l.angle(m)).sum::<f64>();
+                (0..c.len()).min_by(|&a, &b| spread(&c[a].1).total_cmp(&spread(&c[b].1))).unwrap_or(0)
+            };
+            let (hl, l) = &c[pick];
+            let at = |hl: &Highlight| format!("[{:.1}, {:.1}] px", hl.pos_px[0], hl.pos_px[1]);
+            if pick != 0 {
+                warnings.push(format!(
+                    "{}: sphere #{}: took the highlight at {} (strength {:.0} % of the strongest, at {}): its \
+                     direction agrees best with the other spheres'",
+                    path.display(),
+                    k + 1,
+                    at(hl),
+                    100.0 * hl.strength / c[0].0.strength,
+                    at(&c[0].0)
+                ));
+            } else if c.len() > 1 && c[1].0.strength >= EQUAL_STRENGTH * c[0].0.strength {
+                warnings.push(format!(
+                    "{}: sphere #{}: two equally strong highlights, at {} and {} (strength {:.0} %): took the \
+                     first, the stronger{}",
+                    path.display(),
+                    k + 1,
+                    at(&c[0].0),
+                    at(&c[1].0),
+                    100.0 * c[1].0.strength / c[0].0.strength,
+                    if others.is_empty() { "; no other sphere to tell them apart" } else { "" }
+                ));
+            }
+            let sigma = direction_sigma(view, &outlines[k], spheres[k].as_ref(), hl, l);
+            hits.push(SphereHit {
+                sphere: k,
+                highlight: hl.clone(),
+                direction_cam: (*l).into(),
+                sigma_deg: sigma.to_degrees(),
+                residual_px: 0.0,
+            });
+        }
+        lights.push(solve_light(inp, view, &outlines, &spheres, path, hits)?);
+    }
+    let centres_cam = spheres.iter().map(|s| s.map(|s| s.centre_cam.into())).collect();
+    Ok(SpheresCalibration { outlines, centres_cam, orthographic, lights, warnings })
+}
+
+/// Smallest direction sigma used as a weight, radians (a given outline has sigma 0 and a
+/// floored highlight sigma 0.05 px: about 0.03 deg on a 100 px sphere).
+const MIN_SIGMA_RAD: f64 = 1e-5;
+
+fn solve_light(
+    inp: &SpheresInput,
+    view: View,
+    outlines: &[Outline],
+    spheres: &[Option<Sphere3>],
+    path: &std::path::Path,
+    mut hits: Vec<SphereHit>,
+) -> Result<SphereLight, CalibError> {
+    let residual = |hl: &Highlight, q: Option<[f64; 2]>| {
+        q.map_or(f64::NAN, |q| (q[0] - hl.pos_px[0]).hypot(q[1] - hl.pos_px[1]))
+    };
+    match (inp.kind, inp.camera) {
+        (LightKind::Point, Some(cam)) => {
+            let obs: Vec<solve::PointObservation> = hits
+                .iter()
+                .filter_map(|hit| {
+                    Some(solve::PointObservation {
+                        outline: &outlines[hit.sphere],
+                        sphere: spheres[hit.sphere]?,
+                        highlight_px: hit.highlight.pos_px,
+                        sigma_px: hit.highlight.sigma_px.max(outlines[hit.sphere].sigma_centre_px),
+                    })
+                })
+                .collect();
+            let fit = solve::fit_point(cam, &obs).ok_or_else(|| {
+                file_err(path, "the point-light fit to the spheres' highlights failed".into())
+            })?;
+            for (hit, r) in hits.iter_mut().zip(&fit.residuals_px) {
+                hit.residual_px = *r;
+            }
+            Ok(SphereLight {
+                photo: path.to_path_buf(),
+                direction_cam: None,
+                position_cam: Some(fit.light_pos_cam.into()),
+                cov_cam: Some(fit.cov_cam.transpose().into()),
+                sigma: fit.cov_cam.trace().max(0.0).sqrt(),
+                hits,
+            })
+        }
+        _ => {
+            let mut sum = Vector3::zeros();
+            let mut info = 0.0;
+            for hit in &hits {
+                let wgt = 1.0 / hit.sigma_deg.to_radians().max(MIN_SIGMA_RAD).powi(2);
+                sum += Vector3::from(hit.direction_cam) * wgt;
+                info += wgt;
+            }
+            let l = sum
+                .try_normalize(1e-12)
+                .ok_or_else(|| file_err(path, "the spheres' directions cancel".into()))?;
+            let mut chi2 = 0.0;
+            for hit in hits.iter_mut() {
+                let k = hit.sphere;
+                let q = predict_directional(view, &outlines[k], spheres[k].as_ref(), &l);
+                hit.residual_px = residual(&hit.highlight, q);
+                chi2 += (Vector3::from(hit.direction_cam).angle(&l)
+                    / hit.sigma_deg.to_radians().max(MIN_SIGMA_RAD))
+                .powi(2);
+            }
+            // Two angles per sphere, two unknowns: the spread says more than the sigmas
+            // when the spheres disagree beyond them.
+            let dof = (2 * hits.len()).saturating_sub(2).max(1) as f64;
+            let scale = if hits.len() > 1 { (chi2 / dof).max(1.0) } else { 1.0 };
+            Ok(SphereLight {
+                photo: path.to_path_buf(),
+                direction_cam: Some(l.into()),
+                position_cam: None,
+                cov_cam: None,
+                sigma: (scale / info).sqrt(),
+                hits,
+            })
+        }
+    }
+}
+
+/// [`calibrate_spheres`] on a capture's `lightcal/` photos (and `lightcal/spheres.<ext>`).
+pub fn calibrate_capture(
+    cap: &crate::capture::Capture,
+    camera: Option<&CameraModel>,
+    cam_from_board: Option<&Pose>,
+) -> Result<SpheresCalibration, CalibError> {
+    use rayon::prelude::*;
+    let l = &cap.config.lights;
+    if cap.lightcal.len() != cap.lights.len() {
+        return Err(CalibError::Underdetermined(format!(
+            "[lights] method = \"spheres\" needs lightcal/ with one photo of the spheres per light ({} found, {} lights)",
+            cap.lightcal.len(),
+            cap.lights.len()
+        )));
+    }
+    let photos: Vec<(PathBuf, Vec<f32>)> = cap
+        .lightcal
+        .par_iter()
+        .map(|im| cap.load_grey(&im.path).map(|g| (im.path.clone(), g.data)))
+        .collect::<Result<_, _>>()?;
+    let ambient = cap.spheres_image().map(|p| cap.load_grey(&p).map(|g| (p, g.data))).transpose()?;
+    let (w, h) = cap.image_size;
+    calibrate_spheres(&SpheresInput {
+        kind: l.kind,
+        specs: &l.spheres,
+        camera,
+        cam_from_board,
+        photos: &photos,
+        ambient,
+        size: (w as usize, h as usize),
+    })
+}
