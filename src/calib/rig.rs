@@ -167,7 +167,7 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
             .map(|im| cap.load_grey(&im.path).map(|g| g.data).map_err(cap_err))
             .collect::<Result<_, _>>()?
     } else {
-        if !cap.lightcal.is_empty() {
+        if !cap.lightcal.is_empty() && cfg.lights.method != LightMethod::Spheres {
             note(&mut notes, format!("[lights] method = {:?}: lightcal/ is not used", cfg.lights.method));
         }
         Vec::new()
@@ -423,10 +423,14 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
             }
         }
         LightMethod::Spheres => {
-            return Err(CalibError::Underdetermined(format!(
-                "[lights] method = {:?} is not supported (use \"pins\" or \"given\")",
-                l.method
-            )))
+            let pose = ground.as_ref().map(|g| &g.cam_from_board);
+            let sc = super::lights::spheres::calibrate_capture(cap, Some(&camera), pose)?;
+            for w in &sc.warnings {
+                note(&mut notes, w.clone());
+            }
+            for (im, sl) in cap.lights.iter().zip(&sc.lights) {
+                lights.push(super::lights::spheres::light_calibration(&im.name, sl, pose));
+            }
         }
     }
     if let (LightMethod::Pins, LightKind::Point, Some(g), Some(board)) =

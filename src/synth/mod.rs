@@ -36,6 +36,7 @@ pub mod bvh;
 pub mod deepshadow;
 pub mod render;
 pub mod scenes;
+pub mod spheres;
 pub mod valset;
 
 mod calib_views;

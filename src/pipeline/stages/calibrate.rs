@@ -58,8 +58,9 @@ pub fn calibration_reads(cap: &Capture, combine: crate::calib::CombineShading) -
     let gives_pose = cfg.ground.r.is_some() || cfg.board.is_none();
     if !(gives_pose && cfg.lights.method == LightMethod::Given) {
         r.files(cap.ground.clone());
-        if matches!(cfg.lights.method, LightMethod::Pins | LightMethod::Shading) {
+        if matches!(cfg.lights.method, LightMethod::Pins | LightMethod::Shading | LightMethod::Spheres) {
             r.files(cap.lightcal.iter().map(|i| i.path.clone()));
+            r.files(cap.spheres_image());
         }
         let on_board = cfg.board.is_some() && cfg.ground.kind == GroundKind::Board;
         let pose_given = cfg.ground.r.is_some() && cfg.ground.t.is_some();

@@ -409,3 +409,47 @@ pub fn calibrate_capture(
         size: (w as usize, h as usize),
     })
 }
+
+/// The rig's [`crate::calib::rig::LightCalibration`] of a sphere light (board frame too when
+/// there is a board pose).
+pub fn light_calibration(
+    name: &str,
+    sl: &SphereLight,
+    cam_from_board: Option<&Pose>,
+) -> crate::calib::rig::LightCalibration {
+    use crate::rig::Light;
+    let (light, board) = match (sl.position_cam, sl.direction_cam) {
+        (Some(p), _) => (
+            Light::Point { position: p },
+            cam_from_board.map(|g| g.inverse_transform_point(&Point3::from(p)).coords),
+        ),
+        (None, d) => {
+            let d = d.unwrap_or([0.0, 0.0, -1.0]);
+            (
+                Light::Directional { direction: d },
+                cam_from_board.map(|g| g.inverse_transform_vector(&d.into())),
+            )
+        }
+    };
+    let cov_board = match (sl.cov_cam, cam_from_board) {
+        (Some(c), Some(g)) => {
+            let r = g.rotation.to_rotation_matrix().into_inner();
+            let c = nalgebra::Matrix3::from(c).transpose();
+            Some(r.transpose() * c * r)
+        }
+        _ => None,
+    };
+    let rms = sl.hits.iter().map(|h| (h.residual_px / h.highlight.sigma_px).powi(2)).sum::<f64>()
+        / sl.hits.len().max(1) as f64;
+    crate::calib::rig::LightCalibration {
+        name: name.to_string(),
+        light,
+        board,
+        sigma: sl.sigma,
+        method: crate::capture::config::LightMethod::Spheres,
+        residual: rms.sqrt(),
+        shadows: Vec::new(),
+        cov_board,
+        with_shading: false,
+    }
+}
