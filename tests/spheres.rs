@@ -158,3 +158,32 @@ fn bad_inputs_are_told() {
     let cal = run(&one, both).unwrap();
     assert!(cal.warnings.iter().any(|w| w.contains("two equally strong highlights")), "{:?}", cal.warnings);
 }
+
+#[test]
+fn sphere_tables_are_checked_with_the_file_and_the_reason() {
+    use umbra::capture::config::CaptureConfig;
+    let path = std::path::Path::new("cap/capture.toml");
+    let parse = |t: &str| CaptureConfig::parse(t, path).map_err(|e| e.to_string());
+    let head = "[lights]\nkind = \"directional\"\nmethod = \"spheres\"\n[ground]\nkind = \"none\"\n";
+    // Board-less directional spheres need no camera.
+    let ok = parse(&format!("{head}[[lights.spheres]]\n")).unwrap();
+    assert_eq!(ok.lights.spheres.len(), 1);
+    let e = parse(head).unwrap_err();
+    assert!(e.contains("capture.toml") && e.contains("at least one [[lights.spheres]]"), "{e}");
+    let e = parse(&format!("{head}[[lights.spheres]]\ncentre_px = [10.0, 20.0]\n")).unwrap_err();
+    assert!(e.contains("centre_px and radius_px must be given together"), "{e}");
+    let e = parse(&format!("{head}[[lights.spheres]]\nradius_m = -1.0\n")).unwrap_err();
+    assert!(e.contains("must be positive"), "{e}");
+    let e = parse(&format!("{head}[[lights.spheres]]\nradius_m = 0.02\nat = [0.1, 0.1]\n")).unwrap_err();
+    assert!(e.contains("`at` is a board point"), "{e}");
+    let point = "[lights]\nkind = \"point\"\nmethod = \"spheres\"\n[ground]\nkind = \"none\"\n[[lights.spheres]]\nradius_m = 0.02\n";
+    let e = parse(point).unwrap_err();
+    assert!(e.contains("[board] is missing"), "{e}");
+    let cam = "[camera]\nwidth = 8\nheight = 8\nfx = 8.0\nfy = 8.0\ncx = 3.5\ncy = 3.5\n";
+    let e = parse(&format!("{cam}{point}")).unwrap_err();
+    assert!(e.contains("two or more [[lights.spheres]]"), "{e}");
+    let e =
+        parse("[lights]\nmethod = \"given\"\ndirections = []\nkind = \"directional\"\n[[lights.spheres]]\n")
+            .unwrap_err();
+    assert!(e.contains("spheres need method = \"spheres\"") || e.contains("[board]"), "{e}");
+}
