@@ -171,7 +171,8 @@ pub struct ReconConfig {
     /// scenes and normals within 0.35 deg of the best on all.
     #[serde(default = "default_w_shading")]
     pub w_shading: f32,
-    /// Pixels in each step's shading batch (each traces one shadow ray per light).
+    /// Pixels in each step's shading batch (each traces one shadow ray per light). More
+    /// steps buy more per second than more pixels (`docs/recon.md`, more shading work).
     #[serde(default = "default_shading_pixels")]
     pub shading_pixels: usize,
     /// Cauchy scale of the shading fit's reweighting, on the relative residual (0: none).
@@ -236,7 +237,9 @@ impl Default for ReconConfig {
     fn default() -> Self {
         Self {
             levels: vec![48, 96],
-            steps: vec![150, 150],
+            // The second level's 300 steps (150 before) are the shading term's: chosen on the
+            // ground-plane scenes of docs/recon.md and timed on fixtures/chair.
+            steps: vec![150, 300],
             batch: 16384,
             lr_voxels: 0.15,
             sharpness_voxels: (3.0, 8.0),
