@@ -133,18 +133,6 @@ pub fn find_highlights(img: &[f32], w: usize, h: usize, o: &Outline) -> Result<V
 mod tests {
     use super::*;
 
-    fn outline(c: [f64; 2], r: f64) -> Outline {
-        Outline {
-            centre_px: c,
-            radius_px: r,
-            sigma_centre_px: 0.0,
-            sigma_radius_px: 0.0,
-            rms_px: 0.0,
-            edge_points: 0,
-            detected: false,
-        }
-    }
-
     /// A Gaussian blob of peak `a` and sigma `s` at `c`, clipped at 1, on a dim sphere.
     fn blob(img: &mut [f32], w: usize, c: [f64; 2], a: f64, s: f64) {
         for (i, v) in img.iter_mut().enumerate() {
@@ -159,7 +147,7 @@ mod tests {
         let mut img = vec![0.02f32; w * h];
         // Peak 5: clipped over a radius of about 3.6 px, bloom beyond.
         blob(&mut img, w, [41.37, 55.81], 5.0, 2.0);
-        let hs = find_highlights(&img, w, h, &outline([50.0, 50.0], 40.0)).unwrap();
+        let hs = find_highlights(&img, w, h, &Outline::given([50.0, 50.0], 40.0)).unwrap();
         assert_eq!(hs.len(), 1);
         // Measured error 0.02 px (the clipped core alone: 0.19 px, its pixels quantise it).
         assert!((hs[0].pos_px[0] - 41.37).abs() < 0.1 && (hs[0].pos_px[1] - 55.81).abs() < 0.1, "{hs:?}");
@@ -169,7 +157,7 @@ mod tests {
     #[test]
     fn no_highlight_and_two_equal_ones_are_told() {
         let (w, h) = (100, 100);
-        let o = outline([50.0, 50.0], 40.0);
+        let o = Outline::given([50.0, 50.0], 40.0);
         let img = vec![0.03f32; w * h];
         let e = find_highlights(&img, w, h, &o).unwrap_err();
         assert!(e.to_string().contains("no highlight"));

@@ -135,15 +135,7 @@ fn outlines(inp: &SpheresInput) -> Result<Vec<Outline>, CalibError> {
     inp.specs
         .iter()
         .map(|s| match (s.centre_px, s.radius_px) {
-            (Some(c), Some(r)) => Ok(Outline {
-                centre_px: c,
-                radius_px: r,
-                sigma_centre_px: 0.0,
-                sigma_radius_px: 0.0,
-                rms_px: 0.0,
-                edge_points: 0,
-                detected: false,
-            }),
+            (Some(c), Some(r)) => Ok(Outline::given(c, r)),
             _ => detected.next().ok_or_else(|| CalibError::Underdetermined("sphere outline missing".into())),
         })
         .collect()

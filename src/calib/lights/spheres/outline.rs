@@ -37,6 +37,22 @@ pub struct Outline {
     pub detected: bool,
 }
 
+impl Outline {
+    /// An outline given in `capture.toml` (`centre_px`, `radius_px`): exact as far as umbra
+    /// knows, so no sigma and no edge points.
+    pub fn given(centre_px: [f64; 2], radius_px: f64) -> Self {
+        Self {
+            centre_px,
+            radius_px,
+            sigma_centre_px: 0.0,
+            sigma_radius_px: 0.0,
+            rms_px: 0.0,
+            edge_points: 0,
+            detected: false,
+        }
+    }
+}
+
 /// The fewest pixels a blob needs to count as a sphere (a disc of radius 4 px).
 const MIN_SPHERE_PIXELS: usize = 50;
 /// Gauss-Newton iterations of the circle fit (the algebraic start is within a fraction of a
