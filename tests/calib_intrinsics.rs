@@ -1,5 +1,8 @@
 //! Calibration on real photos, rendered photos and synthetic corners; camera file round trips.
 
+mod common;
+
+use common::grey_photos;
 use nalgebra::{Point3, Vector2};
 use umbra::calib::export::{
     parse_colmap, parse_mrcal, read_colmap, read_mrcal, write_colmap, write_mrcal, CameraJson,
@@ -7,29 +10,9 @@ use umbra::calib::export::{
 use umbra::calib::intrinsics::projection_differences;
 use umbra::calib::synthetic::synthetic_views;
 use umbra::calib::{calibrate, calibrate_from_corners, CalibOptions, IntrinsicsReport, K3Mode};
-use umbra::capture::config::{BoardSpec, Encoding};
-use umbra::capture::image_io::{load_linear, ImageF32};
+use umbra::capture::config::BoardSpec;
 use umbra::capture::truth::GroundTruth;
 use umbra::geom::{pose_from_rt, CameraModel};
-
-fn load_dir(dir: &str) -> Vec<(String, ImageF32)> {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(dir);
-    let mut files: Vec<_> = std::fs::read_dir(&root)
-        .expect("fixture folder")
-        .map(|e| e.expect("dir entry").path())
-        .filter(|p| p.extension().is_some_and(|e| e == "jpg" || e == "png"))
-        .collect();
-    files.sort();
-    files
-        .iter()
-        .map(|f| {
-            (
-                f.file_name().unwrap().to_string_lossy().into_owned(),
-                load_linear(f, Encoding::Srgb).unwrap().to_grey(),
-            )
-        })
-        .collect()
-}
 
 /// Pixels of the image cells (16 x 16) that the used corners of the report cover.
 fn covered_pixels(r: &IntrinsicsReport, views: &[Vec<Vector2<f64>>]) -> Vec<Vector2<f64>> {
@@ -48,7 +31,7 @@ fn covered_pixels(r: &IntrinsicsReport, views: &[Vec<Vector2<f64>>]) -> Vec<Vect
 
 #[test]
 fn opencv_left_photos_match_opencv_and_mrcal() {
-    let images = load_dir("fixtures/opencv-left");
+    let images = grey_photos("fixtures/opencv-left");
     assert_eq!(images.len(), 13);
     let board = BoardSpec { inner_corners: [9, 6], square: 0.025 };
     let r = calibrate(&images, &board, &CalibOptions::default()).unwrap();
@@ -84,7 +67,7 @@ fn opencv_left_photos_match_opencv_and_mrcal() {
 
 #[test]
 fn rig_chair_renders_recover_the_true_camera() {
-    let images = load_dir("fixtures/rig-chair-calib/calib");
+    let images = grey_photos("fixtures/rig-chair-calib/calib");
     assert_eq!(images.len(), 12);
     let truth: GroundTruth = serde_json::from_str(
         &std::fs::read_to_string(concat!(
@@ -209,7 +192,7 @@ fn truth_camera(dir: &str) -> (CameraModel, GroundTruth) {
 fn rig_renderer_boards_recover_a_distorted_camera() {
     // 24 calib/ photos from `umbra synth` (fixtures/README.md): 640 x 480, fx 881.25,
     // k1 -0.25 k2 0.08 p1 0.001 p2 -0.0005, 64 samples per pixel, sensor noise 1/255.
-    let images = load_dir("fixtures/synth-calib/calib");
+    let images = grey_photos("fixtures/synth-calib/calib");
     assert_eq!(images.len(), 24);
     let (cam, truth) = truth_camera("fixtures/synth-calib");
     let board = BoardSpec { inner_corners: [9, 6], square: 0.02 };

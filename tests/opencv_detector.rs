@@ -5,34 +5,19 @@
 //! opencv_detector`.
 #![cfg(feature = "opencv")]
 
+mod common;
+
+use common::grey_photos;
 use nalgebra::{Point3, Vector2};
 use umbra::calib::corners::opencv::detect_chessboard_opencv;
 use umbra::calib::{calibrate, detect_chessboard, CalibOptions, Detector};
-use umbra::capture::config::{BoardSpec, Encoding};
-use umbra::capture::image_io::{load_linear, ImageF32};
+use umbra::capture::config::BoardSpec;
 use umbra::capture::truth::GroundTruth;
 use umbra::geom::pose_from_rt;
 
-fn load_dir(dir: &str) -> Vec<(String, ImageF32)> {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(dir);
-    let mut files: Vec<_> = std::fs::read_dir(&root)
-        .expect("fixture folder")
-        .map(|e| e.expect("dir entry").path())
-        .filter(|p| p.extension().is_some_and(|e| e == "jpg" || e == "png"))
-        .collect();
-    files.sort();
-    files
-        .iter()
-        .map(|f| {
-            let name = f.file_name().unwrap().to_string_lossy().into_owned();
-            (name, load_linear(f, Encoding::Srgb).unwrap().to_grey())
-        })
-        .collect()
-}
-
 #[test]
 fn both_detectors_agree_on_the_opencv_photos() {
-    let images = load_dir("fixtures/opencv-left");
+    let images = grey_photos("fixtures/opencv-left");
     let board = BoardSpec { inner_corners: [9, 6], square: 0.025 };
     let (mut dist, mut square_ratio) = (Vec::new(), 0.0f64);
     for (name, img) in &images {
@@ -71,7 +56,7 @@ fn both_detectors_agree_on_the_opencv_photos() {
 #[test]
 fn opencv_corners_sit_on_the_true_projections() {
     // fixtures/synth-calib: 24 rendered boards, 640 x 480, k1 -0.25 (fixtures/README.md).
-    let images = load_dir("fixtures/synth-calib/calib");
+    let images = grey_photos("fixtures/synth-calib/calib");
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/synth-calib/gt/truth.json");
     let truth = GroundTruth::read(&path).unwrap();
     let cam = truth.camera();

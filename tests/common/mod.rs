@@ -8,6 +8,26 @@ pub fn fixture(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures").join(name)
 }
 
+/// The `.jpg` and `.png` photos of the folder `dir` (relative to the crate root), by name,
+/// decoded as sRGB to grey.
+pub fn grey_photos(dir: &str) -> Vec<(String, umbra::capture::image_io::ImageF32)> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join(dir);
+    let mut files: Vec<_> = std::fs::read_dir(&root)
+        .expect("fixture folder")
+        .map(|e| e.expect("dir entry").path())
+        .filter(|p| p.extension().is_some_and(|e| e == "jpg" || e == "png"))
+        .collect();
+    files.sort();
+    files
+        .iter()
+        .map(|f| {
+            let name = f.file_name().unwrap().to_string_lossy().into_owned();
+            let img = umbra::capture::image_io::load_linear(f, umbra::capture::config::Encoding::Srgb);
+            (name, img.unwrap().to_grey())
+        })
+        .collect()
+}
+
 /// Copies `src` into `dst`, recursively, creating `dst`.
 pub fn copy_dir(src: &Path, dst: &Path) {
     std::fs::create_dir_all(dst).unwrap();
