@@ -1,6 +1,7 @@
-//! Operations on rasters: binary images (row-major `w * h`, 4-connectivity) and dense
-//! 3-D grids (x fastest). Otsu's threshold of a histogram, removal of small connected regions,
-//! square dilation, hole filling, shadow-edge bands, and exact Euclidean distance transforms.
+//! Operations on rasters: binary images (row-major `w * h`, 4-connectivity unless a name
+//! says 8) and dense 3-D grids (x fastest). Otsu's threshold of a histogram, connected
+//! regions (listed, or the small ones removed), square dilation, hole filling, shadow-edge
+//! bands, and exact Euclidean distance transforms.
 //!
 //! Nothing here knows what the pixels mean; the stages (masks, silhouette, carving, evaluation)
 //! give them their meaning.
@@ -89,6 +90,39 @@ pub(crate) fn remove_regions(label: &mut [bool], w: usize, h: usize, min_px: usi
             }
         }
     }
+}
+
+/// Connected components (8-neighbours) of the pixels where `inside` holds, largest first;
+/// each a list of pixel indices.
+pub(crate) fn components8(w: usize, h: usize, inside: impl Fn(usize) -> bool) -> Vec<Vec<usize>> {
+    let mut seen = vec![false; w * h];
+    let mut out = Vec::new();
+    for start in 0..w * h {
+        if seen[start] || !inside(start) {
+            continue;
+        }
+        seen[start] = true;
+        let mut comp = vec![start];
+        let mut k = 0;
+        while k < comp.len() {
+            let (x, y) = ((comp[k] % w) as i64, (comp[k] / w) as i64);
+            k += 1;
+            for (dx, dy) in [(-1, -1), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)] {
+                let (nx, ny) = (x + dx, y + dy);
+                if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                    continue;
+                }
+                let j = ny as usize * w + nx as usize;
+                if !seen[j] && inside(j) {
+                    seen[j] = true;
+                    comp.push(j);
+                }
+            }
+        }
+        out.push(comp);
+    }
+    out.sort_by_key(|c| std::cmp::Reverse(c.len()));
+    out
 }
 
 /// Square dilation by `r` pixels (separable: rows, then columns).

@@ -14,7 +14,8 @@
 //! The sigma of a position is the standard error of the centroid, `sqrt(var / n)` (`var` the
 //! mean of the two axes' pixel variances, `n` pixels), floored at [`SIGMA_FLOOR_PX`].
 
-use super::outline::{components, Outline};
+use super::outline::Outline;
+use crate::raster::components8;
 
 /// One bright blob on a sphere.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -98,7 +99,7 @@ pub fn find_highlights(img: &[f32], w: usize, h: usize, o: &Outline) -> Result<V
         let (x, y) = (i % w, i / w);
         x >= x0 && x <= x1 && y >= y0 && y <= y1 && in_disc(i) && img[i] >= t
     };
-    let mut out: Vec<Highlight> = components(w, h, inside)
+    let mut out: Vec<Highlight> = components8(w, h, inside)
         .into_iter()
         .map(|comp| {
             let weight = |v: f32| (v.min(SATURATED) - t).max(1e-6) as f64;

@@ -18,6 +18,8 @@
 
 use nalgebra::{Matrix3, Vector2, Vector3};
 
+use crate::raster::components8;
+
 /// A sphere's outline in the image, pixels (pixel centres at integers).
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct Outline {
@@ -111,39 +113,6 @@ fn mid_level(img: &[f32], split: f32) -> f32 {
         return split;
     }
     (0.5 * (lo / nlo as f64 + hi / nhi as f64)) as f32
-}
-
-/// Connected components (8-neighbours) of the pixels where `inside` holds, largest first;
-/// each a list of pixel indices.
-pub(crate) fn components(w: usize, h: usize, inside: impl Fn(usize) -> bool) -> Vec<Vec<usize>> {
-    let mut seen = vec![false; w * h];
-    let mut out = Vec::new();
-    for start in 0..w * h {
-        if seen[start] || !inside(start) {
-            continue;
-        }
-        seen[start] = true;
-        let mut comp = vec![start];
-        let mut k = 0;
-        while k < comp.len() {
-            let (x, y) = ((comp[k] % w) as i64, (comp[k] / w) as i64);
-            k += 1;
-            for (dx, dy) in [(-1, -1), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)] {
-                let (nx, ny) = (x + dx, y + dy);
-                if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
-                    continue;
-                }
-                let j = ny as usize * w + nx as usize;
-                if !seen[j] && inside(j) {
-                    seen[j] = true;
-                    comp.push(j);
-                }
-            }
-        }
-        out.push(comp);
-    }
-    out.sort_by_key(|c| std::cmp::Reverse(c.len()));
-    out
 }
 
 /// A blob that touches the image border: its outline is cut, so the sphere is out of frame.
@@ -269,7 +238,7 @@ impl std::fmt::Display for OutlineError {
 pub fn detect_outlines(img: &[f32], w: usize, h: usize, wanted: usize) -> Result<Vec<Outline>, OutlineError> {
     let t = mid_level(img, otsu_threshold(img));
     let comps: Vec<Vec<usize>> =
-        components(w, h, |i| img[i] >= t).into_iter().filter(|c| c.len() >= MIN_SPHERE_PIXELS).collect();
+        components8(w, h, |i| img[i] >= t).into_iter().filter(|c| c.len() >= MIN_SPHERE_PIXELS).collect();
     if comps.len() < wanted {
         return Err(OutlineError::TooFew { found: comps.len(), wanted });
     }
