@@ -82,8 +82,8 @@ fn directional_lights_from_two_rendered_balls_within_half_a_degree() {
             worst = worst.max(d.angle(t).to_degrees());
             assert_eq!(l.hits.len(), 2);
         }
-        // Measured worst 0.29 deg over the twelve lights (each ball alone: up to 0.41 deg,
-        // the blob's centroid is not quite the image of the lamp's centre); the bar is the
+        // Measured worst 0.12 deg over the twelve lights (0.29 deg when the centroid was taken
+        // over the blob alone, without its ring of partly lit neighbours); the bar is the
         // issue's 0.5 deg.
         assert!(worst < 0.5, "worst {worst} deg");
         assert!(cal.warnings.is_empty(), "{:?}", cal.warnings);
@@ -120,10 +120,10 @@ fn point_lights_from_two_rendered_balls() {
     rel.sort_by(f64::total_cmp);
     let (median, worst) = (rel[rel.len() / 2], rel[rel.len() - 1]);
     eprintln!("point median {:.3} % worst {:.3} %", 100.0 * median, 100.0 * worst);
-    // Measured median 0.90 %, worst 3.53 % of the distance (lamps 0.3-0.6 m from the balls,
-    // 15 mm lamp radius). The bars are 1 % and 3 %: the median meets it, the worst
-    // does not yet, so the worst is held at 4 % to catch regressions.
-    assert!(median < 0.01 && worst < 0.04, "median {median} worst {worst}");
+    // Measured median 0.81 %, worst 2.51 % of the distance (lamps 0.3-0.6 m from the balls,
+    // 15 mm lamp radius; the highlight's centroid over the blob and its ring of neighbours).
+    // The bars, 1 % and 3 %, leave 0.2 and 0.5 points of margin.
+    assert!(median < 0.01 && worst < 0.03, "median {median} worst {worst}");
 }
 
 #[test]

@@ -49,6 +49,8 @@ pub struct Calibration {
     /// uncertainty in metres (point lights) or the direction uncertainty in radians
     /// (directional); `None` where the light was given or taken from the truth.
     pub light_sigma: Vec<Option<f64>>,
+    /// Outlines, highlights and residuals of `method = "spheres"`.
+    pub spheres: Option<super::lights::spheres::SpheresReport>,
 }
 
 /// What [`build_rig`] builds the rig from.
@@ -121,6 +123,7 @@ fn from_capture(
                         .iter()
                         .map(|l| (l.method != LightMethod::Given).then_some(l.sigma))
                         .collect(),
+                    spheres: rc.spheres.clone(),
                 };
                 return Ok((c, Some(rc)));
             }
@@ -245,6 +248,7 @@ fn from_capture(
         sources,
         warnings,
         light_sigma: Vec::new(),
+        spheres: None,
     };
     Ok((c, None))
 }
@@ -267,6 +271,7 @@ fn from_truth(cap: &Capture) -> Result<Calibration, CalibError> {
         sources: CalibSources { camera: truth.clone(), ground: truth.clone(), lights: truth },
         warnings: Vec::new(),
         light_sigma: Vec::new(),
+        spheres: None,
     })
 }
 

@@ -31,6 +31,7 @@ pub mod lights;
 pub(crate) mod lm;
 pub mod report;
 pub mod rig;
+mod rig_pins;
 pub mod shading;
 pub mod synthetic;
 pub mod views;

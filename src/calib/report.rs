@@ -120,6 +120,10 @@ pub fn write_pictures(cal: &RigCalibration, cap: &Capture, out: &Path) -> Result
     let Some(g) = &cal.ground else { return Ok(()) };
     let pins = &cap.config.lights.pins;
     for (i, l) in cal.lights.iter().enumerate() {
+        // A sphere light has its own picture (write_spheres_picture).
+        if l.method == crate::capture::config::LightMethod::Spheres {
+            continue;
+        }
         let Some(src) = cap.lightcal.get(i).or(cap.lights.get(i)) else { continue };
         let img = cap.load_grey(&src.path).map_err(|e| file_err(&src.path, e))?;
         let mut can = Canvas::from_grey(&img.data, img.width as usize, img.height as usize);
@@ -160,6 +164,85 @@ pub fn write_pictures(cal: &RigCalibration, cap: &Capture, out: &Path) -> Result
         can.write(&p)?;
     }
     Ok(())
+}
+
+/// Side of one sphere's tile in `calib/spheres.png`, pixels.
+const SPHERE_TILE_PX: usize = 96;
+/// Tiles per row of `calib/spheres.png`.
+const SPHERE_TILES_PER_ROW: usize = 8;
+
+/// Name of the spheres picture under `OUT/calib/`.
+pub const SPHERES_PICTURE: &str = "spheres.png";
+
+/// Writes `out/calib/spheres.png`: one tile per light and sphere (lights in order, left to
+/// right then top to bottom, each light's spheres side by side), each the photo around the
+/// sphere magnified to [`SPHERE_TILE_PX`], with the outline (green), the highlight taken (red
+/// cross) and the highlight the solved light predicts (cyan ring). Returns the file's name
+/// under `out`.
+pub fn write_spheres_picture(
+    report: &crate::calib::lights::spheres::SpheresReport,
+    cap: &Capture,
+    out: &Path,
+) -> Result<String, CalibError> {
+    let n_spheres = report.outlines.len().max(1);
+    let tiles = report.lights.len() * n_spheres;
+    let per_row = (SPHERE_TILES_PER_ROW / n_spheres).max(1) * n_spheres;
+    let rows = tiles.div_ceil(per_row).max(1);
+    let t = SPHERE_TILE_PX;
+    let mut can = Canvas { w: per_row.min(tiles.max(1)) * t, h: rows * t, rgb: Vec::new() };
+    can.rgb = vec![40; can.w * can.h * 3];
+    for (i, light) in report.lights.iter().enumerate() {
+        let src = cap.root.join(&light.photo);
+        let img = cap.load_grey(&src).map_err(|e| file_err(&src, e))?;
+        let (w, h) = (img.width as usize, img.height as usize);
+        for (k, o) in report.outlines.iter().enumerate() {
+            let tile = i * n_spheres + k;
+            let (tx, ty) = ((tile % per_row) * t, (tile / per_row) * t);
+            // Tile pixel (u, v) shows photo point c + (u - t/2, v - t/2) * scale.
+            let half = o.radius_px * 1.15;
+            let scale = 2.0 * half / t as f64;
+            let to_tile = |p: [f64; 2]| {
+                Vector2::new(
+                    tx as f64 + (p[0] - o.centre_px[0]) / scale + t as f64 / 2.0,
+                    ty as f64 + (p[1] - o.centre_px[1]) / scale + t as f64 / 2.0,
+                )
+            };
+            for v in 0..t {
+                for u in 0..t {
+                    let x = (o.centre_px[0] + (u as f64 + 0.5 - t as f64 / 2.0) * scale).round();
+                    let y = (o.centre_px[1] + (v as f64 + 0.5 - t as f64 / 2.0) * scale).round();
+                    if x < 0.0 || y < 0.0 || x as usize >= w || y as usize >= h {
+                        continue;
+                    }
+                    let g = img.data[y as usize * w + x as usize].clamp(0.0, 1.0);
+                    let s = (linear_to_srgb(g) * 255.0).round() as u8;
+                    let j = ((ty + v) * can.w + tx + u) * 3;
+                    can.rgb[j..j + 3].copy_from_slice(&[s, s, s]);
+                }
+            }
+            let r_tile = o.radius_px / scale;
+            let c_tile = to_tile(o.centre_px);
+            let steps = (r_tile * 8.0).ceil() as usize;
+            for q in 0..steps {
+                let a = q as f64 / steps as f64 * std::f64::consts::TAU;
+                can.dot(c_tile + Vector2::new(a.cos(), a.sin()) * r_tile, [0, 220, 0]);
+            }
+            for hit in light.hits.iter().filter(|h| h.sphere == k) {
+                if let Some(p) = hit.predicted_px {
+                    let c = to_tile(p);
+                    for q in 0..24 {
+                        let a = q as f64 / 24.0 * std::f64::consts::TAU;
+                        can.dot(c + Vector2::new(a.cos(), a.sin()) * 5.0, [0, 220, 255]);
+                    }
+                }
+                can.cross(to_tile(hit.highlight.pos_px), 3.0, [255, 40, 40]);
+            }
+        }
+    }
+    std::fs::create_dir_all(out.join("calib")).map_err(|e| file_err(out, e))?;
+    let p = out.join("calib").join(SPHERES_PICTURE);
+    can.write(&p)?;
+    Ok(format!("calib/{SPHERES_PICTURE}"))
 }
 
 /// An 8-bit RGB picture to draw on.

@@ -15,7 +15,7 @@ use crate::rig::{Bound, Ground, Light, Rig};
 
 use super::ground::{board_pose, plane_of, GroundPose};
 use super::intrinsics::board_points;
-use super::lights::{calibrate_pin_light, ratio_image, PinLight, PinShadow};
+use super::lights::PinShadow;
 use super::{CalibError, CalibOptions, DetectOptions, IntrinsicsReport};
 
 /// Settings of [`calibrate_rig`].
@@ -110,14 +110,16 @@ pub struct RigCalibration {
     pub rig: Rig,
     /// Inputs that were present but not used, and similar remarks.
     pub notes: Vec<String>,
+    /// Outlines, highlights and residuals of `method = "spheres"`.
+    pub spheres: Option<super::lights::spheres::SpheresReport>,
 }
 
-fn note(notes: &mut Vec<String>, msg: String) {
+pub(super) fn note(notes: &mut Vec<String>, msg: String) {
     tracing::info!("{msg}");
     notes.push(msg);
 }
 
-fn cap_err(e: crate::capture::CaptureError) -> CalibError {
+pub(super) fn cap_err(e: crate::capture::CaptureError) -> CalibError {
     CalibError::BadImage(e.to_string())
 }
 
@@ -159,7 +161,8 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
     }
     let has_board = cfg.board.is_some() && cfg.ground.kind == GroundKind::Board;
     // Fixed-view images decoded once, in parallel.
-    let need_lightcal = matches!(cfg.lights.method, LightMethod::Pins | LightMethod::Shading);
+    let need_lightcal = matches!(cfg.lights.method, LightMethod::Pins | LightMethod::Shading)
+        || (cfg.lights.method == LightMethod::Spheres && !cfg.lights.pins.is_empty() && has_board);
     let ground_img = cap.ground.as_ref().map(|p| cap.load_grey(p).map_err(cap_err)).transpose()?;
     let lightcal: Vec<Vec<f32>> = if need_lightcal {
         cap.lightcal
@@ -243,6 +246,7 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
     // Lights.
     let l = &cfg.lights;
     let mut lights = Vec::with_capacity(cap.lights.len());
+    let mut spheres = None;
     match l.method {
         LightMethod::Given => {
             let to_cam = |light: Light| -> Result<Light, CalibError> {
@@ -304,95 +308,8 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
             let g = ground
                 .as_ref()
                 .ok_or_else(|| CalibError::Underdetermined("pins need the board pose".into()))?;
-            if l.pins.is_empty() {
-                return Err(CalibError::BadBoard("[lights] method = \"pins\" but no [[lights.pins]]".into()));
-            }
-            if lightcal.len() != cap.lights.len() {
-                return Err(CalibError::Underdetermined("[lights] method = \"pins\" needs lightcal/".into()));
-            }
-            let dark =
-                cap.dark.as_ref().map(|p| cap.load_grey(p).map(|g| g.data).map_err(cap_err)).transpose()?;
-            let reference: Vec<f32> = match &ground_img {
-                Some(gi) => gi.data.clone(),
-                None => {
-                    let mut mx = vec![0f32; w * h];
-                    for im in &lightcal {
-                        for (m, v) in mx.iter_mut().zip(im) {
-                            *m = m.max(*v);
-                        }
-                    }
-                    mx
-                }
-            };
-            let board_centre = cfg.board.as_ref().map_or(Vector3::zeros(), board_centre_of);
-            let solved: Vec<Result<(LightCalibration, Vec<String>), String>> = cap
-                .lights
-                .par_iter()
-                .zip(lightcal.par_iter())
-                .zip(cap.lightcal.par_iter())
-                .map(|((im, lc), lc_im)| {
-                    let q = ratio_image(lc, &reference, dark.as_deref(), w, h);
-                    let pl = calibrate_pin_light(l.kind, &camera, &g.cam_from_board, &q, &l.pins)
-                        .map_err(|e| format!("{}: {e}", lc_im.path.display()))?;
-                    let (light, sigma) = match l.kind {
-                        LightKind::Point => (
-                            Light::Point { position: pl.board.into() }.transformed(&g.cam_from_board),
-                            pl.cov_board.trace().max(0.0).sqrt(),
-                        ),
-                        LightKind::Directional => (
-                            Light::Directional { direction: pl.board.into() }.transformed(&g.cam_from_board),
-                            pl.cov_board.trace().max(0.0).sqrt(),
-                        ),
-                    };
-                    let range_note = range_unobservable(l.kind, &pl, board_centre);
-                    let warnings: Vec<String> = pl.warning.iter().cloned().chain(range_note).collect();
-                    let lc = LightCalibration {
-                        name: im.name.clone(),
-                        light,
-                        board: Some(pl.board),
-                        sigma,
-                        method: LightMethod::Pins,
-                        residual: pl.residual,
-                        shadows: pl.shadows,
-                        cov_board: Some(pl.cov_board),
-                        with_shading: false,
-                    };
-                    Ok((lc, warnings))
-                })
-                .collect();
-            // Every light is tried; the ones that fail are named together, with their reasons.
-            let mut failed = Vec::new();
-            for (s, lc_im) in solved.into_iter().zip(&cap.lightcal) {
-                match s {
-                    Ok((lc, warnings)) => {
-                        for w in warnings {
-                            note(&mut notes, format!("{}: {w}", lc_im.path.display()));
-                        }
-                        if lc.shadows.len() < l.pins.len() {
-                            let seen: Vec<usize> = lc.shadows.iter().map(|s| s.pin).collect();
-                            note(
-                                &mut notes,
-                                format!(
-                                    "{}: {} of {} pin shadows used (pins {seen:?})",
-                                    lc_im.path.display(),
-                                    lc.shadows.len(),
-                                    l.pins.len()
-                                ),
-                            );
-                        }
-                        lights.push(lc);
-                    }
-                    Err(e) => failed.push(e),
-                }
-            }
-            if !failed.is_empty() {
-                return Err(CalibError::Solve(format!(
-                    "{} of {} pin lights could not be calibrated: {}",
-                    failed.len(),
-                    cap.lights.len(),
-                    failed.join("; ")
-                )));
-            }
+            lights =
+                super::rig_pins::pin_lights(cap, &camera, g, &lightcal, ground_img.as_ref(), &mut notes)?;
         }
         LightMethod::Shading => {
             let (Some(g), Some(board)) = (ground.as_ref(), cfg.board.as_ref()) else {
@@ -425,11 +342,44 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
         LightMethod::Spheres => {
             let pose = ground.as_ref().map(|g| &g.cam_from_board);
             let sc = super::lights::spheres::calibrate_capture(cap, Some(&camera), pose)?;
+            spheres = Some(sc.report(&cap.root));
             for w in &sc.warnings {
                 note(&mut notes, w.clone());
             }
             for (im, sl) in cap.lights.iter().zip(&sc.lights) {
                 lights.push(super::lights::spheres::light_calibration(&im.name, sl, pose));
+            }
+            if let (false, Some(g)) = (l.pins.is_empty(), ground.as_ref()) {
+                match super::rig_pins::pin_lights(cap, &camera, g, &lightcal, ground_img.as_ref(), &mut notes)
+                {
+                    Ok(mut pins) => {
+                        // The pins as `method = "pins"` has them: weak ones combined with
+                        // their shading fit first.
+                        if let (LightKind::Point, Some(board)) = (l.kind, cfg.board.as_ref()) {
+                            if let Some(fits) =
+                                shading_cross_check(cap, &camera, g, board, &opts.shading, &pins, &mut notes)
+                            {
+                                let mode = opts.combine_shading;
+                                combine_weak_pin_lights(
+                                    mode,
+                                    &mut pins,
+                                    &fits,
+                                    &l.pins,
+                                    &g.cam_from_board,
+                                    board,
+                                    &mut notes,
+                                );
+                            }
+                        }
+                        super::lights::spheres::combine::combine_with_pins(
+                            &mut lights,
+                            &pins,
+                            &g.cam_from_board,
+                            &mut notes,
+                        );
+                    }
+                    Err(e) => note(&mut notes, format!("[[lights.pins]] not combined with the spheres: {e}")),
+                }
             }
         }
     }
@@ -451,39 +401,16 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
         lights: lights.iter().map(|l| l.light).collect(),
         bound: cfg.object.as_ref().map(|o| Bound { center: o.center, radius: o.radius }),
     };
-    Ok(RigCalibration { camera, intrinsics, ground, ground_source, lights, rig, notes })
+    Ok(RigCalibration { camera, intrinsics, ground, ground_source, lights, rig, notes, spheres })
 }
 
 /// Centre of the board's inner corners, board frame.
-fn board_centre_of(board: &crate::capture::config::BoardSpec) -> Vector3<f64> {
+pub(super) fn board_centre_of(board: &crate::capture::config::BoardSpec) -> Vector3<f64> {
     Vector3::new(
         (board.inner_corners[0] as f64 - 1.0) * board.square / 2.0,
         (board.inner_corners[1] as f64 - 1.0) * board.square / 2.0,
         0.0,
     )
-}
-
-/// Sigma of a pin light's distance from the board centre, as a share of that distance, above
-/// which the distance counts as not observed: far lights cast nearly parallel shadows, whose
-/// meeting point (the light's foot) then runs off along them.
-const RANGE_UNOBSERVED: f64 = 0.25;
-
-/// A warning when a point light's distance is not observed by its pin shadows.
-fn range_unobservable(kind: LightKind, pl: &PinLight, centre: Vector3<f64>) -> Option<String> {
-    if kind != LightKind::Point {
-        return None;
-    }
-    let ray = pl.board - centre;
-    let dist = ray.norm();
-    let u = ray.try_normalize(1e-12)?;
-    let sigma = (u.transpose() * pl.cov_board * u)[(0, 0)].max(0.0).sqrt();
-    (sigma > RANGE_UNOBSERVED * dist).then(|| {
-        format!(
-            "light distance not observed by the pins (sigma {:.0} % of its {dist:.2} m): nearly \
-             parallel shadows; use the light as a direction, or calibrate it closer",
-            100.0 * sigma / dist
-        )
-    })
 }
 
 /// Notes how far the shading fit of each light lies from its pin fit, as a share of the
@@ -543,7 +470,7 @@ pub const WEAK_PIN_SHARE: f64 = 0.015;
 const SHADING_SCALE_SHARE: f64 = 0.01;
 /// Squared Mahalanobis distance between the pin and shading fits (3 degrees of freedom, 99 %)
 /// above which they disagree and the pin fit is kept alone.
-const COMBINE_CHI2: f64 = 11.34;
+pub(super) const COMBINE_CHI2: f64 = 11.34;
 
 /// Combines each weak pin light with the shading fit of the same `lightcal/` image.
 ///

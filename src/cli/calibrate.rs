@@ -237,7 +237,10 @@ fn rig(
         print_rig(cal);
     }
     pipeline::invalidate_record(out, pipeline::Stage::Calibration)?;
-    let outputs = pipeline::write_calibration(&c, out)?;
+    let mut outputs = pipeline::write_calibration(&c, out)?;
+    if let Some(r) = &c.spheres {
+        outputs.push(umbra::calib::report::write_spheres_picture(r, &cap, out)?);
+    }
     if let Some(cal) = &detail {
         umbra::calib::report::write_pictures(cal, &cap, out)?;
         if let Some(dir) = colmap {

@@ -51,6 +51,13 @@ pub struct Args {
     /// Directional lights instead of point lights.
     #[arg(long)]
     pub directional: bool,
+    /// Mirror balls on the table around the board in lightcal/ (with lightcal/spheres.png
+    /// under ambient light); capture.toml then says [lights] method = "spheres".
+    #[arg(long, default_value_t = 0)]
+    pub spheres: usize,
+    /// Radius of the mirror balls, metres.
+    #[arg(long, default_value_t = umbra::synth::DEFAULT_SPHERE_RADIUS_M)]
+    pub sphere_radius: f64,
     /// Write the true intrinsics into capture.toml.
     #[arg(long)]
     pub given_camera: bool,
@@ -225,6 +232,8 @@ pub fn run(a: Args) -> Result<()> {
         calib_occluder_px: a.calib_occluder,
         light_radius: a.light_radius,
         directional: a.directional,
+        spheres: a.spheres,
+        sphere_radius_m: a.sphere_radius,
         given_camera: a.given_camera,
         given_lights: a.given_lights,
         spp: a.spp,

@@ -353,7 +353,12 @@ pub fn run(
         let outputs = match stage {
             Stage::Calibration => {
                 let c = calibrate(&cap)?;
-                let o = write_calibration(&c, out)?;
+                let mut o = write_calibration(&c, out)?;
+                if let Some(r) = &c.spheres {
+                    let pic = crate::calib::report::write_spheres_picture(r, &cap, out)
+                        .map_err(|e| stage_err(stage, &out.join("calib"), e))?;
+                    o.push(pic);
+                }
                 ctx.calibration = Some(c);
                 o
             }

@@ -132,6 +132,11 @@ pub struct SynthOptions {
     pub texture: Texture,
     /// Weight of the object's Blinn-Phong lobe relative to its mean albedo (0: Lambertian).
     pub gloss: f64,
+    /// Mirror balls on the table in `lightcal/` (0: none); with any, `capture.toml` says
+    /// `[lights] method = "spheres"` (see [`spheres`]).
+    pub spheres: usize,
+    /// Radius of the mirror balls, metres.
+    pub sphere_radius_m: f64,
 }
 
 impl SynthOptions {
@@ -167,6 +172,8 @@ impl Default for SynthOptions {
             spp_ambient: 64,
             texture: Texture::None,
             gloss: 0.0,
+            spheres: 0,
+            sphere_radius_m: DEFAULT_SPHERE_RADIUS_M,
         }
     }
 }
@@ -189,6 +196,7 @@ const STREAM_CALIB: u64 = 20_000;
 const STREAM_DARK: u64 = 30_000;
 const STREAM_GROUND: u64 = 30_001;
 const STREAM_SCENE: u64 = 30_002;
+const STREAM_SPHERES: u64 = 30_003;
 const STREAM_LIGHT_JITTER: u64 = 40_000;
 const STREAM_CALIB_POSES: u64 = 40_001;
 const STREAM_CALIB_OCCLUDER: u64 = 40_002;
@@ -335,7 +343,15 @@ pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, Synth
         spp_side,
         &streams(STREAM_VIEW_FIXED, STREAM_LIGHTCAL),
     );
-    let cal = combine(&cal, sky_radiance);
+    let mut cal = combine(&cal, sky_radiance);
+    let balls = place_spheres(opts, &board, &view)?;
+    let mirror: Vec<spheres::MirrorBall> = balls.iter().map(|b| b.ball).collect();
+    if !mirror.is_empty() {
+        for (img, l) in cal.iter_mut().zip(&lights) {
+            let lamp = mirrored_lamp(l, &view);
+            spheres::render_balls_over(&camera, &mirror, Some(&lamp), img, (1.0 / exposure) as f32);
+        }
+    }
     let lightcal_dir = dir.join("lightcal");
     files += out.batch(
         cal.iter()
@@ -354,6 +370,12 @@ pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, Synth
         (dir.join("ground.png"), &ground[..], exposure_ground, STREAM_GROUND),
         (dir.join("scene.png"), &scene[..], exposure_ground, STREAM_SCENE),
     ])?;
+    if !mirror.is_empty() {
+        let mut ambient = ground.clone();
+        spheres::render_balls_over(&camera, &mirror, None, &mut ambient, (1.0 / exposure_ground) as f32);
+        let p = lightcal_dir.join(format!("{}.png", crate::capture::SPHERES_IMAGE_STEM));
+        files += out.batch([(p, &ambient[..], exposure_ground, STREAM_SPHERES)])?;
+    }
 
     let calib = calib_views(opts, &board, &camera);
     let calib_names = image_names(calib.len());
@@ -399,7 +421,7 @@ pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, Synth
     object.write_obj(&p).map_err(io(p.clone()))?;
 
     let bound = BoundSphere { center: [centre.x, centre.y, centre.z], radius };
-    let truth = truth_json(
+    let mut truth = truth_json(
         opts,
         &board,
         &view,
@@ -414,11 +436,22 @@ pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, Synth
         sky_radiance,
         typical_lit_white,
     );
+    if !balls.is_empty() && !opts.given_lights {
+        truth["capture_toml"]["lights_method"] = serde_json::json!("spheres");
+        truth["mirror_spheres"] = serde_json::json!(balls
+            .iter()
+            .map(|b| serde_json::json!({
+                "at_board": b.at,
+                "radius_m": b.ball.radius_m,
+                "centre_cam": [b.ball.centre_cam.x, b.ball.centre_cam.y, b.ball.centre_cam.z],
+            }))
+            .collect::<Vec<_>>());
+    }
     let p = gt_dir.join("truth.json");
     let text = serde_json::to_string_pretty(&truth).map_err(|e| SynthError::Invalid(e.to_string()))?;
     crate::io::write_atomic(&p, text.as_bytes()).map_err(io(p.clone()))?;
 
-    let cfg = capture_config(opts, &view, &bound, &pins, &lights);
+    let cfg = capture_config(opts, &view, &bound, &pins, &lights, &balls);
     let p = dir.join("capture.toml");
     let material = opts.object_material();
     let mut finish = String::new();
@@ -436,6 +469,42 @@ pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, Synth
     );
     crate::io::write_atomic(&p, text.as_bytes()).map_err(io(p.clone()))?;
     Ok(SynthSummary { files, triangles: object.triangles.len(), exposure_lights: exposure })
+}
+
+/// Radius of the mirror balls by default, metres (a 50 mm ball).
+pub const DEFAULT_SPHERE_RADIUS_M: f64 = 0.025;
+
+/// The mirror balls of `--spheres`, on the table around the paper.
+fn place_spheres(
+    o: &SynthOptions,
+    board: &BoardLayout,
+    view: &View,
+) -> Result<Vec<spheres::PlacedBall>, SynthError> {
+    if o.spheres == 0 {
+        return Ok(Vec::new());
+    }
+    spheres::place_balls(&view.camera, &view.cam_from_board, board.paper_rect(), o.spheres, o.sphere_radius_m)
+        .ok_or_else(|| {
+            SynthError::Invalid(format!(
+                "{} mirror balls of radius {} m do not fit beside the board in the {} x {} image",
+                o.spheres, o.sphere_radius_m, o.width, o.height
+            ))
+        })
+}
+
+/// The lamp a mirror ball reflects for one of the rig's lights, camera frame, at least
+/// [`spheres::MIN_LAMP_RADIUS_M`] (or [`spheres::MIN_LAMP_ANGLE_RAD`]) in size.
+fn mirrored_lamp(l: &LightSource, view: &View) -> spheres::Lamp {
+    match l {
+        LightSource::Point { pos, radius, .. } => spheres::Lamp::Point {
+            pos_cam: (view.cam_from_board * Point3::from(*pos)).coords,
+            lamp_radius_m: radius.max(spheres::MIN_LAMP_RADIUS_M),
+        },
+        LightSource::Directional { dir, angular_radius, .. } => spheres::Lamp::Directional {
+            dir_cam: view.cam_from_board.rotation * dir,
+            angular_radius_rad: angular_radius.max(spheres::MIN_LAMP_ANGLE_RAD),
+        },
+    }
 }
 
 fn check_options(o: &SynthOptions) -> Result<(), SynthError> {
@@ -474,6 +543,12 @@ fn check_options(o: &SynthOptions) -> Result<(), SynthError> {
     }
     if o.distortion.iter().any(|d| !d.is_finite()) {
         return bad("distortion coefficients must be finite".into());
+    }
+    if !(o.sphere_radius_m.is_finite() && o.sphere_radius_m > 0.0 && o.sphere_radius_m <= 0.5) {
+        return bad(format!("mirror ball radius {} m: must be in (0, 0.5]", o.sphere_radius_m));
+    }
+    if o.spheres > 16 {
+        return bad(format!("{} mirror balls: at most 16", o.spheres));
     }
     if !(o.gloss.is_finite() && o.gloss >= 0.0) {
         return bad(format!("gloss {}: must be >= 0", o.gloss));

@@ -83,6 +83,27 @@ fn sees_lamp(lamp: &Lamp, p: &Vector3<f64>, r: &Vector3<f64>) -> bool {
 pub fn render_balls(camera: &CameraModel, balls: &[MirrorBall], lamp: Option<&Lamp>) -> Vec<f32> {
     let (w, h) = (camera.width as usize, camera.height as usize);
     let mut img = vec![BACKGROUND; w * h];
+    render_balls_over(camera, balls, lamp, &mut img, 1.0);
+    for v in &mut img {
+        *v = v.min(1.0);
+    }
+    img
+}
+
+/// Draws the balls over `img` (row-major, `camera.width x camera.height`), whose values are
+/// in units where `unit` is a photo's 1.0 (the inverse of its exposure): a sample that meets a
+/// ball takes the ball's value times `unit`, one that misses keeps the pixel's own value, so
+/// the balls' edges are antialiased against the scene under them. Nothing is clipped: the
+/// photo's encoding clips. The balls are composited: they cast no shadow and nothing in the
+/// scene hides them.
+pub fn render_balls_over(
+    camera: &CameraModel,
+    balls: &[MirrorBall],
+    lamp: Option<&Lamp>,
+    img: &mut [f32],
+    unit: f32,
+) {
+    let w = camera.width as usize;
     for (i, px) in img.iter_mut().enumerate() {
         let (x, y) = ((i % w) as f64, (i / w) as f64);
         // Only pixels near a ball need their samples.
@@ -95,29 +116,136 @@ pub fn render_balls(camera: &CameraModel, balls: &[MirrorBall], lamp: Option<&La
         if !near {
             continue;
         }
+        let under = *px;
         let mut sum = 0.0f32;
         for k in 0..SAMPLES * SAMPLES {
             let su = x + ((k % SAMPLES) as f64 + 0.5) / SAMPLES as f64 - 0.5;
             let sv = y + ((k / SAMPLES) as f64 + 0.5) / SAMPLES as f64 - 0.5;
             let Some(d) = camera.pixel_ray(su, sv) else { continue };
             sum += match nearest(balls, &d) {
-                None => BACKGROUND,
-                Some((t, b)) => match lamp {
-                    None => AMBIENT_BALL,
-                    Some(l) => {
-                        let p = d * t;
-                        let n = (p - b.centre_cam) / b.radius_m;
-                        let r = d - 2.0 * d.dot(&n) * n;
-                        if sees_lamp(l, &p, &r) {
-                            LAMP_RADIANCE
-                        } else {
-                            ROOM_RADIANCE
+                None => under,
+                Some((t, b)) => {
+                    unit * match lamp {
+                        None => AMBIENT_BALL,
+                        Some(l) => {
+                            let p = d * t;
+                            let n = (p - b.centre_cam) / b.radius_m;
+                            let r = d - 2.0 * d.dot(&n) * n;
+                            if sees_lamp(l, &p, &r) {
+                                LAMP_RADIANCE
+                            } else {
+                                ROOM_RADIANCE
+                            }
                         }
                     }
-                },
+                }
             };
         }
-        *px = (sum / (SAMPLES * SAMPLES) as f32).min(1.0);
+        *px = sum / (SAMPLES * SAMPLES) as f32;
     }
-    img
+}
+
+/// Least radius of the lamp a ball mirrors, metres: a hard light (`--light-radius 0`) still
+/// shows a highlight with an extent, as a bulb of 2 cm does.
+pub const MIN_LAMP_RADIUS_M: f64 = 0.01;
+/// Least angular radius of a directional lamp a ball mirrors, radians (the sun's is 0.0047).
+pub const MIN_LAMP_ANGLE_RAD: f64 = 0.005;
+/// Gap between the paper's edge and a ball standing beside it, metres.
+const BALL_GAP_M: f64 = 0.005;
+/// Least distance, pixels, between a ball's outline and the image border.
+const BALL_BORDER_PX: f64 = 3.0;
+
+/// A ball on the table, placed by [`place_balls`].
+#[derive(Clone, Copy, Debug)]
+pub struct PlacedBall {
+    /// Where it rests, board x y, metres.
+    pub at: [f64; 2],
+    /// The ball in the camera frame.
+    pub ball: MirrorBall,
+}
+
+/// Places `count` balls of `radius_m` on the table around the paper (`paper`: x0 x1 y0 y1,
+/// board frame), where they do not cover the board's corners and the pins' shadows on the
+/// paper. Candidates lie every centimetre on a ring [`BALL_GAP_M`] outside the paper; a
+/// candidate counts when its whole outline is in the image. The first ball is the one seen
+/// largest, each next the candidate farthest from those already taken, so that two balls see
+/// a point light from points far apart. `None` when fewer than `count` fit.
+pub fn place_balls(
+    camera: &CameraModel,
+    cam_from_board: &crate::geom::Pose,
+    paper: [f64; 4],
+    count: usize,
+    radius_m: f64,
+) -> Option<Vec<PlacedBall>> {
+    let [x0, x1, y0, y1] = paper;
+    let off = radius_m + BALL_GAP_M;
+    let (ax, bx, ay, by) = (x0 - off, x1 + off, y0 - off, y1 + off);
+    let mut ring = Vec::new();
+    let steps = |a: f64, b: f64| ((b - a) / 0.01).ceil().max(1.0) as usize;
+    let (nx, ny) = (steps(ax, bx), steps(ay, by));
+    for k in 0..=nx {
+        let x = ax + (bx - ax) * k as f64 / nx as f64;
+        ring.push([x, ay]);
+        ring.push([x, by]);
+    }
+    for k in 1..ny {
+        let y = ay + (by - ay) * k as f64 / ny as f64;
+        ring.push([ax, y]);
+        ring.push([bx, y]);
+    }
+    // Image radius of each candidate that fits, pixels.
+    let fits: Vec<(PlacedBall, f64)> = ring
+        .into_iter()
+        .filter_map(|at| {
+            let c = cam_from_board * nalgebra::Point3::new(at[0], at[1], radius_m);
+            let ball = MirrorBall { centre_cam: c.coords, radius_m };
+            let r_px = outline_inside(camera, &ball)?;
+            Some((PlacedBall { at, ball }, r_px))
+        })
+        .collect();
+    let first = fits.iter().max_by(|a, b| a.1.total_cmp(&b.1))?.0;
+    let mut taken = vec![first];
+    while taken.len() < count {
+        let dist = |p: &PlacedBall| {
+            taken
+                .iter()
+                .map(|t| ((p.at[0] - t.at[0]).powi(2) + (p.at[1] - t.at[1]).powi(2)).sqrt())
+                .fold(f64::INFINITY, f64::min)
+        };
+        let (next, d) = fits.iter().map(|(p, _)| (*p, dist(p))).max_by(|a, b| a.1.total_cmp(&b.1))?;
+        if d < 2.0 * radius_m + BALL_GAP_M {
+            return None;
+        }
+        taken.push(next);
+    }
+    Some(taken)
+}
+
+/// The ball's image radius, pixels, when its whole outline lies [`BALL_BORDER_PX`] inside
+/// the image (16 points of the tangent circle, a little enlarged).
+fn outline_inside(camera: &CameraModel, ball: &MirrorBall) -> Option<f64> {
+    let c = ball.centre_cam;
+    if c.z <= ball.radius_m {
+        return None;
+    }
+    let centre_px = camera.project(&nalgebra::Point3::from(c))?;
+    let axis = c.normalize();
+    let e1 = axis.cross(&Vector3::y()).try_normalize(1e-12)?;
+    let e2 = axis.cross(&e1);
+    let (w, h) = (camera.width as f64, camera.height as f64);
+    let mut r_px: f64 = 0.0;
+    for k in 0..16 {
+        let t = k as f64 / 16.0 * std::f64::consts::TAU;
+        let p = c + (e1 * t.cos() + e2 * t.sin()) * ball.radius_m * 1.05;
+        let q = camera.project(&nalgebra::Point3::from(p))?;
+        let inside = q.x >= BALL_BORDER_PX
+            && q.y >= BALL_BORDER_PX
+            && q.x <= w - 1.0 - BALL_BORDER_PX
+            && q.y <= h - 1.0 - BALL_BORDER_PX;
+        if !inside {
+            return None;
+        }
+        r_px = r_px.max((q - centre_px).norm());
+    }
+    Some(r_px)
 }

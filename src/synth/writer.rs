@@ -5,7 +5,7 @@ use serde_json::json;
 
 use crate::capture::config::{
     BoardSpec, CameraSpec, CaptureConfig, Encoding, Frame, LightKind, LightMethod, LightsSpec, ObjectSpec,
-    PinSpec,
+    PinSpec, SphereSpec,
 };
 use crate::capture::image_io::{linear_to_srgb, write_png16_best};
 use crate::capture::truth::{GroundTruth, PoseTruth};
@@ -82,6 +82,7 @@ pub(super) fn capture_config(
     bound: &BoundSphere,
     pins: &[PinTruth],
     lights: &[LightSource],
+    balls: &[super::spheres::PlacedBall],
 ) -> CaptureConfig {
     let c = &view.camera;
     let camera = o.given_camera.then_some(CameraSpec {
@@ -97,12 +98,30 @@ pub(super) fn capture_config(
     let kind = if o.directional { LightKind::Directional } else { LightKind::Point };
     let lights = LightsSpec {
         kind,
-        method: if o.given_lights { LightMethod::Given } else { LightMethod::Pins },
+        method: if o.given_lights {
+            LightMethod::Given
+        } else if balls.is_empty() {
+            LightMethod::Pins
+        } else {
+            LightMethod::Spheres
+        },
         frame: Frame::Camera,
         positions: (o.given_lights && !o.directional).then(|| cam_lights.clone()),
         directions: (o.given_lights && o.directional).then_some(cam_lights),
         pins: pins.iter().map(PinSpec::from).collect(),
-        spheres: Vec::new(),
+        spheres: if o.given_lights {
+            Vec::new()
+        } else {
+            balls
+                .iter()
+                .map(|b| SphereSpec {
+                    radius_m: Some(b.ball.radius_m),
+                    centre_px: None,
+                    radius_px: None,
+                    at: Some(b.at),
+                })
+                .collect()
+        },
     };
     CaptureConfig {
         encoding: Encoding::Srgb,

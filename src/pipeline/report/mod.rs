@@ -335,9 +335,26 @@ pub fn write_calibration_page(cap: &Capture, out: &Path, cal: &Calibration) -> R
             r#"<h3>The ground image</h3><figure><img src="{uri}" alt="board corners in the ground image"><figcaption>calib/board_corners.png: each corner's cross (green under 0.2 px, yellow under 0.5 px, red above) and its residual magnified 20 times</figcaption></figure>"#
         );
     }
+    h += &spheres_figure(cal, out);
     h += "<p class='small'>Written by umbra calibrate. Self-contained: everything is in this file, nothing is loaded from the network.</p></body></html>";
     let p = out.join("calibration.html");
     crate::io::write_atomic(&p, h.as_bytes()).map_err(|e| err(&p, e))
+}
+
+/// The mirror spheres of a `method = "spheres"` calibration: `OUT/calib/spheres.png` and
+/// the worst highlight residual; empty for other methods.
+fn spheres_figure(cal: &Calibration, out: &Path) -> String {
+    let (Some(r), Some(uri)) =
+        (&cal.spheres, file_uri(&out.join("calib").join(crate::calib::report::SPHERES_PICTURE)))
+    else {
+        return String::new();
+    };
+    format!(
+        r#"<h3>Mirror spheres</h3><figure><img src="{uri}" alt="each light's mirror spheres with their outlines and highlights"><figcaption>calib/spheres.png: {} light(s) in order, left to right then down, each light's {} sphere(s) side by side; the outline (green), the highlight taken (red cross) and where the solved light puts it (cyan ring). Worst distance between the two: {:.2} px.</figcaption></figure>"#,
+        r.lights.len(),
+        r.outlines.len(),
+        r.worst_residual_px()
+    )
 }
 
 /// Writes `OUT/report.html`.
@@ -415,6 +432,7 @@ pub fn write_report(
     }
     h += &warnings_html(&warnings);
     h += &calib::section(cap, cal, metrics.as_ref());
+    h += &spheres_figure(cal, out);
     h += &masks::section(out, metrics.as_ref());
     h += &recon::section(out, metrics.as_ref());
     if let Some(m) = &metrics {

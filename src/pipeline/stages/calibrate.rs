@@ -29,6 +29,8 @@ struct CalibrationJson {
     warnings: Vec<String>,
     #[serde(default)]
     intrinsics: Option<IntrinsicsReport>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    spheres: Option<crate::calib::lights::spheres::SpheresReport>,
 }
 
 /// The stages whose outputs the calibration stage reads.
@@ -180,6 +182,7 @@ pub fn write_calibration(c: &Calibration, out: &Path) -> Result<Vec<String>, Pip
         sources: c.sources.clone(),
         warnings: c.warnings.clone(),
         intrinsics: c.intrinsics.clone(),
+        spheres: c.spheres.clone(),
     };
     let text = serde_json::to_string_pretty(&json).map_err(|e| stage_err(st, &path, e))?;
     crate::io::write_atomic(&path, text.as_bytes()).map_err(|e| stage_err(st, &path, e))?;
@@ -203,5 +206,6 @@ pub fn read_calibration(out: &Path) -> Result<Calibration, PipelineError> {
         sources: json.sources,
         warnings: json.warnings,
         light_sigma,
+        spheres: json.spheres,
     })
 }

@@ -4,10 +4,12 @@
 //! Inside [`DISC_SHARE`] of the outline's radius (a real ball's rim shows grazing reflections
 //! of the whole room), with `b` the median and `p` the peak of the disc:
 //! - no highlight when `p < MIN_CONTRAST b` or `p < MIN_PEAK` (an error naming the photo);
-//! - the blobs are the pixels above the half level `t = b + (min(p, SATURATED) - b) / 2` and
-//!   each position is the centroid weighted by `min(v, SATURATED) - t`: a clipped core weighs
-//!   as a flat top, and its sloping edge, bloom included (symmetric about the core), places
-//!   it to a fraction of a pixel, where the clipped pixels alone quantise it to 0.2 px;
+//! - the blobs are the pixels above the half level `t = b + (min(p, SATURATED) - b) / 2`;
+//!   each position is the centroid, over the blob and its ring of 8-neighbours, weighted by
+//!   `min(v, SATURATED) - b`: a clipped core weighs as a flat top, and its sloping edge,
+//!   bloom included (symmetric about the core), places it to a fraction of a pixel, where
+//!   the clipped pixels alone quantise it to 0.2 px; the ring holds most of the light of a
+//!   lamp imaged a pixel or two across, which the blob alone would quantise to whole pixels;
 //! - a blob is `saturated` when its peak is clipped.
 //!
 //! A blob's strength is its summed brightness above `b`; candidates come strongest first.
@@ -18,7 +20,7 @@ use super::outline::Outline;
 use crate::raster::components8;
 
 /// One bright blob on a sphere.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Highlight {
     /// Centroid, pixels (pixel centres at integers).
     pub pos_px: [f64; 2],
@@ -99,13 +101,34 @@ pub fn find_highlights(img: &[f32], w: usize, h: usize, o: &Outline) -> Result<V
         let (x, y) = (i % w, i / w);
         x >= x0 && x <= x1 && y >= y0 && y <= y1 && in_disc(i) && img[i] >= t
     };
+    let bw = x1 - x0 + 1;
     let mut out: Vec<Highlight> = components8(w, h, inside)
         .into_iter()
         .map(|comp| {
-            let weight = |v: f32| (v.min(SATURATED) - t).max(1e-6) as f64;
             let saturated = comp.iter().any(|&i| img[i] >= SATURATED);
-            let (mut sw, mut su, mut sv, mut suu, mut svv, mut strength) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+            // The blob and its ring of 8-neighbours inside the disc: a lamp a few pixels
+            // across leaves most of its light in partly covered pixels below the half level.
+            let mut member = vec![false; bw * (y1 - y0 + 1)];
+            let mut pixels = Vec::with_capacity(comp.len() * 3);
             for &i in &comp {
+                let (x, y) = (i % w, i / w);
+                for ny in y.saturating_sub(1)..=(y + 1).min(y1) {
+                    for nx in x.saturating_sub(1)..=(x + 1).min(x1) {
+                        let j = ny * w + nx;
+                        if nx < x0 || ny < y0 || !in_disc(j) {
+                            continue;
+                        }
+                        let m = &mut member[(ny - y0) * bw + (nx - x0)];
+                        if !*m {
+                            *m = true;
+                            pixels.push(j);
+                        }
+                    }
+                }
+            }
+            let weight = |v: f32| (v.min(SATURATED) - background).max(0.0) as f64;
+            let (mut sw, mut su, mut sv, mut suu, mut svv) = (0.0, 0.0, 0.0, 0.0, 0.0);
+            for &i in &pixels {
                 let (u, v) = ((i % w) as f64, (i / w) as f64);
                 let wt = weight(img[i]);
                 sw += wt;
@@ -113,8 +136,8 @@ pub fn find_highlights(img: &[f32], w: usize, h: usize, o: &Outline) -> Result<V
                 sv += wt * v;
                 suu += wt * u * u;
                 svv += wt * v * v;
-                strength += (img[i] - background) as f64;
             }
+            let strength: f64 = comp.iter().map(|&i| (img[i] - background) as f64).sum();
             let (mu, mv) = (su / sw, sv / sw);
             let var = 0.5 * ((suu / sw - mu * mu).max(0.0) + (svv / sw - mv * mv).max(0.0));
             Highlight {

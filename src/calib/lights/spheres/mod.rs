@@ -17,9 +17,13 @@
 //! sphere's residual is the image distance, in px, between its highlight and the one the
 //! solved light predicts.
 
+pub mod combine;
 pub mod highlight;
 pub mod outline;
+mod report;
 pub mod solve;
+
+pub use report::{SpheresReport, SpheresReportLight};
 
 use std::path::PathBuf;
 
@@ -55,7 +59,7 @@ pub struct SpheresInput<'a> {
 }
 
 /// One sphere's part in one light.
-#[derive(Clone, Debug, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SphereHit {
     /// Index of the sphere in `[[lights.spheres]]`.
     pub sphere: usize,
@@ -67,6 +71,8 @@ pub struct SphereHit {
     pub sigma_deg: f64,
     /// Image distance between the highlight and the one the solved light predicts, px.
     pub residual_px: f64,
+    /// The highlight the solved light predicts, px.
+    pub predicted_px: Option<[f64; 2]>,
 }
 
 /// One light from the spheres.
@@ -84,6 +90,10 @@ pub struct SphereLight {
     pub sigma: f64,
     /// Each sphere used.
     pub hits: Vec<SphereHit>,
+    /// Point lights: the fit's covariance for the highlights' own sigmas, its sum of squared
+    /// whitened residuals and degrees of freedom, for [`pool_point_sigmas`].
+    #[serde(skip)]
+    pub fit_unit: Option<(nalgebra::Matrix3<f64>, f64, usize)>,
 }
 
 /// Every light of a `spheres` capture.
@@ -105,10 +115,61 @@ fn file_err(path: &std::path::Path, msg: String) -> CalibError {
     CalibError::File { path: path.to_path_buf(), msg }
 }
 
-/// The outlines of every sphere: given, or detected left to right.
+/// The sphere placed by `at` (a board point) and `radius_m`: its centre is `radius_m` above
+/// the board point. Needs the camera and the board pose.
+fn placed_sphere(inp: &SpheresInput, s: &SphereSpec) -> Option<Sphere3> {
+    let (at, pose, radius, _) = (s.at?, inp.cam_from_board?, s.radius_m?, inp.camera?);
+    let c = pose * Point3::new(at[0], at[1], radius);
+    Some(Sphere3 { centre_cam: c.coords, radius })
+}
+
+/// Points of the tangent circle a camera ray grazes the sphere along, projected: 64 of them.
+/// `None` when the camera is inside the sphere or a point does not project.
+fn projected_outline(cam: &CameraModel, s: &Sphere3) -> Option<Outline> {
+    let c = s.centre_cam;
+    let d = c.norm();
+    if d <= s.radius || c.z <= 0.0 {
+        return None;
+    }
+    // The tangent circle: centre c (1 - r^2/d^2), radius r sqrt(1 - r^2/d^2), normal to c.
+    let k = 1.0 - (s.radius / d).powi(2);
+    let (centre, rho) = (c * k, s.radius * k.sqrt());
+    let axis = c / d;
+    let e1 = axis
+        .cross(&Vector3::y())
+        .try_normalize(1e-12)
+        .or_else(|| axis.cross(&Vector3::x()).try_normalize(1e-12))?;
+    let e2 = axis.cross(&e1);
+    let pts: Option<Vec<_>> = (0..64)
+        .map(|i| {
+            let t = i as f64 / 64.0 * std::f64::consts::TAU;
+            cam.project(&Point3::from(centre + (e1 * t.cos() + e2 * t.sin()) * rho))
+        })
+        .collect();
+    // The circle through the projected tangent points: its sigmas are not the sphere's (the
+    // 3D sphere is known), and its RMS says how far the perspective ellipse is from a circle.
+    let mut o = outline::fit_circle(&pts?)?;
+    o.detected = false;
+    o.sigma_centre_px = 0.0;
+    o.sigma_radius_px = 0.0;
+    Some(o)
+}
+
+/// The outlines of every sphere: given (`centre_px`, `radius_px`), projected from its place
+/// (`at`, with the camera and the board pose), or detected left to right.
 fn outlines(inp: &SpheresInput) -> Result<Vec<Outline>, CalibError> {
     let (w, h) = inp.size;
-    let wanted = inp.specs.iter().filter(|s| s.centre_px.is_none()).count();
+    let placed: Vec<Option<Outline>> = inp
+        .specs
+        .iter()
+        .map(|s| {
+            if s.centre_px.is_some() {
+                return None;
+            }
+            projected_outline(inp.camera?, &placed_sphere(inp, s)?)
+        })
+        .collect();
+    let wanted = inp.specs.iter().zip(&placed).filter(|(s, p)| s.centre_px.is_none() && p.is_none()).count();
     let mut detected = if wanted == 0 {
         Vec::new()
     } else {
@@ -132,13 +193,27 @@ fn outlines(inp: &SpheresInput) -> Result<Vec<Outline>, CalibError> {
             .map_err(|e| file_err(&path, format!("sphere outlines: {e} (give centre_px and radius_px)")))?
     }
     .into_iter();
-    inp.specs
-        .iter()
-        .map(|s| match (s.centre_px, s.radius_px) {
-            (Some(c), Some(r)) => Ok(Outline::given(c, r)),
-            _ => detected.next().ok_or_else(|| CalibError::Underdetermined("sphere outline missing".into())),
-        })
-        .collect()
+    let mut out = Vec::with_capacity(inp.specs.len());
+    for (k, (s, p)) in inp.specs.iter().zip(placed).enumerate() {
+        let o = match (s.centre_px, s.radius_px, p) {
+            (Some(c), Some(r), _) => Outline::given(c, r),
+            (_, _, Some(p)) => p,
+            _ => {
+                detected.next().ok_or_else(|| CalibError::Underdetermined("sphere outline missing".into()))?
+            }
+        };
+        let [cx, cy] = o.centre_px;
+        let r = o.radius_px;
+        if cx - r < -0.5 || cy - r < -0.5 || cx + r > w as f64 - 0.5 || cy + r > h as f64 - 0.5 {
+            return Err(CalibError::Underdetermined(format!(
+                "[[lights.spheres]] #{}: the sphere is out of the frame: its outline (centre [{cx:.1}, {cy:.1}] \
+                 px, radius {r:.1} px) is cut by the {w} x {h} image's border",
+                k + 1
+            )));
+        }
+        out.push(o);
+    }
+    Ok(out)
 }
 
 /// The 3D sphere of each outline (perspective only).
@@ -149,11 +224,10 @@ fn spheres_3d(inp: &SpheresInput, outlines: &[Outline]) -> Result<Vec<Option<Sph
         .zip(outlines)
         .enumerate()
         .map(|(k, (s, o))| {
-            let radius = s.radius_m.unwrap_or(1.0);
-            if let (Some(at), Some(pose)) = (s.at, inp.cam_from_board) {
-                let c = pose * Point3::new(at[0], at[1], radius);
-                return Ok(Some(Sphere3 { centre_cam: c.coords, radius }));
+            if let Some(placed) = placed_sphere(inp, s) {
+                return Ok(Some(placed));
             }
+            let radius = s.radius_m.unwrap_or(1.0);
             solve::sphere_from_outline(cam, o, radius).map(Some).ok_or_else(|| {
                 CalibError::Solve(format!("[[lights.spheres]] #{}: its outline gives no sphere", k + 1))
             })
@@ -282,12 +356,48 @@ pub fn calibrate_spheres(inp: &SpheresInput) -> Result<SpheresCalibration, Calib
                 direction_cam: (*l).into(),
                 sigma_deg: sigma.to_degrees(),
                 residual_px: 0.0,
+                predicted_px: None,
             });
         }
         lights.push(solve_light(inp, view, &outlines, &spheres, path, hits)?);
     }
+    if let Some(s2) = pool_point_sigmas(&mut lights) {
+        tracing::info!(
+            "spheres: highlight errors {:.2} times their own sigmas, pooled over the lights",
+            s2.sqrt()
+        );
+    }
     let centres_cam = spheres.iter().map(|s| s.map(|s| s.centre_cam.into())).collect();
     Ok(SpheresCalibration { outlines, centres_cam, orthographic, lights, warnings })
+}
+
+/// Fewest degrees of freedom, summed over the lights, for [`pool_point_sigmas`].
+const MIN_POOLED_DOF: usize = 4;
+/// Least pooled variance factor: highlights located to better than a twentieth of their
+/// own sigma are not believed.
+const MIN_POOLED_VARIANCE: f64 = 0.05 * 0.05;
+
+/// The point lights' covariances from the residuals of every light together: each light's
+/// fit leaves one degree of freedom with two spheres, too few to scale its own covariance,
+/// while the highlights of one rig share their quality. The factor is
+/// `s^2 = sum chi2 / sum dof` over the lights; each covariance becomes the fit's own, for
+/// the highlights' sigmas, times `s^2`. Returns `s^2`, or `None` (nothing changed) with
+/// fewer than [`MIN_POOLED_DOF`] degrees of freedom.
+fn pool_point_sigmas(lights: &mut [SphereLight]) -> Option<f64> {
+    let (chi2, dof) =
+        lights.iter().filter_map(|l| l.fit_unit).fold((0.0, 0usize), |(c, d), (_, c2, d2)| (c + c2, d + d2));
+    if dof < MIN_POOLED_DOF || !chi2.is_finite() {
+        return None;
+    }
+    let s2 = (chi2 / dof as f64).max(MIN_POOLED_VARIANCE);
+    for l in lights.iter_mut() {
+        if let Some((cov_unit, _, _)) = l.fit_unit {
+            let cov = cov_unit * s2;
+            l.cov_cam = Some(cov.transpose().into());
+            l.sigma = cov.trace().max(0.0).sqrt();
+        }
+    }
+    Some(s2)
 }
 
 /// Smallest direction sigma used as a weight, radians (a given outline has sigma 0 and a
@@ -323,6 +433,10 @@ fn solve_light(
             })?;
             for (hit, r) in hits.iter_mut().zip(&fit.residuals_px) {
                 hit.residual_px = *r;
+                if let Some(s) = &spheres[hit.sphere] {
+                    hit.predicted_px =
+                        solve::predict_point(cam, &outlines[hit.sphere], s, &fit.light_pos_cam);
+                }
             }
             Ok(SphereLight {
                 photo: path.to_path_buf(),
@@ -331,6 +445,7 @@ fn solve_light(
                 cov_cam: Some(fit.cov_cam.transpose().into()),
                 sigma: fit.cov_cam.trace().max(0.0).sqrt(),
                 hits,
+                fit_unit: Some((fit.cov_unit_cam, fit.chi2, fit.dof)),
             })
         }
         _ => {
@@ -349,6 +464,7 @@ fn solve_light(
                 let k = hit.sphere;
                 let q = predict_directional(view, &outlines[k], spheres[k].as_ref(), &l);
                 hit.residual_px = residual(&hit.highlight, q);
+                hit.predicted_px = q;
                 chi2 += (Vector3::from(hit.direction_cam).angle(&l)
                     / hit.sigma_deg.to_radians().max(MIN_SIGMA_RAD))
                 .powi(2);
@@ -364,6 +480,7 @@ fn solve_light(
                 cov_cam: None,
                 sigma: (scale / info).sqrt(),
                 hits,
+                fit_unit: None,
             })
         }
     }

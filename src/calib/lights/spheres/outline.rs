@@ -21,7 +21,7 @@ use nalgebra::{Matrix3, Vector2, Vector3};
 use crate::raster::components8;
 
 /// A sphere's outline in the image, pixels (pixel centres at integers).
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Outline {
     /// Centre of the fitted circle.
     pub centre_px: [f64; 2],

@@ -161,6 +161,12 @@ pub struct PointFit {
     pub cov_cam: Matrix3<f64>,
     /// Image error of each sphere's highlight at the solution, pixels.
     pub residuals_px: Vec<f64>,
+    /// Covariance for the highlights' sigmas as given, before any scaling by the residuals.
+    pub cov_unit_cam: Matrix3<f64>,
+    /// Sum of the squared whitened residuals.
+    pub chi2: f64,
+    /// Degrees of freedom: two per highlight less three.
+    pub dof: usize,
 }
 
 /// Least-squares meeting point of the mirror rays `p_i + t l_i`.
@@ -219,9 +225,10 @@ pub fn fit_point(cam: &CameraModel, obs: &[PointObservation]) -> Option<PointFit
     let x0 = SVector::<f64, 3>::new(x0.x, x0.y, x0.z);
     let res = crate::calib::lm::minimise(x0, cost(&x0)?, 100, cost, normal)?;
     let (jtj, _) = normal(&res.x)?;
-    let dof = (2 * obs.len()).saturating_sub(3).max(1) as f64;
-    let scale = (res.cost / dof).max(1.0);
-    let cov = jtj.try_inverse()? * scale;
+    let dof = (2 * obs.len()).saturating_sub(3);
+    let scale = (res.cost / dof.max(1) as f64).max(1.0);
+    let cov_unit = jtj.try_inverse()?;
+    let cov = cov_unit * scale;
     let l = Vector3::new(res.x[0], res.x[1], res.x[2]);
     let residuals_px = obs
         .iter()
@@ -230,7 +237,14 @@ pub fn fit_point(cam: &CameraModel, obs: &[PointObservation]) -> Option<PointFit
                 .map_or(f64::NAN, |q| Vector2::new(q[0] - o.highlight_px[0], q[1] - o.highlight_px[1]).norm())
         })
         .collect();
-    Some(PointFit { light_pos_cam: l, cov_cam: cov, residuals_px })
+    Some(PointFit {
+        light_pos_cam: l,
+        cov_cam: cov,
+        residuals_px,
+        cov_unit_cam: cov_unit,
+        chi2: res.cost,
+        dof,
+    })
 }
 
 #[cfg(test)]
