@@ -225,10 +225,14 @@ fn from_capture(
             }
         },
     };
-    if lights.len() != cap.lights.len() {
+    if lights.len() != cap.light_count() {
         return Err(file_err(
             if sources.lights == "gt/truth.json" { &truth_path } else { &toml },
-            format!("{} lights for {} images in lights/", lights.len(), cap.lights.len()),
+            format!(
+                "{} lights for {} lights (the images in lights/, or the groups' lights)",
+                lights.len(),
+                cap.light_count()
+            ),
         ));
     }
     let bound = bound_of(cap, truth.as_ref());

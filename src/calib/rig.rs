@@ -242,7 +242,7 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
     let cam_from_world: Pose = ground.as_ref().map_or_else(Pose::identity, |g| g.cam_from_board);
     // Lights.
     let l = &cfg.lights;
-    let mut lights = Vec::with_capacity(cap.lights.len());
+    let mut lights = Vec::with_capacity(cap.light_count());
     match l.method {
         LightMethod::Given => {
             let to_cam = |light: Light| -> Result<Light, CalibError> {
@@ -260,14 +260,14 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                 LightKind::Point => l.positions.clone().unwrap_or_default(),
                 LightKind::Directional => l.directions.clone().unwrap_or_default(),
             };
-            if given.len() != cap.lights.len() {
+            if given.len() != cap.light_count() {
                 return Err(CalibError::BadBoard(format!(
                     "[lights] gives {} lights for {} lights/ images",
                     given.len(),
-                    cap.lights.len()
+                    cap.light_count()
                 )));
             }
-            for (im, v) in cap.lights.iter().zip(given) {
+            for (name, v) in cap.light_names.iter().zip(given) {
                 let point = l.kind == LightKind::Point;
                 let given =
                     if point { Light::Point { position: v } } else { Light::Directional { direction: v } };
@@ -288,7 +288,7 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                     Light::Directional { direction: c.normalize().into() }
                 };
                 lights.push(LightCalibration {
-                    name: im.name.clone(),
+                    name: name.clone(),
                     light,
                     board,
                     sigma: 0.0,
@@ -307,7 +307,7 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
             if l.pins.is_empty() {
                 return Err(CalibError::BadBoard("[lights] method = \"pins\" but no [[lights.pins]]".into()));
             }
-            if lightcal.len() != cap.lights.len() {
+            if lightcal.len() != cap.light_count() {
                 return Err(CalibError::Underdetermined("[lights] method = \"pins\" needs lightcal/".into()));
             }
             let dark =
@@ -326,11 +326,11 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
             };
             let board_centre = cfg.board.as_ref().map_or(Vector3::zeros(), board_centre_of);
             let solved: Vec<Result<(LightCalibration, Vec<String>), String>> = cap
-                .lights
+                .light_names
                 .par_iter()
                 .zip(lightcal.par_iter())
                 .zip(cap.lightcal.par_iter())
-                .map(|((im, lc), lc_im)| {
+                .map(|((name, lc), lc_im)| {
                     let q = ratio_image(lc, &reference, dark.as_deref(), w, h);
                     let pl = calibrate_pin_light(l.kind, &camera, &g.cam_from_board, &q, &l.pins)
                         .map_err(|e| format!("{}: {e}", lc_im.path.display()))?;
@@ -347,7 +347,7 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                     let range_note = range_unobservable(l.kind, &pl, board_centre);
                     let warnings: Vec<String> = pl.warning.iter().cloned().chain(range_note).collect();
                     let lc = LightCalibration {
-                        name: im.name.clone(),
+                        name: name.clone(),
                         light,
                         board: Some(pl.board),
                         sigma,
@@ -389,7 +389,7 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                 return Err(CalibError::Solve(format!(
                     "{} of {} pin lights could not be calibrated: {}",
                     failed.len(),
-                    cap.lights.len(),
+                    cap.light_count(),
                     failed.join("; ")
                 )));
             }
@@ -408,9 +408,9 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
             let (fits, source) =
                 super::shading::fit_capture(cap, &camera, &g.cam_from_board, board, &opts.shading)?;
             note(&mut notes, format!("shading lights fitted on {source:?} images"));
-            for (im, f) in cap.lights.iter().zip(fits) {
+            for (name, f) in cap.light_names.iter().zip(fits) {
                 lights.push(LightCalibration {
-                    name: im.name.clone(),
+                    name: name.clone(),
                     light: Light::Point { position: f.pos_board.into() }.transformed(&g.cam_from_board),
                     board: Some(f.pos_board),
                     sigma: f.cov_board.trace().max(0.0).sqrt(),
@@ -428,8 +428,8 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
             for w in &sc.warnings {
                 note(&mut notes, w.clone());
             }
-            for (im, sl) in cap.lights.iter().zip(&sc.lights) {
-                lights.push(super::lights::spheres::light_calibration(&im.name, sl, pose));
+            for (name, sl) in cap.light_names.iter().zip(&sc.lights) {
+                lights.push(super::lights::spheres::light_calibration(name, sl, pose));
             }
         }
     }

@@ -642,8 +642,12 @@ pub fn fit_capture(
     use rayon::prelude::*;
     let cap_err = |e: crate::capture::CaptureError| CalibError::BadImage(e.to_string());
     let (w, h) = (cam.width as usize, cam.height as usize);
-    let source = if !cap.lightcal.is_empty() && cap.lightcal.len() == cap.lights.len() {
+    let source = if !cap.lightcal.is_empty() && cap.lightcal.len() == cap.light_count() {
         ShadingSource::Lightcal
+    } else if cap.groups.is_some() {
+        return Err(CalibError::Underdetermined(
+            "the shading fit of grouped lights needs lightcal/ (one photo per light)".into(),
+        ));
     } else {
         ShadingSource::Lights
     };

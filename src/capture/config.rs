@@ -141,6 +141,10 @@ pub struct LightsSpec {
     /// Mirror spheres (`method = "spheres"`).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub spheres: Vec<SphereSpec>,
+    /// Light groups: photo `i` of `lights/` is lit by the lights `groups[i]` together (lights
+    /// numbered from 0 as in `lightcal/` or `positions`); absent: one light per photo.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub groups: Option<Vec<Vec<usize>>>,
 }
 
 /// `[object]`: a bounding sphere in the board frame.
@@ -315,6 +319,14 @@ impl CaptureConfig {
                 )));
             }
         }
+        if let Some(groups) = &l.groups {
+            let given = match l.kind {
+                LightKind::Point => l.positions.as_ref(),
+                LightKind::Directional => l.directions.as_ref(),
+            };
+            let count = (l.method == LightMethod::Given).then(|| given.map_or(0, Vec::len));
+            check_groups(groups, count).map_err(bad)?;
+        }
         if l.method == LightMethod::Spheres {
             self.check_spheres(&bad)?;
         } else if !l.spheres.is_empty() {
@@ -391,6 +403,44 @@ impl CaptureConfig {
         }
         Ok(())
     }
+}
+
+/// The `groups` rules of `docs/capture-format.md` that need only the file: no empty group, no
+/// light twice in a group, and with `light_count` (the number of lights, when known) every
+/// index below it and every light in some group.
+pub fn check_groups(groups: &[Vec<usize>], light_count: Option<usize>) -> Result<(), String> {
+    if groups.is_empty() {
+        return Err("[lights] groups is empty: give one group per image in lights/".into());
+    }
+    for (i, g) in groups.iter().enumerate() {
+        if g.is_empty() {
+            return Err(format!(
+                "[lights] groups[{i}] is empty: every lights/ photo is lit by at least one light"
+            ));
+        }
+        if let Some(j) = g.iter().enumerate().find_map(|(k, j)| g[..k].contains(j).then_some(*j)) {
+            return Err(format!("[lights] groups[{i}] names light {j} twice"));
+        }
+    }
+    let Some(n) = light_count else { return Ok(()) };
+    for (i, g) in groups.iter().enumerate() {
+        if let Some(j) = g.iter().find(|&&j| j >= n) {
+            return Err(format!(
+                "[lights] groups[{i}] names light {j}, but there are {n} lights (numbered 0 to {})",
+                n.saturating_sub(1)
+            ));
+        }
+    }
+    let unused: Vec<String> =
+        (0..n).filter(|j| !groups.iter().any(|g| g.contains(j))).map(|j| j.to_string()).collect();
+    if !unused.is_empty() {
+        return Err(format!(
+            "[lights] groups: light{} {} in no group (each light must light some photo)",
+            if unused.len() > 1 { "s" } else { "" },
+            unused.join(", ")
+        ));
+    }
+    Ok(())
 }
 
 /// 1-based line and column of a byte offset.

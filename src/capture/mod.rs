@@ -151,11 +151,18 @@ pub struct Capture {
     pub config: CaptureConfig,
     /// `lights/`, natural order: light i is `lights[i]`.
     pub lights: Vec<NamedImage>,
-    /// `lightcal/`, same names as `lights/` (empty when absent).
+    /// `lightcal/`, one photo per light: the names of `lights/` (in their order), or with
+    /// `groups` any names, natural order (empty when absent).
     pub lightcal: Vec<NamedImage>,
+    /// Per light, its name: the `lights/` stems, or with `groups` the `lightcal/` stems (else
+    /// `light000`, `light001`, ...). `masks/` and `gt/shadow/` hold these names.
+    pub light_names: Vec<String>,
+    /// Per `lights/` photo, the lights lit together in it (`[lights] groups`, checked); `None`:
+    /// one light per photo, light `i` in photo `i`.
+    pub groups: Option<Vec<Vec<usize>>>,
     /// `calib/` checkerboard photos, natural order.
     pub calib: Vec<NamedImage>,
-    /// `masks/`, same names as `lights/` (empty when absent).
+    /// `masks/`, one per light, named as [`Capture::light_names`] (empty when absent).
     pub masks: Vec<NamedImage>,
     /// `ground.<ext>`.
     pub ground: Option<PathBuf>,
@@ -275,38 +282,88 @@ impl Capture {
             }
             Some(v) => v,
         };
-        let lightcal = match list_images(&root.join("lightcal"))? {
-            Some(mut v) => {
-                if config.lights.method == config::LightMethod::Spheres {
-                    // The ambient photo of the spheres is not a light's photo.
-                    v.retain(|im| im.name != SPHERES_IMAGE_STEM);
-                }
-                check_same_names(&root.join("lightcal"), &v, &lights)?
+        let toml_err = |msg: String| CaptureError::Invalid { path: toml_path.clone(), msg };
+        let mut lightcal_listed = list_images(&root.join("lightcal"))?;
+        if config.lights.method == config::LightMethod::Spheres {
+            // The ambient photo of the spheres is not a light's photo.
+            lightcal_listed.iter_mut().for_each(|v| v.retain(|im| im.name != SPHERES_IMAGE_STEM));
+        }
+        let given = match config.lights.kind {
+            config::LightKind::Point => {
+                config.lights.positions.as_ref().map(|p| (p.len(), "positions", "position"))
             }
-            None => Vec::new(),
+            config::LightKind::Directional => {
+                config.lights.directions.as_ref().map(|d| (d.len(), "directions", "direction"))
+            }
+        };
+        let (lightcal, light_names) = match &config.lights.groups {
+            None => {
+                let lightcal = match lightcal_listed {
+                    Some(v) => check_same_names(&root.join("lightcal"), &v, &lights)?,
+                    None => Vec::new(),
+                };
+                (lightcal, lights.iter().map(|l| l.name.clone()).collect::<Vec<_>>())
+            }
+            Some(groups) => {
+                let lightcal = lightcal_listed.unwrap_or_default();
+                // The lights are the given ones when given, else the lightcal/ photos.
+                let count = if config.lights.method == config::LightMethod::Given {
+                    given.map_or(0, |g| g.0)
+                } else if !lightcal.is_empty() {
+                    lightcal.len()
+                } else {
+                    return Err(toml_err(format!(
+                        "[lights] groups with method = \"{}\" needs lightcal/ with one photo per light (the lights/ photos are lit by several)",
+                        format!("{:?}", config.lights.method).to_lowercase()
+                    )));
+                };
+                if groups.len() != lights.len() {
+                    return Err(toml_err(format!(
+                        "[lights] groups has {} groups but lights/ has {} images (one group per image)",
+                        groups.len(),
+                        lights.len()
+                    )));
+                }
+                config::check_groups(groups, Some(count)).map_err(&toml_err)?;
+                if !lightcal.is_empty() && lightcal.len() != count {
+                    return Err(CaptureError::NameMismatch {
+                        dir: root.join("lightcal"),
+                        msg: format!(
+                            "holds {} photos for {count} lights (one photo per light)",
+                            lightcal.len()
+                        ),
+                    });
+                }
+                let names = if lightcal.is_empty() {
+                    (0..count).map(|j| format!("light{j:03}")).collect()
+                } else {
+                    lightcal.iter().map(|l| l.name.clone()).collect()
+                };
+                (lightcal, names)
+            }
+        };
+        // masks/ and gt/shadow/ are per light.
+        let per_light: Vec<NamedImage> = match &config.lights.groups {
+            None => lights.clone(),
+            Some(_) => {
+                light_names.iter().map(|n| NamedImage { name: n.clone(), path: PathBuf::new() }).collect()
+            }
         };
         let masks = match list_images(&root.join("masks"))? {
-            Some(v) if !v.is_empty() => check_same_names(&root.join("masks"), &v, &lights)?,
+            Some(v) if !v.is_empty() => check_same_names(&root.join("masks"), &v, &per_light)?,
             _ => Vec::new(),
         };
         let calib = list_images(&root.join("calib"))?.unwrap_or_default();
 
-        let n = lights.len();
-        let toml_err = |msg: String| CaptureError::Invalid { path: toml_path.clone(), msg };
-        if let Some(p) = &config.lights.positions {
-            if p.len() != n {
-                return Err(toml_err(format!(
-                    "[lights] positions has {} entries but lights/ has {n} images (one position per image)",
-                    p.len()
-                )));
-            }
-        }
-        if let Some(d) = &config.lights.directions {
-            if d.len() != n {
-                return Err(toml_err(format!(
-                    "[lights] directions has {} entries but lights/ has {n} images (one direction per image)",
-                    d.len()
-                )));
+        let n = light_names.len();
+        if let Some((count, key, one)) = given {
+            if count != n {
+                let what = if config.lights.groups.is_some() {
+                    format!("the groups name {n} lights (one {one} per light)")
+                } else {
+                    format!("lights/ has {n} images (one {one} per image)")
+                };
+                return Err(toml_err(format!("[lights] {key} has {count} entries but {what}")));
             }
         }
 
@@ -319,16 +376,19 @@ impl Capture {
             mask: existing(gt_dir.join("mask.png")),
             mesh: existing(gt_dir.join("mesh.obj")),
             shadows: match list_images(&gt_dir.join("shadow"))? {
-                Some(v) if !v.is_empty() => check_same_names(&gt_dir.join("shadow"), &v, &lights)?,
+                Some(v) if !v.is_empty() => check_same_names(&gt_dir.join("shadow"), &v, &per_light)?,
                 _ => Vec::new(),
             },
         };
 
+        let config_groups = config.lights.groups.clone();
         let mut capture = Capture {
             root: root.to_path_buf(),
             config,
             lights,
             lightcal,
+            light_names,
+            groups: config_groups,
             calib,
             masks,
             ground: find_single(root, "ground"),
@@ -440,6 +500,19 @@ impl Capture {
             return None;
         }
         find_single(&self.root.join("lightcal"), SPHERES_IMAGE_STEM)
+    }
+
+    /// The number of lights: one per `lights/` photo, or with `groups` the lights they name.
+    pub fn light_count(&self) -> usize {
+        self.light_names.len()
+    }
+
+    /// The lights lit in `lights/` photo `i`.
+    pub fn photo_lights(&self, i: usize) -> Vec<usize> {
+        match &self.groups {
+            Some(g) => g.get(i).cloned().unwrap_or_default(),
+            None => vec![i],
+        }
     }
 
     /// The camera model given by `[camera]`, if any.

@@ -57,7 +57,19 @@ pub fn run(a: Args) -> Result<()> {
         LightMethod::Shading => "to be calibrated from shading on the board".into(),
         LightMethod::Spheres => "to be calibrated from mirror spheres".into(),
     };
-    super::say!("lights    {} {kind} lights, {lights}", cap.lights.len());
+    super::say!("lights    {} {kind} lights, {lights}", cap.light_count());
+    if let Some(groups) = &cap.groups {
+        let listed: Vec<String> = cap
+            .lights
+            .iter()
+            .zip(groups)
+            .map(|(im, g)| {
+                let names: Vec<&str> = g.iter().map(|&j| cap.light_names[j].as_str()).collect();
+                format!("{} = {}", im.name, names.join(" + "))
+            })
+            .collect();
+        super::say!("groups    {} photos lit by several lights: {}", groups.len(), listed.join(", "));
+    }
     let ground = match (cfg.ground.kind, cfg.ground.r.is_some(), &cap.ground) {
         (GroundKind::None, _, _) => "none (everything seen is reconstructed)".to_string(),
         (GroundKind::Board, true, _) => "board plane, pose given".to_string(),

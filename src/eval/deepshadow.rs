@@ -404,6 +404,7 @@ pub fn import(scene_dir: &Path, out: &Path) -> Result<ImportReport, EvalError> {
             directions: None,
             pins: vec![],
             spheres: vec![],
+            groups: None,
         },
         object: Some(bound),
         ground: GroundSpec { kind: GroundKind::None, r: None, t: None },

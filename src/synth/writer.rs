@@ -103,6 +103,7 @@ pub(super) fn capture_config(
         directions: (o.given_lights && o.directional).then_some(cam_lights),
         pins: pins.iter().map(PinSpec::from).collect(),
         spheres: Vec::new(),
+        groups: None,
     };
     CaptureConfig {
         encoding: Encoding::Srgb,

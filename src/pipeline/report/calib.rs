@@ -46,7 +46,7 @@ fn rig_svg(cap: &Capture, cal: &Calibration, view: View) -> String {
                 (center + reach * (world_from_cam.rotation * Vector3::from(*dir_cam)), "#ef6c00")
             }
         };
-        let name = cap.lights.get(i).map_or_else(|| i.to_string(), |n| n.name.clone());
+        let name = cap.light_names.get(i).cloned().unwrap_or_else(|| i.to_string());
         marks.push(Mark { at, label: name, fill });
     }
     let proj = |p: &Vector3<f64>| match view {
@@ -262,7 +262,7 @@ fn lights_table(cap: &Capture, cal: &Calibration, metrics: Option<&serde_json::V
         if has_err { "<th>error vs truth</th>" } else { "" }
     );
     for (i, l) in rig.lights.iter().enumerate() {
-        let name = cap.lights.get(i).map_or_else(|| i.to_string(), |n| n.name.clone());
+        let name = cap.light_names.get(i).cloned().unwrap_or_else(|| i.to_string());
         let (pos, dist) = match l {
             Light::Point { position: pos_cam } => {
                 let w = (world_from_cam * Point3::from(*pos_cam)).coords;

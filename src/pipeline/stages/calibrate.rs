@@ -86,7 +86,7 @@ pub fn calibration_reads(cap: &Capture, combine: crate::calib::CombineShading) -
 /// dark frame.
 fn shading_fit_reads(cap: &Capture) -> Vec<std::path::PathBuf> {
     let paths = |v: &[crate::capture::NamedImage]| v.iter().map(|i| i.path.clone()).collect::<Vec<_>>();
-    let lightcal = !cap.lightcal.is_empty() && cap.lightcal.len() == cap.lights.len();
+    let lightcal = !cap.lightcal.is_empty() && cap.lightcal.len() == cap.light_count();
     let mut files = Vec::new();
     if !lightcal || cap.dark.is_some() {
         files.extend(super::masks::silhouette_reads(cap));

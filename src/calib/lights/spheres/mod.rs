@@ -377,11 +377,11 @@ pub fn calibrate_capture(
 ) -> Result<SpheresCalibration, CalibError> {
     use rayon::prelude::*;
     let l = &cap.config.lights;
-    if cap.lightcal.len() != cap.lights.len() {
+    if cap.lightcal.len() != cap.light_count() {
         return Err(CalibError::Underdetermined(format!(
             "[lights] method = \"spheres\" needs lightcal/ with one photo of the spheres per light ({} found, {} lights)",
             cap.lightcal.len(),
-            cap.lights.len()
+            cap.light_count()
         )));
     }
     let photos: Vec<(PathBuf, Vec<f32>)> = cap
