@@ -71,7 +71,7 @@ pub fn silhouette_from(
         return Ok(Some(dilate(&cand, w, h, opts.grow_px)));
     }
     let cp: Vec<&std::path::Path> = cap.lightcal.iter().map(|l| l.path.as_path()).collect();
-    let cal = cap.load_grey_all(&cp)?;
+    let mut cal = cap.load_grey_all(&cp)?;
     let loaded;
     let (lights, dark_given) = match decoded {
         Some(d) => d,
@@ -93,6 +93,22 @@ pub fn silhouette_from(
             &dark_loaded
         }
     };
+    if let Some(groups) = &cap.groups {
+        // A grouped photo is compared with the sum of its lights' lightcal/ photos (each
+        // holds the dark frame once; the sum keeps it once).
+        cal = groups
+            .iter()
+            .map(|g| {
+                let mut sum = dark.to_vec();
+                for &j in g {
+                    for ((s, &c), &d) in sum.iter_mut().zip(&cal[j]).zip(dark) {
+                        *s += (c - d).max(0.0);
+                    }
+                }
+                sum
+            })
+            .collect();
+    }
     let floor = opts.min_signal;
     let evidence: Vec<bool> = (0..npix)
         .into_par_iter()

@@ -74,6 +74,11 @@ pub struct Args {
     /// Use an OBJ file's coordinates as they are (board frame, metres, z up).
     #[arg(long)]
     pub keep_obj_coords: bool,
+    /// Lights per lights/ photo: each photo is the linear sum of this many one-light renders
+    /// (lights i, i + N/K, ...), with `[lights] groups` in capture.toml; lightcal/ and
+    /// gt/shadow/ stay one per light.
+    #[arg(long, default_value_t = 1)]
+    pub groups: usize,
     /// Replace the capture files in a non-empty output folder.
     #[arg(long)]
     pub force: bool,
@@ -236,6 +241,14 @@ pub fn run(a: Args) -> Result<()> {
     prepare_output(&a.output, a.force)?;
     let start = Instant::now();
     let s = synthesize(&opts, &a.output).with_context(|| format!("umbra synth {}", a.scene))?;
+    if a.groups > 1 {
+        let g = umbra::synth::groups::group_lights(&a.output, a.groups, a.bits)
+            .with_context(|| format!("umbra synth {} --groups {}", a.scene, a.groups))?;
+        if g.clipped > 0 {
+            tracing::warn!("{} samples of the grouped photos clipped at white", g.clipped);
+        }
+        tracing::info!("{} photos of {} lights each", g.groups.len(), a.groups);
+    }
     tracing::info!(
         "wrote {} images, object of {} triangles, exposure {:.4}, in {:.2} s",
         s.files,

@@ -43,6 +43,10 @@ struct Scratch {
     lit: Vec<bool>,
     /// Values of the lights taken as shadowed (their median is the offset).
     dark: Vec<f32>,
+    /// With light groups: the per-photo sums of `e` or of one candidate's `g_i`.
+    e_photo: Vec<f32>,
+    /// With light groups: one candidate's `g` vectors summed per photo.
+    g_photo: Vec<nalgebra::Vector3<f64>>,
 }
 
 /// The robust upper statistic `U` of the module doc.
@@ -95,15 +99,28 @@ const COS_FLOOR: f64 = 0.25;
 /// Per pixel, per light (pixel-major, `npix * n`): the intensity the pixel would show if lit;
 /// 0 where the surface faces away from the light, negated where the light grazes it
 /// (see [`COS_FLOOR`]).
+///
+/// With `groups` (photo `i` of `intensity` lit by the lights `groups[i]`, the rig holding one
+/// entry per light) the fits run on the photos with each photo's irradiance the sum of its
+/// lights' (ground: `sum_j E_j`, exact; object: `g = sum_j g_j`, which ignores a light of the
+/// group behind the fitted tangent plane), and the result is per light of the rig
+/// (`npix * lights`): `rho E_j` on the ground, `b . g_j` on the object.
 pub(crate) fn expected_signal(
     intensity: &[Vec<f32>],
     cap: &Capture,
     rig: Option<&Rig>,
     sil: Option<&[bool]>,
+    groups: Option<&[Vec<usize>]>,
 ) -> Result<(Vec<f32>, Vec<f32>), MaskError> {
     let (w, h) = (cap.image_size.0 as usize, cap.image_size.1 as usize);
     let npix = w * h;
     let n = intensity.len();
+    // Entries per pixel of the result: one per photo, or with groups one per light.
+    let n_out = match (groups, rig) {
+        (Some(_), Some(r)) => r.lights.len(),
+        _ => n,
+    };
+    let groups = groups.filter(|_| rig.is_some());
     if let Some(r) = rig {
         if (r.camera.width as usize, r.camera.height as usize) != (w, h) {
             return Err(MaskError::Invalid(format!(
@@ -193,8 +210,23 @@ pub(crate) fn expected_signal(
         }
         PixelModel::Free(steps)
     };
-    let mut out = vec![0f32; npix * n];
+    let mut out = vec![0f32; npix * n_out];
     let mut ambient = vec![0f32; npix];
+    if let Some(groups) = groups {
+        out.par_chunks_mut(n_out.max(1) * w.max(1))
+            .zip(ambient.par_chunks_mut(w.max(1)))
+            .enumerate()
+            .for_each_init(Scratch::default, |s, (y, (rows, ambs))| {
+                for (x, (row, amb)) in rows.chunks_exact_mut(n_out.max(1)).zip(ambs.iter_mut()).enumerate() {
+                    let p = y * w + x;
+                    s.vals.clear();
+                    s.vals.extend(intensity.iter().map(|img| img[p]));
+                    let m = model(p, s);
+                    grouped_pixel(m, groups, s, row, amb);
+                }
+            });
+        return Ok((out, ambient));
+    }
     // Rows in parallel, one scratch per worker: the per-pixel work is a few small fits.
     out.par_chunks_mut(n.max(1) * w.max(1)).zip(ambient.par_chunks_mut(w.max(1))).enumerate().for_each_init(
         Scratch::default,
@@ -217,7 +249,7 @@ pub(crate) fn expected_signal(
                         // Taken out while `fit_free` borrows the scratch, put back after.
                         let cands = std::mem::take(&mut s.cands);
                         for g in cands.chunks_exact(n.max(1)).take(steps) {
-                            if let Some((cost, a)) = fit_free(g, s) {
+                            if let Some((cost, a, _)) = fit_free(g, s) {
                                 if cost < best {
                                     best = cost;
                                     row.copy_from_slice(&s.pred);
@@ -236,6 +268,154 @@ pub(crate) fn expected_signal(
         },
     );
     Ok((out, ambient))
+}
+
+/// With light groups, a ground photo at this fraction of its all-lit prediction or more counts
+/// as all lit in the albedo fit: above the largest partial level of two lights but one at a 10:1
+/// ratio, below the sRGB noise on dark squares (a few percent).
+const GROUP_LIT_RATIO: f32 = 0.9;
+
+/// One pixel of [`expected_signal`] with light groups: the fit on the photos (each photo's
+/// irradiance the sum of its lights'), the prediction per light into `row`.
+fn grouped_pixel(m: PixelModel, groups: &[Vec<usize>], s: &mut Scratch, row: &mut [f32], amb: &mut f32) {
+    let nl = row.len();
+    match m {
+        PixelModel::Ground => {
+            s.e_photo.clear();
+            s.e_photo.extend(groups.iter().map(|g| g.iter().map(|&j| s.e[j]).sum::<f32>()));
+            // No ambient offset: the photos under the threshold are not ambient alone here (a
+            // photo whose brighter light is shadowed is lit by the others), so their median is
+            // not the offset; the dark frame, subtracted, holds the room light.
+            // The slope is refitted on the photos within GROUP_LIT_RATIO of all lit (a photo
+            // lit by some of its lights only would pull it down).
+            let (mut rho, _) = fit_ground(&s.e_photo, &s.vals, &mut s.dark);
+            for _ in 0..2 {
+                let (mut sev, mut see) = (0f32, 0f32);
+                for (&e, &v) in s.e_photo.iter().zip(&s.vals) {
+                    if e > 0.0 && v >= GROUP_LIT_RATIO * rho * e {
+                        sev += e * v;
+                        see += e * e;
+                    }
+                }
+                if see > 0.0 && sev > 0.0 {
+                    rho = sev / see;
+                }
+            }
+            *amb = 0.0;
+            for (r, &e) in row.iter_mut().zip(&s.e) {
+                *r = if e > 0.0 { rho * e } else { 0.0 };
+            }
+        }
+        PixelModel::Free(steps) => {
+            let mut best = f64::INFINITY;
+            s.pred.resize(groups.len(), 0.0);
+            let cands = std::mem::take(&mut s.cands);
+            for g in cands.chunks_exact(nl.max(1)).take(steps) {
+                let mut gp = std::mem::take(&mut s.g_photo);
+                let fit = fit_free_grouped(g, groups, &s.vals, &mut gp);
+                s.g_photo = gp;
+                if let Some((cost, b)) = fit {
+                    if cost < best {
+                        best = cost;
+                        // As on the ground: the photos left dark are not ambient alone.
+                        *amb = 0.0;
+                        let bn = b.norm();
+                        for (r, gj) in row.iter_mut().zip(g) {
+                            let pred = b.dot(gj);
+                            let floor = COS_FLOOR * bn * gj.norm();
+                            *r = if pred <= 0.0 {
+                                0.0
+                            } else if pred < floor {
+                                -(pred as f32)
+                            } else {
+                                pred as f32
+                            };
+                        }
+                    }
+                }
+            }
+            s.cands = cands;
+            if !best.is_finite() {
+                // Nothing fitted: the photo's upper statistic shared among its lights.
+                let k = groups.iter().map(Vec::len).sum::<usize>() as f32 / groups.len().max(1) as f32;
+                row.fill(upper_stat(s.vals.iter().copied()) / k.max(1.0));
+            }
+        }
+        PixelModel::Unknown => {
+            let k = groups.iter().map(Vec::len).sum::<usize>() as f32 / groups.len().max(1) as f32;
+            row.fill(upper_stat(s.vals.iter().copied()) / k.max(1.0));
+        }
+    }
+}
+
+/// The free-normal fit on grouped photos: `I_g = sum_{j in g} V_j max(b . g_j, 0)` with the
+/// visibilities `V_j` unknown. Starting from every light lit and `b` fitted on the photos at
+/// [`FIT_LIT_START`] of the brightest or more, each round decodes every photo's lit lights as
+/// the subset whose predicted sum is nearest the photo, then refits `b` by least squares on
+/// the photos with something lit (`I_g = b . sum_{j lit, b . g_j > 0} g_j`, linear once the
+/// set is fixed). Returns the residual variance relative to the brightest photo, and `b`.
+fn fit_free_grouped(
+    g: &[nalgebra::Vector3<f64>],
+    groups: &[Vec<usize>],
+    vals: &[f32],
+    gp: &mut Vec<nalgebra::Vector3<f64>>,
+) -> Option<(f64, nalgebra::Vector3<f64>)> {
+    let top = vals.iter().copied().fold(0.0f32, f32::max) as f64;
+    if top <= 0.0 {
+        return None;
+    }
+    // Per photo, the summed g of the lights taken as lit (all of them to start).
+    gp.clear();
+    gp.extend(groups.iter().map(|grp| grp.iter().map(|&j| g[j]).sum::<nalgebra::Vector3<f64>>()));
+    let mut use_photo: Vec<bool> = vals.iter().map(|&v| v as f64 >= FIT_LIT_START as f64 * top).collect();
+    let mut b = nalgebra::Vector3::zeros();
+    for _ in 0..FIT_ROUNDS {
+        let mut ata = nalgebra::Matrix3::<f64>::zeros();
+        let mut atb = nalgebra::Vector3::<f64>::zeros();
+        let mut k = 0;
+        for (i, gi) in gp.iter().enumerate().filter(|&(i, _)| use_photo[i]) {
+            ata += gi * gi.transpose();
+            atb += gi * vals[i] as f64;
+            k += 1;
+        }
+        if k < 3 {
+            return None;
+        }
+        b = ata.try_inverse()? * atb;
+        // Decode each photo's lit lights at this b.
+        let mut changed = false;
+        for (i, grp) in groups.iter().enumerate() {
+            let kk = grp.len().min(16);
+            let pred: Vec<f64> = grp.iter().take(kk).map(|&j| b.dot(&g[j]).max(0.0)).collect();
+            let (mut best, mut best_d) = (0u32, f64::INFINITY);
+            for t in 0u32..(1 << kk) {
+                let sum: f64 = (0..kk).filter(|&m| t & (1 << m) != 0).map(|m| pred[m]).sum();
+                let d = (vals[i] as f64 - sum).abs();
+                if d < best_d {
+                    best_d = d;
+                    best = t;
+                }
+            }
+            let next: nalgebra::Vector3<f64> =
+                (0..kk).filter(|&m| best & (1 << m) != 0 && pred[m] > 0.0).map(|m| g[grp[m]]).sum();
+            let used = best != 0 && next.norm() > 0.0;
+            changed |= used != use_photo[i] || next != gp[i];
+            use_photo[i] = used;
+            gp[i] = next;
+        }
+        if !changed {
+            break;
+        }
+    }
+    let (mut sse, mut k) = (0f64, 0usize);
+    for (i, gi) in gp.iter().enumerate().filter(|&(i, _)| use_photo[i]) {
+        sse += (vals[i] as f64 - b.dot(gi)).powi(2);
+        k += 1;
+    }
+    if k < 3 {
+        return None;
+    }
+    Some((sse / (k.saturating_sub(3).max(1) as f64) / top.powi(2), b))
 }
 
 /// Rounds of the ground pixel's (albedo, ambient) fit.
@@ -307,7 +487,7 @@ fn lower_median(v: &mut [f32]) -> f32 {
 /// Reads `s.vals`, writes the prediction (without the offset) to `s.pred`; returns the residual
 /// variance (relative to the brightest value) and `a`; `None` when fewer than three lights are
 /// lit or the system is degenerate.
-fn fit_free(g: &[nalgebra::Vector3<f64>], s: &mut Scratch) -> Option<(f64, f32)> {
+fn fit_free(g: &[nalgebra::Vector3<f64>], s: &mut Scratch) -> Option<(f64, f32, nalgebra::Vector3<f64>)> {
     let n = g.len();
     let vals = &s.vals;
     let top = vals.iter().copied().fold(0.0f32, f32::max);
@@ -381,5 +561,5 @@ fn fit_free(g: &[nalgebra::Vector3<f64>], s: &mut Scratch) -> Option<(f64, f32)>
         return None;
     }
     // Residual variance per degree of freedom, relative to the signal.
-    Some((sse / (k.saturating_sub(3).max(1) as f64) / (top as f64).powi(2), a))
+    Some((sse / (k.saturating_sub(3).max(1) as f64) / (top as f64).powi(2), a, b))
 }

@@ -56,6 +56,7 @@
 //! ([`crate::capture::silhouette`]); the raster operations from [`crate::raster`].
 
 pub mod expected;
+pub mod groups;
 pub mod output;
 pub mod threshold;
 
@@ -147,11 +148,11 @@ pub fn threshold(
 ) -> Result<ShadowObservations, MaskError> {
     let (width, height) = cap.image_size;
     let npix = (width * height) as usize;
-    let n = cap.lights.len();
+    let n = cap.light_count();
     if let Some(r) = rig {
         if r.lights.len() != n {
             return Err(MaskError::Invalid(format!(
-                "the rig has {} lights but {} has {n} images in lights/",
+                "the rig has {} lights but {} has {n} lights",
                 r.lights.len(),
                 cap.root.display()
             )));
@@ -216,6 +217,18 @@ pub fn threshold(
     // split into its dark (shadow) and bright classes (see `floor_split`). DeepShadow imports
     // carry a bound: the bound-based candidates gave 0.75 / 0.93 worst agreement there
     // against 0.986 / 0.996 for the split.
+    if let Some(groups) = &cap.groups {
+        if no_geometry || rig.is_none() {
+            return Err(MaskError::Invalid(format!(
+                "{}: grouped photos ([lights] groups) are split into lights by the rig's expected \
+                 irradiance, which needs the lights and a ground plane; give masks/ instead",
+                cap.root.join("capture.toml").display()
+            )));
+        }
+        let (expected, ambient) = expected_signal(&intensity, cap, rig, sil.as_deref(), Some(groups))?;
+        let per_light = groups::label_grouped(&intensity, &raw, &expected, &ambient, groups, n, w, h, opts);
+        return Ok(collect_labels(per_light, sil, width, height));
+    }
     if no_geometry {
         let speck = opts.speck_px.max(npix / FLOOR_SPECK_DIV);
         let per_light: Vec<(Vec<f32>, Vec<f32>, f32)> = intensity
@@ -235,7 +248,7 @@ pub fn threshold(
             .collect();
         return Ok(collect_labels(per_light, sil, width, height));
     }
-    let (expected, ambient) = expected_signal(&intensity, cap, rig, sil.as_deref())?;
+    let (expected, ambient) = expected_signal(&intensity, cap, rig, sil.as_deref(), None)?;
 
     let per_light: Vec<(Vec<f32>, Vec<f32>, f32)> = (0..n)
         .into_par_iter()

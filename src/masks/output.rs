@@ -95,11 +95,11 @@ pub fn write_outputs(
     std::fs::create_dir_all(&dir).map_err(io(&dir))?;
     let (w, h) = (obs.width, obs.height);
     let to_u8 = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
-    cap.lights.par_iter().enumerate().try_for_each(|(i, l)| {
-        let p = dir.join(format!("{}.png", l.name));
+    cap.light_names.par_iter().enumerate().try_for_each(|(i, name)| {
+        let p = dir.join(format!("{name}.png"));
         let m: Vec<u8> = obs.masks[i].iter().map(|&v| to_u8(v)).collect();
         image_io::write_png8(&p, w, h, 1, &m).map_err(io(&p))?;
-        let p = dir.join(format!("{}_confidence.png", l.name));
+        let p = dir.join(format!("{name}_confidence.png"));
         let c: Vec<u8> = obs.confidence[i].iter().map(|&v| to_u8(v)).collect();
         image_io::write_png8(&p, w, h, 1, &c).map_err(io(&p))
     })?;
@@ -126,7 +126,16 @@ pub fn overview(cap: &Capture, obs: &ShadowObservations) -> Result<(u32, u32, Ve
     let rows = n.div_ceil(cols).max(1);
     let (ow, oh) = (cols * (tw + GAP) + GAP, rows * (th + GAP) + GAP);
     let mut rgb = vec![40u8; ow * oh * 3];
-    let paths: Vec<&std::path::Path> = cap.lights.iter().map(|l| l.path.as_path()).collect();
+    // Each mask over its light's photo: with groups the first photo the light is lit in.
+    let paths: Vec<&std::path::Path> = match &cap.groups {
+        None => cap.lights.iter().map(|l| l.path.as_path()).collect(),
+        Some(groups) => (0..n)
+            .map(|j| {
+                let g = groups.iter().position(|g| g.contains(&j)).unwrap_or(0);
+                cap.lights[g.min(cap.lights.len() - 1)].path.as_path()
+            })
+            .collect(),
+    };
     let imgs = cap.load_grey_all(&paths)?;
     let edge = obs.silhouette.as_ref().map(|s| {
         let grown = dilate(s, w, h, 1);

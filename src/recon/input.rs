@@ -127,10 +127,12 @@ pub fn truth_masks(cap: &Capture) -> Result<TruthMasks, ReconError> {
 /// `encoding`, grey, with `dark` subtracted when the capture has one; a pixel where any
 /// channel is at 98 % or more of the encoding's maximum gets weight 0 (saturated). The noise
 /// is the robust spread of neighbouring pixels' differences in the dark frame (or, without
-/// one, in the darkest tenth of the first photo). `None` when `lights/` holds no photos.
+/// one, in the darkest tenth of the first photo). `None` when `lights/` holds no photos, and
+/// with light groups (`[lights] groups`): the shading term fits one light per photo, so a
+/// grouped capture is reconstructed from its shadows.
 pub fn shading_images(cap: &Capture) -> Result<Option<ShadingImages>, ReconError> {
     use rayon::prelude::*;
-    if cap.lights.is_empty() {
+    if cap.lights.is_empty() || cap.groups.is_some() {
         return Ok(None);
     }
     let err = |e: crate::capture::CaptureError| ReconError::Input(e.to_string());

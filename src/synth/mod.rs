@@ -34,6 +34,7 @@
 
 pub mod bvh;
 pub mod deepshadow;
+pub mod groups;
 pub mod render;
 pub mod scenes;
 pub mod spheres;

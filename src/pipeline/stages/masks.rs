@@ -125,7 +125,7 @@ pub fn masks_with(
         crate::masks::threshold(cap, rig, opts).map_err(|e| stage_err(st, &cap.root.join("lights"), e))?;
     let source = if cap.masks.is_empty() { "thresholded" } else { "masks/" };
     let set = MaskSet {
-        names: cap.lights.iter().map(|l| l.name.clone()).collect(),
+        names: cap.light_names.clone(),
         width: obs.width,
         height: obs.height,
         masks: obs.masks,
