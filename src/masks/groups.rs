@@ -59,6 +59,7 @@ pub(crate) fn label_grouped(
             let mut facing = vec![true; npix];
             let mut unsure = vec![false; npix];
             let mut e = vec![0f32; grp.len()];
+            let me = grp.iter().position(|&k| k == j).unwrap_or(0);
             for p in 0..npix {
                 let mut grazing = false;
                 for (ek, &k) in e.iter_mut().zip(grp) {
@@ -66,7 +67,6 @@ pub(crate) fn label_grouped(
                     grazing |= k == j && v < 0.0;
                     *ek = v.abs();
                 }
-                let me = grp.iter().position(|&k| k == j).unwrap_or(0);
                 let s = e[me];
                 signal[p] = s;
                 facing[p] = s > 0.0;

@@ -33,7 +33,7 @@ pub struct Grouped {
 
 /// The groups of `n` lights, `k` per photo: photo `i` holds `i, i + n/k, ...`.
 pub fn interleaved_groups(n: usize, k: usize) -> Result<Vec<Vec<usize>>, SynthError> {
-    if k == 0 || n % k != 0 {
+    if k == 0 || !n.is_multiple_of(k) {
         return Err(SynthError::Invalid(format!(
             "--groups {k}: the {n} lights must split into groups of {k} (n divisible by k, k >= 1)"
         )));
