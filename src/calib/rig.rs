@@ -245,7 +245,7 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
     let cam_from_world: Pose = ground.as_ref().map_or_else(Pose::identity, |g| g.cam_from_board);
     // Lights.
     let l = &cfg.lights;
-    let mut lights = Vec::with_capacity(cap.lights.len());
+    let mut lights = Vec::with_capacity(cap.light_count());
     let mut spheres = None;
     match l.method {
         LightMethod::Given => {
@@ -264,14 +264,14 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                 LightKind::Point => l.positions.clone().unwrap_or_default(),
                 LightKind::Directional => l.directions.clone().unwrap_or_default(),
             };
-            if given.len() != cap.lights.len() {
+            if given.len() != cap.light_count() {
                 return Err(CalibError::BadBoard(format!(
                     "[lights] gives {} lights for {} lights/ images",
                     given.len(),
-                    cap.lights.len()
+                    cap.light_count()
                 )));
             }
-            for (im, v) in cap.lights.iter().zip(given) {
+            for (name, v) in cap.light_names.iter().zip(given) {
                 let point = l.kind == LightKind::Point;
                 let given =
                     if point { Light::Point { position: v } } else { Light::Directional { direction: v } };
@@ -292,7 +292,7 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                     Light::Directional { direction: c.normalize().into() }
                 };
                 lights.push(LightCalibration {
-                    name: im.name.clone(),
+                    name: name.clone(),
                     light,
                     board,
                     sigma: 0.0,
@@ -325,9 +325,9 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
             let (fits, source) =
                 super::shading::fit_capture(cap, &camera, &g.cam_from_board, board, &opts.shading)?;
             note(&mut notes, format!("shading lights fitted on {source:?} images"));
-            for (im, f) in cap.lights.iter().zip(fits) {
+            for (name, f) in cap.light_names.iter().zip(fits) {
                 lights.push(LightCalibration {
-                    name: im.name.clone(),
+                    name: name.clone(),
                     light: Light::Point { position: f.pos_board.into() }.transformed(&g.cam_from_board),
                     board: Some(f.pos_board),
                     sigma: f.cov_board.trace().max(0.0).sqrt(),
@@ -346,8 +346,8 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
             for w in &sc.warnings {
                 note(&mut notes, w.clone());
             }
-            for (im, sl) in cap.lights.iter().zip(&sc.lights) {
-                lights.push(super::lights::spheres::light_calibration(&im.name, sl, pose));
+            for (name, sl) in cap.light_names.iter().zip(&sc.lights) {
+                lights.push(super::lights::spheres::light_calibration(name, sl, pose));
             }
             if let (false, Some(g)) = (l.pins.is_empty(), ground.as_ref()) {
                 match super::rig_pins::pin_lights(cap, &camera, g, &lightcal, ground_img.as_ref(), &mut notes)

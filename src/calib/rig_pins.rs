@@ -28,11 +28,11 @@ pub(super) fn pin_lights(
     let cfg = &cap.config;
     let l = &cfg.lights;
     let (w, h) = (camera.width as usize, camera.height as usize);
-    let mut lights = Vec::with_capacity(cap.lights.len());
+    let mut lights = Vec::with_capacity(cap.light_count());
     if l.pins.is_empty() {
         return Err(CalibError::BadBoard("[lights] method = \"pins\" but no [[lights.pins]]".into()));
     }
-    if lightcal.len() != cap.lights.len() {
+    if lightcal.len() != cap.light_count() {
         return Err(CalibError::Underdetermined("[lights] method = \"pins\" needs lightcal/".into()));
     }
     let dark = cap.dark.as_ref().map(|p| cap.load_grey(p).map(|g| g.data).map_err(cap_err)).transpose()?;
@@ -50,11 +50,11 @@ pub(super) fn pin_lights(
     };
     let board_centre = cfg.board.as_ref().map_or(Vector3::zeros(), board_centre_of);
     let solved: Vec<Result<(LightCalibration, Vec<String>), String>> = cap
-        .lights
+        .light_names
         .par_iter()
         .zip(lightcal.par_iter())
         .zip(cap.lightcal.par_iter())
-        .map(|((im, lc), lc_im)| {
+        .map(|((name, lc), lc_im)| {
             let q = ratio_image(lc, &reference, dark.as_deref(), w, h);
             let pl = calibrate_pin_light(l.kind, camera, &g.cam_from_board, &q, &l.pins)
                 .map_err(|e| format!("{}: {e}", lc_im.path.display()))?;
@@ -71,7 +71,7 @@ pub(super) fn pin_lights(
             let range_note = range_unobservable(l.kind, &pl, board_centre);
             let warnings: Vec<String> = pl.warning.iter().cloned().chain(range_note).collect();
             let lc = LightCalibration {
-                name: im.name.clone(),
+                name: name.clone(),
                 light,
                 board: Some(pl.board),
                 sigma,
@@ -113,7 +113,7 @@ pub(super) fn pin_lights(
         return Err(CalibError::Solve(format!(
             "{} of {} pin lights could not be calibrated: {}",
             failed.len(),
-            cap.lights.len(),
+            cap.light_count(),
             failed.join("; ")
         )));
     }

@@ -122,6 +122,7 @@ pub(super) fn capture_config(
                 })
                 .collect()
         },
+        groups: None,
     };
     CaptureConfig {
         encoding: Encoding::Srgb,
