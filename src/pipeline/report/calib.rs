@@ -239,12 +239,29 @@ pub(super) fn section(cap: &Capture, cal: &Calibration, metrics: Option<&serde_j
         rig_svg(cap, cal, View::Side)
     );
     h += &lights_table(cap, cal, metrics);
+    h += &groups_table(cap);
     h
 }
 
 /// One row per light: position, distance to the bound centre, its reported 1-sigma
 /// uncertainty (position in mm and in % of the distance, or direction in degrees) and, with
 /// ground truth, its error.
+/// Which lights lit each `lights/` photo (`[lights] groups`); empty with one light per photo.
+fn groups_table(cap: &Capture) -> String {
+    let Some(groups) = &cap.groups else { return String::new() };
+    let mut h = format!(
+        "<h3>Light groups</h3><p class='small'>{} photos in lights/, each lit by several of the {} lights together (<code>[lights] groups</code>); the masks split each photo into one mask per light.</p><table class='num'><tr><th>photo</th><th>lights lit</th></tr>",
+        groups.len(),
+        cap.light_count()
+    );
+    for (photo, g) in cap.lights.iter().zip(groups) {
+        let names: Vec<String> =
+            g.iter().map(|&j| cap.light_names.get(j).map_or_else(|| format!("#{j}"), |n| esc(n))).collect();
+        let _ = write!(h, "<tr><td>{}</td><td>{}</td></tr>", esc(&photo.name), names.join(" + "));
+    }
+    h + "</table>"
+}
+
 fn lights_table(cap: &Capture, cal: &Calibration, metrics: Option<&serde_json::Value>) -> String {
     let rig = &cal.rig;
     let sigma = |i: usize| cal.light_sigma.get(i).copied().flatten().filter(|s| s.is_finite());
