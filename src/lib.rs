@@ -20,6 +20,7 @@ pub mod capture;
 pub mod eval;
 pub mod export;
 pub mod geom;
+pub mod ground;
 pub mod io;
 pub mod masks;
 pub mod mesh;

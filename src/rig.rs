@@ -57,7 +57,7 @@ impl Light {
 }
 
 /// The ground of the scene.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Ground {
     /// The plane `n . X + d = 0` in the camera frame (the board plane).
     Plane {
@@ -68,6 +68,24 @@ pub enum Ground {
     },
     /// No known ground.
     None,
+    /// A known non-planar ground (`[ground] kind = "mesh"` or `"depth"`), as the fixed camera
+    /// sees it; the world frame is then the board frame.
+    Surface(std::sync::Arc<crate::ground::GroundSurface>),
+}
+
+impl Ground {
+    /// Whether the scene has a known ground (a plane or a surface).
+    pub fn is_known(&self) -> bool {
+        !matches!(self, Ground::None)
+    }
+
+    /// The known non-planar ground, if that is the ground.
+    pub fn surface(&self) -> Option<&crate::ground::GroundSurface> {
+        match self {
+            Ground::Surface(s) => Some(s),
+            _ => None,
+        }
+    }
 }
 
 /// A bounding sphere, world frame.
@@ -140,7 +158,7 @@ impl From<&Rig> for RigFile {
             t,
             quaternion: Some([q.x, q.y, q.z, q.w]),
             has_board: r.has_board,
-            ground: r.ground,
+            ground: r.ground.clone(),
             lights: r.lights.clone(),
             bound: r.bound,
         }
@@ -153,7 +171,7 @@ impl From<&RigFile> for Rig {
             camera: f.camera.clone(),
             cam_from_world: f.pose(),
             has_board: f.has_board,
-            ground: f.ground,
+            ground: f.ground.clone(),
             lights: f.lights.clone(),
             bound: f.bound,
         }

@@ -40,7 +40,6 @@ use std::time::Instant;
 
 use thiserror::Error;
 
-use crate::capture::config::GroundKind;
 use crate::capture::{Capture, GroundTruthFiles};
 use crate::eval::EvalOptions;
 use crate::export::ExportOptions;
@@ -514,7 +513,7 @@ pub fn bench_capture(
     }
     let recon_done = rec.stages.iter().any(|r| r.stage == Stage::Export && r.status == "ran");
     if let (Some(m), true) = (metrics, recon_done) {
-        let ground = cap.as_ref().is_none_or(|c| c.config.ground.kind == GroundKind::Board);
+        let ground = cap.as_ref().is_none_or(|c| c.config.ground.kind.has_board());
         let steps: usize = opts.settings.recon(ground).steps.iter().sum();
         checkpoints.push(CheckpointRow {
             label: "final".into(),

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use super::rig::{calibrate_rig, GroundSource, RigCalibration, RigOptions};
 use super::{CalibError, CalibOptions, IntrinsicsReport};
-use crate::capture::config::{Frame, GroundKind, LightKind, LightMethod};
+use crate::capture::config::{Frame, LightKind, LightMethod};
 use crate::capture::{Capture, GroundTruth};
 use crate::geom::{pose_from_rt, Pose};
 use crate::rig::{Bound, Ground, Light, Rig};
@@ -68,10 +68,26 @@ fn file_err(path: &Path, msg: impl std::fmt::Display) -> CalibError {
 /// The rig of a capture (see the module doc). Errors name the file that is wrong or missing
 /// ([`CalibError::File`]); a failed rig calibration without ground truth is returned as it is.
 pub fn build_rig(cap: &Capture, from: RigFrom, opts: &RigOptions) -> Result<Calibration, CalibError> {
-    match from {
-        RigFrom::Capture => from_capture(cap, opts).map(|(c, _)| c),
-        RigFrom::Truth => from_truth(cap),
+    let mut c = match from {
+        RigFrom::Capture => from_capture(cap, opts).map(|(c, _)| c)?,
+        RigFrom::Truth => from_truth(cap)?,
+    };
+    known_surface(cap, &mut c.rig)?;
+    Ok(c)
+}
+
+/// With `[ground] kind = "mesh"` or `"depth"`: the rig's ground becomes that surface, read
+/// from `[ground] file` and seen with the calibrated camera and board pose.
+fn known_surface(cap: &Capture, rig: &mut Rig) -> Result<(), CalibError> {
+    let g = &cap.config.ground;
+    let Some(file) = g.file.as_ref().filter(|_| g.kind.is_surface()) else { return Ok(()) };
+    let path = cap.root.join(file);
+    if !rig.has_board {
+        return Err(file_err(&path, "a known ground surface needs the board pose, and there is none"));
     }
+    let s = crate::ground::load(g.kind, &path, &rig.camera, &rig.cam_from_world)?;
+    rig.ground = Ground::Surface(std::sync::Arc::new(s));
+    Ok(())
 }
 
 /// [`build_rig`] from the capture, with the rig calibration's full result when it ran and
@@ -80,7 +96,9 @@ pub fn build_rig_detailed(
     cap: &Capture,
     opts: &RigOptions,
 ) -> Result<(Calibration, Option<RigCalibration>), CalibError> {
-    from_capture(cap, opts)
+    let (mut c, rc) = from_capture(cap, opts)?;
+    known_surface(cap, &mut c.rig)?;
+    Ok((c, rc))
 }
 
 fn from_capture(
@@ -273,7 +291,7 @@ fn from_truth(cap: &Capture) -> Result<Calibration, CalibError> {
 /// The board plane `n . X + d = 0` (camera frame, `n` the board's z axis) when the board is
 /// the ground, else no ground.
 fn board_ground(cap: &Capture, has_board: bool, cam_from_board: &Pose) -> Ground {
-    if has_board && cap.config.ground.kind == GroundKind::Board {
+    if has_board && cap.config.ground.kind.has_board() {
         let n = cam_from_board.rotation * nalgebra::Vector3::z();
         Ground::Plane { n_cam: [n.x, n.y, n.z], d: -n.dot(&cam_from_board.translation.vector) }
     } else {

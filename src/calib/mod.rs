@@ -57,6 +57,9 @@ pub enum CalibError {
     /// The solver did not reach a usable solution.
     #[error("calibration failed: {0}")]
     Solve(String),
+    /// The known ground surface (`[ground] file`) cannot be used.
+    #[error(transparent)]
+    Ground(#[from] crate::ground::GroundError),
     /// Reading the capture (its ground truth).
     #[error(transparent)]
     Capture(#[from] crate::capture::CaptureError),

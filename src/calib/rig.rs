@@ -8,7 +8,7 @@
 use nalgebra::{Point3, Vector2, Vector3};
 use rayon::prelude::*;
 
-use crate::capture::config::{Frame, GroundKind, LightKind, LightMethod};
+use crate::capture::config::{Frame, LightKind, LightMethod};
 use crate::capture::Capture;
 use crate::geom::{pose_from_rt, CameraModel, Pose};
 use crate::rig::{Bound, Ground, Light, Rig};
@@ -157,7 +157,7 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
             camera.width, camera.height, cap.image_size.0, cap.image_size.1
         )));
     }
-    let has_board = cfg.board.is_some() && cfg.ground.kind == GroundKind::Board;
+    let has_board = cfg.board.is_some() && cfg.ground.kind.has_board();
     // Fixed-view images decoded once, in parallel.
     let need_lightcal = matches!(cfg.lights.method, LightMethod::Pins | LightMethod::Shading);
     let ground_img = cap.ground.as_ref().map(|p| cap.load_grey(p).map_err(cap_err)).transpose()?;

@@ -4,7 +4,7 @@
 //! silently ignored setting (`docs/capture-format.md`).
 
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use super::CaptureError;
 
@@ -162,15 +162,35 @@ pub enum GroundKind {
     Board,
     /// No known ground: everything seen is reconstructed.
     None,
+    /// A known surface given as a triangle mesh in the board frame (`[ground] file`, OBJ).
+    Mesh,
+    /// A known surface given as the empty scene's camera z-depth in the fixed view
+    /// (`[ground] file`, EXR).
+    Depth,
+}
+
+impl GroundKind {
+    /// Whether the board is in the scene and gives the world frame (every kind but `none`).
+    pub fn has_board(self) -> bool {
+        self != GroundKind::None
+    }
+
+    /// Whether the ground is a surface read from `[ground] file`.
+    pub fn is_surface(self) -> bool {
+        matches!(self, GroundKind::Mesh | GroundKind::Depth)
+    }
 }
 
 /// `[ground]`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GroundSpec {
-    /// Board plane or none.
+    /// Board plane, none, or a known surface.
     #[serde(default)]
     pub kind: GroundKind,
+    /// The surface of `kind = "mesh"` or `"depth"`, relative to the capture folder.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub file: Option<PathBuf>,
     /// Known board-to-camera rotation, row-major.
     #[serde(default, rename = "R")]
     pub r: Option<[[f64; 3]; 3]>,
@@ -327,6 +347,24 @@ impl CaptureConfig {
             if !(o.radius.is_finite() && o.radius > 0.0) || o.center.iter().any(|v| !v.is_finite()) {
                 return Err(bad(format!("[object] radius {} must be positive and center finite", o.radius)));
             }
+        }
+        let g = &self.ground;
+        if g.kind.is_surface() {
+            let kind = format!("{:?}", g.kind).to_lowercase();
+            if g.file.is_none() {
+                return Err(bad(format!(
+                    "[ground] kind = \"{kind}\" needs `file` (the {})",
+                    if g.kind == GroundKind::Mesh { "mesh, board frame, metres" } else { "depth map, EXR" }
+                )));
+            }
+            if self.board.is_none() {
+                return Err(bad(format!("[ground] kind = \"{kind}\" needs a [board] (its photo gives the pose)")));
+            }
+        } else if let Some(f) = &g.file {
+            return Err(bad(format!(
+                "[ground] file = {:?} is only read with kind = \"mesh\" or \"depth\"",
+                f.display().to_string()
+            )));
         }
         if self.ground.r.is_some() != self.ground.t.is_some() {
             return Err(bad("[ground] R and t must be given together".into()));

@@ -63,6 +63,12 @@ pub fn run(a: Args) -> Result<()> {
         (GroundKind::Board, true, _) => "board plane, pose given".to_string(),
         (GroundKind::Board, false, Some(p)) => format!("board plane, pose from {}", p.display()),
         (GroundKind::Board, false, None) => "board plane, pose from corners visible in lights/".to_string(),
+        (kind @ (GroundKind::Mesh | GroundKind::Depth), _, _) => format!(
+            "known {} {}, board pose {}",
+            if kind == GroundKind::Mesh { "mesh" } else { "depth map" },
+            cfg.ground.file.as_ref().map_or("?".into(), |f| cap.root.join(f).display().to_string()),
+            if cfg.ground.r.is_some() { "given" } else { "from the board photo" }
+        ),
     };
     super::say!("ground    {ground}");
     let masks = if cap.masks.is_empty() {

@@ -132,7 +132,7 @@ pub fn run(a: Args) -> Result<()> {
         super::upstream::masks(&cap, &rig, &a.out, !a.truth_rig)?
     };
     let shading = if a.cues == Cues::Shadows { None } else { umbra::recon::input::shading_images(&cap)? };
-    let ground = matches!(rig.ground, umbra::rig::Ground::Plane { .. });
+    let ground = rig.ground.is_known();
     let mut cfg =
         ReconConfig { seed: a.seed, cues: a.cues, ..umbra::pipeline::Quality::Default.recon_config(ground) };
     if let Some(l) = a.levels {

@@ -406,7 +406,7 @@ pub fn import(scene_dir: &Path, out: &Path) -> Result<ImportReport, EvalError> {
             spheres: vec![],
         },
         object: Some(bound),
-        ground: GroundSpec { kind: GroundKind::None, r: None, t: None },
+        ground: GroundSpec { kind: GroundKind::None, file: None, r: None, t: None },
     };
     let toml_path = out.join("capture.toml");
     let text = format!(

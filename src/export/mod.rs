@@ -171,7 +171,9 @@ pub fn clip_for(rig: &Rig) -> Clip {
             let d_w = (n_c.dot(&rig.cam_from_world.translation.vector) + d) / len;
             Clip::Plane { n: [n_w.x, n_w.y, n_w.z], d: d_w }
         }
-        Ground::None => Clip::None,
+        // The hull of a known surface ends at the surface itself (nothing below it is kept
+        // by the carving), so its base needs no clip.
+        Ground::None | Ground::Surface(_) => Clip::None,
     }
 }
 

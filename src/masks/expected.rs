@@ -116,8 +116,10 @@ pub(crate) fn expected_signal(
     }
     let plane = rig.and_then(|r| match r.ground {
         Ground::Plane { n_cam, d } => Some((nalgebra::Vector3::from(n_cam), d)),
-        Ground::None => None,
+        Ground::None | Ground::Surface(_) => None,
     });
+    // A known non-planar ground: its point and true normal per pixel.
+    let surface = rig.and_then(|r| r.ground.surface());
     let bound_cam =
         rig.and_then(|r| r.bound.map(|b| (r.cam_from_world * nalgebra::Point3::from(b.center)).coords));
     let light_scale = rig.map_or(1.0, |r| {
@@ -138,11 +140,18 @@ pub(crate) fn expected_signal(
             return PixelModel::Unknown;
         };
         let ray = crate::geom::Ray { origin: nalgebra::Vector3::zeros(), dir };
-        let t_plane = plane.and_then(|(nv, d)| crate::geom::ray_plane(&ray, &nv, d)).filter(|&t| t > 0.0);
-        let on_object = sil.is_some_and(|s| s[p]) || plane.is_none();
+        let on_surface = surface.and_then(|g| g.along_ray(&dir));
+        let t_plane = plane
+            .and_then(|(nv, d)| crate::geom::ray_plane(&ray, &nv, d))
+            .filter(|&t| t > 0.0)
+            .or(on_surface.map(|(x, _)| x.norm()));
+        let on_object = sil.is_some_and(|s| s[p]) || plane.is_none() && surface.is_none();
         if !on_object {
-            if let (Some(t), Some((nv, _))) = (t_plane, plane) {
-                let x = dir * t;
+            let ground = match (t_plane, plane) {
+                (Some(t), Some((nv, _))) => Some((dir * t, nv)),
+                _ => on_surface,
+            };
+            if let Some((x, nv)) = ground {
                 s.e.clear();
                 s.e.extend(rig.lights.iter().map(|l| {
                     let (lv, r) = l.toward(&x);

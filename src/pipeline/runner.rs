@@ -369,7 +369,7 @@ pub fn run(
                 let rig = ctx.calibration(out)?.rig.clone();
                 let m = ctx.masks(out)?;
                 let ckpt = out.join(".cache").join("recon_checkpoint.bin");
-                let ground = matches!(rig.ground, crate::rig::Ground::Plane { .. });
+                let ground = rig.ground.is_known();
                 let cfg = opts.settings.recon(ground);
                 // The photos are read only when the shading may be fitted.
                 let shading = if cfg.cues == crate::recon::Cues::Shadows {

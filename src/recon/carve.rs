@@ -97,6 +97,9 @@ pub fn carve(
     let (w, h) = (input.width as usize, input.height as usize);
     let world_from_cam = rig.cam_from_world.inverse();
     let has_ground = matches!(rig.ground, Ground::Plane { .. }) && rig.has_board;
+    if let Some(s) = rig.ground.surface() {
+        return carve_over_surface(input, s, origin, voxel, dims);
+    }
     let n = dims[0] * dims[1] * dims[2];
     let bound = rig.bound;
     // Without a ground plane no carving fact applies (they are about lit ground points): the
@@ -155,6 +158,96 @@ pub fn carve(
                 let Some(uv) = rig.camera.project(&gc) else { continue };
                 let Some(q) = pixel_at(w, h, uv.x, uv.y) else { continue };
                 // The camera must see the ground there, not the object.
+                if input.silhouette.as_ref().is_none_or(|s| s[q]) {
+                    continue;
+                }
+                let m = sample_bilinear(&input.masks[j], w, h, uv.x, uv.y).unwrap_or(0.0);
+                let c = input.confidence.as_ref().map_or(1.0, |c| c[j][q]);
+                if m > CARVE_LIT && c >= CARVE_MIN_CONFIDENCE {
+                    return false;
+                }
+            }
+            true
+        })
+        .collect();
+    Occupancy { origin, voxel, dims, occupied }
+}
+
+/// [`carve`] over a known surface ([`crate::ground`]): the same two facts, with "below the
+/// board" read as "behind the ground the camera sees" and a point's ground shadow found by
+/// marching its light ray, past the point, over the heights the ground spans. Nothing behind
+/// the ground is kept (no slab as under the board: export has no clip to cut it), so the
+/// hull's base is the ground itself.
+fn carve_over_surface(
+    input: &ReconInput,
+    surface: &crate::ground::GroundSurface,
+    origin: [f64; 3],
+    voxel: f64,
+    dims: [usize; 3],
+) -> Occupancy {
+    let rig = &input.rig;
+    let (w, h) = (input.width as usize, input.height as usize);
+    let world_from_cam = rig.cam_from_world.inverse();
+    let lights_world: Vec<Light> = rig.lights.iter().map(|l| l.transformed(&world_from_cam)).collect();
+    let [z_lo, z_hi] = surface.z_range_world;
+    // Past the lowest ground point by a voxel, so a ray grazing it still crosses.
+    let z_end = z_lo - voxel;
+    let n = dims[0] * dims[1] * dims[2];
+    let bound = rig.bound;
+    let occupied: Vec<bool> = (0..n)
+        .into_par_iter()
+        .map(|idx| {
+            let (i, j, k) = (idx % dims[0], (idx / dims[0]) % dims[1], idx / (dims[0] * dims[1]));
+            let p =
+                [origin[0] + voxel * i as f64, origin[1] + voxel * j as f64, origin[2] + voxel * k as f64];
+            let pw = Vector3::from(p);
+            if let Some(b) = bound {
+                if (pw - Vector3::from(b.center)).norm() > b.radius {
+                    return false;
+                }
+            }
+            if p[2] < z_end {
+                return false;
+            }
+            let pc = (rig.cam_from_world * Point3::from(pw)).coords;
+            if surface.behind_m(&pc).is_some_and(|b| b > 0.0) {
+                return false;
+            }
+            if let (Some(sil), Some(uv)) = (&input.silhouette, rig.camera.project(&Point3::from(pc))) {
+                if let Some(q) = pixel_at(w, h, uv.x, uv.y) {
+                    if !sil[q] {
+                        return false;
+                    }
+                }
+            }
+            for (j, light) in lights_world.iter().enumerate() {
+                // Unit direction of the light ray past p, away from the light.
+                let u = match light {
+                    Light::Point { position } => {
+                        let away = pw - Vector3::from(*position);
+                        let len = away.norm();
+                        if len < 1e-12 {
+                            continue;
+                        }
+                        away / len
+                    }
+                    Light::Directional { direction } => -Vector3::from(*direction).normalize(),
+                };
+                if u.z >= -1e-9 {
+                    continue;
+                }
+                // The stretch of the ray between the heights z_hi and z_end.
+                let s0 = ((z_hi - p[2]) / u.z).max(0.0);
+                let s1 = (z_end - p[2]) / u.z;
+                if s1 <= s0 {
+                    continue;
+                }
+                let (a, b) = (pw + u * s0, pw + u * s1);
+                let to_cam = |x: Vector3<f64>| (rig.cam_from_world * Point3::from(x)).coords;
+                let steps = ((s1 - s0) / (0.5 * voxel)).ceil().clamp(1.0, 256.0) as usize;
+                let Some(gc) = surface.first_behind(&to_cam(a), &to_cam(b), steps) else { continue };
+                let Some(uv) = rig.camera.project(&Point3::from(gc)) else { continue };
+                let Some(q) = pixel_at(w, h, uv.x, uv.y) else { continue };
                 if input.silhouette.as_ref().is_none_or(|s| s[q]) {
                     continue;
                 }

@@ -139,9 +139,13 @@ pub fn shadow_confidence(grid: &SdfGrid, input: &ReconInput) -> ConfidenceMap {
     ConfidenceMap { width: input.width, height: input.height, values }
 }
 
-/// The board point (z = 0) seen through `ray`, with a ground plane; else none.
+/// The ground point seen through `ray` (the board's z = 0, or the known surface), with a
+/// known ground; else none.
 fn ground_point(input: &ReconInput, cam: &Vector3<f64>, ray: Option<&Vector3<f64>>) -> Option<Vector3<f64>> {
     let d = ray?;
+    if input.rig.ground.surface().is_some() {
+        return super::hits::ground_t(&input.rig, cam, d).map(|t| cam + d * t);
+    }
     if !super::hits::world_ground(&input.rig) || d.z > -1e-12 {
         return None;
     }

@@ -54,9 +54,19 @@ pub(crate) fn camera_rays(input: &ReconInput) -> (Vector3<f64>, Vec<Option<Vecto
     (center.coords, rays)
 }
 
-/// The ground plane in the world frame: z = 0 for a board, or none.
+/// Whether the world frame has a known ground: the board plane z = 0, or a known surface
+/// (`Ground::Surface`, always with a board).
 pub(crate) fn world_ground(rig: &Rig) -> bool {
-    rig.has_board && matches!(rig.ground, Ground::Plane { .. })
+    rig.has_board && rig.ground.is_known()
+}
+
+/// Distance along the world ray `cam + t d` (`d` unit, from the camera centre) to the known
+/// ground: the plane z = 0, or the surface seen along the ray.
+pub(crate) fn ground_t(rig: &Rig, cam: &Vector3<f64>, d: &Vector3<f64>) -> Option<f64> {
+    match &rig.ground {
+        Ground::Surface(s) => s.point_along(&(rig.cam_from_world.rotation * d)).map(|x| x.norm()),
+        _ => (d.z < -1e-12).then(|| -cam.z / d.z),
+    }
 }
 
 /// The visible point of every pixel: the object, else the ground (z = 0 with a board, else
@@ -69,6 +79,7 @@ pub(crate) fn hits(
     plane: Option<&floor::Plane>,
 ) -> Vec<Hit> {
     let ground = world_ground(&input.rig);
+    let surface = input.rig.ground.surface().is_some();
     let step = grid.voxel * 0.5;
     let bound = input.rig.bound;
     rays.par_iter()
@@ -76,7 +87,7 @@ pub(crate) fn hits(
         .filter_map(|(p, d)| {
             let d = (*d)?;
             let t_ground = if ground {
-                (d.z < -1e-12).then(|| -cam.z / d.z)
+                ground_t(&input.rig, cam, &d)
             } else {
                 plane.and_then(|pl| pl.hit_t(cam, &d))
             };
@@ -98,7 +109,8 @@ pub(crate) fn hits(
             }
             let t = t_ground?;
             let x = cam + d * t;
-            let z = if ground { 0.0 } else { x.z };
+            // On the board plane exactly; a known surface's point is the ray's own.
+            let z = if ground && !surface { 0.0 } else { x.z };
             Some(Hit { pixel: p as u32, x: [x.x, x.y, z], on_object: false, edge: None })
         })
         .collect()
@@ -123,6 +135,7 @@ pub(crate) fn add_edges(
         at[hit.pixel as usize] = i as u32;
     }
     let inv_f = 1.0 / input.rig.camera.fx.max(input.rig.camera.fy);
+    let surface = input.rig.ground.surface().is_some();
     let reach = 3.0 * grid.voxel;
     let edges: Vec<Option<Edge>> = list
         .par_iter()
@@ -144,7 +157,7 @@ pub(crate) fn add_edges(
             let o = [cam.x, cam.y, cam.z];
             let dd = [d.x, d.y, d.z];
             let t_of = |q: &[f64; 3]| (Vector3::from(*q) - cam).dot(&d);
-            let t_ground = if d.z < -1e-12 { -cam.z / d.z } else { f64::INFINITY };
+            let t_ground = ground_t(&input.rig, cam, &d).unwrap_or(f64::INFINITY);
             // Search around the object's depth: this pixel's own hit, or its neighbour's.
             let t_obj = if hit.on_object { t_of(&hit.x) } else { t_of(&nb.x) };
             let (t0, t1) = ((t_obj - reach).max(0.0), (t_obj + reach).min(t_ground));
@@ -174,7 +187,7 @@ pub(crate) fn add_edges(
                     return None;
                 }
                 let g = cam + d * t_ground;
-                [g.x, g.y, 0.0]
+                [g.x, g.y, if surface { g.z } else { 0.0 }]
             } else {
                 // The surface point nearest the ray's closest approach.
                 let (f, gf) = grid.eval_grad([x_min.x, x_min.y, x_min.z]);

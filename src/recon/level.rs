@@ -162,7 +162,10 @@ pub(crate) fn level_box(input: &ReconInput, n: usize) -> Result<([f64; 3], f64, 
     }
     let extent = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max);
     let voxel = extent / (n as f64 - 1.0);
-    if world_ground(&input.rig) {
+    if let Some(s) = input.rig.ground.surface() {
+        // Down to the lowest ground point seen, which may lie below the board.
+        lo[2] = lo[2].max(s.z_range_world[0] - 3.0 * voxel);
+    } else if world_ground(&input.rig) {
         lo[2] = lo[2].max(-3.0 * voxel);
     }
     let dims = [0, 1, 2].map(|a| (((hi[a] - lo[a]) / voxel).ceil() as usize + 1).div_ceil(BLOCK) * BLOCK);

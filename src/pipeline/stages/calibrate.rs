@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use crate::calib::file::CalibrationFile;
 pub use crate::calib::{build_rig, CalibSources, Calibration, RigFrom};
 use crate::calib::{CalibError, IntrinsicsReport};
-use crate::capture::config::{GroundKind, LightKind, LightMethod};
+use crate::capture::config::{LightKind, LightMethod};
 use crate::capture::Capture;
 use crate::pipeline::cache::Reads;
 use crate::pipeline::{stage_err, PipelineError, Stage};
@@ -55,6 +55,8 @@ pub fn calibration_reads(cap: &Capture, combine: crate::calib::CombineShading) -
     if cap.given_camera().is_none() {
         r.files(cap.calib.iter().map(|i| i.path.clone()));
     }
+    // The known ground surface is rasterised with the calibrated camera and pose.
+    r.files(cfg.ground.file.as_ref().map(|f| cap.root.join(f)));
     let gives_pose = cfg.ground.r.is_some() || cfg.board.is_none();
     if !(gives_pose && cfg.lights.method == LightMethod::Given) {
         r.files(cap.ground.clone());
@@ -62,7 +64,7 @@ pub fn calibration_reads(cap: &Capture, combine: crate::calib::CombineShading) -
             r.files(cap.lightcal.iter().map(|i| i.path.clone()));
             r.files(cap.spheres_image());
         }
-        let on_board = cfg.board.is_some() && cfg.ground.kind == GroundKind::Board;
+        let on_board = cfg.board.is_some() && cfg.ground.kind.has_board();
         let pose_given = cfg.ground.r.is_some() && cfg.ground.t.is_some();
         if on_board && !pose_given && cap.ground.is_none() {
             r.files(cap.lights.iter().map(|i| i.path.clone()));

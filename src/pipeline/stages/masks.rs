@@ -7,7 +7,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::capture::config::{Encoding, GroundKind};
+use crate::capture::config::Encoding;
 use crate::capture::{image_io, Capture};
 use crate::masks::MaskOptions;
 use crate::pipeline::cache::Reads;
@@ -108,7 +108,7 @@ pub fn masks_with(
             "a capture with a [board] is thresholded against the calibrated rig; none was given",
         ));
     }
-    let board_in_view = cap.config.board.is_some() && cap.config.ground.kind == GroundKind::Board;
+    let board_in_view = cap.config.board.is_some() && cap.config.ground.kind.has_board();
     if cap.masks.is_empty()
         && board_in_view
         && rig.is_some_and(|r| matches!(r.ground, crate::rig::Ground::None))
