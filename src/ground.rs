@@ -92,7 +92,9 @@ impl GroundSurface {
         let px: Vec<(f32, [f32; 3])> = (0..w * h)
             .into_par_iter()
             .map(|p| {
-                let Some(d) = camera.pixel_ray((p % w) as f64, (p / w) as f64) else { return (0.0, [0.0; 3]) };
+                let Some(d) = camera.pixel_ray((p % w) as f64, (p / w) as f64) else {
+                    return (0.0, [0.0; 3]);
+                };
                 match bvh.closest(&Vector3::zeros(), &d, 0.0, f64::INFINITY) {
                     Some((t, tri)) => {
                         let n = if tri.normal.dot(&d) > 0.0 { -tri.normal } else { tri.normal };
@@ -132,7 +134,8 @@ impl GroundSurface {
             )));
         }
         let (w, h) = (width as usize, height as usize);
-        let bad_px: Vec<usize> = (0..w * h).filter(|&p| !(depth_m[p].is_finite() && depth_m[p] >= 0.0)).collect();
+        let bad_px: Vec<usize> =
+            (0..w * h).filter(|&p| !(depth_m[p].is_finite() && depth_m[p] >= 0.0)).collect();
         if let Some(&p) = bad_px.first() {
             return Err(bad(format!(
                 "{} pixels of the ground depth map are NaN, infinite or negative (first at x {}, y {}: {}); \
@@ -265,7 +268,12 @@ impl GroundSurface {
 
     /// The first point of the segment `a_cam -> b_cam` (camera frame) that lies behind the
     /// ground: `steps` uniform samples, then bisection to 1/256 of a step.
-    pub fn first_behind(&self, a_cam: &Vector3<f64>, b_cam: &Vector3<f64>, steps: usize) -> Option<Vector3<f64>> {
+    pub fn first_behind(
+        &self,
+        a_cam: &Vector3<f64>,
+        b_cam: &Vector3<f64>,
+        steps: usize,
+    ) -> Option<Vector3<f64>> {
         let at = |s: f64| a_cam + (b_cam - a_cam) * s;
         let under = |s: f64| self.behind_m(&at(s)).is_some_and(|b| b >= 0.0);
         if under(0.0) {

@@ -358,7 +358,9 @@ impl CaptureConfig {
                 )));
             }
             if self.board.is_none() {
-                return Err(bad(format!("[ground] kind = \"{kind}\" needs a [board] (its photo gives the pose)")));
+                return Err(bad(format!(
+                    "[ground] kind = \"{kind}\" needs a [board] (its photo gives the pose)"
+                )));
             }
         } else if let Some(f) = &g.file {
             return Err(bad(format!(

@@ -71,6 +71,10 @@ pub struct Args {
     /// mean albedo; 0 gives a Lambertian object.
     #[arg(long, default_value_t = 0.0)]
     pub gloss: f64,
+    /// A smooth bumpy ground this high (mm, 0 to 50) around the object, in every photo of the
+    /// fixed view; written as ground.obj and ground_depth.exr, with [ground] kind = "mesh".
+    #[arg(long, default_value_t = 0.0, value_name = "MM")]
+    pub ground_bumps: f64,
     /// Use an OBJ file's coordinates as they are (board frame, metres, z up).
     #[arg(long)]
     pub keep_obj_coords: bool,
@@ -167,7 +171,7 @@ fn parse_dist(s: &str) -> Result<[f64; 5], String> {
 
 /// What a capture folder may hold: replaced as a whole with --force, so no stale image of an
 /// earlier run (say a 20th light) survives beside the new ones.
-const CAPTURE_ENTRIES: [&str; 10] = [
+const CAPTURE_ENTRIES: [&str; 12] = [
     "capture.toml",
     "calib",
     "lights",
@@ -178,6 +182,8 @@ const CAPTURE_ENTRIES: [&str; 10] = [
     "scene.png",
     "dark.png",
     "object_mask.png",
+    "ground.obj",
+    "ground_depth.exr",
 ];
 
 fn prepare_output(dir: &Path, force: bool) -> Result<()> {
@@ -231,6 +237,7 @@ pub fn run(a: Args) -> Result<()> {
         spp_ambient: a.spp_ambient,
         texture: a.texture,
         gloss: a.gloss,
+        ground_bumps_mm: a.ground_bumps,
         ..SynthOptions::default()
     };
     prepare_output(&a.output, a.force)?;

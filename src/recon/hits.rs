@@ -86,11 +86,8 @@ pub(crate) fn hits(
         .enumerate()
         .filter_map(|(p, d)| {
             let d = (*d)?;
-            let t_ground = if ground {
-                ground_t(&input.rig, cam, &d)
-            } else {
-                plane.and_then(|pl| pl.hit_t(cam, &d))
-            };
+            let t_ground =
+                if ground { ground_t(&input.rig, cam, &d) } else { plane.and_then(|pl| pl.hit_t(cam, &d)) };
             let limit = t_ground.unwrap_or(f64::INFINITY);
             let o = [cam.x, cam.y, cam.z];
             let dd = [d.x, d.y, d.z];

@@ -132,6 +132,9 @@ pub struct SynthOptions {
     pub texture: Texture,
     /// Weight of the object's Blinn-Phong lobe relative to its mean albedo (0: Lambertian).
     pub gloss: f64,
+    /// Peak height of a smooth bumpy ground around the object ([`scenes::bump_mesh`]),
+    /// millimetres; 0: the flat board.
+    pub ground_bumps_mm: f64,
 }
 
 impl SynthOptions {
@@ -167,6 +170,7 @@ impl Default for SynthOptions {
             spp_ambient: 64,
             texture: Texture::None,
             gloss: 0.0,
+            ground_bumps_mm: 0.0,
         }
     }
 }
@@ -252,14 +256,22 @@ pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, Synth
     let placed = place_lights(opts, &centre, &board, &view, &pins);
     let lights: Vec<LightSource> = placed.iter().map(|p| p.source(opts, &centre)).collect();
 
-    let world_object = World::new(board.clone(), &[(&object, scenes::OBJECT_ALBEDO, TAG_OBJECT)])
-        .with_object_material(opts.object_material());
+    // The bumpy ground lies on the board in every photo of the fixed view (not in calib/,
+    // whose board is moved around on its own).
+    let bumps = (opts.ground_bumps_mm > 0.0)
+        .then(|| scenes::bump_mesh(&object, &centre, radius, opts.ground_bumps_mm * 1e-3, opts.seed));
+    let ground_refs: Vec<(&Mesh, f64, u32)> = bumps.iter().map(|m| (m, 1.0, render::TAG_GROUND)).collect();
+    let mut object_refs = vec![(&object, scenes::OBJECT_ALBEDO, TAG_OBJECT)];
+    object_refs.extend(ground_refs.iter().copied());
+    let world_object = World::new(board.clone(), &object_refs).with_object_material(opts.object_material());
     let pin_meshes: Vec<Mesh> =
         pins.iter().map(|p| scenes::pin_mesh(p.at, p.height, scenes::PIN_RADIUS)).collect();
-    let pin_refs: Vec<(&Mesh, f64, u32)> =
+    let mut pin_refs: Vec<(&Mesh, f64, u32)> =
         pin_meshes.iter().map(|m| (m, scenes::PIN_ALBEDO, TAG_PIN)).collect();
+    pin_refs.extend(ground_refs.iter().copied());
     let world_pins = World::new(board.clone(), &pin_refs);
-    let world_board = World::new(board.clone(), &[]);
+    let world_board = World::new(board.clone(), &ground_refs);
+    let world_calib = World::new(board.clone(), &[]);
 
     let spp_side = side(opts.spp);
     let spp_sky_side = side(opts.spp_ambient);
@@ -364,7 +376,7 @@ pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, Synth
             let v = View { camera: camera.clone(), cam_from_board: c.pose };
             let st = streams(STREAM_VIEW_CALIB + k as u64, 0);
             let mut img =
-                render::render(&world_board, &v, &[], true, spp_sky_side, &st).sky.unwrap_or_default();
+                render::render(&world_calib, &v, &[], true, spp_sky_side, &st).sky.unwrap_or_default();
             harden(opts, k, &v, &board, &mut img);
             img
         })
@@ -397,6 +409,17 @@ pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, Synth
     files += 3 + gt.shadow.len();
     let p = gt_dir.join("mesh.obj");
     object.write_obj(&p).map_err(io(p.clone()))?;
+    if let Some(m) = &bumps {
+        // The known ground both ways: the mesh (board frame) and the empty scene's depth.
+        let p = dir.join(GROUND_MESH_FILE);
+        m.write_obj(&p).map_err(io(p.clone()))?;
+        let empty = render::truth_maps(&world_board, &view, &[])
+            .map_err(|(u, v)| SynthError::Invalid(format!("no camera ray at pixel ({u}, {v})")))?;
+        let p = dir.join(GROUND_DEPTH_FILE);
+        let depth: Vec<f32> = empty.depth_m.iter().map(|&z| if z.is_finite() { z } else { 0.0 }).collect();
+        write_exr(&p, w, h, &["Z"], &[&depth]).map_err(io(p.clone()))?;
+        files += 2;
+    }
 
     let bound = BoundSphere { center: [centre.x, centre.y, centre.z], radius };
     let truth = truth_json(
@@ -438,8 +461,16 @@ pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, Synth
     Ok(SynthSummary { files, triangles: object.triangles.len(), exposure_lights: exposure })
 }
 
+/// The bumpy ground's mesh in a capture (`--ground-bumps`), board frame, metres.
+pub const GROUND_MESH_FILE: &str = "ground.obj";
+/// The bumpy ground's camera z-depth of the empty scene (`--ground-bumps`), metres.
+pub const GROUND_DEPTH_FILE: &str = "ground_depth.exr";
+
 fn check_options(o: &SynthOptions) -> Result<(), SynthError> {
     let bad = |m: String| Err(SynthError::Invalid(m));
+    if !(o.ground_bumps_mm.is_finite() && (0.0..=50.0).contains(&o.ground_bumps_mm)) {
+        return bad(format!("ground bumps {} mm: must be in [0, 50]", o.ground_bumps_mm));
+    }
     if o.width < 16 || o.height < 16 || o.width > 16384 || o.height > 16384 {
         return bad(format!("image size {} x {}: each side must be 16..16384 pixels", o.width, o.height));
     }

@@ -51,6 +51,9 @@ pub const SURFACE_EPS_M: f64 = 1e-7;
 pub const TAG_OBJECT: u32 = 0;
 /// Triangle tag of calibration pins.
 pub const TAG_PIN: u32 = 1;
+/// Triangle tag of a bumpy ground over the table (`--ground-bumps`): shaded with the board's
+/// print and counted as ground, as the table plane is.
+pub const TAG_GROUND: u32 = 2;
 
 /// Exponent of the Blinn-Phong lobe of glossy objects.
 pub const BLINN_EXPONENT: i32 = 40;
@@ -306,10 +309,13 @@ impl World {
             let p = o + d * t;
             let material = if tri.tag == TAG_OBJECT {
                 self.object_material.at(tri.albedo, &p)
+            } else if tri.tag == TAG_GROUND {
+                Material::lambertian(self.board.albedo(p.x, p.y))
             } else {
                 Material::lambertian(tri.albedo)
             };
-            return Some(Hit { t, p, n, material, surface: Surface::Mesh(tri.tag) });
+            let surface = if tri.tag == TAG_GROUND { Surface::Table } else { Surface::Mesh(tri.tag) };
+            return Some(Hit { t, p, n, material, surface });
         }
         if t_plane.is_finite() {
             let p = o + d * t_plane;

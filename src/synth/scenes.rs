@@ -447,3 +447,74 @@ mod tests {
         assert_eq!(b.albedo(0.3, 0.0), b.albedo_table);
     }
 }
+
+/// Spacing of the bumpy ground's vertex lattice, metres: well under a pixel's footprint on the
+/// table at 256 px wide (about 1 mm) against a shortest wavelength of 40 mm, so the facets
+/// hardly show in the shading.
+pub const BUMP_LATTICE_M: f64 = 0.002;
+/// Width of the rise from the flat foot of the object to full bump height, metres.
+pub const BUMP_RAMP_M: f64 = 0.015;
+
+/// A smooth random height field over the table around the object (board frame, metres), for
+/// `umbra synth --ground-bumps`: `z = peak * f(x, y) * window(r)`, `f` the sum of six sines of
+/// random direction, wavelength (40 to 90 mm) and phase for `seed`, shifted and scaled into
+/// [0, 1] over the patch; `window` is 0 under the object's foot (the vertices within 2 mm of
+/// z = 0, plus 5 mm), rises over [`BUMP_RAMP_M`] to 1, and falls back to 0 over the last
+/// [`BUMP_RAMP_M`] of the patch radius (1.2 bound radii, at least 4 cm from the foot), so
+/// the object stands on flat ground and the board's outer corners and the pins stay flat.
+pub fn bump_mesh(object: &Mesh, centre: &Vector3<f64>, bound_radius: f64, peak_m: f64, seed: u64) -> Mesh {
+    let mut rng = crate::rng::SplitMix64::new(seed ^ 0x6275_6d70);
+    let waves: Vec<(f64, f64, f64)> = (0..6)
+        .map(|_| {
+            let angle = rng.next_f64() * 2.0 * PI;
+            let k = 2.0 * PI / (0.04 + 0.05 * rng.next_f64());
+            (k * angle.cos(), k * angle.sin(), rng.next_f64() * 2.0 * PI)
+        })
+        .collect();
+    let foot = object
+        .positions
+        .iter()
+        .filter(|p| p[2] < 0.002)
+        .map(|p| ((p[0] - centre.x).powi(2) + (p[1] - centre.y).powi(2)).sqrt())
+        .fold(0.0, f64::max)
+        + 0.005;
+    let r_out = (1.2 * bound_radius).max(foot + 0.04);
+    let smooth = |t: f64| {
+        let t = t.clamp(0.0, 1.0);
+        t * t * (3.0 - 2.0 * t)
+    };
+    let window = |r: f64| smooth((r - foot) / BUMP_RAMP_M) * smooth((r_out - r) / BUMP_RAMP_M);
+    let n = (2.0 * r_out / BUMP_LATTICE_M).ceil() as usize + 1;
+    let step = 2.0 * r_out / (n - 1) as f64;
+    let xy = |i: usize, j: usize| (centre.x - r_out + step * i as f64, centre.y - r_out + step * j as f64);
+    let raw: Vec<f64> = (0..n * n)
+        .map(|q| {
+            let (x, y) = xy(q % n, q / n);
+            waves.iter().map(|(kx, ky, ph)| (kx * x + ky * y + ph).sin()).sum()
+        })
+        .collect();
+    let (lo, hi) = raw.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    let mut m = Mesh::default();
+    for (q, &v) in raw.iter().enumerate() {
+        let (x, y) = xy(q % n, q / n);
+        let r = ((x - centre.x).powi(2) + (y - centre.y).powi(2)).sqrt();
+        let f = if hi > lo { (v - lo) / (hi - lo) } else { 0.0 };
+        m.positions.push([x, y, peak_m * f * window(r)]);
+    }
+    let mut peak = m.positions.iter().map(|p| p[2]).fold(0.0, f64::max);
+    if peak <= 0.0 {
+        peak = 1.0;
+    }
+    // Rescaled so the highest point is the peak asked for.
+    for p in &mut m.positions {
+        p[2] *= peak_m / peak;
+    }
+    for j in 0..n - 1 {
+        for i in 0..n - 1 {
+            let v = |a: usize, b: usize| (a + n * b) as u32;
+            m.triangles.push([v(i, j), v(i + 1, j), v(i + 1, j + 1)]);
+            m.triangles.push([v(i, j), v(i + 1, j + 1), v(i, j + 1)]);
+        }
+    }
+    m
+}

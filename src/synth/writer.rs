@@ -4,8 +4,8 @@
 use serde_json::json;
 
 use crate::capture::config::{
-    BoardSpec, CameraSpec, CaptureConfig, Encoding, Frame, LightKind, LightMethod, LightsSpec, ObjectSpec,
-    PinSpec,
+    BoardSpec, CameraSpec, CaptureConfig, Encoding, Frame, GroundKind, GroundSpec, LightKind, LightMethod,
+    LightsSpec, ObjectSpec, PinSpec,
 };
 use crate::capture::image_io::{linear_to_srgb, write_png16_best};
 use crate::capture::truth::{GroundTruth, PoseTruth};
@@ -110,7 +110,12 @@ pub(super) fn capture_config(
         camera,
         lights,
         object: Some(ObjectSpec { center: bound.center, radius: bound.radius }),
-        ground: Default::default(),
+        ground: GroundSpec {
+            kind: if o.ground_bumps_mm > 0.0 { GroundKind::Mesh } else { GroundKind::Board },
+            file: (o.ground_bumps_mm > 0.0).then(|| super::GROUND_MESH_FILE.into()),
+            r: None,
+            t: None,
+        },
     }
 }
 
