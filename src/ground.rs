@@ -14,6 +14,7 @@
 //!   past the point, that lies behind the ground: a march over the short stretch of the ray
 //!   between the heights `z_range_world` of the ground ([`GroundSurface::first_behind`]);
 //! - the masks' expected ground irradiance needs the normal at a pixel.
+//!
 //! What the camera does not see of the ground (under the object, in the depth map of an empty
 //! scene nothing is hidden) is never asked. The map carries its own camera, so a downsampled
 //! view of the images (the coarse recon levels) asks it in the full view's pixels.

@@ -402,52 +402,6 @@ pub fn pin_mesh(at: [f64; 2], height: f64, radius: f64) -> Mesh {
     Mesh { positions, normals: vec![], triangles }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn built_ins_are_closed_and_outward() {
-        for kind in [SceneKind::Sphere, SceneKind::Chair, SceneKind::Knot] {
-            let m = object_mesh(&kind, false).unwrap();
-            assert!(signed_volume(&m) > 0.0, "{kind:?}");
-            let (lo, hi) = m.bounds().unwrap();
-            assert!(lo[2].abs() < 1e-12, "{kind:?} stands on the board: z_min {}", lo[2]);
-            assert!(hi[2] > 0.05 && hi[2] < 0.13, "{kind:?} height {}", hi[2]);
-        }
-        let chair = object_mesh(&SceneKind::Chair, false).unwrap();
-        assert_eq!(chair.triangles.len(), 72);
-        let (_, hi) = chair.bounds().unwrap();
-        assert!((hi[2] - 0.11).abs() < 1e-12);
-        // Each box has its own volume: 4 legs + seat + back (unscaled dims times k^3).
-        let k: f64 = 0.11 / 0.12;
-        let want = (4.0 * 0.008 * 0.008 * 0.045 + 0.06 * 0.06 * 0.01 + 0.06 * 0.008 * 0.065) * k.powi(3);
-        assert!((signed_volume(&chair) - want).abs() < 1e-12);
-        let pin = pin_mesh([0.0, 0.0], 0.04, 0.0015);
-        assert!(signed_volume(&pin) > 0.0);
-    }
-
-    #[test]
-    fn board_frame_is_right_handed_with_black_origin_square() {
-        let b = BoardLayout::default();
-        let s = b.square;
-        // The square touching the origin at (-x, -y) is black; its neighbours are white.
-        assert_eq!(b.albedo(-0.5 * s, -0.5 * s), b.albedo_black);
-        assert_eq!(b.albedo(0.5 * s, -0.5 * s), b.albedo_white);
-        assert_eq!(b.albedo(-0.5 * s, 0.5 * s), b.albedo_white);
-        // The other black corner square is (-1, ny-1); the two corner squares at x = nx-1 are white.
-        let (nx, ny) = (b.inner_corners[0] as f64, b.inner_corners[1] as f64);
-        assert_eq!(b.albedo(-0.5 * s, (ny - 0.5) * s), b.albedo_black);
-        assert_eq!(b.albedo((nx - 0.5) * s, -0.5 * s), b.albedo_white);
-        assert_eq!(b.albedo((nx - 0.5) * s, (ny - 0.5) * s), b.albedo_white);
-        // From the other black corner square, x along +x and y along -y give z = x X y = -z.
-        let z = V3::x().cross(&(-V3::y()));
-        assert!(z.z < 0.0);
-        assert_eq!(b.albedo(-0.03, 0.0), b.albedo_margin);
-        assert_eq!(b.albedo(0.3, 0.0), b.albedo_table);
-    }
-}
-
 /// Spacing of the bumpy ground's vertex lattice, metres: well under a pixel's footprint on the
 /// table at 256 px wide (about 1 mm) against a shortest wavelength of 40 mm, so the facets
 /// hardly show in the shading.
@@ -517,4 +471,50 @@ pub fn bump_mesh(object: &Mesh, centre: &Vector3<f64>, bound_radius: f64, peak_m
         }
     }
     m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn built_ins_are_closed_and_outward() {
+        for kind in [SceneKind::Sphere, SceneKind::Chair, SceneKind::Knot] {
+            let m = object_mesh(&kind, false).unwrap();
+            assert!(signed_volume(&m) > 0.0, "{kind:?}");
+            let (lo, hi) = m.bounds().unwrap();
+            assert!(lo[2].abs() < 1e-12, "{kind:?} stands on the board: z_min {}", lo[2]);
+            assert!(hi[2] > 0.05 && hi[2] < 0.13, "{kind:?} height {}", hi[2]);
+        }
+        let chair = object_mesh(&SceneKind::Chair, false).unwrap();
+        assert_eq!(chair.triangles.len(), 72);
+        let (_, hi) = chair.bounds().unwrap();
+        assert!((hi[2] - 0.11).abs() < 1e-12);
+        // Each box has its own volume: 4 legs + seat + back (unscaled dims times k^3).
+        let k: f64 = 0.11 / 0.12;
+        let want = (4.0 * 0.008 * 0.008 * 0.045 + 0.06 * 0.06 * 0.01 + 0.06 * 0.008 * 0.065) * k.powi(3);
+        assert!((signed_volume(&chair) - want).abs() < 1e-12);
+        let pin = pin_mesh([0.0, 0.0], 0.04, 0.0015);
+        assert!(signed_volume(&pin) > 0.0);
+    }
+
+    #[test]
+    fn board_frame_is_right_handed_with_black_origin_square() {
+        let b = BoardLayout::default();
+        let s = b.square;
+        // The square touching the origin at (-x, -y) is black; its neighbours are white.
+        assert_eq!(b.albedo(-0.5 * s, -0.5 * s), b.albedo_black);
+        assert_eq!(b.albedo(0.5 * s, -0.5 * s), b.albedo_white);
+        assert_eq!(b.albedo(-0.5 * s, 0.5 * s), b.albedo_white);
+        // The other black corner square is (-1, ny-1); the two corner squares at x = nx-1 are white.
+        let (nx, ny) = (b.inner_corners[0] as f64, b.inner_corners[1] as f64);
+        assert_eq!(b.albedo(-0.5 * s, (ny - 0.5) * s), b.albedo_black);
+        assert_eq!(b.albedo((nx - 0.5) * s, -0.5 * s), b.albedo_white);
+        assert_eq!(b.albedo((nx - 0.5) * s, (ny - 0.5) * s), b.albedo_white);
+        // From the other black corner square, x along +x and y along -y give z = x X y = -z.
+        let z = V3::x().cross(&(-V3::y()));
+        assert!(z.z < 0.0);
+        assert_eq!(b.albedo(-0.03, 0.0), b.albedo_margin);
+        assert_eq!(b.albedo(0.3, 0.0), b.albedo_table);
+    }
 }

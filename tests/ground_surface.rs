@@ -1,0 +1,145 @@
+//! A known non-planar ground (`[ground] kind = "mesh"` / `"depth"`, `umbra::ground`): the
+//! map it becomes, and a clear error naming the file for each bad input.
+
+use std::path::Path;
+
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use umbra::capture::config::{CaptureConfig, GroundKind};
+use umbra::geom::{CameraModel, Pose};
+use umbra::ground::{load, GroundSurface};
+use umbra::mesh::Mesh;
+
+const W: u32 = 64;
+const H: u32 = 48;
+
+/// A camera 0.5 m above the board origin looking straight down (board z toward the camera).
+fn view() -> (CameraModel, Pose) {
+    let camera = CameraModel::pinhole(W, H, 60.0, 60.0, 31.5, 23.5);
+    // Camera z = -board z, camera x = board x: a turn of 180 degrees about x.
+    let rot = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+    let cam_from_board = Isometry3::from_parts(Translation3::new(0.0, 0.0, 0.5), rot);
+    (camera, cam_from_board)
+}
+
+/// A square of side `2 s` at board height `z`, two triangles.
+fn square(s: f64, z: f64) -> Mesh {
+    Mesh {
+        positions: vec![[-s, -s, z], [s, -s, z], [s, s, z], [-s, s, z]],
+        normals: Vec::new(),
+        triangles: vec![[0, 1, 2], [0, 2, 3]],
+    }
+}
+
+fn message(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut src = e.source();
+    while let Some(c) = src {
+        s += &format!(": {c}");
+        src = c.source();
+    }
+    s
+}
+
+fn write_depth(path: &Path, w: u32, h: u32, v: &[f32]) {
+    umbra::capture::image_io::write_exr(path, w, h, &["Z"], &[v]).unwrap();
+}
+
+#[test]
+fn a_flat_mesh_and_its_depth_map_give_the_same_ground() {
+    let (camera, pose) = view();
+    let dir = tempfile::tempdir().unwrap();
+    let obj = dir.path().join("ground.obj");
+    square(1.0, 0.01).write_obj(&obj).unwrap();
+    let from_mesh = load(GroundKind::Mesh, &obj, &camera, &pose).unwrap();
+    // A plane 1 cm above the board, 0.49 m from the camera, fills the view.
+    assert!(from_mesh.depth_m.iter().all(|&z| (z - 0.49).abs() < 1e-6));
+    // Heights from the f32 depths: round-off of a few 1e-8 m at 0.49 m.
+    let [lo, hi] = from_mesh.z_range_world;
+    assert!((lo - 0.01).abs() < 1e-6 && (hi - 0.01).abs() < 1e-6, "{lo} {hi}");
+    let exr = dir.path().join("ground_depth.exr");
+    write_depth(&exr, W, H, &from_mesh.depth_m);
+    let from_depth = load(GroundKind::Depth, &exr, &camera, &pose).unwrap();
+    // Same depths; normals (finite differences of the back-projected depth) toward the
+    // camera, camera -z, to f32 round-off (measured 2e-7).
+    assert_eq!(from_depth.depth_m, from_mesh.depth_m);
+    for (a, b) in from_depth.normal_cam.iter().zip(&from_mesh.normal_cam) {
+        for k in 0..3 {
+            assert!((a[k] - b[k]).abs() < 1e-5, "{a:?} vs {b:?}");
+        }
+        assert!((b[2] + 1.0).abs() < 1e-6);
+    }
+    // The queries: a point 1 cm under the ground is behind it, one above is not, and the
+    // first point behind it on a line down through it is the ground.
+    let s: &GroundSurface = &from_mesh;
+    let below = (pose * Point3::new(0.02, 0.01, 0.0)).coords;
+    let above = (pose * Point3::new(0.02, 0.01, 0.02)).coords;
+    assert!((s.behind_m(&below).unwrap() - 0.01).abs() < 1e-6);
+    assert!(s.behind_m(&above).unwrap() < 0.0);
+    let g = s.first_behind(&above, &below, 4).unwrap();
+    assert!((g.z - 0.49).abs() < 1e-4, "{g:?}");
+}
+
+#[test]
+fn a_missing_or_unreadable_ground_file_is_named() {
+    let (camera, pose) = view();
+    let dir = tempfile::tempdir().unwrap();
+    let obj = dir.path().join("nothere.obj");
+    let e = message(&load(GroundKind::Mesh, &obj, &camera, &pose).unwrap_err());
+    assert!(e.contains("nothere.obj"), "{e}");
+    let bad = dir.path().join("bad.obj");
+    std::fs::write(&bad, "v 1 2\nf 1 2 3\n").unwrap();
+    let e = message(&load(GroundKind::Mesh, &bad, &camera, &pose).unwrap_err());
+    assert!(e.contains("bad.obj"), "{e}");
+    let exr = dir.path().join("ground_depth.exr");
+    std::fs::write(&exr, "not an exr").unwrap();
+    let e = message(&load(GroundKind::Depth, &exr, &camera, &pose).unwrap_err());
+    assert!(e.contains("ground_depth.exr"), "{e}");
+}
+
+#[test]
+fn a_ground_mesh_behind_the_camera_is_refused() {
+    let (camera, pose) = view();
+    let dir = tempfile::tempdir().unwrap();
+    let obj = dir.path().join("ground.obj");
+    // 1 m above the board: behind a camera 0.5 m above it (a mesh in millimetres, or in the
+    // camera frame, misses the view the same way).
+    square(0.3, 1.0).write_obj(&obj).unwrap();
+    let e = message(&load(GroundKind::Mesh, &obj, &camera, &pose).unwrap_err());
+    assert!(e.contains("ground.obj") && e.contains("not in front of the camera"), "{e}");
+    assert!(e.contains("every vertex is behind the camera"), "{e}");
+}
+
+#[test]
+fn a_depth_map_of_the_wrong_size_or_with_bad_depths_is_refused() {
+    let (camera, pose) = view();
+    let dir = tempfile::tempdir().unwrap();
+    let exr = dir.path().join("ground_depth.exr");
+    write_depth(&exr, W / 2, H / 2, &vec![0.5; (W * H / 4) as usize]);
+    let e = message(&load(GroundKind::Depth, &exr, &camera, &pose).unwrap_err());
+    assert!(e.contains("ground_depth.exr") && e.contains("32x24") && e.contains("64x48"), "{e}");
+    for (bad, what) in [(f32::NAN, "NaN"), (-0.1, "negative")] {
+        let mut v = vec![0.5f32; (W * H) as usize];
+        v[(3 * W + 5) as usize] = bad;
+        write_depth(&exr, W, H, &v);
+        let e = message(&load(GroundKind::Depth, &exr, &camera, &pose).unwrap_err());
+        assert!(e.contains("ground_depth.exr") && e.contains("x 5, y 3"), "{what}: {e}");
+    }
+    write_depth(&exr, W, H, &vec![0.0; (W * H) as usize]);
+    let e = message(&load(GroundKind::Depth, &exr, &camera, &pose).unwrap_err());
+    assert!(e.contains("no ground is seen"), "{e}");
+}
+
+#[test]
+fn capture_toml_needs_a_file_for_a_surface_and_none_for_a_plane() {
+    let base = "[board]\ninner_corners = [9, 6]\nsquare = 0.02\n";
+    let p = Path::new("capture.toml");
+    let e = CaptureConfig::parse(&format!("{base}[ground]\nkind = \"mesh\"\n"), p).unwrap_err().to_string();
+    assert!(e.contains("capture.toml") && e.contains("needs `file`"), "{e}");
+    let e =
+        CaptureConfig::parse(&format!("{base}[ground]\nfile = \"ground.obj\"\n"), p).unwrap_err().to_string();
+    assert!(e.contains("only read with kind"), "{e}");
+    let ok =
+        CaptureConfig::parse(&format!("{base}[ground]\nkind = \"depth\"\nfile = \"g.exr\"\n"), p).unwrap();
+    assert_eq!(ok.ground.kind, GroundKind::Depth);
+    assert_eq!(ok.ground.file.as_deref(), Some(Path::new("g.exr")));
+}
