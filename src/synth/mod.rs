@@ -259,7 +259,7 @@ pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, Synth
     // The bumpy ground lies on the board in every photo of the fixed view (not in calib/,
     // whose board is moved around on its own).
     let bumps = (opts.ground_bumps_mm > 0.0)
-        .then(|| scenes::bump_mesh(&object, &centre, radius, opts.ground_bumps_mm * 1e-3, opts.seed));
+        .then(|| scenes::bump_mesh(&object, &centre, &board, opts.ground_bumps_mm * 1e-3, opts.seed));
     let ground_refs: Vec<(&Mesh, f64, u32)> = bumps.iter().map(|m| (m, 1.0, render::TAG_GROUND)).collect();
     let mut object_refs = vec![(&object, scenes::OBJECT_ALBEDO, TAG_OBJECT)];
     object_refs.extend(ground_refs.iter().copied());

@@ -406,17 +406,25 @@ pub fn pin_mesh(at: [f64; 2], height: f64, radius: f64) -> Mesh {
 /// table at 256 px wide (about 1 mm) against a shortest wavelength of 40 mm, so the facets
 /// hardly show in the shading.
 pub const BUMP_LATTICE_M: f64 = 0.002;
-/// Width of the rise from the flat foot of the object to full bump height, metres.
+/// Width of each rise from flat ground to full bump height, metres.
 pub const BUMP_RAMP_M: f64 = 0.015;
+/// How far the bumps reach past the printed squares on every side, metres (ramps included):
+/// the shadows of an object on the board fall within it at the lights `umbra synth` places.
+pub const BUMP_REACH_M: f64 = 0.12;
+/// Half the side of the flat skirt around the bump patch, metres: the whole table the fixed
+/// camera sees, so every ground pixel of the view sees the ground mesh.
+pub const BUMP_SKIRT_M: f64 = 5.0;
 
-/// A smooth random height field over the table around the object (board frame, metres), for
-/// `umbra synth --ground-bumps`: `z = peak * f(x, y) * window(r)`, `f` the sum of six sines of
-/// random direction, wavelength (40 to 90 mm) and phase for `seed`, shifted and scaled into
-/// [0, 1] over the patch; `window` is 0 under the object's foot (the vertices within 2 mm of
-/// z = 0, plus 5 mm), rises over [`BUMP_RAMP_M`] to 1, and falls back to 0 over the last
-/// [`BUMP_RAMP_M`] of the patch radius (1.2 bound radii, at least 4 cm from the foot), so
-/// the object stands on flat ground and the board's outer corners and the pins stay flat.
-pub fn bump_mesh(object: &Mesh, centre: &Vector3<f64>, bound_radius: f64, peak_m: f64, seed: u64) -> Mesh {
+/// A smooth random height field over the table around the board (board frame, metres), for
+/// `umbra synth --ground-bumps`: `z = peak * f(x, y) * window(x, y)`, `f` the sum of six sines
+/// of random direction, wavelength (40 to 90 mm) and phase for `seed`, shifted and scaled into
+/// [0, 1] over the patch. `window` is 0 over the printed squares (a real board lies flat, and
+/// the pose is fitted to its corners and the pins stand on it) and under the object's foot (the
+/// vertices within 2 mm of z = 0, plus 5 mm), rises over [`BUMP_RAMP_M`] to 1 outside them, and
+/// falls back to 0 over the last [`BUMP_RAMP_M`] of the patch (the squares plus
+/// [`BUMP_REACH_M`] on every side). A flat skirt out to [`BUMP_SKIRT_M`] joins the patch's
+/// edge without a crack, so the mesh is the whole ground: the table plane where it is flat.
+pub fn bump_mesh(object: &Mesh, centre: &Vector3<f64>, board: &BoardLayout, peak_m: f64, seed: u64) -> Mesh {
     let mut rng = crate::rng::SplitMix64::new(seed ^ 0x6275_6d70);
     let waves: Vec<(f64, f64, f64)> = (0..6)
         .map(|_| {
@@ -432,28 +440,39 @@ pub fn bump_mesh(object: &Mesh, centre: &Vector3<f64>, bound_radius: f64, peak_m
         .map(|p| ((p[0] - centre.x).powi(2) + (p[1] - centre.y).powi(2)).sqrt())
         .fold(0.0, f64::max)
         + 0.005;
-    let r_out = (1.2 * bound_radius).max(foot + 0.04);
     let smooth = |t: f64| {
         let t = t.clamp(0.0, 1.0);
         t * t * (3.0 - 2.0 * t)
     };
-    let window = |r: f64| smooth((r - foot) / BUMP_RAMP_M) * smooth((r_out - r) / BUMP_RAMP_M);
-    let n = (2.0 * r_out / BUMP_LATTICE_M).ceil() as usize + 1;
-    let step = 2.0 * r_out / (n - 1) as f64;
-    let xy = |i: usize, j: usize| (centre.x - r_out + step * i as f64, centre.y - r_out + step * j as f64);
-    let raw: Vec<f64> = (0..n * n)
+    let [x0, x1, y0, y1] = board.squares_rect();
+    // Distance outside the squares (0 on and inside them).
+    let outside = |x: f64, y: f64| {
+        let dx = (x0 - x).max(x - x1).max(0.0);
+        let dy = (y0 - y).max(y - y1).max(0.0);
+        dx.hypot(dy)
+    };
+    let (px0, px1, py0, py1) = (x0 - BUMP_REACH_M, x1 + BUMP_REACH_M, y0 - BUMP_REACH_M, y1 + BUMP_REACH_M);
+    let window = |x: f64, y: f64| {
+        let r = (x - centre.x).hypot(y - centre.y);
+        let to_edge = (x - px0).min(px1 - x).min(y - py0).min(py1 - y);
+        smooth((r - foot) / BUMP_RAMP_M) * smooth(outside(x, y) / BUMP_RAMP_M) * smooth(to_edge / BUMP_RAMP_M)
+    };
+    let nx = ((px1 - px0) / BUMP_LATTICE_M).ceil() as usize + 1;
+    let ny = ((py1 - py0) / BUMP_LATTICE_M).ceil() as usize + 1;
+    let (sx, sy) = ((px1 - px0) / (nx - 1) as f64, (py1 - py0) / (ny - 1) as f64);
+    let xy = |i: usize, j: usize| (px0 + sx * i as f64, py0 + sy * j as f64);
+    let raw: Vec<f64> = (0..nx * ny)
         .map(|q| {
-            let (x, y) = xy(q % n, q / n);
+            let (x, y) = xy(q % nx, q / nx);
             waves.iter().map(|(kx, ky, ph)| (kx * x + ky * y + ph).sin()).sum()
         })
         .collect();
     let (lo, hi) = raw.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
     let mut m = Mesh::default();
     for (q, &v) in raw.iter().enumerate() {
-        let (x, y) = xy(q % n, q / n);
-        let r = ((x - centre.x).powi(2) + (y - centre.y).powi(2)).sqrt();
+        let (x, y) = xy(q % nx, q / nx);
         let f = if hi > lo { (v - lo) / (hi - lo) } else { 0.0 };
-        m.positions.push([x, y, peak_m * f * window(r)]);
+        m.positions.push([x, y, peak_m * f * window(x, y)]);
     }
     let mut peak = m.positions.iter().map(|p| p[2]).fold(0.0, f64::max);
     if peak <= 0.0 {
@@ -463,12 +482,35 @@ pub fn bump_mesh(object: &Mesh, centre: &Vector3<f64>, bound_radius: f64, peak_m
     for p in &mut m.positions {
         p[2] *= peak_m / peak;
     }
-    for j in 0..n - 1 {
-        for i in 0..n - 1 {
-            let v = |a: usize, b: usize| (a + n * b) as u32;
+    let v = |a: usize, b: usize| (a + nx * b) as u32;
+    for j in 0..ny - 1 {
+        for i in 0..nx - 1 {
             m.triangles.push([v(i, j), v(i + 1, j), v(i + 1, j + 1)]);
             m.triangles.push([v(i, j), v(i + 1, j + 1), v(i, j + 1)]);
         }
+    }
+    // The skirt: the ring between the patch's edge (z = 0 there) and a far square, as four
+    // trapezoids, each a fan from its two outer corners over the patch's edge vertices.
+    let base = m.positions.len() as u32;
+    let (cx, cy) = ((px0 + px1) / 2.0, (py0 + py1) / 2.0);
+    for (x, y) in [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)] {
+        m.positions.push([cx + x * BUMP_SKIRT_M, cy + y * BUMP_SKIRT_M, 0.0]);
+    }
+    // The edge counter-clockwise seen from above (+z), with the outer corner behind it.
+    let sides: [(Vec<u32>, u32); 4] = [
+        ((0..nx).map(|i| v(i, 0)).collect(), 0),
+        ((0..ny).map(|j| v(nx - 1, j)).collect(), 1),
+        ((0..nx).rev().map(|i| v(i, ny - 1)).collect(), 2),
+        ((0..ny).rev().map(|j| v(0, j)).collect(), 3),
+    ];
+    for (edge, k) in &sides {
+        let (a, b) = (base + k, base + (k + 1) % 4);
+        let mid = edge.len() / 2;
+        for (w, pair) in edge.windows(2).enumerate() {
+            let outer = if w < mid { a } else { b };
+            m.triangles.push([pair[1], pair[0], outer]);
+        }
+        m.triangles.push([edge[mid], a, b]);
     }
     m
 }
