@@ -9,7 +9,9 @@
 //! `CARGO_TARGET_TMPDIR` and copied into every test: `pins` (as it is, with `gt/`: the rig
 //! calibration reads nearly every photo), `given` (no `gt/`; camera, board pose and lights given in
 //! capture.toml, so calibration reads capture.toml alone) and `given-masks` (`given` with
-//! `masks/`, the fixture's true shadows). Runs at the draft preset with the shadow cue alone.
+//! `masks/`, the fixture's true shadows), and `given-mesh` (`given` with a known ground,
+//! `[ground] kind = "mesh"`: a flat square at the board's height, read by the calibration to
+//! make the rig's ground). Runs at the draft preset with the shadow cue alone.
 //!
 //! Every input is checked against the runner's own decision, [`pipeline::plan`] (what `run`
 //! follows, told without running a stage: hashing and record checks, milliseconds). One input
@@ -68,6 +70,7 @@ enum Variant {
     Pins,
     Given,
     GivenMasks,
+    GivenMesh,
 }
 
 /// capture.toml of the fixture with the truth's camera, board pose and lights given.
@@ -95,19 +98,41 @@ fn given_toml(cap: &Path) {
     std::fs::write(cap.join("capture.toml"), toml::to_string(&cfg).unwrap()).unwrap();
 }
 
+/// `[ground] kind = "mesh"` with `ground.obj`: two triangles at z = 0 (board frame) reaching
+/// 5 m each way, the board plane as a mesh.
+fn ground_mesh(cap: &Path) {
+    let s = 5.0;
+    let mesh = umbra::mesh::Mesh {
+        positions: vec![[-s, -s, 0.0], [s, -s, 0.0], [s, s, 0.0], [-s, s, 0.0]],
+        normals: Vec::new(),
+        triangles: vec![[0, 1, 2], [0, 2, 3]],
+    };
+    mesh.write_obj(&cap.join("ground.obj")).unwrap();
+    let toml_path = cap.join("capture.toml");
+    let mut cfg: umbra::capture::config::CaptureConfig =
+        toml::from_str(&std::fs::read_to_string(&toml_path).unwrap()).unwrap();
+    cfg.ground.kind = umbra::capture::config::GroundKind::Mesh;
+    cfg.ground.file = Some("ground.obj".into());
+    std::fs::write(&toml_path, toml::to_string(&cfg).unwrap()).unwrap();
+}
+
 /// The variant's capture and OUT after one run, made once per test process.
 fn base(v: Variant) -> &'static (PathBuf, PathBuf) {
-    static BASES: [OnceLock<(PathBuf, PathBuf)>; 3] = [OnceLock::new(), OnceLock::new(), OnceLock::new()];
+    static BASES: [OnceLock<(PathBuf, PathBuf)>; 4] =
+        [OnceLock::new(), OnceLock::new(), OnceLock::new(), OnceLock::new()];
     BASES[v as usize].get_or_init(|| {
         let root = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("cache_inputs/{v:?}"));
         let _ = std::fs::remove_dir_all(&root);
         let (cap, out) = (root.join("cap"), root.join("out"));
         match v {
             Variant::Pins => copy_dir(Path::new(FIXTURE), &cap, &[]),
-            Variant::Given | Variant::GivenMasks => {
+            Variant::Given | Variant::GivenMasks | Variant::GivenMesh => {
                 copy_dir(Path::new(FIXTURE), &cap, &["gt"]);
                 given_toml(&cap);
             }
+        }
+        if v == Variant::GivenMesh {
+            ground_mesh(&cap);
         }
         if v == Variant::GivenMasks {
             copy_dir(&Path::new(FIXTURE).join("gt/shadow"), &cap.join("masks"), &[]);
@@ -271,6 +296,19 @@ fn given_lightcal() {
 #[test]
 fn given_lights() {
     reruns(Variant::Given, |c| nudge_png(&c.join("lights/007.png")), FROM_MASKS);
+}
+
+// The given capture with a known ground mesh: the calibration reads ground.obj (the rig's
+// ground is that mesh, seen with the given camera and pose), so editing it reruns every stage.
+
+#[test]
+fn given_mesh_ground_obj() {
+    reruns_run(Variant::GivenMesh, |c| append(&c.join("ground.obj"), "\n# edited\n"), ALL_NO_GT);
+}
+
+#[test]
+fn given_mesh_capture_toml() {
+    reruns(Variant::GivenMesh, |c| append(&c.join("capture.toml"), "\n# edited\n"), ALL_NO_GT);
 }
 
 #[test]

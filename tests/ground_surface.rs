@@ -143,3 +143,87 @@ fn capture_toml_needs_a_file_for_a_surface_and_none_for_a_plane() {
     assert_eq!(ok.ground.kind, GroundKind::Depth);
     assert_eq!(ok.ground.file.as_deref(), Some(Path::new("g.exr")));
 }
+
+/// A small bumpy render through `umbra run` (draft preset, shadow cue): with the known
+/// ground mesh the masks agree with the true shadows as on a flat board, and the result is
+/// closer to the truth than with the same photos taken for a flat board.
+#[test]
+fn a_bumpy_render_is_reconstructed_with_its_ground_mesh() {
+    use std::sync::atomic::AtomicBool;
+    use umbra::pipeline::{self, Quality, RunOptions, Settings, Silent};
+    use umbra::synth::{scenes::SceneKind, synthesize, SynthOptions};
+
+    let tmp = tempfile::tempdir().unwrap();
+    let mesh_cap = tmp.path().join("mesh");
+    let opts = SynthOptions {
+        scene: SceneKind::Chair,
+        width: 160,
+        height: 120,
+        lights: 8,
+        calib_views: 1,
+        spp: 4,
+        spp_ambient: 4,
+        given_camera: true,
+        given_lights: true,
+        ground_bumps_mm: 10.0,
+        ..SynthOptions::default()
+    };
+    synthesize(&opts, &mesh_cap).unwrap();
+    // The same photos, the ground taken for the flat board.
+    let board_cap = tmp.path().join("board");
+    copy_tree(&mesh_cap, &board_cap);
+    let toml_path = board_cap.join("capture.toml");
+    let mut cfg: CaptureConfig = toml::from_str(&std::fs::read_to_string(&toml_path).unwrap()).unwrap();
+    assert_eq!(cfg.ground.kind, GroundKind::Mesh);
+    cfg.ground.kind = GroundKind::Board;
+    cfg.ground.file = None;
+    std::fs::write(&toml_path, toml::to_string(&cfg).unwrap()).unwrap();
+
+    let settings =
+        Settings { quality: Quality::Draft, cues: umbra::recon::Cues::Shadows, ..Settings::default() };
+    let cancel = AtomicBool::new(false);
+    let run = |cap: &Path| {
+        let out = cap.with_extension("out");
+        let o = RunOptions { settings: settings.clone(), force: None, cancel: &cancel };
+        let s =
+            pipeline::run(cap, &out, &o, &mut Silent).unwrap_or_else(|e| panic!("{}: {e}", cap.display()));
+        // The board is found in ground.png: nothing comes from the truth.
+        assert!(s.warnings.iter().all(|w| !w.contains("ground truth")), "{:?}", s.warnings);
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+        let shadow = m["shadow"]["agreement"].as_f64().unwrap();
+        let depth_mm = m["depth"]["l1"]["l1_m"].as_f64().unwrap() * 1e3;
+        let normal_deg = m["normal"]["mae_deg"].as_f64().unwrap();
+        (shadow, depth_mm, normal_deg)
+    };
+    // Measured (release, this render): mesh shadow agreement 0.986, depth L1 4.72 mm, normal
+    // MAE 35.0 deg; as board 0.938, 6.89 mm, 40.9 deg (draft: coarse, so the errors are large;
+    // what is checked is the ground's part). Bounds with margin: the mesh's agreement within
+    // 0.01 of its measure, the board's at least 0.02 below it (0.048 measured), the mesh's
+    // depth at most 85 % of the board's (68 % measured) and its normal error below the board's.
+    let (m_shadow, m_depth_mm, m_normal_deg) = run(&mesh_cap);
+    let (b_shadow, b_depth_mm, b_normal_deg) = run(&board_cap);
+    assert!(m_shadow > 0.975, "masks with the ground mesh: agreement {m_shadow}");
+    assert!(b_shadow < m_shadow - 0.02, "masks as a flat board {b_shadow} vs with the mesh {m_shadow}");
+    assert!(
+        m_depth_mm < 0.85 * b_depth_mm,
+        "depth L1 {m_depth_mm} mm with the mesh, {b_depth_mm} mm as board"
+    );
+    assert!(
+        m_normal_deg < b_normal_deg,
+        "normal MAE {m_normal_deg} deg with the mesh, {b_normal_deg} as board"
+    );
+}
+
+fn copy_tree(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let (src, dst) = (e.path(), to.join(e.file_name()));
+        if e.file_type().unwrap().is_dir() {
+            copy_tree(&src, &dst);
+        } else {
+            std::fs::copy(&src, &dst).unwrap();
+        }
+    }
+}
