@@ -71,8 +71,9 @@ pub struct Args {
     /// mean albedo; 0 gives a Lambertian object.
     #[arg(long, default_value_t = 0.0)]
     pub gloss: f64,
-    /// A smooth bumpy ground this high (mm, 0 to 50) around the object, in every photo of the
-    /// fixed view; written as ground.obj and ground_depth.exr, with [ground] kind = "mesh".
+    /// A smooth bumpy ground this high (mm, 0 to 50) around the board (its printed squares stay
+    /// flat), in every photo of the fixed view; written as ground.obj (the whole table) and
+    /// ground_depth.exr, with [ground] kind = "mesh".
     #[arg(long, default_value_t = 0.0, value_name = "MM")]
     pub ground_bumps: f64,
     /// Use an OBJ file's coordinates as they are (board frame, metres, z up).
