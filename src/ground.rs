@@ -70,7 +70,7 @@ impl GroundSurface {
         cam_from_board: &Pose,
         path: &Path,
     ) -> Result<Self, GroundError> {
-        use crate::synth::bvh::{Bvh, Triangle};
+        use crate::bvh::{Bvh, Triangle};
         let bad = |msg: String| GroundError::Invalid { path: path.to_path_buf(), msg };
         if mesh.triangles.is_empty() {
             return Err(bad("the ground mesh has no triangles".into()));

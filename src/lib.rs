@@ -15,6 +15,7 @@
 //! Frames and units: `docs/conventions.md`.
 
 pub mod bench;
+pub mod bvh;
 pub mod calib;
 pub mod capture;
 pub mod eval;

@@ -199,7 +199,7 @@ fn a_bumpy_render_is_reconstructed_with_its_ground_mesh() {
     // Measured (release, this render): mesh shadow agreement 0.986, depth L1 4.72 mm, normal
     // MAE 35.0 deg; as board 0.938, 6.89 mm, 40.9 deg (draft: coarse, so the errors are large;
     // what is checked is the ground's part). Bounds with margin: the mesh's agreement within
-    // 0.01 of its measure, the board's at least 0.02 below it (0.048 measured), the mesh's
+    // 0.011 of its measure, the board's at least 0.02 below it (0.048 measured), the mesh's
     // depth at most 85 % of the board's (68 % measured) and its normal error below the board's.
     let (m_shadow, m_depth_mm, m_normal_deg) = run(&mesh_cap);
     let (b_shadow, b_depth_mm, b_normal_deg) = run(&board_cap);

@@ -20,9 +20,9 @@ use std::path::{Path, PathBuf};
 /// - `pipeline`: the cached runner of the stages;
 /// - `bench`: runs the pipeline over captures and tabulates it.
 const LAYERS: &[&[&str]] = &[
-    &["geom", "rng", "io", "raster", "mesh", "plot"],
+    &["geom", "rng", "io", "raster", "mesh", "plot", "bvh"],
     &["capture"],
-    &["rig"],
+    &["ground", "rig"],
     &["calib"],
     &["synth"],
     &["masks"],

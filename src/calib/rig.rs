@@ -355,22 +355,7 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                     Ok(mut pins) => {
                         // The pins as `method = "pins"` has them: weak ones combined with
                         // their shading fit first.
-                        if let (LightKind::Point, Some(board)) = (l.kind, cfg.board.as_ref()) {
-                            if let Some(fits) =
-                                shading_cross_check(cap, &camera, g, board, &opts.shading, &pins, &mut notes)
-                            {
-                                let mode = opts.combine_shading;
-                                combine_weak_pin_lights(
-                                    mode,
-                                    &mut pins,
-                                    &fits,
-                                    &l.pins,
-                                    &g.cam_from_board,
-                                    board,
-                                    &mut notes,
-                                );
-                            }
-                        }
+                        pins_with_shading(cap, &camera, g, opts, &mut pins, &mut notes);
                         super::lights::spheres::combine::combine_with_pins(
                             &mut lights,
                             &pins,
@@ -383,13 +368,8 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
             }
         }
     }
-    if let (LightMethod::Pins, LightKind::Point, Some(g), Some(board)) =
-        (l.method, l.kind, ground.as_ref(), cfg.board.as_ref())
-    {
-        if let Some(fits) = shading_cross_check(cap, &camera, g, board, &opts.shading, &lights, &mut notes) {
-            let mode = opts.combine_shading;
-            combine_weak_pin_lights(mode, &mut lights, &fits, &l.pins, &g.cam_from_board, board, &mut notes);
-        }
+    if let (LightMethod::Pins, Some(g)) = (l.method, ground.as_ref()) {
+        pins_with_shading(cap, &camera, g, opts, &mut lights, &mut notes);
     }
     let rig = Rig {
         camera: camera.clone(),
@@ -402,6 +382,24 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
         bound: cfg.object.as_ref().map(|o| Bound { center: o.center, radius: o.radius }),
     };
     Ok(RigCalibration { camera, intrinsics, ground, ground_source, lights, rig, notes, spheres })
+}
+
+/// Point pin lights cross-checked with their shading fit on a board, the weak ones combined
+/// with it ([`combine_weak_pin_lights`]); directional lights and captures without a board
+/// are left alone.
+fn pins_with_shading(
+    cap: &Capture,
+    camera: &CameraModel,
+    g: &GroundPose,
+    opts: &RigOptions,
+    pins: &mut [LightCalibration],
+    notes: &mut Vec<String>,
+) {
+    let l = &cap.config.lights;
+    let (LightKind::Point, Some(board)) = (l.kind, cap.config.board.as_ref()) else { return };
+    if let Some(fits) = shading_cross_check(cap, camera, g, board, &opts.shading, pins, notes) {
+        combine_weak_pin_lights(opts.combine_shading, pins, &fits, &l.pins, &g.cam_from_board, board, notes);
+    }
 }
 
 /// Centre of the board's inner corners, board frame.

@@ -434,7 +434,8 @@ impl CaptureConfig {
                     if s.at.is_some() { "with `at`" } else { "for point lights" }
                 )));
             }
-            if s.at.is_some() && (self.board.is_none() || self.ground.kind == GroundKind::None) {
+            // The centre is radius_m above the board plane: a ball on a bumpy ground is not.
+            if s.at.is_some() && (self.board.is_none() || self.ground.kind != GroundKind::Board) {
                 return Err(bad(format!(
                     "[[lights.spheres]] #{}: `at` is a board point and needs a [board] with [ground] kind = \"board\"",
                     k + 1
@@ -445,9 +446,13 @@ impl CaptureConfig {
     }
 }
 
+/// Most lights one `lights/` photo may be lit by: the masks decode a grouped photo by trying
+/// every subset of its lights (`2^k` levels per pixel).
+pub const MAX_GROUP_LIGHTS: usize = 8;
+
 /// The `groups` rules of `docs/capture-format.md` that need only the file: no empty group, no
-/// light twice in a group, and with `light_count` (the number of lights, when known) every
-/// index below it and every light in some group.
+/// light twice in a group, at most [`MAX_GROUP_LIGHTS`] in a group, and with `light_count`
+/// (the number of lights, when known) every index below it and every light in some group.
 pub fn check_groups(groups: &[Vec<usize>], light_count: Option<usize>) -> Result<(), String> {
     if groups.is_empty() {
         return Err("[lights] groups is empty: give one group per image in lights/".into());
@@ -460,6 +465,13 @@ pub fn check_groups(groups: &[Vec<usize>], light_count: Option<usize>) -> Result
         }
         if let Some(j) = g.iter().enumerate().find_map(|(k, j)| g[..k].contains(j).then_some(*j)) {
             return Err(format!("[lights] groups[{i}] names light {j} twice"));
+        }
+        if g.len() > MAX_GROUP_LIGHTS {
+            return Err(format!(
+                "[lights] groups[{i}] has {} lights: at most {MAX_GROUP_LIGHTS} per photo (the masks try \
+                 every subset of a group's lights at each pixel)",
+                g.len()
+            ));
         }
     }
     let Some(n) = light_count else { return Ok(()) };

@@ -280,8 +280,9 @@ pub(crate) fn expected_signal(
 }
 
 /// With light groups, a ground photo at this fraction of its all-lit prediction or more counts
-/// as all lit in the albedo fit: above the largest partial level of two lights but one at a 10:1
-/// ratio, below the sRGB noise on dark squares (a few percent).
+/// as all lit in the albedo fit: above the partial level of two lights under a 9:1 ratio
+/// (the brighter alone gives under 0.9 of all lit), below the sRGB noise on dark squares (a few
+/// percent).
 const GROUP_LIT_RATIO: f32 = 0.9;
 
 /// One pixel of [`expected_signal`] with light groups: the fit on the photos (each photo's
@@ -394,7 +395,7 @@ fn fit_free_grouped(
         // Decode each photo's lit lights at this b.
         let mut changed = false;
         for (i, grp) in groups.iter().enumerate() {
-            let kk = grp.len().min(16);
+            let kk = grp.len().min(crate::capture::config::MAX_GROUP_LIGHTS);
             let pred: Vec<f64> = grp.iter().take(kk).map(|&j| b.dot(&g[j]).max(0.0)).collect();
             let (mut best, mut best_d) = (0u32, f64::INFINITY);
             for t in 0u32..(1 << kk) {

@@ -96,7 +96,7 @@ pub(crate) fn label_grouped(
 /// whether light `me`'s state is ambiguous (the nearest levels with it lit and dark within
 /// [`AMBIGUOUS_LEVEL`]).
 fn decode_others(e: &[f32], me: usize, r: f32, total: f32) -> (f32, bool) {
-    let k = e.len().min(16);
+    let k = e.len().min(crate::capture::config::MAX_GROUP_LIGHTS);
     let (mut best, mut best_d) = (0u32, f32::INFINITY);
     // The nearest level with `me` lit and with it dark: (distance, level).
     let (mut on, mut off) = ((f32::INFINITY, 0f32), (f32::INFINITY, 0f32));

@@ -32,12 +32,12 @@
 //! folder; [`lights`] places the lamps, [`calib_views`] poses the board for `calib/`, and
 //! [`writer`] encodes the photos and writes `capture.toml` and `gt/truth.json`.
 
-pub mod bvh;
 pub mod deepshadow;
 pub mod groups;
 pub mod render;
 pub mod scenes;
 pub mod spheres;
+pub use spheres::DEFAULT_SPHERE_RADIUS_M;
 pub mod valset;
 
 mod calib_views;
@@ -357,11 +357,11 @@ pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, Synth
         &streams(STREAM_VIEW_FIXED, STREAM_LIGHTCAL),
     );
     let mut cal = combine(&cal, sky_radiance);
-    let balls = place_spheres(opts, &board, &view)?;
+    let balls = spheres::place_spheres(opts, &board, &view)?;
     let mirror: Vec<spheres::MirrorBall> = balls.iter().map(|b| b.ball).collect();
     if !mirror.is_empty() {
         for (img, l) in cal.iter_mut().zip(&lights) {
-            let lamp = mirrored_lamp(l, &view);
+            let lamp = spheres::mirrored_lamp(l, &view);
             spheres::render_balls_over(&camera, &mirror, Some(&lamp), img, (1.0 / exposure) as f32);
         }
     }
@@ -495,41 +495,6 @@ pub fn synthesize(opts: &SynthOptions, dir: &Path) -> Result<SynthSummary, Synth
     Ok(SynthSummary { files, triangles: object.triangles.len(), exposure_lights: exposure })
 }
 
-/// Radius of the mirror balls by default, metres (a 50 mm ball).
-pub const DEFAULT_SPHERE_RADIUS_M: f64 = 0.025;
-
-/// The mirror balls of `--spheres`, on the table around the paper.
-fn place_spheres(
-    o: &SynthOptions,
-    board: &BoardLayout,
-    view: &View,
-) -> Result<Vec<spheres::PlacedBall>, SynthError> {
-    if o.spheres == 0 {
-        return Ok(Vec::new());
-    }
-    spheres::place_balls(&view.camera, &view.cam_from_board, board.paper_rect(), o.spheres, o.sphere_radius_m)
-        .ok_or_else(|| {
-            SynthError::Invalid(format!(
-                "{} mirror balls of radius {} m do not fit beside the board in the {} x {} image",
-                o.spheres, o.sphere_radius_m, o.width, o.height
-            ))
-        })
-}
-
-/// The lamp a mirror ball reflects for one of the rig's lights, camera frame, at least
-/// [`spheres::MIN_LAMP_RADIUS_M`] (or [`spheres::MIN_LAMP_ANGLE_RAD`]) in size.
-fn mirrored_lamp(l: &LightSource, view: &View) -> spheres::Lamp {
-    match l {
-        LightSource::Point { pos, radius, .. } => spheres::Lamp::Point {
-            pos_cam: (view.cam_from_board * Point3::from(*pos)).coords,
-            lamp_radius_m: radius.max(spheres::MIN_LAMP_RADIUS_M),
-        },
-        LightSource::Directional { dir, angular_radius, .. } => spheres::Lamp::Directional {
-            dir_cam: view.cam_from_board.rotation * dir,
-            angular_radius_rad: angular_radius.max(spheres::MIN_LAMP_ANGLE_RAD),
-        },
-    }
-}
 /// The bumpy ground's mesh in a capture (`--ground-bumps`), board frame, metres.
 pub const GROUND_MESH_FILE: &str = "ground.obj";
 /// The bumpy ground's camera z-depth of the empty scene (`--ground-bumps`), metres.

@@ -35,8 +35,8 @@
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
-use super::bvh::{Bvh, Triangle};
 use super::scenes::BoardLayout;
+use crate::bvh::{Bvh, Triangle};
 use crate::geom::{CameraModel, Pose};
 use crate::mesh::Mesh;
 

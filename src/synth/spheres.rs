@@ -17,6 +17,10 @@ use nalgebra::Vector3;
 
 use crate::geom::CameraModel;
 
+use super::render::{LightSource, View};
+use super::scenes::BoardLayout;
+use super::{SynthError, SynthOptions};
+
 /// Rays per pixel along each axis.
 const SAMPLES: usize = 4;
 /// The lamp's radiance: clipped, with every partly covered pixel brighter than the room.
@@ -248,4 +252,40 @@ fn outline_inside(camera: &CameraModel, ball: &MirrorBall) -> Option<f64> {
         r_px = r_px.max((q - centre_px).norm());
     }
     Some(r_px)
+}
+
+/// Radius of the mirror balls by default, metres (a 50 mm ball).
+pub const DEFAULT_SPHERE_RADIUS_M: f64 = 0.025;
+
+/// The mirror balls of `--spheres`, on the table around the paper.
+pub(super) fn place_spheres(
+    o: &SynthOptions,
+    board: &BoardLayout,
+    view: &View,
+) -> Result<Vec<PlacedBall>, SynthError> {
+    if o.spheres == 0 {
+        return Ok(Vec::new());
+    }
+    place_balls(&view.camera, &view.cam_from_board, board.paper_rect(), o.spheres, o.sphere_radius_m)
+        .ok_or_else(|| {
+            SynthError::Invalid(format!(
+                "{} mirror balls of radius {} m do not fit beside the board in the {} x {} image",
+                o.spheres, o.sphere_radius_m, o.width, o.height
+            ))
+        })
+}
+
+/// The lamp a mirror ball reflects for one of the rig's lights, camera frame, at least
+/// [`MIN_LAMP_RADIUS_M`] (or [`MIN_LAMP_ANGLE_RAD`]) in size.
+pub(super) fn mirrored_lamp(l: &LightSource, view: &View) -> Lamp {
+    match l {
+        LightSource::Point { pos, radius, .. } => Lamp::Point {
+            pos_cam: (view.cam_from_board * nalgebra::Point3::from(*pos)).coords,
+            lamp_radius_m: radius.max(MIN_LAMP_RADIUS_M),
+        },
+        LightSource::Directional { dir, angular_radius, .. } => Lamp::Directional {
+            dir_cam: view.cam_from_board.rotation * dir,
+            angular_radius_rad: angular_radius.max(MIN_LAMP_ANGLE_RAD),
+        },
+    }
 }

@@ -380,7 +380,7 @@ pub fn write_report(
     let _ = write!(
         h,
         "<p class='lead'>{what}, reconstructed from the shadows of {} lights in photos of {} x {} px{bound}. Quality <b>{}</b>, cues <b>{}</b>{}.</p>",
-        cap.lights.len(),
+        cap.light_count(),
         cap.image_size.0,
         cap.image_size.1,
         format!("{:?}", settings.quality).to_lowercase(),
@@ -445,7 +445,7 @@ pub fn write_report(
         esc(&cap.root.display().to_string()),
         cap.image_size.0,
         cap.image_size.1,
-        cap.lights.len(),
+        cap.light_count(),
         cap.config.lights.kind,
         cap.config.lights.method,
         cap.calib.len(),

@@ -71,10 +71,13 @@ pub fn calibration_reads(cap: &Capture, combine: crate::calib::CombineShading) -
         if on_board && !pose_given && cap.ground.is_none() {
             r.files(cap.lights.iter().map(|i| i.path.clone()));
         }
-        if cfg.lights.method == LightMethod::Pins {
+        // `method = "spheres"` with pins listed solves the pins too (as `method = "pins"`).
+        let pins = cfg.lights.method == LightMethod::Pins
+            || (cfg.lights.method == LightMethod::Spheres && !cfg.lights.pins.is_empty());
+        if pins {
             r.files(cap.dark.clone());
         }
-        let shading_method = matches!(cfg.lights.method, LightMethod::Pins | LightMethod::Shading);
+        let shading_method = pins || cfg.lights.method == LightMethod::Shading;
         if on_board && cfg.lights.kind == LightKind::Point && shading_method {
             r.files(shading_fit_reads(cap));
         }

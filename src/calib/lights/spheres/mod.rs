@@ -2,8 +2,9 @@
 //! light, each showing the same spheres, optionally `lightcal/spheres.<ext>` under ambient
 //! light for the outlines.
 //!
-//! - [`outline`]: each sphere's outline (given `centre_px`/`radius_px`, else detected in the
-//!   ambient photo, else in the per-pixel maximum of the photos), with its sigma;
+//! - [`outline`]: each sphere's outline (given `centre_px`/`radius_px`; projected from the
+//!   sphere placed by `at` through the camera; else detected in the ambient photo, else in
+//!   the per-pixel maximum of the photos), with its sigma;
 //! - [`highlight`]: the lamp's highlight on each sphere in each photo, sub-pixel;
 //! - [`solve`]: the sphere in 3D, the mirror direction, the point-light fit.
 //!
@@ -69,10 +70,19 @@ pub struct SphereHit {
     pub direction_cam: [f64; 3],
     /// Its sigma, degrees.
     pub sigma_deg: f64,
-    /// Image distance between the highlight and the one the solved light predicts, px.
+    /// Image distance between the highlight and the one the solved light predicts, px; NaN
+    /// when the solved light predicts none on this sphere, written as `null` in JSON and read
+    /// back as NaN.
+    #[serde(deserialize_with = "nan_if_null")]
     pub residual_px: f64,
     /// The highlight the solved light predicts, px.
     pub predicted_px: Option<[f64; 2]>,
+}
+
+/// `null` (serde_json's rendering of a NaN) as NaN.
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    use serde::Deserialize;
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 /// One light from the spheres.
@@ -548,8 +558,10 @@ pub fn light_calibration(
         }
         _ => None,
     };
-    let rms = sl.hits.iter().map(|h| (h.residual_px / h.highlight.sigma_px).powi(2)).sum::<f64>()
-        / sl.hits.len().max(1) as f64;
+    // A sphere without a predicted highlight has no residual and is left out of the RMS.
+    let whitened: Vec<f64> =
+        sl.hits.iter().map(|h| h.residual_px / h.highlight.sigma_px).filter(|r| r.is_finite()).collect();
+    let rms = whitened.iter().map(|r| r * r).sum::<f64>() / whitened.len().max(1) as f64;
     crate::calib::rig::LightCalibration {
         name: name.to_string(),
         light,
