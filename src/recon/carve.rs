@@ -94,7 +94,6 @@ pub fn carve(
     start_offset: f64,
 ) -> Occupancy {
     let rig = &input.rig;
-    let (w, h) = (input.width as usize, input.height as usize);
     let world_from_cam = rig.cam_from_world.inverse();
     let has_ground = matches!(rig.ground, Ground::Plane { .. }) && rig.has_board;
     if let Some(s) = rig.ground.surface() {
@@ -110,15 +109,8 @@ pub fn carve(
     let occupied: Vec<bool> = (0..n)
         .into_par_iter()
         .map(|idx| {
-            let (i, j, k) = (idx % dims[0], (idx / dims[0]) % dims[1], idx / (dims[0] * dims[1]));
-            let p =
-                [origin[0] + voxel * i as f64, origin[1] + voxel * j as f64, origin[2] + voxel * k as f64];
+            let Some(p) = voxel_in_bound(idx, origin, voxel, dims, bound) else { return false };
             let pw = Vector3::from(p);
-            if let Some(b) = bound {
-                if (pw - Vector3::from(b.center)).norm() > b.radius {
-                    return false;
-                }
-            }
             if has_ground && p[2] < 0.0 {
                 // Below the board nothing is seen; keep a thin layer so the base is closed.
                 return p[2] > -2.0 * voxel;
@@ -128,12 +120,8 @@ pub fn carve(
                 return z_mid.is_none_or(|z| pc.z >= z);
             }
             // Camera evidence: outside the silhouette the ray sees only ground (behind p).
-            if let (Some(sil), Some(uv)) = (&input.silhouette, rig.camera.project(&pc)) {
-                if let Some(q) = pixel_at(w, h, uv.x, uv.y) {
-                    if !sil[q] {
-                        return false;
-                    }
-                }
+            if outside_silhouette(input, &pc) {
+                return false;
             }
             for (j, light) in rig.lights.iter().enumerate() {
                 // Ground shadow of p from light j (world frame, plane z = 0).
@@ -154,16 +142,7 @@ pub fn carve(
                         pw - dw * (p[2] / dw.z)
                     }
                 };
-                let gc = rig.cam_from_world * Point3::from(g);
-                let Some(uv) = rig.camera.project(&gc) else { continue };
-                let Some(q) = pixel_at(w, h, uv.x, uv.y) else { continue };
-                // The camera must see the ground there, not the object.
-                if input.silhouette.as_ref().is_none_or(|s| s[q]) {
-                    continue;
-                }
-                let m = sample_bilinear(&input.masks[j], w, h, uv.x, uv.y).unwrap_or(0.0);
-                let c = input.confidence.as_ref().map_or(1.0, |c| c[j][q]);
-                if m > CARVE_LIT && c >= CARVE_MIN_CONFIDENCE {
+                if lit_ground(input, j, &(rig.cam_from_world * Point3::from(g))) {
                     return false;
                 }
             }
@@ -171,6 +150,44 @@ pub fn carve(
         })
         .collect();
     Occupancy { origin, voxel, dims, occupied }
+}
+
+/// The centre of voxel `idx` (x fastest), world frame, when it is inside the bound.
+fn voxel_in_bound(
+    idx: usize,
+    origin: [f64; 3],
+    voxel: f64,
+    dims: [usize; 3],
+    bound: Option<crate::rig::Bound>,
+) -> Option<[f64; 3]> {
+    let (i, j, k) = (idx % dims[0], (idx / dims[0]) % dims[1], idx / (dims[0] * dims[1]));
+    let p = [origin[0] + voxel * i as f64, origin[1] + voxel * j as f64, origin[2] + voxel * k as f64];
+    match bound {
+        Some(b) if (Vector3::from(p) - Vector3::from(b.center)).norm() > b.radius => None,
+        _ => Some(p),
+    }
+}
+
+/// The camera sees `pc` (camera frame) outside the object's silhouette.
+fn outside_silhouette(input: &ReconInput, pc: &Point3<f64>) -> bool {
+    let (w, h) = (input.width as usize, input.height as usize);
+    let (Some(sil), Some(uv)) = (&input.silhouette, input.rig.camera.project(pc)) else { return false };
+    pixel_at(w, h, uv.x, uv.y).is_some_and(|q| !sil[q])
+}
+
+/// The ground point `gc` (camera frame) is seen as ground, not object, and lit by light `j`
+/// with enough confidence: whatever casts its shadow there is not in the way.
+fn lit_ground(input: &ReconInput, j: usize, gc: &Point3<f64>) -> bool {
+    let (w, h) = (input.width as usize, input.height as usize);
+    let Some(uv) = input.rig.camera.project(gc) else { return false };
+    let Some(q) = pixel_at(w, h, uv.x, uv.y) else { return false };
+    // The camera must see the ground there, not the object.
+    if input.silhouette.as_ref().is_none_or(|s| s[q]) {
+        return false;
+    }
+    let m = sample_bilinear(&input.masks[j], w, h, uv.x, uv.y).unwrap_or(0.0);
+    let c = input.confidence.as_ref().map_or(1.0, |c| c[j][q]);
+    m > CARVE_LIT && c >= CARVE_MIN_CONFIDENCE
 }
 
 /// [`carve`] over a known surface ([`crate::ground`]): the same two facts, with "below the
@@ -186,7 +203,6 @@ fn carve_over_surface(
     dims: [usize; 3],
 ) -> Occupancy {
     let rig = &input.rig;
-    let (w, h) = (input.width as usize, input.height as usize);
     let world_from_cam = rig.cam_from_world.inverse();
     let lights_world: Vec<Light> = rig.lights.iter().map(|l| l.transformed(&world_from_cam)).collect();
     let [z_lo, z_hi] = surface.z_range_world;
@@ -197,15 +213,8 @@ fn carve_over_surface(
     let occupied: Vec<bool> = (0..n)
         .into_par_iter()
         .map(|idx| {
-            let (i, j, k) = (idx % dims[0], (idx / dims[0]) % dims[1], idx / (dims[0] * dims[1]));
-            let p =
-                [origin[0] + voxel * i as f64, origin[1] + voxel * j as f64, origin[2] + voxel * k as f64];
+            let Some(p) = voxel_in_bound(idx, origin, voxel, dims, bound) else { return false };
             let pw = Vector3::from(p);
-            if let Some(b) = bound {
-                if (pw - Vector3::from(b.center)).norm() > b.radius {
-                    return false;
-                }
-            }
             if p[2] < z_end {
                 return false;
             }
@@ -213,12 +222,8 @@ fn carve_over_surface(
             if surface.behind_m(&pc).is_some_and(|b| b > 0.0) {
                 return false;
             }
-            if let (Some(sil), Some(uv)) = (&input.silhouette, rig.camera.project(&Point3::from(pc))) {
-                if let Some(q) = pixel_at(w, h, uv.x, uv.y) {
-                    if !sil[q] {
-                        return false;
-                    }
-                }
+            if outside_silhouette(input, &Point3::from(pc)) {
+                return false;
             }
             for (j, light) in lights_world.iter().enumerate() {
                 // Unit direction of the light ray past p, away from the light.
@@ -246,14 +251,7 @@ fn carve_over_surface(
                 let to_cam = |x: Vector3<f64>| (rig.cam_from_world * Point3::from(x)).coords;
                 let steps = ((s1 - s0) / (0.5 * voxel)).ceil().clamp(1.0, 256.0) as usize;
                 let Some(gc) = surface.first_behind(&to_cam(a), &to_cam(b), steps) else { continue };
-                let Some(uv) = rig.camera.project(&Point3::from(gc)) else { continue };
-                let Some(q) = pixel_at(w, h, uv.x, uv.y) else { continue };
-                if input.silhouette.as_ref().is_none_or(|s| s[q]) {
-                    continue;
-                }
-                let m = sample_bilinear(&input.masks[j], w, h, uv.x, uv.y).unwrap_or(0.0);
-                let c = input.confidence.as_ref().map_or(1.0, |c| c[j][q]);
-                if m > CARVE_LIT && c >= CARVE_MIN_CONFIDENCE {
+                if lit_ground(input, j, &Point3::from(gc)) {
                     return false;
                 }
             }
