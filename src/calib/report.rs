@@ -222,18 +222,10 @@ pub fn write_spheres_picture(
             }
             let r_tile = o.radius_px / scale;
             let c_tile = to_tile(o.centre_px);
-            let steps = (r_tile * 8.0).ceil() as usize;
-            for q in 0..steps {
-                let a = q as f64 / steps as f64 * std::f64::consts::TAU;
-                can.dot(c_tile + Vector2::new(a.cos(), a.sin()) * r_tile, [0, 220, 0]);
-            }
+            can.ring(c_tile, r_tile, (r_tile * 8.0).ceil() as usize, [0, 220, 0]);
             for hit in light.hits.iter().filter(|h| h.sphere == k) {
                 if let Some(p) = hit.predicted_px {
-                    let c = to_tile(p);
-                    for q in 0..24 {
-                        let a = q as f64 / 24.0 * std::f64::consts::TAU;
-                        can.dot(c + Vector2::new(a.cos(), a.sin()) * 5.0, [0, 220, 255]);
-                    }
+                    can.ring(to_tile(p), 5.0, 24, [0, 220, 255]);
                 }
                 can.cross(to_tile(hit.highlight.pos_px), 3.0, [255, 40, 40]);
             }
@@ -272,6 +264,13 @@ impl Canvas {
         let n = ((b - a).norm().ceil() as usize).clamp(1, 4096);
         for k in 0..=n {
             self.dot(a + (b - a) * (k as f64 / n as f64), c);
+        }
+    }
+    /// `steps` dots on the circle of radius `r` around `p`.
+    fn ring(&mut self, p: Vector2<f64>, r: f64, steps: usize, c: [u8; 3]) {
+        for q in 0..steps {
+            let a = q as f64 / steps as f64 * std::f64::consts::TAU;
+            self.dot(p + Vector2::new(a.cos(), a.sin()) * r, c);
         }
     }
     fn cross(&mut self, p: Vector2<f64>, r: f64, c: [u8; 3]) {

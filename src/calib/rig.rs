@@ -341,7 +341,8 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
         }
         LightMethod::Spheres => {
             let pose = ground.as_ref().map(|g| &g.cam_from_board);
-            let sc = super::lights::spheres::calibrate_capture(cap, Some(&camera), pose)?;
+            // lightcal/ is decoded already when pins are solved from it too.
+            let sc = super::lights::spheres::calibrate_capture_decoded(cap, Some(&camera), pose, &lightcal)?;
             spheres = Some(sc.report(&cap.root));
             for w in &sc.warnings {
                 note(&mut notes, w.clone());

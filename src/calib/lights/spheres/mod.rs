@@ -502,6 +502,17 @@ pub fn calibrate_capture(
     camera: Option<&CameraModel>,
     cam_from_board: Option<&Pose>,
 ) -> Result<SpheresCalibration, CalibError> {
+    calibrate_capture_decoded(cap, camera, cam_from_board, &[])
+}
+
+/// [`calibrate_capture`] with `lightcal/` already decoded (linear grey, in its order), as the
+/// rig calibration has it when pins are solved from the same photos; empty: decoded here.
+pub fn calibrate_capture_decoded(
+    cap: &crate::capture::Capture,
+    camera: Option<&CameraModel>,
+    cam_from_board: Option<&Pose>,
+    lightcal: &[Vec<f32>],
+) -> Result<SpheresCalibration, CalibError> {
     use rayon::prelude::*;
     let l = &cap.config.lights;
     if cap.lightcal.len() != cap.light_count() {
@@ -511,11 +522,14 @@ pub fn calibrate_capture(
             cap.light_count()
         )));
     }
-    let photos: Vec<(PathBuf, Vec<f32>)> = cap
-        .lightcal
-        .par_iter()
-        .map(|im| cap.load_grey(&im.path).map(|g| (im.path.clone(), g.data)))
-        .collect::<Result<_, _>>()?;
+    let photos: Vec<(PathBuf, Vec<f32>)> = if lightcal.len() == cap.lightcal.len() {
+        cap.lightcal.iter().zip(lightcal).map(|(im, g)| (im.path.clone(), g.clone())).collect()
+    } else {
+        cap.lightcal
+            .par_iter()
+            .map(|im| cap.load_grey(&im.path).map(|g| (im.path.clone(), g.data)))
+            .collect::<Result<_, _>>()?
+    };
     let ambient = cap.spheres_image().map(|p| cap.load_grey(&p).map(|g| (p, g.data))).transpose()?;
     let (w, h) = cap.image_size;
     calibrate_spheres(&SpheresInput {
