@@ -41,7 +41,9 @@ pub fn silhouette(cap: &Capture) -> Result<Option<Vec<bool>>, CaptureError> {
 /// candidate is object when `q_i > 1 + BRIGHTER` for a light (a shadow never brightens),
 /// when `q_i` lies in the band between shadow and lit for more than [`MIDDLE_LIGHTS`]
 /// lights (a ground pixel is in a penumbra for few lights), when no light lights it as it lights
-/// the ground, or where `scene` is brighter than `ground`. The result is grown by [`CLOSE_PX`]
+/// the ground, or where `scene` is brighter than `ground`. With `[lights] groups` a grouped
+/// photo is compared with the sum of its lights' `lightcal/` photos, and a `q` at the level of
+/// some of the group lit counts as lit ground ([`partly_lit`]). The result is grown by [`CLOSE_PX`]
 /// within `C`, its holes are filled, then it is dilated by `grow_px`.
 pub fn silhouette_with(cap: &Capture, opts: &SilhouetteOptions) -> Result<Option<Vec<bool>>, CaptureError> {
     silhouette_from(cap, opts, None)
@@ -93,9 +95,12 @@ pub fn silhouette_from(
             &dark_loaded
         }
     };
+    // With groups, each light's own lightcal/ photo, for the levels of partly lit ground.
+    let mut cal_light: Vec<Vec<f32>> = Vec::new();
     if let Some(groups) = &cap.groups {
         // A grouped photo is compared with the sum of its lights' lightcal/ photos (each
         // holds the dark frame once; the sum keeps it once).
+        cal_light = cal.clone();
         cal = groups
             .iter()
             .map(|g| {
@@ -134,7 +139,10 @@ pub fn silhouette_from(
                 if q > 1.0 - LIT_BAND {
                     lit += 1;
                 } else if q > SHADOW_BAND {
-                    middle += 1;
+                    match cap.groups.as_ref().and_then(|gs| gs.get(i)) {
+                        Some(g) if partly_lit(q, g, &cal_light, dark, w, h, p) => lit += 1,
+                        _ => middle += 1,
+                    }
                 }
             }
             usable > 0 && (lit == 0 || middle > MIDDLE_LIGHTS)
@@ -163,6 +171,14 @@ pub const SCENE_CHANGE: f32 = 0.15;
 pub const BRIGHTER: f32 = 0.25;
 /// `q` within `LIT_BAND` of 1: lit as the empty ground.
 pub const LIT_BAND: f32 = 0.15;
+/// `q` within this of a level of part of a group lit ([`partly_lit`]): partly lit ground.
+/// On ground that is lit by part of its group (true shadows), `|q - level|` has median
+/// 0.006 / 0.009 and 90th percentile 0.048 / 0.040 on the synth chair and rig-chair grouped in
+/// pairs (`docs/recon.md`, light groups); the tail is penumbra, which [`MIDDLE_LIGHTS`]
+/// allows. Narrower than [`LIT_BAND`]: object pixels fall at any ratio, and on those two
+/// captures a band of 0.15 took 5.0 % of the chair's object pixels for ground, 0.08 took
+/// 0.4 % of rig-chair's, 0.06 none.
+pub const PARTIAL_BAND: f32 = 0.06;
 /// `q` below this: shadow.
 pub const SHADOW_BAND: f32 = 0.3;
 /// More lights than this with `q` between shadow and lit: object.
@@ -173,6 +189,33 @@ pub const SIL_SPECK_DIV: usize = 1000;
 pub const SIL_JOIN_PX: usize = 1;
 /// Closing radius of the evidence within the candidates, pixels.
 pub const CLOSE_PX: usize = 1;
+
+/// A grouped photo's ratio `q` at pixel `p` lies within [`PARTIAL_BAND`] of a level that ground
+/// shows when some of the group's lights `g` are lit and the others shadowed,
+/// `sum_{j in T} c_j / sum_{j in g} c_j` for a proper non-empty subset `T` (`c_j` light `j`'s
+/// lightcal/ signal): ground in the shadow of part of the group, not a sign of the object.
+fn partly_lit(
+    q: f32,
+    g: &[usize],
+    cal_light: &[Vec<f32>],
+    dark: &[f32],
+    w: usize,
+    h: usize,
+    p: usize,
+) -> bool {
+    if g.len() < 2 || g.len() > 16 || g.iter().any(|&j| j >= cal_light.len()) {
+        return false;
+    }
+    let c: Vec<f32> = g.iter().map(|&j| mean3(&cal_light[j], dark, w, h, p)).collect();
+    let total: f32 = c.iter().sum();
+    if total <= 0.0 {
+        return false;
+    }
+    (1..(1u32 << g.len()) - 1).any(|set| {
+        let level: f32 = c.iter().enumerate().filter(|(k, _)| set >> k & 1 == 1).map(|(_, v)| v).sum();
+        (q - level / total).abs() <= PARTIAL_BAND
+    })
+}
 
 /// 3x3 box mean of `a - b` (clamped at 0) at pixel `p`, the window clipped at the border:
 /// noise on dark squares matters more than sharpness. Computed only where the silhouette test
@@ -189,4 +232,25 @@ fn mean3(a: &[f32], b: &[f32], w: usize, h: usize, p: usize) -> f32 {
         }
     }
     sum / ((y1 - y0) * (x1 - x0)) as f32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two lights at 3:1 on the ground: the partial levels are 0.75 (the bright one lit) and
+    /// 0.25 (the dim one); halfway between is neither.
+    #[test]
+    fn partial_levels_of_a_group() {
+        let (w, h) = (4, 4);
+        let cal = vec![vec![0.6f32; w * h], vec![0.2f32; w * h]];
+        let dark = vec![0.0f32; w * h];
+        let g = [0, 1];
+        let at = |q: f32| partly_lit(q, &g, &cal, &dark, w, h, 5);
+        assert!(at(0.75) && at(0.25) && at(0.25 + 0.9 * PARTIAL_BAND));
+        assert!(!at(0.5) && !at(0.75 + 1.1 * PARTIAL_BAND));
+        // One light alone has no partial level; a light out of range is no level.
+        assert!(!partly_lit(0.75, &[0], &cal, &dark, w, h, 5));
+        assert!(!partly_lit(0.75, &[0, 7], &cal, &dark, w, h, 5));
+    }
 }

@@ -28,11 +28,15 @@ pub(crate) fn initial(input: &ReconInput, cfg: &ReconConfig) -> Result<CueReport
     if let Some(s) = &input.shading {
         let npix = (input.width * input.height) as usize;
         let lights = input.rig.lights.len();
-        if s.intensity.len() != lights || s.weight.len() != lights {
+        let photos = s.groups.as_ref().map_or(lights, Vec::len);
+        if s.intensity.len() != photos || s.weight.len() != photos {
             return Err(ReconError::Input(format!(
-                "{} shading photos for {lights} lights",
+                "{} shading photos for {photos} photos of {lights} lights",
                 s.intensity.len()
             )));
+        }
+        if let Some(j) = s.groups.iter().flatten().flatten().find(|&&j| j >= lights) {
+            return Err(ReconError::Input(format!("a light group names light {j}, of {lights} lights")));
         }
         if s.intensity.iter().chain(&s.weight).any(|v| v.len() != npix) {
             return Err(ReconError::Input("a shading photo does not match the image size".into()));
@@ -93,7 +97,7 @@ pub(crate) fn check_fit(
                 |(bufs, scratch), &hi| {
                     let h = hit_list[hi as usize];
                     let p = h.pixel as usize;
-                    let obs: Vec<(f32, f32)> = (0..lights_world.len())
+                    let obs: Vec<(f32, f32)> = (0..images.intensity.len())
                         .map(|j| (map(images.intensity[j][p]), images.weight[j][p]))
                         .collect();
                     shading::pixel_fit(
@@ -101,6 +105,7 @@ pub(crate) fn check_fit(
                         h.x,
                         lights_world,
                         &images.light_scale,
+                        images.groups.as_deref(),
                         &obs,
                         &fit,
                         Some(&op),

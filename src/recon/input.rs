@@ -127,12 +127,11 @@ pub fn truth_masks(cap: &Capture) -> Result<TruthMasks, ReconError> {
 /// `encoding`, grey, with `dark` subtracted when the capture has one; a pixel where any
 /// channel is at 98 % or more of the encoding's maximum gets weight 0 (saturated). The noise
 /// is the robust spread of neighbouring pixels' differences in the dark frame (or, without
-/// one, in the darkest tenth of the first photo). `None` when `lights/` holds no photos, and
-/// with light groups (`[lights] groups`): the shading term fits one light per photo, so a
-/// grouped capture is reconstructed from its shadows.
+/// one, in the darkest tenth of the first photo). With light groups (`[lights] groups`) each
+/// photo is predicted as the sum of its lights. `None` when `lights/` holds no photos.
 pub fn shading_images(cap: &Capture) -> Result<Option<ShadingImages>, ReconError> {
     use rayon::prelude::*;
-    if cap.lights.is_empty() || cap.groups.is_some() {
+    if cap.lights.is_empty() {
         return Ok(None);
     }
     let err = |e: crate::capture::CaptureError| ReconError::Input(e.to_string());
@@ -189,12 +188,12 @@ pub fn shading_images(cap: &Capture) -> Result<Option<ShadingImages>, ReconError
             neighbour_noise(&low, w as usize)
         }
     };
-    let n = photos.len();
     let (intensity, weight) = photos.into_iter().unzip();
     Ok(Some(ShadingImages {
         intensity,
         weight,
-        light_scale: vec![1.0; n],
+        light_scale: vec![1.0; cap.light_count()],
+        groups: cap.groups.clone(),
         noise,
         encoding: cap.config.encoding,
     }))

@@ -75,6 +75,7 @@ pub fn downsample_input(input: &ReconInput, k: usize) -> ReconInput {
             // A block with a saturated pixel is saturated.
             weight: sh.weight.par_iter().map(|m| box_min(m)).collect(),
             light_scale: sh.light_scale.clone(),
+            groups: sh.groups.clone(),
             // The mean of k^2 independent pixels.
             noise: sh.noise / k as f32,
             encoding: sh.encoding,

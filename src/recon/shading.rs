@@ -43,12 +43,15 @@ pub const MIN_COS: f32 = 0.05;
 /// The photos the shading term fits, of the fixed view.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ShadingImages {
-    /// Per light, per pixel: linear grey intensity with the dark frame subtracted.
+    /// Per photo, per pixel: linear grey intensity with the dark frame subtracted.
     pub intensity: Vec<Vec<f32>>,
-    /// Per light, per pixel: weight in [0, 1]; 0 where the photo is saturated.
+    /// Per photo, per pixel: weight in [0, 1]; 0 where the photo is saturated.
     pub weight: Vec<Vec<f32>>,
     /// Per light: relative intensity `E_j` (1 for one lamp moved around).
     pub light_scale: Vec<f32>,
+    /// Per photo, the lights that lit it together (`[lights] groups`); `None`: photo `j` is
+    /// lit by light `j` alone.
+    pub groups: Option<Vec<Vec<usize>>>,
     /// Standard deviation of the noise, in the units of `intensity`.
     pub noise: f32,
     /// How the photos were decoded (the fit check also tries the other encoding).
@@ -145,10 +148,7 @@ impl FitSettings {
 
 /// One light's part of a pixel's fit.
 #[derive(Clone, Copy, Debug)]
-struct Term {
-    light: usize,
-    i: f32,
-    w: f32,
+struct LightTerm {
     l: [f32; 3],
     dist: f64,
     /// `E / r^2` (or `E`).
@@ -157,17 +157,53 @@ struct Term {
     vis: f32,
 }
 
+impl LightTerm {
+    /// The light's predicted irradiance at the point, `E max(0, n . l) V / r^2`.
+    fn irradiance(&self) -> f32 {
+        self.falloff * self.cos * self.vis
+    }
+}
+
+/// One photo's part of a pixel's fit: its observation and its lights' summed prediction.
+#[derive(Clone, Copy, Debug)]
+struct PhotoTerm {
+    /// The photo's lights that reach the point: `lit_lights[start..end]` of the fit.
+    start: usize,
+    end: usize,
+    i: f32,
+    w: f32,
+    /// Predicted irradiance `s`, summed over the photo's lights.
+    s: f32,
+    /// The same without the visibility (the unshadowed irradiance).
+    lit: f32,
+}
+
+/// Photo `k`'s lights: `groups[k]`, or `[k]` (held in `one`, so nothing is allocated)
+/// without groups.
+fn photo_lights<'a>(groups: Option<&'a [Vec<usize>]>, k: usize, one: &'a mut [usize; 1]) -> &'a [usize] {
+    match groups {
+        Some(gs) => gs.get(k).map_or(&[], Vec::as_slice),
+        None => {
+            one[0] = k;
+            &one[..]
+        }
+    }
+}
+
 /// The shading fit of one surface point: returns the pixel's loss (relative residual, in
-/// [0, 1]) and `dL/dx`, and adds `coef * dL/dθ` at fixed `x` to `grad`. `obs[j]` is light
-/// `j`'s (intensity, weight) at the pixel. With `op`, visibility is rendered (and
-/// differentiated) along each shadow ray; without, it is 1. `bufs` holds one sample buffer per
-/// light. `None` when the pixel carries no shading (fewer than three usable lights).
+/// [0, 1]) and `dL/dx`, and adds `coef * dL/dθ` at fixed `x` to `grad`. `obs[k]` is photo
+/// `k`'s (intensity, weight) at the pixel; photo `k` is lit by the lights `groups[k]`
+/// together, or by light `k` alone without groups, and predicts the sum of their irradiances.
+/// With `op`, visibility is rendered (and differentiated) along each shadow ray; without, it
+/// is 1. `bufs` holds one sample buffer per light. `None` when the pixel carries no shading
+/// (fewer than three usable photos).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn pixel_fit(
     g: &SdfGrid,
     x: [f64; 3],
     lights: &[Light],
     light_scale: &[f32],
+    groups: Option<&[Vec<usize>]>,
     obs: &[(f32, f32)],
     fit: &FitSettings,
     op: Option<&Opacity>,
@@ -183,10 +219,24 @@ pub(crate) fn pixel_fit(
     }
     let n = [gr[0] / gn, gr[1] / gn, gr[2] / gn];
     let xv = Vector3::from(x);
-    let mut terms: Vec<Term> = Vec::with_capacity(lights.len());
+    // The photos with a usable observation, and the lights they need.
+    let usable = |&(i, w): &(f32, f32)| w > 0.0 && !i.is_nan() && i > fit.min_intensity;
+    let mut needed = vec![false; lights.len()];
+    for (k, o) in obs.iter().enumerate() {
+        if usable(o) {
+            let mut one = [0];
+            for &j in photo_lights(groups, k, &mut one) {
+                if let Some(nj) = needed.get_mut(j) {
+                    *nj = true;
+                }
+            }
+        }
+    }
+    // Each needed light once, in light order; a light whose `n . l` is under MIN_COS
+    // contributes nothing (the clamp's kink, and beyond it zero).
+    let mut lt: Vec<Option<LightTerm>> = vec![None; lights.len()];
     for (j, light) in lights.iter().enumerate() {
-        let (i, w) = obs[j];
-        if w <= 0.0 || i.is_nan() || i <= fit.min_intensity {
+        if !needed[j] {
             continue;
         }
         let (dir, dist) = light.toward(&xv);
@@ -201,20 +251,39 @@ pub(crate) fn pixel_fit(
         };
         let e = light_scale.get(j).copied().unwrap_or(1.0);
         let falloff = if dist.is_finite() { (e as f64 / (dist * dist)) as f32 } else { e };
-        terms.push(Term { light: j, i, w, l, dist, falloff, cos, vis });
+        lt[j] = Some(LightTerm { l, dist, falloff, cos, vis });
+    }
+    let mut lit_lights: Vec<usize> = Vec::with_capacity(lights.len());
+    let mut terms: Vec<PhotoTerm> = Vec::with_capacity(obs.len());
+    for (k, &(i, w)) in obs.iter().enumerate() {
+        if !usable(&(i, w)) {
+            continue;
+        }
+        let start = lit_lights.len();
+        let (mut s, mut lit) = (0.0f32, 0.0f32);
+        let mut one = [0];
+        for &j in photo_lights(groups, k, &mut one) {
+            if let Some(t) = lt.get(j).copied().flatten() {
+                s += t.irradiance();
+                lit += t.falloff * t.cos;
+                lit_lights.push(j);
+            }
+        }
+        if lit_lights.len() > start {
+            terms.push(PhotoTerm { start, end: lit_lights.len(), i, w, s, lit });
+        }
     }
     if terms.len() < 3 {
         return None;
     }
-    let s = |t: &Term| t.falloff * t.cos * t.vis;
     // A pixel whose every light is (rendered as) shadowed predicts nothing to scale: its
     // albedo would be unbounded. Require the predictions to reach a millionth of the
     // unshadowed irradiance.
-    let lit_max = terms.iter().map(|t| (t.falloff * t.cos) as f64).fold(0.0, f64::max);
-    let rho_of = |terms: &[Term]| {
+    let lit_max = terms.iter().map(|t| t.lit as f64).fold(0.0, f64::max);
+    let rho_of = |terms: &[PhotoTerm]| {
         let (mut num, mut den, mut wsum) = (0.0f64, 0.0f64, 0.0f64);
         for t in terms {
-            let st = s(t) as f64;
+            let st = t.s as f64;
             num += (t.w * t.i) as f64 * st;
             den += t.w as f64 * st * st;
             wsum += t.w as f64;
@@ -225,7 +294,7 @@ pub(crate) fn pixel_fit(
     let mut rho = rho_of(&terms)?;
     if fit.robust > 0.0 {
         for t in terms.iter_mut() {
-            let pred = rho * s(t) as f64;
+            let pred = rho * t.s as f64;
             let e = (t.i as f64 - pred) / pred.max(t.i as f64).max(1e-30) / fit.robust as f64;
             t.w = (t.w as f64 / (1.0 + e * e)) as f32;
         }
@@ -236,20 +305,24 @@ pub(crate) fn pixel_fit(
         return None;
     }
     let mut loss = 0.0f64;
-    let dl_ds: Vec<f32> = terms
-        .iter()
-        .map(|t| {
-            let r = t.i as f64 - rho * s(t) as f64;
-            loss += t.w as f64 * r * r;
-            (-2.0 * t.w as f64 * rho * r / norm) as f32 * coef
-        })
-        .collect();
-    if !loss.is_finite() || dl_ds.iter().any(|v| !v.is_finite()) {
+    // dL/ds of each photo, gathered per light: a light in several photos adds their parts.
+    let mut dl_ds_light = vec![0.0f32; lights.len()];
+    for t in &terms {
+        let r = t.i as f64 - rho * t.s as f64;
+        loss += t.w as f64 * r * r;
+        let dl_ds = (-2.0 * t.w as f64 * rho * r / norm) as f32 * coef;
+        for &j in &lit_lights[t.start..t.end] {
+            dl_ds_light[j] += dl_ds;
+        }
+    }
+    if !loss.is_finite() || dl_ds_light.iter().any(|v| !v.is_finite()) {
         return None;
     }
     let mut dl_dn = [0.0f32; 3];
     let mut dl_dx = [0.0f32; 3];
-    for (t, &dl_ds) in terms.iter().zip(&dl_ds) {
+    for (j, t) in lt.iter().enumerate() {
+        let Some(t) = t else { continue };
+        let dl_ds = dl_ds_light[j];
         if dl_ds == 0.0 {
             continue;
         }
@@ -269,7 +342,7 @@ pub(crate) fn pixel_fit(
         if let Some(op) = op {
             let l = [t.l[0] as f64, t.l[1] as f64, t.l[2] as f64];
             let dl_dv = dl_ds * t.falloff * t.cos;
-            let dx = render::shadow_backward(g, l, t.dist, op, &bufs[t.light], dl_dv, grad);
+            let dx = render::shadow_backward(g, l, t.dist, op, &bufs[j], dl_dv, grad);
             for a in 0..3 {
                 dl_dx[a] += dx[a];
             }
@@ -321,6 +394,7 @@ impl ShadingTerm<'_> {
         let ShadingTerm { g, images, hit_list, lights_world, rays, op, fit, weight, surface_gradient } =
             *self;
         let nl = lights_world.len();
+        let photos = images.intensity.len();
         let coef = weight / picks.len().max(1) as f32;
         let chunk = picks.len().div_ceil(CHUNKS).max(1);
         let parts: Vec<ShadingSums> = picks
@@ -328,7 +402,7 @@ impl ShadingTerm<'_> {
             .map(|part| {
                 let mut grad = vec![0.0f32; g.values.len()];
                 let mut bufs: Vec<Vec<RaySample>> = vec![Vec::new(); nl];
-                let mut obs = vec![(0.0f32, 0.0f32); nl];
+                let mut obs = vec![(0.0f32, 0.0f32); photos];
                 let (mut loss, mut used) = (0.0f64, 0usize);
                 for &hi in part {
                     let h = hit_list[hi as usize];
@@ -341,6 +415,7 @@ impl ShadingTerm<'_> {
                         h.x,
                         lights_world,
                         &images.light_scale,
+                        images.groups.as_deref(),
                         &obs,
                         &fit,
                         op,
@@ -422,10 +497,31 @@ mod tests {
     /// A point near the ellipsoid's top, off the grid's lattice.
     const X: [f64; 3] = [0.071, -0.043, 0.532];
 
+    /// Four photos of the five lights, light 1 in two of them (its parts add up).
+    fn groups() -> Vec<Vec<usize>> {
+        vec![vec![0, 1], vec![2], vec![3, 4], vec![1, 2]]
+    }
+
+    fn grouped_obs() -> Vec<(f32, f32)> {
+        vec![(0.55, 1.0), (0.2, 0.8), (0.7, 1.0), (0.4, 1.0)]
+    }
+
     fn loss_at(g: &SdfGrid, lights: &[Light], x: [f64; 3], f: &FitSettings, op: Option<&Opacity>) -> f32 {
+        loss_with(g, lights, x, f, op, None, &obs())
+    }
+
+    fn loss_with(
+        g: &SdfGrid,
+        lights: &[Light],
+        x: [f64; 3],
+        f: &FitSettings,
+        op: Option<&Opacity>,
+        groups: Option<&[Vec<usize>]>,
+        obs: &[(f32, f32)],
+    ) -> f32 {
         let mut bufs = vec![Vec::new(); lights.len()];
         let mut scratch = vec![0.0; g.values.len()];
-        pixel_fit(g, x, lights, &[1.0, 0.8, 1.2, 0.5, 1.0], &obs(), f, op, &mut bufs, 0.0, &mut scratch)
+        pixel_fit(g, x, lights, &[1.0, 0.8, 1.2, 0.5, 1.0], groups, obs, f, op, &mut bufs, 0.0, &mut scratch)
             .unwrap()
             .0
     }
@@ -434,6 +530,15 @@ mod tests {
     /// The robust weights are constants of the step, so the finite difference is taken with
     /// the reweighting off.
     fn check_grid_gradient(normal: NormalKind, op: Option<Opacity>) {
+        check_grid_gradient_of(normal, op, None, &obs());
+    }
+
+    fn check_grid_gradient_of(
+        normal: NormalKind,
+        op: Option<Opacity>,
+        groups: Option<&[Vec<usize>]>,
+        obs: &[(f32, f32)],
+    ) {
         let (g, lights) = setup();
         let f = FitSettings { robust: 0.0, ..fit(normal) };
         let mut bufs = vec![Vec::new(); lights.len()];
@@ -443,7 +548,8 @@ mod tests {
             X,
             &lights,
             &[1.0, 0.8, 1.2, 0.5, 1.0],
-            &obs(),
+            groups,
+            obs,
             &f,
             op.as_ref(),
             &mut bufs,
@@ -460,7 +566,8 @@ mod tests {
             gp.values[i] += h;
             let mut gm = g.clone();
             gm.values[i] -= h;
-            let fd = (loss_at(&gp, &lights, X, &f, op.as_ref()) - loss_at(&gm, &lights, X, &f, op.as_ref()))
+            let fd = (loss_with(&gp, &lights, X, &f, op.as_ref(), groups, obs)
+                - loss_with(&gm, &lights, X, &f, op.as_ref(), groups, obs))
                 / (2.0 * h);
             // f32 throughout: the loss is about 1e-2, so differences carry ~1e-4 relative noise.
             assert!(
@@ -487,6 +594,124 @@ mod tests {
         check_grid_gradient(NormalKind::Central, Some(op));
     }
 
+    /// Photos lit by several lights: the summed prediction's gradient, with a light shared
+    /// by two photos, through the normal and through the visibility.
+    #[test]
+    fn grid_gradient_grouped_photos() {
+        let gs = groups();
+        check_grid_gradient_of(NormalKind::Central, None, Some(&gs), &grouped_obs());
+        let op = Opacity { sharpness: 40.0, anneal: 1.0, step: 0.06 };
+        check_grid_gradient_of(NormalKind::Trilinear, Some(op), Some(&gs), &grouped_obs());
+    }
+
+    /// dL/dx of grouped photos, on a linear field (as [`point_gradient_on_a_plane`]).
+    #[test]
+    fn point_gradient_grouped_photos() {
+        let g = SdfGrid::from_fn([-1.0, -1.0, -1.0], 0.125, [24, 24, 24], 4.0, "board", |p| {
+            (0.3 * p[0] - 0.2 * p[1] + 0.93 * p[2] - 0.1) as f32
+        });
+        let (_, lights) = setup();
+        let gs = groups();
+        let f = FitSettings { robust: 0.0, ..fit(NormalKind::Trilinear) };
+        let mut bufs = vec![Vec::new(); lights.len()];
+        let mut grad = vec![0.0f32; g.values.len()];
+        let (_, dl_dx) = pixel_fit(
+            &g,
+            X,
+            &lights,
+            &[1.0, 0.8, 1.2, 0.5, 1.0],
+            Some(&gs),
+            &grouped_obs(),
+            &f,
+            None,
+            &mut bufs,
+            1.0,
+            &mut grad,
+        )
+        .unwrap();
+        let scale = dl_dx.iter().map(|v| v.abs()).fold(0.0, f32::max) as f64;
+        assert!(scale > 0.0);
+        for a in 0..3 {
+            let h = 1e-4;
+            let (mut xp, mut xm) = (X, X);
+            xp[a] += h;
+            xm[a] -= h;
+            let at = |x| loss_with(&g, &lights, x, &f, None, Some(&gs), &grouped_obs()) as f64;
+            let fd = (at(xp) - at(xm)) / (2.0 * h);
+            // As in point_gradient_on_a_plane: f32 losses, so 2 % of the largest component.
+            assert!(
+                (fd - dl_dx[a] as f64).abs() <= 2e-2 * scale + 1e-3,
+                "axis {a}: analytic {} finite difference {fd}",
+                dl_dx[a]
+            );
+        }
+    }
+
+    /// One light per group is the same fit as no groups, to the bit.
+    #[test]
+    fn singleton_groups_match_no_groups() {
+        let (g, lights) = setup();
+        let op = Opacity { sharpness: 40.0, anneal: 1.0, step: 0.06 };
+        let single: Vec<Vec<usize>> = (0..lights.len()).map(|j| vec![j]).collect();
+        let run = |groups: Option<&[Vec<usize>]>| {
+            let mut bufs = vec![Vec::new(); lights.len()];
+            let mut grad = vec![0.0f32; g.values.len()];
+            let (loss, dx) = pixel_fit(
+                &g,
+                X,
+                &lights,
+                &[1.0, 0.8, 1.2, 0.5, 1.0],
+                groups,
+                &obs(),
+                &fit(NormalKind::Central),
+                Some(&op),
+                &mut bufs,
+                1.0,
+                &mut grad,
+            )
+            .unwrap();
+            (loss, dx, grad)
+        };
+        assert_eq!(run(None), run(Some(&single)));
+    }
+
+    /// Grouped photos rendered by the model (each the sum of its lights) fit exactly.
+    #[test]
+    fn exact_grouped_model_has_zero_loss() {
+        let g = SdfGrid::from_fn([-1.0, -1.0, -1.0], 0.125, [24, 24, 24], 4.0, "board", |p| {
+            (0.3 * p[0] - 0.2 * p[1] + 0.93 * p[2] - 0.1) as f32
+        });
+        let (_, lights) = setup();
+        let n = Vector3::new(0.3, -0.2, 0.93).normalize();
+        let scale = [1.0, 0.8, 1.2, 0.5, 1.0];
+        let one = |j: usize| {
+            let (d, r) = lights[j].toward(&Vector3::from(X));
+            let f = if r.is_finite() { scale[j] / (r * r) } else { scale[j] };
+            f * n.dot(&d).max(0.0)
+        };
+        let gs = groups();
+        let obs: Vec<(f32, f32)> =
+            gs.iter().map(|grp| ((0.37 * grp.iter().map(|&j| one(j)).sum::<f64>()) as f32, 1.0)).collect();
+        let scale32 = scale.map(|v| v as f32);
+        let mut bufs = vec![Vec::new(); lights.len()];
+        let mut grad = vec![0.0f32; g.values.len()];
+        let (loss, _) = pixel_fit(
+            &g,
+            X,
+            &lights,
+            &scale32,
+            Some(&gs),
+            &obs,
+            &fit(NormalKind::Trilinear),
+            None,
+            &mut bufs,
+            1.0,
+            &mut grad,
+        )
+        .unwrap();
+        assert!(loss < 1e-6, "loss {loss}");
+    }
+
     /// dL/dx through the light directions and distances, on a linear field (constant normal,
     /// so the dropped second-derivative term is exactly zero).
     #[test]
@@ -503,6 +728,7 @@ mod tests {
             X,
             &lights,
             &[1.0, 0.8, 1.2, 0.5, 1.0],
+            None,
             &obs(),
             &f,
             None,
@@ -553,6 +779,7 @@ mod tests {
             X,
             &lights,
             &scale,
+            None,
             &obs,
             &fit(NormalKind::Trilinear),
             None,
