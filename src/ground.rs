@@ -29,6 +29,12 @@ use thiserror::Error;
 use crate::geom::{CameraModel, Pose};
 use crate::mesh::Mesh;
 
+/// Steps of [`GroundSurface::height_at`] before it gives up.
+const HEIGHT_MAX_STEPS: usize = 32;
+/// Change of the height between two steps of [`GroundSurface::height_at`] at which it has
+/// settled, metres (a thousandth of a pixel's footprint at 12 MP on a tabletop).
+pub const HEIGHT_TOL_M: f64 = 1e-7;
+
 /// What is wrong with a ground file.
 #[derive(Debug, Error)]
 pub enum GroundError {
@@ -258,6 +264,27 @@ impl GroundSurface {
     pub fn point_along(&self, dir_cam: &Vector3<f64>) -> Option<Vector3<f64>> {
         let uv = self.camera.project(&Point3::from(*dir_cam))?;
         Some(dir_cam * (self.depth_at(uv.x, uv.y)? / dir_cam.z))
+    }
+
+    /// The board-frame height `z` of the ground under board point `(x, y)`: the fixed point
+    /// of `z -> ` the board z of the ground seen along the camera ray through `(x, y, z)`,
+    /// started on the board plane. Linearised, each step shrinks the error by
+    /// `|g . d_xy| / |d_z - g . d_xy|` (`g` the ground's slope, `d` the view direction, board
+    /// frame): about 0.2 for a 10-degree slope seen at 45 degrees, so a few steps reach
+    /// [`HEIGHT_TOL_M`]. `None` where no ground is seen or the steps do not settle (a slope
+    /// steeper than the view, where the height is not one value along the camera's rays).
+    pub fn height_at(&self, cam_from_board: &Pose, x: f64, y: f64) -> Option<f64> {
+        let mut z = 0.0;
+        for _ in 0..HEIGHT_MAX_STEPS {
+            let p_cam = cam_from_board * Point3::new(x, y, z);
+            let g_cam = self.point_along(&p_cam.coords)?;
+            let zn = cam_from_board.inverse_transform_point(&Point3::from(g_cam)).z;
+            if (zn - z).abs() < HEIGHT_TOL_M {
+                return Some(zn);
+            }
+            z = zn;
+        }
+        None
     }
 
     /// How far `p_cam` lies behind the ground seen along its camera ray, as camera z

@@ -215,6 +215,97 @@ fn a_bumpy_render_is_reconstructed_with_its_ground_mesh() {
     );
 }
 
+/// A tilted plane's height under a board point: the fixed point through the camera's view.
+#[test]
+fn the_height_under_a_board_point_is_the_grounds() {
+    let (camera, pose) = view();
+    // z = 0.01 + 0.2 x - 0.1 y over the view (an 11-degree slope), as one big square tilted.
+    let plane = |x: f64, y: f64| 0.01 + 0.2 * x - 0.1 * y;
+    let mut m = square(1.0, 0.0);
+    for p in &mut m.positions {
+        p[2] = plane(p[0], p[1]);
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let obj = dir.path().join("ground.obj");
+    m.write_obj(&obj).unwrap();
+    let s = load(GroundKind::Mesh, &obj, &camera, &pose).unwrap();
+    // Depths are bilinear between pixel centres 8 mm apart on this coarse view, where a
+    // tilted plane's depth is not linear: errors measured 0.9e-6 to 1.7e-6 m at these points
+    // (f32 round-off is 3e-8 m at 0.5 m): bound 3e-6 m.
+    for &(x, y) in &[(0.0, 0.0), (0.05, -0.08), (-0.11, 0.07), (0.15, 0.1)] {
+        let z = s.height_at(&pose, x, y).unwrap();
+        assert!((z - plane(x, y)).abs() < 3e-6, "({x}, {y}): {z} vs {}", plane(x, y));
+    }
+    // Outside the view there is no height.
+    assert!(s.height_at(&pose, 2.0, 0.0).is_none());
+}
+
+/// Light errors of a rig against the truth, as % of each true light's distance to the
+/// object's centre (`docs/calib.md`'s measure), sorted.
+fn light_errors_pct(rig: &umbra::rig::Rig, gt: &umbra::capture::GroundTruth) -> Vec<f64> {
+    let pose = gt.cam_from_board().unwrap();
+    let centre = pose * Point3::from(gt.object_bound.as_ref().unwrap().center);
+    let mut e: Vec<f64> = rig
+        .lights
+        .iter()
+        .zip(&gt.lights_camera)
+        .map(|(l, t)| {
+            let umbra::rig::Light::Point { position } = l else { panic!("a point light: {l:?}") };
+            let t = Vector3::from(*t);
+            100.0 * (Vector3::from(*position) - t).norm() / (t - centre.coords).norm()
+        })
+        .collect();
+    e.sort_by(f64::total_cmp);
+    e
+}
+
+/// The pin lights of a bumpy render, fitted with the tips' shadows on the known ground, are
+/// as good as on a flat board; read as on the board plane they are not.
+#[test]
+fn pin_lights_are_fitted_on_the_known_ground() {
+    use umbra::calib::{build_rig, RigFrom, RigOptions};
+    use umbra::capture::Capture;
+    use umbra::synth::{scenes::SceneKind, synthesize, SynthOptions};
+
+    let tmp = tempfile::tempdir().unwrap();
+    let mesh_cap = tmp.path().join("mesh");
+    let opts = SynthOptions {
+        scene: SceneKind::Chair,
+        width: 256,
+        height: 192,
+        lights: 16,
+        calib_views: 1,
+        given_camera: true,
+        ground_bumps_mm: 10.0,
+        ..SynthOptions::default()
+    };
+    synthesize(&opts, &mesh_cap).unwrap();
+    let board_cap = tmp.path().join("board");
+    copy_tree(&mesh_cap, &board_cap);
+    let toml_path = board_cap.join("capture.toml");
+    let mut cfg: CaptureConfig = toml::from_str(&std::fs::read_to_string(&toml_path).unwrap()).unwrap();
+    cfg.ground.kind = GroundKind::Board;
+    cfg.ground.file = None;
+    std::fs::write(&toml_path, toml::to_string(&cfg).unwrap()).unwrap();
+    let errors = |root: &Path| {
+        let cap = Capture::load(root).unwrap();
+        let c = build_rig(&cap, RigFrom::Capture, &RigOptions::default()).unwrap();
+        assert!(c.warnings.iter().all(|w| !w.contains("ground truth")), "{:?}", c.warnings);
+        light_errors_pct(&c.rig, &cap.ground_truth().unwrap().unwrap())
+    };
+    let mesh = errors(&mesh_cap);
+    let board = errors(&board_cap);
+    let (m_med, m_worst) = (mesh[mesh.len() / 2], mesh[mesh.len() - 1]);
+    let (b_med, b_worst) = (board[board.len() / 2], board[board.len() - 1]);
+    // Measured (release): on the mesh median 0.51 %, worst 2.42 %; as board median 0.99 %,
+    // worst 17.3 % (three lights whose tips fall on the bumps); on the flat render of the same
+    // lights `umbra calibrate` gives 0.60 % / 2.67 %. Bounds: the mesh's median under 0.8 % and
+    // worst under 3.5 %, the board's worst at least 3 times the mesh's.
+    assert!(m_med < 0.8 && m_worst < 3.5, "with the mesh: {mesh:?}");
+    assert!(b_worst > 3.0 * m_worst, "as board: {board:?} vs with the mesh {mesh:?}");
+    assert!(b_med > m_med, "as board: {board:?} vs with the mesh {mesh:?}");
+}
+
 fn copy_tree(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).unwrap();
     for e in std::fs::read_dir(from).unwrap() {

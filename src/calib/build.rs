@@ -79,10 +79,15 @@ pub fn build_rig(cap: &Capture, from: RigFrom, opts: &RigOptions) -> Result<Cali
 }
 
 /// With `[ground] kind = "mesh"` or `"depth"`: the rig's ground becomes that surface, read
-/// from `[ground] file` and seen with the calibrated camera and board pose.
+/// from `[ground] file` and seen with the calibrated camera and board pose. The rig
+/// calibration reads it already (its pin shadows fall on it); a rig taken from the capture's
+/// given pose or from the truth reads it here.
 fn known_surface(cap: &Capture, rig: &mut Rig) -> Result<(), CalibError> {
     let g = &cap.config.ground;
     let Some(file) = g.file.as_ref().filter(|_| g.kind.is_surface()) else { return Ok(()) };
+    if rig.ground.surface().is_some() {
+        return Ok(());
+    }
     let path = cap.root.join(file);
     if !rig.has_board {
         return Err(file_err(&path, "a known ground surface needs the board pose, and there is none"));

@@ -141,15 +141,17 @@ pub fn write_pictures(cal: &RigCalibration, cap: &Capture, out: &Path) -> Result
             let foot = Vector3::new(pin.at[0], pin.at[1], 0.0);
             let u = Vector3::new(s.phi.cos(), s.phi.sin(), 0.0);
             seg3(&mut can, foot, foot + u * s.s_end_m, [255, 40, 40]);
+            // The tip at the ground's height under it (0 on the board plane).
+            let tip_z = s.s_tip_m.map_or(0.0, |st| s.ground_z_at(st));
             if let Some(st) = s.s_tip_m {
-                if let Some(p) = proj(foot + u * st) {
+                if let Some(p) = proj(foot + u * st + Vector3::z() * tip_z) {
                     can.cross(p, 4.0, [0, 255, 0]);
                 }
             }
             if let (Light::Point { .. }, Some(lb)) = (l.light, l.board) {
-                // Light ray through the pin tip, down to the board.
+                // Light ray through the pin tip, down to the ground under the tip's shadow.
                 let tip = foot + Vector3::new(0.0, 0.0, pin.height);
-                let hit = lb + (tip - lb) * (lb.z / (lb.z - pin.height).max(1e-6));
+                let hit = lb + (tip - lb) * ((lb.z - tip_z) / (lb.z - pin.height).max(1e-6));
                 seg3(
                     &mut can,
                     tip + (lb - tip) * 0.5_f64.min(0.15 / (lb - tip).norm().max(1e-9)),

@@ -243,6 +243,17 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
         }
     }
     let cam_from_world: Pose = ground.as_ref().map_or_else(Pose::identity, |g| g.cam_from_board);
+    // A known ground surface, seen with this camera and pose, is read before the lights: the
+    // pins' shadows fall on it.
+    let surface = match (&ground, cfg.ground.file.as_ref().filter(|_| cfg.ground.kind.is_surface())) {
+        (Some(g), Some(file)) => Some(std::sync::Arc::new(crate::ground::load(
+            cfg.ground.kind,
+            &cap.root.join(file),
+            &camera,
+            &g.cam_from_board,
+        )?)),
+        _ => None,
+    };
     // Lights.
     let l = &cfg.lights;
     let mut lights = Vec::with_capacity(cap.light_count());
@@ -308,8 +319,15 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
             let g = ground
                 .as_ref()
                 .ok_or_else(|| CalibError::Underdetermined("pins need the board pose".into()))?;
-            lights =
-                super::rig_pins::pin_lights(cap, &camera, g, &lightcal, ground_img.as_ref(), &mut notes)?;
+            lights = super::rig_pins::pin_lights(
+                cap,
+                &camera,
+                g,
+                surface.as_deref(),
+                &lightcal,
+                ground_img.as_ref(),
+                &mut notes,
+            )?;
         }
         LightMethod::Shading => {
             let (Some(g), Some(board)) = (ground.as_ref(), cfg.board.as_ref()) else {
@@ -351,8 +369,16 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                 lights.push(super::lights::spheres::light_calibration(name, sl, pose));
             }
             if let (false, Some(g)) = (l.pins.is_empty(), ground.as_ref()) {
-                match super::rig_pins::pin_lights(cap, &camera, g, &lightcal, ground_img.as_ref(), &mut notes)
-                {
+                let found = super::rig_pins::pin_lights(
+                    cap,
+                    &camera,
+                    g,
+                    surface.as_deref(),
+                    &lightcal,
+                    ground_img.as_ref(),
+                    &mut notes,
+                );
+                match found {
                     Ok(mut pins) => {
                         // The pins as `method = "pins"` has them: weak ones combined with
                         // their shading fit first.
@@ -376,9 +402,11 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
         camera: camera.clone(),
         cam_from_world,
         has_board: ground.is_some(),
-        ground: ground
-            .as_ref()
-            .map_or(Ground::None, |g| Ground::Plane { n_cam: g.normal_cam.into(), d: g.d_m }),
+        ground: match (&ground, surface) {
+            (_, Some(s)) => Ground::Surface(s),
+            (Some(g), None) => Ground::Plane { n_cam: g.normal_cam.into(), d: g.d_m },
+            (None, None) => Ground::None,
+        },
         lights: lights.iter().map(|l| l.light).collect(),
         bound: cfg.object.as_ref().map(|o| Bound { center: o.center, radius: o.radius }),
     };
@@ -567,6 +595,8 @@ mod tests {
             s_end_m: 0.02,
             radius_m: 0.0015,
             darkness: 0.9,
+            end_z_m: 0.0,
+            end_dz_ds: 0.0,
         };
         let cov = Matrix3::identity() * (sigma_m * sigma_m / 3.0);
         LightCalibration {

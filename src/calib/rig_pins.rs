@@ -9,6 +9,7 @@ use rayon::prelude::*;
 use crate::capture::config::{LightKind, LightMethod};
 use crate::capture::Capture;
 use crate::geom::CameraModel;
+use crate::ground::GroundSurface;
 use crate::rig::Light;
 
 use super::ground::GroundPose;
@@ -16,11 +17,13 @@ use super::lights::{calibrate_pin_light, ratio_image, PinLight};
 use super::rig::{board_centre_of, cap_err, note, LightCalibration};
 use super::CalibError;
 
-/// The pin light of every `lightcal/` photo (decoded in `lightcal`), board pose `g`.
+/// The pin light of every `lightcal/` photo (decoded in `lightcal`), board pose `g`, the
+/// shadows on the known ground `surface` when there is one (else on the board plane).
 pub(super) fn pin_lights(
     cap: &Capture,
     camera: &CameraModel,
     g: &GroundPose,
+    surface: Option<&GroundSurface>,
     lightcal: &[Vec<f32>],
     ground_img: Option<&crate::capture::ImageF32>,
     notes: &mut Vec<String>,
@@ -56,7 +59,7 @@ pub(super) fn pin_lights(
         .zip(cap.lightcal.par_iter())
         .map(|((name, lc), lc_im)| {
             let q = ratio_image(lc, &reference, dark.as_deref(), w, h);
-            let pl = calibrate_pin_light(l.kind, camera, &g.cam_from_board, &q, &l.pins)
+            let pl = calibrate_pin_light(l.kind, camera, &g.cam_from_board, &q, &l.pins, surface)
                 .map_err(|e| format!("{}: {e}", lc_im.path.display()))?;
             let (light, sigma) = match l.kind {
                 LightKind::Point => (

@@ -23,6 +23,7 @@ pub use solve::{solve_light, PinLight};
 
 use crate::capture::config::{LightKind, PinSpec};
 use crate::geom::{CameraModel, Pose};
+use crate::ground::GroundSurface;
 
 use super::corners::Plane;
 use super::CalibError;
@@ -37,16 +38,18 @@ const OUTLIER_SIGMAS: f64 = 8.0;
 /// every pin is searched in all directions; a line that disagrees with the others by more
 /// than [`OUTLIER_SIGMAS`] is dropped; then each pin without a line is searched again
 /// around the direction the others predict (a short or faint shadow loses to noise in the
-/// all-direction search, not in a narrow one).
+/// all-direction search, not in a narrow one). `ground`: the known surface the shadows fall
+/// on (`[ground] kind = "mesh"` or `"depth"`); `None`, the board plane.
 pub(crate) fn calibrate_pin_light(
     kind: LightKind,
     cam: &CameraModel,
     cam_from_board: &Pose,
     q: &Plane,
     pins: &[PinSpec],
+    ground: Option<&GroundSurface>,
 ) -> Result<PinLight, CalibError> {
-    let shadows: Vec<PinShadow> =
-        (0..pins.len()).filter_map(|k| find_pin_shadow(cam, cam_from_board, q, pins, k, None)).collect();
+    let find = |k: usize, hint: Option<f64>| find_pin_shadow(cam, cam_from_board, q, pins, k, hint, ground);
+    let shadows: Vec<PinShadow> = (0..pins.len()).filter_map(|k| find(k, None)).collect();
     let found: Vec<usize> = shadows.iter().map(|s| s.pin).collect();
     let mut pl = solve_light(kind, pins, shadows).map_err(|e| {
         CalibError::Underdetermined(format!("pin shadows found for pins {found:?} of {}: {e}", pins.len()))
@@ -68,7 +71,7 @@ pub(crate) fn calibrate_pin_light(
     let mut shadows = pl.shadows.clone();
     for k in missing {
         let hint = predicted_phi(kind, &pl.board, &pins[k]);
-        if let Some(s) = find_pin_shadow(cam, cam_from_board, q, pins, k, Some(hint)) {
+        if let Some(s) = find(k, Some(hint)) {
             shadows.push(s);
         }
     }

@@ -40,6 +40,7 @@ use crate::geom::{CameraModel, Pose};
 
 use crate::calib::corners::Plane;
 use crate::calib::median;
+use crate::ground::GroundSurface;
 
 /// Start of the shadow search past the foot, metres (the pin's own base hides it there).
 const SEARCH_START_M: f64 = 0.004;
@@ -80,6 +81,20 @@ pub struct PinShadow {
     pub radius_m: f64,
     /// Mean darkness along the line (0..1).
     pub darkness: f64,
+    /// Board-frame height of the ground under the line's end (`s_end_m`), metres: 0 on the
+    /// board plane, the known surface's height with `[ground] kind = "mesh"` or `"depth"`.
+    pub end_z_m: f64,
+    /// Slope of the ground along the line at its end, `dz / ds` (0 on the board plane).
+    pub end_dz_ds: f64,
+}
+
+impl PinShadow {
+    /// Board-frame height of the ground under the line at `s` metres from the foot, near its
+    /// end: the height at the end carried along the slope there (the tip lies within a pin
+    /// radius or two of the end, over which the smooth grounds this models are near linear).
+    pub fn ground_z_at(&self, s: f64) -> f64 {
+        self.end_z_m + self.end_dz_ds * (s - self.s_end_m)
+    }
 }
 
 /// Shadow ratio image `(L - dark) / reference`.
@@ -119,14 +134,22 @@ pub(super) const TIP_HALF_CHORD: f64 = 0.866_025_403_784_438_6;
 const PHI_FLOOR_PX: f64 = 0.15;
 /// Darkness below which a sample past the line counts as lit (stops the walk).
 const LIT_DARKNESS: f64 = 0.15;
+/// Half the baseline of the ground's slope at a line's end, metres along the line (a few
+/// pixels at 256 px, so the height map's pixel steps do not show; well inside a bump).
+const SLOPE_HALF_M: f64 = 0.003;
 
+/// Samples the ratio image at ground points given by their board-frame `(x, y)`: on the
+/// board plane, or on the known surface at its height there.
 struct Sampler<'a> {
     cam: &'a CameraModel,
     q: &'a Plane,
-    /// Board x and y axes and origin in the camera frame: `X_cam = x rx + y ry + t`.
+    /// Board x, y and z axes and origin in the camera frame: `X_cam = x rx + y ry + z rz + t`.
     rx: Vector3<f64>,
     ry: Vector3<f64>,
+    rz: Vector3<f64>,
     t: Vector3<f64>,
+    /// The known ground and the board pose it is seen at (`None`: the board plane).
+    ground: Option<(&'a GroundSurface, Pose)>,
     /// The pins' images, which hide the board.
     pins_px: Vec<PinImage>,
 }
@@ -178,7 +201,13 @@ enum Look {
 }
 
 impl Sampler<'_> {
-    fn new<'a>(cam: &'a CameraModel, pose: &Pose, q: &'a Plane, all_pins: &[PinSpec]) -> Sampler<'a> {
+    fn new<'a>(
+        cam: &'a CameraModel,
+        pose: &Pose,
+        q: &'a Plane,
+        all_pins: &[PinSpec],
+        ground: Option<&'a GroundSurface>,
+    ) -> Sampler<'a> {
         let r = pose.rotation.to_rotation_matrix();
         let pins_px = pin_images(cam, pose, all_pins, PIN_MASK_M, PIN_MASK_PX);
         Sampler {
@@ -186,12 +215,32 @@ impl Sampler<'_> {
             q,
             rx: r.matrix().column(0).into_owned(),
             ry: r.matrix().column(1).into_owned(),
+            rz: r.matrix().column(2).into_owned(),
             t: pose.translation.vector,
+            ground: ground.map(|g| (g, *pose)),
             pins_px,
         }
     }
+    /// The ground point over board point `b`, camera frame; `None` where the known surface
+    /// has no height there.
+    fn point(&self, b: Vector2<f64>) -> Option<Vector3<f64>> {
+        match self.ground {
+            None => Some(self.rx * b.x + self.ry * b.y + self.t),
+            Some((g, pose)) => {
+                let z = g.height_at(&pose, b.x, b.y)?;
+                Some(self.rx * b.x + self.ry * b.y + self.rz * z + self.t)
+            }
+        }
+    }
+    /// The ground's board-frame height over `b` (0 on the board plane).
+    fn height(&self, b: Vector2<f64>) -> Option<f64> {
+        match self.ground {
+            None => Some(0.0),
+            Some((g, pose)) => g.height_at(&pose, b.x, b.y),
+        }
+    }
     fn look(&self, b: Vector2<f64>) -> Look {
-        let pc = self.rx * b.x + self.ry * b.y + self.t;
+        let Some(pc) = self.point(b) else { return Look::Outside };
         let Some(p) = self.cam.project(&Point3::from(pc)) else { return Look::Outside };
         let inside = p.x >= 1.0 && p.y >= 1.0 && p.x <= self.q.w as f64 - 2.0 && p.y <= self.q.h as f64 - 2.0;
         if !inside {
@@ -246,7 +295,11 @@ struct ProfileSample {
 
 /// Finds the shadow of pin `k` in the ratio image; `None` when no shadow line is seen.
 /// `hint`: a predicted board-plane direction (radians) to search around instead of all
-/// directions, e.g. from the other pins of the same light.
+/// directions, e.g. from the other pins of the same light. `ground`: the known surface the
+/// shadow falls on (the pins stand on the board plane); `None`, the board plane. A vertical
+/// pin's shadow lies in the vertical plane through the light and the pin, on any ground, so
+/// its board-plane direction is that of the flat board and only the sampled points (and the
+/// tip's height, [`PinShadow::end_z_m`]) follow the surface.
 pub(crate) fn find_pin_shadow(
     cam: &CameraModel,
     cam_from_board: &Pose,
@@ -254,11 +307,12 @@ pub(crate) fn find_pin_shadow(
     all_pins: &[PinSpec],
     k: usize,
     hint: Option<f64>,
+    ground: Option<&GroundSurface>,
 ) -> Option<PinShadow> {
     let pin = all_pins.get(k)?;
     let p = Vector2::new(pin.at[0], pin.at[1]);
     let mpp = metres_per_px(cam, cam_from_board, p)?;
-    let sm = Sampler::new(cam, cam_from_board, q, all_pins);
+    let sm = Sampler::new(cam, cam_from_board, q, all_pins, ground);
     let ds = mpp.max(1e-4);
     let n_s = ((SEARCH_LEN_M - SEARCH_START_M) / ds) as usize;
     let dir = |phi: f64| Vector2::new(phi.cos(), phi.sin());
@@ -534,15 +588,35 @@ pub(crate) fn find_pin_shadow(
     widths.sort_by(f64::total_cmp);
     let radius_m = widths.get(widths.len() / 2).copied().unwrap_or(0.0).max(0.0) * 0.5;
     let tip_mpp = metres_per_px(cam, cam_from_board, p + dir(phi) * s_end).unwrap_or(mpp);
+    // The ground's height and slope at the end (0 and 0 on the board plane); an end with no
+    // known ground under it is no tip.
+    let u = dir(phi);
+    let end_z = sm.height(p + u * s_end);
+    let (end_z_m, end_dz_ds) = match (ground, end_z) {
+        (None, _) => (0.0, 0.0),
+        (Some(_), None) => (0.0, 0.0),
+        (Some(_), Some(z)) => {
+            let at = |s: f64| sm.height(p + u * s).map(|z| (s, z));
+            let slope = match (at(s_end - SLOPE_HALF_M), at(s_end + SLOPE_HALF_M)) {
+                (Some((s0, z0)), Some((s1, z1))) => (z1 - z0) / (s1 - s0),
+                (Some((s0, z0)), None) => (z - z0) / (s_end - s0),
+                (None, Some((s1, z1))) => (z1 - z) / (s1 - s_end),
+                (None, None) => 0.0,
+            };
+            (z, slope)
+        }
+    };
     Some(PinShadow {
         pin: k,
         phi,
         sigma_phi,
-        s_tip_m: seen_end.then_some(s_end - TIP_HALF_CHORD * radius_m),
+        s_tip_m: (seen_end && end_z.is_some()).then_some(s_end - TIP_HALF_CHORD * radius_m),
         sigma_s_m: TIP_SIGMA_PX * tip_mpp + TIP_SIGMA_RADII * radius_m,
         s_end_m: s_end,
         radius_m,
         darkness,
+        end_z_m,
+        end_dz_ds,
     })
 }
 

@@ -2,8 +2,9 @@
 //!
 //! **Point light** `L` (board frame): residuals, each over its sigma,
 //! - angle: `phi_k - atan2(P_k,y - Ly, P_k,x - Lx)`;
-//! - tip: `s_tip,k - h_k |P_k - F| / (Lz - h_k)` (the tip's shadow is on the ray from `L`
-//!   through the pin tip).
+//! - tip: `s_tip,k - (h_k - z_k) |P_k - F| / (Lz - h_k)` (the tip's shadow is on the ray
+//!   from `L` through the pin tip, where it meets the ground at height `z_k`: 0 on the board
+//!   plane, the known surface's height under the tip otherwise, [`PinShadow::ground_z_at`]).
 //!
 //! The lines alone fix `F`; the tips fix the height. Initial `F` from the linear
 //! intersection of the lines, `Lz = h + h |P - F| / s_tip` averaged; then Gauss-Newton with
@@ -16,7 +17,7 @@
 //! small angle, so such a tip moves the light by metres; the sweep in docs/stability.md.)
 //!
 //! **Directional light** `d = (cos e cos a, cos e sin a, sin e)` toward the light: angle
-//! residual `phi_k - atan2(-dy, -dx)`, tip residual `s_tip,k - h_k cot e`.
+//! residual `phi_k - atan2(-dy, -dx)`, tip residual `s_tip,k - (h_k - z_k) cot e`.
 
 use nalgebra::{Matrix2, Vector2, Vector3};
 
@@ -54,7 +55,7 @@ fn point_residuals(l: &Vector3<f64>, pins: &[PinSpec], sh: &[PinShadow]) -> Vec<
         r.push(wrap(s.phi - dp.y.atan2(dp.x)) / s.sigma_phi);
         if let Some(st) = s.s_tip_m {
             let den = (l.z - pin.height).max(1e-6);
-            r.push((st - pin.height * dp.norm() / den) / s.sigma_s_m);
+            r.push((st - (pin.height - s.ground_z_at(st)) * dp.norm() / den) / s.sigma_s_m);
         }
     }
     r
@@ -71,7 +72,7 @@ fn dir_residuals(x: &[f64], pins: &[PinSpec], sh: &[PinShadow]) -> Vec<f64> {
         r.push(wrap(s.phi - (-d.y).atan2(-d.x)) / s.sigma_phi);
         if let Some(st) = s.s_tip_m {
             let cot = d.xy().norm() / d.z.max(1e-6);
-            r.push((st - pins[s.pin].height * cot) / s.sigma_s_m);
+            r.push((st - (pins[s.pin].height - s.ground_z_at(st)) * cot) / s.sigma_s_m);
         }
     }
     r
@@ -167,7 +168,7 @@ fn solve_point(pins: &[PinSpec], shadows: Vec<PinShadow>) -> Result<(PinLight, f
         if let Some(st) = s.s_tip_m {
             let pin = &pins[s.pin];
             let dist = (Vector2::new(pin.at[0], pin.at[1]) - f).norm();
-            hs.push(pin.height + pin.height * dist / st.max(1e-4));
+            hs.push(pin.height + (pin.height - s.ground_z_at(st)) * dist / st.max(1e-4));
         }
     }
     hs.sort_by(f64::total_cmp);
@@ -179,8 +180,10 @@ fn solve_point(pins: &[PinSpec], shadows: Vec<PinShadow>) -> Result<(PinLight, f
     for _ in 0..2 {
         for s in shadows.iter_mut() {
             if s.s_tip_m.is_some() {
+                // The top disc's shadow, on the ground at the end's height, is magnified by
+                // (Lz - z) / (Lz - h).
                 let h = pins[s.pin].height;
-                let m = x[2] / (x[2] - h).max(1e-3);
+                let m = (x[2] - s.end_z_m) / (x[2] - h).max(1e-3);
                 s.s_tip_m = Some(s.s_end_m - TIP_HALF_CHORD * s.radius_m * m);
             }
         }
@@ -259,7 +262,8 @@ pub fn solve_light(
             for s in shadows.iter_mut() {
                 if s.s_tip_m.is_some() {
                     s.s_tip_m = Some(s.s_end_m - TIP_HALF_CHORD * s.radius_m);
-                    cots.push(s.s_tip_m.unwrap_or(0.0) / pins[s.pin].height);
+                    let st = s.s_tip_m.unwrap_or(0.0);
+                    cots.push(st / (pins[s.pin].height - s.ground_z_at(st)));
                 }
             }
             cots.sort_by(f64::total_cmp);
@@ -324,6 +328,8 @@ mod tests {
                     s_end_m: s,
                     radius_m: 0.0,
                     darkness: 1.0,
+                    end_z_m: 0.0,
+                    end_dz_ds: 0.0,
                 }
             })
             .collect()
@@ -408,9 +414,39 @@ mod tests {
                 s_end_m: p.height * d.xy().norm() / d.z,
                 radius_m: 0.0,
                 darkness: 1.0,
+                end_z_m: 0.0,
+                end_dz_ds: 0.0,
             })
             .collect();
         let got = solve_light(LightKind::Directional, &pins, sh).unwrap();
         assert!((got.board - d).norm() < 1e-7);
+    }
+
+    #[test]
+    fn tips_on_a_raised_ground_give_the_light() {
+        // Each tip's shadow falls on ground 4, 7 and 10 mm above the board plane (a bumpy
+        // table past the board), where the ray from the light through the pin top meets it.
+        let pins = pins();
+        let l = Vector3::new(0.05, -0.3, 0.35);
+        let zs = [0.004, 0.007, 0.010];
+        let sh: Vec<PinShadow> = shadows_of(&l, &pins)
+            .into_iter()
+            .zip(zs)
+            .map(|(mut s, z)| {
+                let p = &pins[s.pin];
+                let dist = Vector2::new(p.at[0] - l.x, p.at[1] - l.y).norm();
+                let st = (p.height - z) * dist / (l.z - p.height);
+                s.s_tip_m = Some(st);
+                s.s_end_m = st;
+                s.end_z_m = z;
+                s
+            })
+            .collect();
+        let got = solve_light(LightKind::Point, &pins, sh.clone()).unwrap();
+        assert!((got.board - l).norm() < 1e-7, "{:?}", got.board);
+        // The same tips read as on the board plane put the light tens of mm too high.
+        let flat: Vec<PinShadow> = sh.into_iter().map(|s| PinShadow { end_z_m: 0.0, ..s }).collect();
+        let off = solve_light(LightKind::Point, &pins, flat).unwrap();
+        assert!((off.board - l).norm() > 0.02, "{:?}", off.board);
     }
 }
