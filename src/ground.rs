@@ -23,8 +23,9 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
 use thiserror::Error;
+
+use crate::capture::config::GroundKind;
 
 use crate::geom::{CameraModel, Pose};
 use crate::mesh::Mesh;
@@ -54,9 +55,30 @@ pub enum GroundError {
     },
 }
 
+/// Where a [`GroundSurface`] was read from: what rebuilds it (`rig.json` holds this, not the
+/// map).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SurfaceSource {
+    /// `mesh` or `depth`.
+    pub kind: GroundKind,
+    /// The file, relative to `capture` (`[ground] file`).
+    pub file: PathBuf,
+    /// The capture folder, absolute where the working directory is known.
+    pub capture: PathBuf,
+}
+
+impl SurfaceSource {
+    /// The ground file.
+    pub fn path(&self) -> PathBuf {
+        self.capture.join(&self.file)
+    }
+}
+
 /// The known ground, per pixel of the fixed view (module doc).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct GroundSurface {
+    /// The file it was read from.
+    pub source: SurfaceSource,
     /// The full-resolution camera the map is in.
     pub camera: CameraModel,
     /// Camera z-depth of the ground per pixel (row-major), metres; 0 where none is seen.
@@ -69,14 +91,15 @@ pub struct GroundSurface {
 
 impl GroundSurface {
     /// Rasterises a board-frame mesh (metres) through every pixel centre of `camera` placed at
-    /// `cam_from_board`. `path` names the file in errors.
+    /// `cam_from_board`. `source` names the file in errors.
     pub fn from_mesh(
         mesh: &Mesh,
         camera: &CameraModel,
         cam_from_board: &Pose,
-        path: &Path,
+        source: SurfaceSource,
     ) -> Result<Self, GroundError> {
         use crate::bvh::{Bvh, Triangle};
+        let path = &source.path();
         let bad = |msg: String| GroundError::Invalid { path: path.to_path_buf(), msg };
         if mesh.triangles.is_empty() {
             return Err(bad("the ground mesh has no triangles".into()));
@@ -120,19 +143,21 @@ impl GroundSurface {
                 if behind { ", every vertex is behind the camera" } else { "" }
             )));
         }
-        Self::finish(camera, cam_from_board, depth_m, normal_cam, path)
+        Self::finish(camera, cam_from_board, depth_m, normal_cam, source)
     }
 
     /// A camera z-depth map of the empty scene (`depth.exr` convention: metres, 0 where no
     /// ground is seen), `width x height` of `camera`. Normals come from the back-projected
-    /// neighbours (central differences, one-sided at holes and borders).
+    /// neighbours (central differences, one-sided at holes and borders). `source` names the
+    /// file in errors.
     pub fn from_depth(
         depth_m: Vec<f32>,
         (width, height): (u32, u32),
         camera: &CameraModel,
         cam_from_board: &Pose,
-        path: &Path,
+        source: SurfaceSource,
     ) -> Result<Self, GroundError> {
+        let path = &source.path();
         let bad = |msg: String| GroundError::Invalid { path: path.to_path_buf(), msg };
         if (width, height) != (camera.width, camera.height) {
             return Err(bad(format!(
@@ -190,7 +215,7 @@ impl GroundSurface {
                 [n.x as f32, n.y as f32, n.z as f32]
             })
             .collect();
-        Self::finish(camera, cam_from_board, depth_m, normal_cam, path)
+        Self::finish(camera, cam_from_board, depth_m, normal_cam, source)
     }
 
     fn finish(
@@ -198,7 +223,7 @@ impl GroundSurface {
         cam_from_board: &Pose,
         depth_m: Vec<f32>,
         normal_cam: Vec<[f32; 3]>,
-        path: &Path,
+        source: SurfaceSource,
     ) -> Result<Self, GroundError> {
         let w = camera.width as usize;
         let board_from_cam = cam_from_board.inverse();
@@ -214,11 +239,11 @@ impl GroundSurface {
         }
         if !(lo.is_finite() && hi.is_finite()) {
             return Err(GroundError::Invalid {
-                path: path.to_path_buf(),
+                path: source.path(),
                 msg: "no pixel of the view sees the ground".into(),
             });
         }
-        Ok(GroundSurface { camera: camera.clone(), depth_m, normal_cam, z_range_world: [lo, hi] })
+        Ok(GroundSurface { source, camera: camera.clone(), depth_m, normal_cam, z_range_world: [lo, hi] })
     }
 
     /// Ground depth at pixel position `(u, v)` of the full view: bilinear where the four
@@ -329,19 +354,37 @@ impl GroundSurface {
     }
 }
 
-/// Loads `[ground] file` for a ground of kind `mesh` or `depth`, in the camera `camera` at
-/// `cam_from_board`.
+/// Loads the ground file at `path` (kind `mesh` or `depth`), in the camera `camera` at
+/// `cam_from_board`; it is recorded as the file `path`'s name in its folder.
 pub fn load(
-    kind: crate::capture::config::GroundKind,
+    kind: GroundKind,
     path: &Path,
     camera: &CameraModel,
     cam_from_board: &Pose,
 ) -> Result<GroundSurface, GroundError> {
-    use crate::capture::config::GroundKind;
+    match (path.parent(), path.file_name()) {
+        (Some(dir), Some(name)) => load_in(kind, dir, Path::new(name), camera, cam_from_board),
+        _ => load_in(kind, Path::new(""), path, camera, cam_from_board),
+    }
+}
+
+/// Loads `[ground] file` (`file`, relative to the capture folder `capture`) for a ground of
+/// kind `mesh` or `depth`, in the camera `camera` at `cam_from_board`.
+pub fn load_in(
+    kind: GroundKind,
+    capture: &Path,
+    file: &Path,
+    camera: &CameraModel,
+    cam_from_board: &Pose,
+) -> Result<GroundSurface, GroundError> {
+    // Absolute, so that a rig.json naming it is read the same from any working directory.
+    let capture = std::path::absolute(capture).unwrap_or_else(|_| capture.to_path_buf());
+    let source = SurfaceSource { kind, file: file.to_path_buf(), capture };
+    let path = &source.path();
     match kind {
         GroundKind::Mesh => {
             let mesh = Mesh::read_obj(path).map_err(GroundError::Mesh)?;
-            GroundSurface::from_mesh(&mesh, camera, cam_from_board, path)
+            GroundSurface::from_mesh(&mesh, camera, cam_from_board, source)
         }
         _ => {
             let img = crate::capture::image_io::load_exr(path).map_err(GroundError::Depth)?;
@@ -353,7 +396,7 @@ pub fn load(
                     msg: format!("the ground depth map has {} channels; it needs one (Y or Z)", img.channels),
                 });
             };
-            GroundSurface::from_depth(depth, (img.width, img.height), camera, cam_from_board, path)
+            GroundSurface::from_depth(depth, (img.width, img.height), camera, cam_from_board, source)
         }
     }
 }

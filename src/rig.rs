@@ -2,9 +2,19 @@
 //!
 //! World frame: the board frame when the capture has a board (z up, board in z = 0), else the
 //! camera frame. `cam_from_world` maps world points into the camera frame.
+//!
+//! `rig.json` ([`RigFile`]) holds a known non-planar ground by its file alone
+//! ([`GroundRecord::Surface`]: kind, capture-relative file, capture folder), not the per-pixel
+//! map it becomes (hundreds of MB at 12 MP): reading the rig rebuilds the map from the file
+//! with the rig's camera and pose, which gives the same map bit for bit.
+
+use std::path::{Path, PathBuf};
 
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::capture::config::GroundKind;
 
 use crate::geom::{CameraModel, Pose};
 
@@ -57,7 +67,7 @@ impl Light {
 }
 
 /// The ground of the scene.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq)]
 pub enum Ground {
     /// The plane `n . X + d = 0` in the camera frame (the board plane).
     Plane {
@@ -140,45 +150,126 @@ pub struct RigFile {
     pub quaternion: Option<[f64; 4]>,
     /// Whether the world frame is the board frame.
     pub has_board: bool,
-    /// Ground plane.
-    pub ground: Ground,
+    /// Ground plane, or the file of a known surface.
+    pub ground: GroundRecord,
     /// Lights.
     pub lights: Vec<Light>,
     /// Bounding sphere, world frame.
     pub bound: Option<Bound>,
 }
 
+/// [`Ground`] as `rig.json` holds it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum GroundRecord {
+    /// The plane `n . X + d = 0` in the camera frame (the board plane).
+    Plane {
+        /// Unit normal pointing up (toward the camera side), camera frame.
+        n_cam: [f64; 3],
+        /// Offset: `n . X + d = 0`.
+        d: f64,
+    },
+    /// No known ground.
+    None,
+    /// A known non-planar ground, by the file it is read from (`[ground] kind` and `file`).
+    Surface {
+        /// `mesh` or `depth`.
+        kind: GroundKind,
+        /// `[ground] file`, relative to the capture folder.
+        file: PathBuf,
+        /// The capture folder, absolute.
+        capture: PathBuf,
+    },
+}
+
+/// Why `rig.json` cannot be read or written.
+#[derive(Debug, Error)]
+pub enum RigFileError {
+    /// The file cannot be read or written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// `rig.json`.
+        path: PathBuf,
+        /// Cause.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file is not a rig.
+    #[error("{}: {source}", path.display())]
+    Parse {
+        /// `rig.json`.
+        path: PathBuf,
+        /// Cause.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// The rig's known ground surface cannot be rebuilt from its file.
+    #[error("{}: the ground surface cannot be rebuilt from {}", path.display(), ground.display())]
+    Ground {
+        /// `rig.json`.
+        path: PathBuf,
+        /// The ground file it names.
+        ground: PathBuf,
+        /// Cause.
+        #[source]
+        source: crate::ground::GroundError,
+    },
+}
+
 impl From<&Rig> for RigFile {
     fn from(r: &Rig) -> Self {
         let (rot, t) = crate::geom::pose_to_rt(&r.cam_from_world);
         let q = r.cam_from_world.rotation.coords;
+        let ground = match &r.ground {
+            Ground::Plane { n_cam, d } => GroundRecord::Plane { n_cam: *n_cam, d: *d },
+            Ground::None => GroundRecord::None,
+            Ground::Surface(s) => GroundRecord::Surface {
+                kind: s.source.kind,
+                file: s.source.file.clone(),
+                capture: s.source.capture.clone(),
+            },
+        };
         RigFile {
             camera: r.camera.clone(),
             r: rot,
             t,
             quaternion: Some([q.x, q.y, q.z, q.w]),
             has_board: r.has_board,
-            ground: r.ground.clone(),
+            ground,
             lights: r.lights.clone(),
             bound: r.bound,
         }
     }
 }
 
-impl From<&RigFile> for Rig {
-    fn from(f: &RigFile) -> Self {
-        Rig {
-            camera: f.camera.clone(),
-            cam_from_world: f.pose(),
-            has_board: f.has_board,
-            ground: f.ground.clone(),
-            lights: f.lights.clone(),
-            bound: f.bound,
-        }
-    }
-}
-
 impl RigFile {
+    /// The rig this file describes; a known ground surface is rebuilt from its file with the
+    /// file's camera and pose. `path` names `rig.json` in errors.
+    pub fn rig(&self, path: &Path) -> Result<Rig, RigFileError> {
+        let cam_from_world = self.pose();
+        let ground = match &self.ground {
+            GroundRecord::Plane { n_cam, d } => Ground::Plane { n_cam: *n_cam, d: *d },
+            GroundRecord::None => Ground::None,
+            GroundRecord::Surface { kind, file, capture } => {
+                let s = crate::ground::load_in(*kind, capture, file, &self.camera, &cam_from_world).map_err(
+                    |source| RigFileError::Ground {
+                        path: path.to_path_buf(),
+                        ground: capture.join(file),
+                        source,
+                    },
+                )?;
+                Ground::Surface(std::sync::Arc::new(s))
+            }
+        };
+        Ok(Rig {
+            camera: self.camera.clone(),
+            cam_from_world,
+            has_board: self.has_board,
+            ground,
+            lights: self.lights.clone(),
+            bound: self.bound,
+        })
+    }
+
     /// The world-to-camera pose: the quaternion when `R` is its matrix, else `R` made a
     /// rotation ([`crate::geom::pose_from_rt`]).
     pub fn pose(&self) -> Pose {
@@ -196,15 +287,17 @@ impl RigFile {
 
 impl Rig {
     /// Writes `rig.json` atomically.
-    pub fn write_json(&self, path: &std::path::Path) -> std::io::Result<()> {
+    pub fn write_json(&self, path: &Path) -> std::io::Result<()> {
         let text = serde_json::to_string_pretty(&RigFile::from(self)).map_err(std::io::Error::other)?;
         crate::io::write_atomic(path, text.as_bytes())
     }
 
-    /// Reads `rig.json`.
-    pub fn read_json(path: &std::path::Path) -> Result<Rig, String> {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let f: RigFile = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
-        Ok(Rig::from(&f))
+    /// Reads `rig.json` (a known ground surface is rebuilt from its file, [`RigFile::rig`]).
+    pub fn read_json(path: &Path) -> Result<Rig, RigFileError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| RigFileError::Io { path: path.to_path_buf(), source })?;
+        let f: RigFile = serde_json::from_str(&text)
+            .map_err(|source| RigFileError::Parse { path: path.to_path_buf(), source })?;
+        f.rig(path)
     }
 }

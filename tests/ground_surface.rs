@@ -295,6 +295,20 @@ fn pin_lights_are_fitted_on_the_known_ground() {
     };
     let mesh = errors(&mesh_cap);
     let board = errors(&board_cap);
+
+    // rig.json holds the ground by its file: small, and read back as the rig written (the
+    // map rebuilt bit for bit). As the per-pixel map it was 5.3 MB at this size (measured).
+    let cap = Capture::load(&mesh_cap).unwrap();
+    let c = build_rig(&cap, RigFrom::Capture, &RigOptions::default()).unwrap();
+    assert!(c.rig.ground.surface().is_some());
+    let out = tmp.path().join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    umbra::pipeline::write_calibration(&c, &out).unwrap();
+    let size = std::fs::metadata(out.join("rig.json")).unwrap().len();
+    assert!(size < 64 * 1024, "rig.json is {size} bytes");
+    let back = umbra::pipeline::read_calibration(&out).unwrap();
+    assert!(back.rig == c.rig, "rig.json read back differs");
+
     let (m_med, m_worst) = (mesh[mesh.len() / 2], mesh[mesh.len() - 1]);
     let (b_med, b_worst) = (board[board.len() / 2], board[board.len() - 1]);
     // Measured (release): on the mesh median 0.51 %, worst 2.42 %; as board median 0.99 %,
@@ -304,6 +318,38 @@ fn pin_lights_are_fitted_on_the_known_ground() {
     assert!(m_med < 0.8 && m_worst < 3.5, "with the mesh: {mesh:?}");
     assert!(b_worst > 3.0 * m_worst, "as board: {board:?} vs with the mesh {mesh:?}");
     assert!(b_med > m_med, "as board: {board:?} vs with the mesh {mesh:?}");
+}
+
+/// `rig.json` names the ground file; reading it rebuilds the surface, and a missing file is
+/// an error naming both.
+#[test]
+fn rig_json_holds_the_ground_file_and_rebuilds_the_surface() {
+    use umbra::rig::{Ground, Rig};
+    let (camera, pose) = view();
+    let dir = tempfile::tempdir().unwrap();
+    let obj = dir.path().join("ground.obj");
+    let mut m = square(1.0, 0.0);
+    m.positions[2][2] = 0.02;
+    m.write_obj(&obj).unwrap();
+    let s = load(GroundKind::Mesh, &obj, &camera, &pose).unwrap();
+    assert_eq!(s.source.file, Path::new("ground.obj"));
+    let rig = Rig {
+        camera,
+        cam_from_world: pose,
+        has_board: true,
+        ground: Ground::Surface(std::sync::Arc::new(s)),
+        lights: vec![umbra::rig::Light::Point { position: [0.1, 0.2, 0.3] }],
+        bound: None,
+    };
+    let path = dir.path().join("rig.json");
+    rig.write_json(&path).unwrap();
+    let text = std::fs::read_to_string(&path).unwrap();
+    // The map (3072 pixels of depth and normal) is not in it, its file is.
+    assert!(text.len() < 4096 && text.contains("ground.obj") && !text.contains("depth_m"), "{text}");
+    assert!(Rig::read_json(&path).unwrap() == rig);
+    std::fs::remove_file(&obj).unwrap();
+    let e = message(&Rig::read_json(&path).unwrap_err());
+    assert!(e.contains("rig.json") && e.contains("ground.obj"), "{e}");
 }
 
 fn copy_tree(from: &Path, to: &Path) {

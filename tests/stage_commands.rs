@@ -399,6 +399,6 @@ fn rig_json_reads_back_bit_for_bit() {
     let turn = nalgebra::Rotation3::from_axis_angle(&nalgebra::Vector3::z_axis(), 0.1);
     let r = turn.matrix() * nalgebra::Matrix3::from_fn(|i, j| f.r[i][j]);
     f.r = std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)]));
-    let edited = umbra::rig::Rig::from(&f);
+    let edited = f.rig(&p).unwrap();
     assert!(edited.cam_from_world == umbra::geom::pose_from_rt(&f.r, &f.t));
 }

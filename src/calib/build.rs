@@ -92,7 +92,7 @@ fn known_surface(cap: &Capture, rig: &mut Rig) -> Result<(), CalibError> {
     if !rig.has_board {
         return Err(file_err(&path, "a known ground surface needs the board pose, and there is none"));
     }
-    let s = crate::ground::load(g.kind, &path, &rig.camera, &rig.cam_from_world)?;
+    let s = crate::ground::load_in(g.kind, &cap.root, file, &rig.camera, &rig.cam_from_world)?;
     rig.ground = Ground::Surface(std::sync::Arc::new(s));
     Ok(())
 }

@@ -246,9 +246,10 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
     // A known ground surface, seen with this camera and pose, is read before the lights: the
     // pins' shadows fall on it.
     let surface = match (&ground, cfg.ground.file.as_ref().filter(|_| cfg.ground.kind.is_surface())) {
-        (Some(g), Some(file)) => Some(std::sync::Arc::new(crate::ground::load(
+        (Some(g), Some(file)) => Some(std::sync::Arc::new(crate::ground::load_in(
             cfg.ground.kind,
-            &cap.root.join(file),
+            &cap.root,
+            file,
             &camera,
             &g.cam_from_board,
         )?)),

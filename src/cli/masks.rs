@@ -51,7 +51,7 @@ pub fn run(a: Args) -> Result<()> {
     }
     // Whether the rig is OUT's calibration (the one `umbra run` thresholds against).
     let (rig, rig_from_out): (Option<Rig>, bool) = if let Some(p) = &a.rig {
-        (Some(Rig::read_json(p).map_err(anyhow::Error::msg)?), false)
+        (Some(Rig::read_json(p)?), false)
     } else if a.truth_rig {
         (Some(umbra::recon::input::rig_from_truth(&cap)?), false)
     } else if cap.config.board.is_none() && !a.out.join("calibration.json").exists() {

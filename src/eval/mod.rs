@@ -75,6 +75,9 @@ pub enum EvalError {
     /// Inputs that cannot be scored together.
     #[error("{0}")]
     Invalid(String),
+    /// `rig.json` cannot be read.
+    #[error(transparent)]
+    Rig(#[from] crate::rig::RigFileError),
 }
 
 /// Settings of [`evaluate`].
@@ -445,7 +448,7 @@ pub fn evaluate(out_dir: &Path, gt: &GroundTruthFiles, opts: &EvalOptions) -> Re
     let est_calib = if calib_path.is_file() {
         Some(CalibrationFile::read(&calib_path)?)
     } else if rig_path.is_file() {
-        let rig = Rig::read_json(&rig_path).map_err(EvalError::Invalid)?;
+        let rig = Rig::read_json(&rig_path)?;
         Some(CalibrationFile::from_rig(&rig))
     } else {
         None

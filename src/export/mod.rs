@@ -45,8 +45,8 @@ pub enum ExportError {
     #[error(transparent)]
     Grid(#[from] GridError),
     /// `rig.json` could not be read.
-    #[error("rig: {0}")]
-    Rig(String),
+    #[error(transparent)]
+    Rig(#[from] crate::rig::RigFileError),
     /// The grid and the rig disagree on the world frame.
     #[error("the SDF is in the {grid} frame but the rig {rig} a board")]
     FrameMismatch {
@@ -291,6 +291,6 @@ pub fn write_all(
 /// Reads `dir/sdf.bin` and `dir/rig.json` and writes every export into `dir`.
 pub fn export_folder(dir: &Path, opts: &ExportOptions) -> Result<ExportReport, ExportError> {
     let grid = SdfGrid::read(&dir.join("sdf.bin"))?;
-    let rig = Rig::read_json(&dir.join("rig.json")).map_err(ExportError::Rig)?;
+    let rig = Rig::read_json(&dir.join("rig.json"))?;
     write_all(&grid, &rig, dir, opts)
 }
