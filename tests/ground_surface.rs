@@ -280,6 +280,16 @@ fn pin_lights_are_fitted_on_the_known_ground() {
         ..SynthOptions::default()
     };
     synthesize(&opts, &mesh_cap).unwrap();
+    // The truth names the ground rendered.
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(mesh_cap.join("gt/truth.json")).unwrap()).unwrap();
+    assert_eq!(truth["ground"]["kind"], "mesh");
+    assert_eq!(truth["ground"]["file"], "ground.obj");
+    assert!(
+        (truth["ground"]["bump_height_m"].as_f64().unwrap() - 0.010).abs() < 1e-12,
+        "{}",
+        truth["ground"]
+    );
     let board_cap = tmp.path().join("board");
     copy_tree(&mesh_cap, &board_cap);
     let toml_path = board_cap.join("capture.toml");

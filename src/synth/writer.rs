@@ -314,6 +314,26 @@ pub(super) fn truth_json(
             c.insert("occluder_radius_px".into(), json!(o.calib_occluder_px));
         }
     }
+    // The bumpy table of `--ground-bumps` (only then, as above): `ground.obj` is the very mesh
+    // rendered, so the truth of the ground is that file; the height field's parameters beside it.
+    if o.ground_bumps_mm > 0.0 {
+        if let Some(m) = j.as_object_mut() {
+            m.insert(
+                "ground".into(),
+                json!({
+                    "kind": "mesh",
+                    "file": super::GROUND_MESH_FILE,
+                    "depth_file": super::GROUND_DEPTH_FILE,
+                    "bump_height_m": o.ground_bumps_mm * 1e-3,
+                    "seed": o.seed,
+                    "ramp_m": scenes::BUMP_RAMP_M,
+                    "reach_m": scenes::BUMP_REACH_M,
+                    "skirt_m": scenes::BUMP_SKIRT_M,
+                    "model": "board-frame height field z = bump_height_m * f(x, y) * window(x, y): f six sines of random direction, wavelength 40-90 mm and phase (seed), scaled into [0, 1]; window 0 over the printed squares and under the object's foot, rising over ramp_m, back to 0 over the last ramp_m of the squares plus reach_m; flat out to skirt_m",
+                }),
+            );
+        }
+    }
     if let (Some(m), serde_json::Value::Object(e)) = (j.as_object_mut(), extra) {
         m.extend(e);
         let material = o.object_material();
