@@ -18,6 +18,10 @@
 //! edges seen, else the pins' nominal 3 mm): centre `e -/+ w / 2`, strength `peak w`; one
 //! with both edges hidden is a gap. Counting the hidden part as lit biased such lines away
 //! from the pin and lengthened their tips.
+//! On a known non-planar ground (`[ground] kind = "mesh"` or `"depth"`) the polar grid's board
+//! points `(x, y)` are sampled on the surface at its height there (the pins stand on the board
+//! plane): the shadow of a vertical pin lies in the vertical plane through the light and the
+//! pin on any ground, so its board-plane direction is unchanged.
 //! The best angle is refined by fitting the perpendicular darkness centroid `c(s) = a s` (a
 //! line through the foot): `phi += atan a`, with `sigma_phi` from the weighted least-squares
 //! fit, floored at 0.15 px across the line at its far end.
@@ -593,8 +597,7 @@ pub(crate) fn find_pin_shadow(
     let u = dir(phi);
     let end_z = sm.height(p + u * s_end);
     let (end_z_m, end_dz_ds) = match (ground, end_z) {
-        (None, _) => (0.0, 0.0),
-        (Some(_), None) => (0.0, 0.0),
+        (None, _) | (Some(_), None) => (0.0, 0.0),
         (Some(_), Some(z)) => {
             let at = |s: f64| sm.height(p + u * s).map(|z| (s, z));
             let slope = match (at(s_end - SLOPE_HALF_M), at(s_end + SLOPE_HALF_M)) {
