@@ -194,6 +194,7 @@ pub fn shading_images(cap: &Capture) -> Result<Option<ShadingImages>, ReconError
         weight,
         light_scale: vec![1.0; cap.light_count()],
         groups: cap.groups.clone(),
+        masks_from_photos: false,
         noise,
         encoding: cap.config.encoding,
     }))

@@ -76,6 +76,7 @@ pub fn downsample_input(input: &ReconInput, k: usize) -> ReconInput {
             weight: sh.weight.par_iter().map(|m| box_min(m)).collect(),
             light_scale: sh.light_scale.clone(),
             groups: sh.groups.clone(),
+            masks_from_photos: sh.masks_from_photos,
             // The mean of k^2 independent pixels.
             noise: sh.noise / k as f32,
             encoding: sh.encoding,

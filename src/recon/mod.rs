@@ -19,6 +19,7 @@ mod cues;
 mod fill;
 pub mod floor;
 pub mod grid;
+mod groups;
 mod hits;
 pub mod input;
 mod level;
@@ -249,6 +250,8 @@ pub fn reconstruct_with(
         let mut pairs: Vec<(u32, u16)> = Vec::new();
         let op_step = (voxel as f32) / cfg.samples_per_voxel;
         let mut hidden: Vec<bool> = Vec::new();
+        // With grouped photos and the shading on: the object's masks decoded from the surface.
+        let mut regrouped: Option<ReconInput> = None;
         for step in first_step..steps {
             if step % rehit == 0 {
                 let cancel = control.cancel.is_some_and(|c| c.load(std::sync::atomic::Ordering::Relaxed));
@@ -300,6 +303,7 @@ pub fn reconstruct_with(
                 pairs = shadow_pairs(&hit_list, &lights_world, &bound);
                 if let (true, Some(images)) = (shading_on, lin.shading.as_ref()) {
                     shade_px = shading::shading_pixels(&hit_list, images, shading_fit.min_intensity);
+                    regrouped = groups::redecode(&g, lin, images, &hit_list, &lights_world);
                 }
                 if pairs.is_empty() {
                     return Err(ReconError::Input("no shadow ray meets the bound".into()));
@@ -316,7 +320,7 @@ pub fn reconstruct_with(
                 (0..cfg.batch.min(pairs.len() * 4)).map(|_| pairs[rng.below(pairs.len())]).collect();
             let term = ShadowTerm {
                 g: &g,
-                lin,
+                lin: regrouped.as_ref().unwrap_or(lin),
                 hit_list: &hit_list,
                 lights_world: &lights_world,
                 rays: &rays,

@@ -52,6 +52,10 @@ pub struct ShadingImages {
     /// Per photo, the lights that lit it together (`[lights] groups`); `None`: photo `j` is
     /// lit by light `j` alone.
     pub groups: Option<Vec<Vec<usize>>>,
+    /// The input's masks were thresholded from these photos (not given in `masks/` or
+    /// `gt/shadow/`): with groups, the object's masks are then decoded again from the
+    /// surface being fitted ([`super::groups`]).
+    pub masks_from_photos: bool,
     /// Standard deviation of the noise, in the units of `intensity`.
     pub noise: f32,
     /// How the photos were decoded (the fit check also tries the other encoding).

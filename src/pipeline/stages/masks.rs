@@ -14,6 +14,9 @@ use crate::pipeline::cache::Reads;
 use crate::pipeline::{report, stage_err, PipelineError, Stage};
 use crate::rig::Rig;
 
+/// [`MaskSet::source`] of masks thresholded from the `lights/` photos.
+pub const THRESHOLDED: &str = "thresholded";
+
 /// Output of [`masks`]: one mask per light of the fixed view.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MaskSet {
@@ -123,7 +126,7 @@ pub fn masks_with(
     }
     let obs =
         crate::masks::threshold(cap, rig, opts).map_err(|e| stage_err(st, &cap.root.join("lights"), e))?;
-    let source = if cap.masks.is_empty() { "thresholded" } else { "masks/" };
+    let source = if cap.masks.is_empty() { THRESHOLDED } else { "masks/" };
     let set = MaskSet {
         names: cap.light_names.clone(),
         width: obs.width,

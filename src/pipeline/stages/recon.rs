@@ -9,6 +9,7 @@ use std::sync::atomic::AtomicBool;
 
 use crate::capture::Capture;
 use crate::pipeline::cache::Reads;
+use crate::pipeline::stages::masks::THRESHOLDED;
 use crate::pipeline::{stage_err, MaskSet, PipelineError, Progress, Settings, Stage};
 use crate::recon::shading::ShadingImages;
 use crate::recon::{LogRow, ReconConfig, ReconInput, ReconOutput};
@@ -80,7 +81,9 @@ pub fn reconstruct(
         masks: masks.masks.clone(),
         confidence: masks.confidence.clone(),
         silhouette: masks.silhouette.clone(),
-        shading,
+        // Masks thresholded from grouped photos are decoded again on the object as the
+        // surface is fitted; given ones are kept.
+        shading: shading.map(|s| ShadingImages { masks_from_photos: masks.source == THRESHOLDED, ..s }),
     };
     let mode = resume;
     let resume = match mode {

@@ -1,0 +1,225 @@
+//! Object masks of grouped photos (`[lights] groups`) decoded again from the surface being
+//! fitted. The masks stage splits a grouped photo into one mask per light with a free-normal
+//! Lambertian fit per pixel, which on the object is often wrong (docs/recon.md, light
+//! groups). Once the shading term runs, the current surface gives each object pixel its
+//! normal, so each light's unshadowed irradiance `u_j = E_j max(0, n . l_j) / d_j^2` is
+//! known and only the albedo `rho` is left: photo `k`, lit by the lights `S_k`, shows
+//! `I_k = rho sum_{j in T_k} u_j` for the subset `T_k` of its lights that reach the point.
+//! Starting from the second largest ratio of a photo to its all-lit level (a shadow only
+//! darkens), every `T_k` is decoded as the nearest level and `rho` refitted by least squares
+//! on the photos with something lit, for three rounds of decoding.
+//! A light is then lit or shadowed as `T_k` says; where the nearest levels with it lit and
+//! with it dark lie within [`AMBIGUOUS_LEVEL`] of the photo's all-lit level, the label is
+//! kept as the masks stage gave it, at confidence at most [`UNSURE`].
+//!
+//! The shading images and masks are those of the level's view, the decode is redone at every
+//! re-hit of the surface, and it depends only on the grid, so a resumed run decodes as an
+//! uninterrupted one.
+
+use nalgebra::Vector3;
+use rayon::prelude::*;
+
+use super::hits::Hit;
+use super::shading::{ShadingImages, MIN_COS};
+use super::{ReconInput, SdfGrid};
+use crate::rig::Light;
+
+/// Levels closer than this (relative to the photo's all-lit level) do not decide a light:
+/// the masks stage's own threshold (`masks::groups::AMBIGUOUS_LEVEL`).
+const AMBIGUOUS_LEVEL: f64 = 0.15;
+/// Confidence of a label the decode cannot decide (the masks stage's `UNSURE`).
+const UNSURE: f32 = 0.3;
+/// One light's decoded state at a pixel: (light, mask, confidence).
+type Label = (usize, f32, f32);
+
+/// Rounds of decoding the subsets (with an albedo refit between them).
+const ROUNDS: usize = 3;
+
+/// The masks and confidences of `base` with the object pixels of `hit_list` decoded from the
+/// surface `g`; `None` without grouped photos, or when the masks were given rather than
+/// thresholded from the photos. Only `masks` and `confidence` of the result are
+/// meant to be read (it holds no photos and no silhouette).
+pub(crate) fn redecode(
+    g: &SdfGrid,
+    base: &ReconInput,
+    images: &ShadingImages,
+    hit_list: &[Hit],
+    lights_world: &[Light],
+) -> Option<ReconInput> {
+    let groups = images.groups.as_ref().filter(|_| images.masks_from_photos)?;
+    let npix = (base.width * base.height) as usize;
+    let nl = lights_world.len();
+    let inv_voxel = (1.0 / g.voxel) as f32;
+    let updates: Vec<(usize, Vec<Label>)> = hit_list
+        .par_iter()
+        .filter(|h| h.on_object && h.edge.is_none())
+        .filter_map(|h| {
+            let p = h.pixel as usize;
+            let gr = g.stencil(h.x)?.gradient(inv_voxel);
+            let gn = (gr[0] * gr[0] + gr[1] * gr[1] + gr[2] * gr[2]).sqrt();
+            if gn.is_nan() || gn <= 0.1 {
+                return None;
+            }
+            let n = Vector3::new((gr[0] / gn) as f64, (gr[1] / gn) as f64, (gr[2] / gn) as f64);
+            let x = Vector3::from(h.x);
+            let u: Vec<f64> = lights_world
+                .iter()
+                .enumerate()
+                .map(|(j, l)| {
+                    let (dir, dist) = l.toward(&x);
+                    let cos = n.dot(&dir);
+                    let e = images.light_scale.get(j).copied().unwrap_or(1.0) as f64;
+                    let falloff = if dist.is_finite() { e / (dist * dist) } else { e };
+                    if cos >= MIN_COS as f64 {
+                        falloff * cos
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            let labels = decode_pixel(groups, &u, |k| {
+                let (i, w) = (images.intensity[k][p], images.weight[k][p]);
+                (w > 0.0 && i.is_finite()).then_some(i as f64)
+            })?;
+            Some((p, labels))
+        })
+        .collect();
+    let mut masks = base.masks.clone();
+    let mut confidence = base.confidence.clone().unwrap_or_else(|| vec![vec![1.0; npix]; nl]);
+    for (p, labels) in updates {
+        for (j, m, c) in labels {
+            if c >= 1.0 {
+                masks[j][p] = m;
+                confidence[j][p] = 1.0;
+            } else {
+                confidence[j][p] = confidence[j][p].min(c);
+            }
+        }
+    }
+    Some(ReconInput {
+        rig: base.rig.clone(),
+        width: base.width,
+        height: base.height,
+        masks,
+        confidence: Some(confidence),
+        silhouette: None,
+        shading: None,
+    })
+}
+
+/// One pixel's decode: `u[j]` the unshadowed irradiance of light `j` (0 where it does not
+/// face the point), `obs(k)` photo `k`'s intensity (`None`: unusable). Returns (light, mask,
+/// confidence) for the lights that face the point in a usable photo: confidence 1 where the
+/// decode decides, [`UNSURE`] where it cannot (the mask then stays as it was). `None` when
+/// fewer than two photos have something lit.
+fn decode_pixel(groups: &[Vec<usize>], u: &[f64], obs: impl Fn(usize) -> Option<f64>) -> Option<Vec<Label>> {
+    let k_max = crate::capture::config::MAX_GROUP_LIGHTS;
+    // Per photo: its intensity and its facing lights (at most k_max).
+    let photos: Vec<(f64, Vec<usize>)> = groups
+        .iter()
+        .enumerate()
+        .filter_map(|(k, grp)| {
+            let i = obs(k)?;
+            let facing: Vec<usize> =
+                grp.iter().copied().filter(|&j| u.get(j).is_some_and(|&v| v > 0.0)).take(k_max).collect();
+            (!facing.is_empty()).then_some((i, facing))
+        })
+        .collect();
+    let level =
+        |f: &[usize], t: u32| -> f64 { (0..f.len()).filter(|&m| t & (1 << m) != 0).map(|m| u[f[m]]).sum() };
+    // A shadow only darkens, so each photo's ratio to its all-lit level is at most rho: the
+    // start is the second largest ratio (the largest may be a highlight).
+    let mut ratios: Vec<f64> = photos.iter().map(|(i, f)| i / level(f, (1u32 << f.len()) - 1)).collect();
+    ratios.sort_by(|a, b| b.total_cmp(a));
+    let mut rho = match ratios.len() {
+        0 | 1 => return None,
+        2 => ratios[0],
+        _ => ratios[1],
+    };
+    let mut sets: Vec<u32> = vec![0; photos.len()];
+    for round in 0..ROUNDS {
+        for ((i, f), t) in photos.iter().zip(sets.iter_mut()) {
+            *t = (0..1u32 << f.len())
+                .min_by(|&a, &b| (i - rho * level(f, a)).abs().total_cmp(&(i - rho * level(f, b)).abs()))
+                .unwrap_or(0);
+        }
+        if round + 1 == ROUNDS {
+            break;
+        }
+        let (mut num, mut den, mut lit) = (0.0f64, 0.0f64, 0usize);
+        for ((i, f), &t) in photos.iter().zip(&sets) {
+            let s = level(f, t);
+            if s > 0.0 {
+                num += i * s;
+                den += s * s;
+                lit += 1;
+            }
+        }
+        if lit < 2 || den <= 0.0 {
+            return None;
+        }
+        rho = num / den;
+    }
+    if !rho.is_finite() || rho <= 0.0 {
+        return None;
+    }
+    let mut out = Vec::new();
+    for ((i, f), &t) in photos.iter().zip(&sets) {
+        let all = rho * level(f, (1u32 << f.len()) - 1);
+        for (m, &j) in f.iter().enumerate() {
+            // The nearest level with light j lit, and with it dark.
+            let nearest = |on: bool| {
+                (0..1u32 << f.len())
+                    .filter(|&s| (s & (1 << m) != 0) == on)
+                    .map(|s| rho * level(f, s))
+                    .min_by(|a, b| (i - a).abs().total_cmp(&(i - b).abs()))
+                    .unwrap_or(0.0)
+            };
+            let sure = (nearest(true) - nearest(false)).abs() >= AMBIGUOUS_LEVEL * all;
+            let lit = t & (1 << m) != 0;
+            out.push((j, if lit { 1.0 } else { 0.0 }, if sure { 1.0 } else { UNSURE }));
+        }
+    }
+    Some(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Photos of two lights and of one: the albedo and every light's state come back from
+    /// intensities rendered with some lights shadowed.
+    #[test]
+    fn decodes_shadowed_lights_of_each_photo() {
+        let groups = vec![vec![0, 1], vec![2, 3], vec![4], vec![5, 6]];
+        let u = [0.5, 0.2, 0.4, 0.1, 0.3, 0.25, 0.15];
+        let rho = 0.8;
+        // Lights 1 and 2 shadowed.
+        let obs = [rho * 0.5, rho * 0.1, rho * 0.3, rho * 0.4];
+        let got = decode_pixel(&groups, &u, |k| Some(obs[k])).unwrap();
+        let state: Vec<(usize, f32)> = got.iter().filter(|l| l.2 >= 1.0).map(|l| (l.0, l.1)).collect();
+        assert_eq!(state, vec![(0, 1.0), (1, 0.0), (2, 0.0), (3, 1.0), (4, 1.0), (5, 1.0), (6, 1.0)]);
+    }
+
+    /// Two equally bright lights, one of them lit: either could be, so neither is decided.
+    #[test]
+    fn equal_lights_half_lit_stay_unsure() {
+        let groups = vec![vec![0, 1], vec![2], vec![3]];
+        let u = [0.3, 0.3, 0.5, 0.4];
+        let obs = [0.3, 0.5, 0.4];
+        let got = decode_pixel(&groups, &u, |k| Some(obs[k])).unwrap();
+        assert!(got.iter().filter(|l| l.0 < 2).all(|l| l.2 < 1.0), "{got:?}");
+        assert!(got.iter().filter(|l| l.0 >= 2).all(|l| l.2 >= 1.0 && l.1 == 1.0), "{got:?}");
+    }
+
+    /// Lights that do not face the point are left to the masks stage; too few lit photos
+    /// decide nothing.
+    #[test]
+    fn facing_away_and_unlit_pixels() {
+        let groups = vec![vec![0, 1], vec![2], vec![3]];
+        let u = [0.3, 0.0, 0.5, 0.4];
+        let got = decode_pixel(&groups, &u, |k| Some([0.3, 0.5, 0.4][k])).unwrap();
+        assert!(got.iter().all(|l| l.0 != 1));
+        assert!(decode_pixel(&groups, &u, |k| Some([0.3, 0.0, 0.0][k]).filter(|_| k == 0)).is_none());
+    }
+}
