@@ -13,7 +13,10 @@
 //! - the ground shadow of a point from a light (carving) is the first point of the light ray,
 //!   past the point, that lies behind the ground: a march over the short stretch of the ray
 //!   between the heights `z_range_world` of the ground ([`GroundSurface::first_behind`]);
-//! - the masks' expected ground irradiance needs the normal at a pixel.
+//! - the masks' expected ground irradiance needs the normal at a pixel;
+//! - the light calibration needs the ground's height under a board point (a pin shadow's
+//!   samples and tip), a fixed point along the camera ray through it
+//!   ([`GroundSurface::height_at`]).
 //!
 //! What the camera does not see of the ground (under the object, in the depth map of an empty
 //! scene nothing is hidden) is never asked. The map carries its own camera, so a downsampled

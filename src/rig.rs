@@ -203,7 +203,7 @@ pub enum RigFileError {
         source: serde_json::Error,
     },
     /// The rig's known ground surface cannot be rebuilt from its file.
-    #[error("{}: the ground surface cannot be rebuilt from {}", path.display(), ground.display())]
+    #[error("{}: the ground surface cannot be rebuilt from {}: {source}", path.display(), ground.display())]
     Ground {
         /// `rig.json`.
         path: PathBuf,
@@ -245,11 +245,19 @@ impl RigFile {
     /// The rig this file describes; a known ground surface is rebuilt from its file with the
     /// file's camera and pose. `path` names `rig.json` in errors.
     pub fn rig(&self, path: &Path) -> Result<Rig, RigFileError> {
+        self.rig_in(path, None)
+    }
+
+    /// [`RigFile::rig`], the ground file read from the capture folder `capture` when given
+    /// (the capture of the run that reads it: a copied or moved capture keeps its outputs),
+    /// else from the folder recorded when it was written.
+    pub fn rig_in(&self, path: &Path, capture: Option<&Path>) -> Result<Rig, RigFileError> {
         let cam_from_world = self.pose();
         let ground = match &self.ground {
             GroundRecord::Plane { n_cam, d } => Ground::Plane { n_cam: *n_cam, d: *d },
             GroundRecord::None => Ground::None,
-            GroundRecord::Surface { kind, file, capture } => {
+            GroundRecord::Surface { kind, file, capture: recorded } => {
+                let capture = capture.unwrap_or(recorded);
                 let s = crate::ground::load_in(*kind, capture, file, &self.camera, &cam_from_world).map_err(
                     |source| RigFileError::Ground {
                         path: path.to_path_buf(),
@@ -294,10 +302,16 @@ impl Rig {
 
     /// Reads `rig.json` (a known ground surface is rebuilt from its file, [`RigFile::rig`]).
     pub fn read_json(path: &Path) -> Result<Rig, RigFileError> {
+        Self::read_json_in(path, None)
+    }
+
+    /// [`Rig::read_json`], a known ground's file read from `capture` when given
+    /// ([`RigFile::rig_in`]).
+    pub fn read_json_in(path: &Path, capture: Option<&Path>) -> Result<Rig, RigFileError> {
         let text = std::fs::read_to_string(path)
             .map_err(|source| RigFileError::Io { path: path.to_path_buf(), source })?;
         let f: RigFile = serde_json::from_str(&text)
             .map_err(|source| RigFileError::Parse { path: path.to_path_buf(), source })?;
-        f.rig(path)
+        f.rig_in(path, capture)
     }
 }

@@ -40,8 +40,9 @@ fn grouped_photos_shading_sets_the_normals() {
     let normal = m.normal.as_ref().unwrap().mae_deg.unwrap();
     let depth = m.depth.as_ref().unwrap().l1.l1_m.unwrap();
     eprintln!("grouped, shading + shadows: normal MAE {normal:.2} deg, depth L1 {:.3} mm", depth * 1e3);
-    // Measured: 7.26 deg and 0.393 mm (deterministic); the same photos with the shadows alone
-    // give about 14 deg (docs/recon.md, light groups). The bars leave 1.2 deg and 25 %.
+    // Measured: 7.26 deg and 0.393 mm (deterministic). The same photos and true masks with
+    // the shadows alone gave 1.08 mm / 14.1 deg (`umbra recon g2 --gt-masks --cues shadows`,
+    // docs/recon.md, light groups). The bars leave 1.2 deg and 25 %.
     assert!(normal <= 8.5, "normal MAE {normal:.2} deg");
     assert!(depth <= 0.5e-3, "depth L1 {:.3} mm", depth * 1e3);
 }

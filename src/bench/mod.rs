@@ -468,7 +468,7 @@ pub fn bench_capture(
 
     // Score after the run: the stages' time and memory do not include it.
     let cap = Capture::load(capture).ok();
-    let rig = pipeline::read_calibration(out).ok().map(|c| c.rig);
+    let rig = pipeline::read_calibration_in(out, cap.as_ref().map(|c| c.root.as_path())).ok().map(|c| c.rig);
     if let (Some(cap), Some(rig)) = (&cap, &rig) {
         if cap.gt.any() {
             let export =

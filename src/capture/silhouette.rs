@@ -100,13 +100,13 @@ pub fn silhouette_from(
     if let Some(groups) = &cap.groups {
         // A grouped photo is compared with the sum of its lights' lightcal/ photos (each
         // holds the dark frame once; the sum keeps it once).
-        cal_light = cal.clone();
+        cal_light = std::mem::take(&mut cal);
         cal = groups
             .iter()
             .map(|g| {
                 let mut sum = dark.to_vec();
                 for &j in g {
-                    for ((s, &c), &d) in sum.iter_mut().zip(&cal[j]).zip(dark) {
+                    for ((s, &c), &d) in sum.iter_mut().zip(&cal_light[j]).zip(dark) {
                         *s += (c - d).max(0.0);
                     }
                 }
@@ -203,7 +203,10 @@ fn partly_lit(
     h: usize,
     p: usize,
 ) -> bool {
-    if g.len() < 2 || g.len() > 16 || g.iter().any(|&j| j >= cal_light.len()) {
+    if g.len() < 2
+        || g.len() > crate::capture::config::MAX_GROUP_LIGHTS
+        || g.iter().any(|&j| j >= cal_light.len())
+    {
         return false;
     }
     let c: Vec<f32> = g.iter().map(|&j| mean3(&cal_light[j], dark, w, h, p)).collect();

@@ -24,7 +24,7 @@ pub fn rig(cap: &Capture, out: &Path) -> Result<Rig> {
                 let note =
                     if state == Upstream::Unrecorded { " (no cache record: used as it is)" } else { "" };
                 super::tell!("calibration: from {}{note}", file.display());
-                return Ok(pipeline::read_calibration(out)?.rig);
+                return Ok(pipeline::read_calibration_in(out, Some(&cap.root))?.rig);
             }
             Upstream::Stale => super::tell!(
                 "calibration: {} was made from other inputs than {} has now; running the calibration stage",

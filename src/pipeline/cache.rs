@@ -20,8 +20,9 @@ use serde::{Deserialize, Serialize};
 use super::Stage;
 
 /// Bumped when a stage's outputs change meaning, so old caches are not reused (2: keys are
-/// the stages' declarations, files named relative to the capture).
-pub const CACHE_VERSION: u64 = 2;
+/// the stages' declarations, files named relative to the capture; 3: a known ground is held
+/// in rig.json by its file, and grouped photos get the shading cue).
+pub const CACHE_VERSION: u64 = 3;
 
 /// What one stage reads: the declaration its cache key is the hash of.
 #[derive(Clone, Debug, Default, PartialEq)]

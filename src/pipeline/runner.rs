@@ -11,9 +11,9 @@ use serde::{Deserialize, Serialize};
 use super::cache::{self, CacheRecord, Reads};
 use super::{
     calibrate, calibration_reads, eval_reads, evaluate, export, export_reads, masks, masks_reads,
-    read_calibration, read_masks, recon_reads, reconstruct, render_warning, report, report_reads, stage_err,
-    write_calibration, write_masks, write_reconstruction, Calibration, MaskSet, PipelineError, Resume,
-    Settings, Stage,
+    read_calibration_in, read_masks, recon_reads, reconstruct, render_warning, report, report_reads,
+    stage_err, write_calibration, write_masks, write_reconstruction, Calibration, MaskSet, PipelineError,
+    Resume, Settings, Stage,
 };
 use crate::capture::Capture;
 use crate::recon::{LogRow, SdfGrid};
@@ -278,9 +278,11 @@ struct Ctx {
 }
 
 impl Ctx {
-    fn calibration(&mut self, out: &Path) -> Result<&Calibration, PipelineError> {
+    /// The calibration, read from `out` when the stage was cached (a known ground's file from
+    /// the capture `capture`).
+    fn calibration(&mut self, out: &Path, capture: &Path) -> Result<&Calibration, PipelineError> {
         if self.calibration.is_none() {
-            self.calibration = Some(read_calibration(out)?);
+            self.calibration = Some(read_calibration_in(out, Some(capture))?);
         }
         self.calibration.as_ref().ok_or_else(|| stage_err(Stage::Calibration, out, "not loaded"))
     }
@@ -363,7 +365,7 @@ pub fn run(
                 o
             }
             Stage::Masks => {
-                let rig = ctx.calibration(out)?.rig.clone();
+                let rig = ctx.calibration(out, &cap.root)?.rig.clone();
                 let m = masks(&cap, Some(&rig))?;
                 let o = write_masks(&m, &cap, out)?;
                 // What the reconstruction reads is what is on disk (8-bit), cached or not.
@@ -371,7 +373,7 @@ pub fn run(
                 o
             }
             Stage::Reconstruction => {
-                let rig = ctx.calibration(out)?.rig.clone();
+                let rig = ctx.calibration(out, &cap.root)?.rig.clone();
                 let m = ctx.masks(out)?;
                 let ckpt = out.join(".cache").join("recon_checkpoint.bin");
                 let ground = rig.ground.is_known();
@@ -389,7 +391,7 @@ pub fn run(
                 o
             }
             Stage::Export => {
-                let rig = ctx.calibration(out)?.rig.clone();
+                let rig = ctx.calibration(out, &cap.root)?.rig.clone();
                 let r = export(ctx.grid(out)?, &rig, &opts.settings.export(), out)?;
                 let mut o: Vec<String> = r
                     .files
@@ -412,7 +414,7 @@ pub fn run(
                     made_seconds: 0.0,
                     outputs: vec!["report.html".into()],
                 });
-                let cal = ctx.calibration(out)?.clone();
+                let cal = ctx.calibration(out, &cap.root)?.clone();
                 report::write_report(&cap, out, &cal, &partial, &opts.settings)
                     .map_err(|(f, e)| stage_err(stage, &f, e))?;
                 vec!["report.html".into()]

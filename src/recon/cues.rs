@@ -36,7 +36,9 @@ pub(crate) fn initial(input: &ReconInput, cfg: &ReconConfig) -> Result<CueReport
             )));
         }
         if let Some(j) = s.groups.iter().flatten().flatten().find(|&&j| j >= lights) {
-            return Err(ReconError::Input(format!("a light group names light {j}, of {lights} lights")));
+            return Err(ReconError::Input(format!(
+                "capture.toml: [lights] groups names light {j}, and the rig has {lights} lights"
+            )));
         }
         if s.intensity.iter().chain(&s.weight).any(|v| v.len() != npix) {
             return Err(ReconError::Input("a shading photo does not match the image size".into()));

@@ -22,13 +22,12 @@ use rayon::prelude::*;
 use super::hits::Hit;
 use super::shading::{ShadingImages, MIN_COS};
 use super::{ReconInput, SdfGrid};
+use crate::masks::UNSURE;
 use crate::rig::Light;
 
 /// Levels closer than this (relative to the photo's all-lit level) do not decide a light:
-/// the masks stage's own threshold (`masks::groups::AMBIGUOUS_LEVEL`).
-const AMBIGUOUS_LEVEL: f64 = 0.15;
-/// Confidence of a label the decode cannot decide (the masks stage's `UNSURE`).
-const UNSURE: f32 = 0.3;
+/// the masks stage's own threshold.
+const AMBIGUOUS_LEVEL: f64 = crate::masks::groups::AMBIGUOUS_LEVEL as f64;
 /// One light's decoded state at a pixel: (light, mask, confidence).
 type Label = (usize, f32, f32);
 
@@ -163,7 +162,8 @@ fn decode_pixel(groups: &[Vec<usize>], u: &[f64], obs: impl Fn(usize) -> Option<
     if !rho.is_finite() || rho <= 0.0 {
         return None;
     }
-    let mut out = Vec::new();
+    // (light, mask, decided) of every photo that holds the light.
+    let mut votes: Vec<(usize, f32, bool)> = Vec::new();
     for ((i, f), &t) in photos.iter().zip(&sets) {
         let all = rho * level(f, (1u32 << f.len()) - 1);
         for (m, &j) in f.iter().enumerate() {
@@ -176,9 +176,21 @@ fn decode_pixel(groups: &[Vec<usize>], u: &[f64], obs: impl Fn(usize) -> Option<
                     .unwrap_or(0.0)
             };
             let sure = (nearest(true) - nearest(false)).abs() >= AMBIGUOUS_LEVEL * all;
-            let lit = t & (1 << m) != 0;
-            out.push((j, if lit { 1.0 } else { 0.0 }, if sure { 1.0 } else { UNSURE }));
+            let lit = if t & (1 << m) != 0 { 1.0 } else { 0.0 };
+            votes.push((j, lit, sure));
         }
+    }
+    // A light in several photos is decided only where every photo that decides it agrees.
+    let mut out: Vec<Label> = Vec::new();
+    for &(j, lit, _) in &votes {
+        if out.iter().any(|l| l.0 == j) {
+            continue;
+        }
+        let mut decided = votes.iter().filter(|v| v.0 == j && v.2).map(|v| v.1);
+        out.push(match decided.next() {
+            Some(first) if decided.all(|v| v == first) => (j, first, 1.0),
+            _ => (j, lit, UNSURE),
+        });
     }
     Some(out)
 }
@@ -199,6 +211,24 @@ mod tests {
         let got = decode_pixel(&groups, &u, |k| Some(obs[k])).unwrap();
         let state: Vec<(usize, f32)> = got.iter().filter(|l| l.2 >= 1.0).map(|l| (l.0, l.1)).collect();
         assert_eq!(state, vec![(0, 1.0), (1, 0.0), (2, 0.0), (3, 1.0), (4, 1.0), (5, 1.0), (6, 1.0)]);
+    }
+
+    /// A light in two photos: decided where both decide it alike, unsure where they differ.
+    #[test]
+    fn a_light_in_two_photos_needs_both_to_agree() {
+        let groups = vec![vec![0, 1], vec![1, 2], vec![3], vec![4]];
+        let u = [0.5, 0.2, 0.4, 0.3, 0.35];
+        let rho = 1.0;
+        let label = |obs: [f64; 4], j: usize| {
+            let got = decode_pixel(&groups, &u, |k| Some(obs[k])).unwrap();
+            let l = got.iter().find(|l| l.0 == j).copied().unwrap();
+            assert_eq!(got.iter().filter(|l| l.0 == j).count(), 1);
+            l
+        };
+        // Light 1 lit in both photos.
+        assert_eq!(label([rho * 0.7, rho * 0.6, rho * 0.3, rho * 0.35], 1), (1, 1.0, 1.0));
+        // Photo 0 says light 1 is lit (0.7), photo 1 that it is dark (0.4 alone).
+        assert!(label([rho * 0.7, rho * 0.4, rho * 0.3, rho * 0.35], 1).2 < 1.0);
     }
 
     /// Two equally bright lights, one of them lit: either could be, so neither is decided.

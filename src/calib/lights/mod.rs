@@ -13,12 +13,14 @@
 //! Two lines and one tip fix a point light (the lines meet at its foot, the tip gives the
 //! height); fewer is an error naming the pins found.
 
+mod sampler;
 mod shadow;
 mod solve;
 pub mod spheres;
 
+pub(crate) use sampler::{pin_images, PinImage};
+pub(crate) use shadow::ratio_image;
 pub use shadow::PinShadow;
-pub(crate) use shadow::{pin_images, ratio_image, PinImage};
 pub use solve::{solve_light, PinLight};
 
 use crate::capture::config::{LightKind, PinSpec};

@@ -37,7 +37,7 @@
 //! it swing with the noise); a cross-section still deep at its darkest (a shadow along a
 //! square's edge, whose mixed pixels read as lit on the black side) does not end the line.
 
-use nalgebra::{Point3, Vector2, Vector3};
+use nalgebra::Vector2;
 
 use crate::capture::config::PinSpec;
 use crate::geom::{CameraModel, Pose};
@@ -45,6 +45,8 @@ use crate::geom::{CameraModel, Pose};
 use crate::calib::corners::Plane;
 use crate::calib::median;
 use crate::ground::GroundSurface;
+
+use super::sampler::{metres_per_px, Look, Sampler};
 
 /// Start of the shadow search past the foot, metres (the pin's own base hides it there).
 const SEARCH_START_M: f64 = 0.004;
@@ -57,7 +59,7 @@ const COARSE_STEP_DEG: f64 = 1.0;
 /// Half-width of the perpendicular profile, metres (a 3 mm pin magnified up to ~2.5x).
 const PROFILE_HALF_M: f64 = 0.006;
 /// Side samples for the lit level, metres from the line.
-const SIDE_M: f64 = 0.009;
+pub(super) const SIDE_M: f64 = 0.009;
 /// Minimum mean darkness along a found line for it to count as a shadow.
 const MIN_DARKNESS: f64 = 0.3;
 /// A priori sigma of the tip position, pixels (edge localisation under noise and blur), plus
@@ -123,8 +125,8 @@ pub(crate) fn ratio_image(
 /// a margin), plus [`PIN_MASK_PX`]. It must stay close to the real pin: a wider mask hides
 /// the whole of a short shadow that falls beside its pin in the image (rig-chair light 011,
 /// a 10 mm shadow 30 degrees from its pin's image).
-const PIN_MASK_M: f64 = 0.0017;
-const PIN_MASK_PX: f64 = 1.0;
+pub(super) const PIN_MASK_M: f64 = 0.0017;
+pub(super) const PIN_MASK_PX: f64 = 1.0;
 /// Half-width of the window searched around a predicted direction, degrees.
 const HINT_HALF_DEG: f64 = 8.0;
 /// Step of the search around a predicted direction, degrees.
@@ -141,147 +143,6 @@ const LIT_DARKNESS: f64 = 0.15;
 /// Half the baseline of the ground's slope at a line's end, metres along the line (a few
 /// pixels at 256 px, so the height map's pixel steps do not show; well inside a bump).
 const SLOPE_HALF_M: f64 = 0.003;
-
-/// Samples the ratio image at ground points given by their board-frame `(x, y)`: on the
-/// board plane, or on the known surface at its height there.
-struct Sampler<'a> {
-    cam: &'a CameraModel,
-    q: &'a Plane,
-    /// Board x, y and z axes and origin in the camera frame: `X_cam = x rx + y ry + z rz + t`.
-    rx: Vector3<f64>,
-    ry: Vector3<f64>,
-    rz: Vector3<f64>,
-    t: Vector3<f64>,
-    /// The known ground and the board pose it is seen at (`None`: the board plane).
-    ground: Option<(&'a GroundSurface, Pose)>,
-    /// The pins' images, which hide the board.
-    pins_px: Vec<PinImage>,
-}
-
-/// A pin's image: the segment from its foot to its tip, widened to either side.
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct PinImage {
-    foot: Vector2<f64>,
-    tip: Vector2<f64>,
-    half_px: f64,
-}
-
-impl PinImage {
-    /// Whether pixel `p` lies on the pin's image.
-    pub(crate) fn covers(&self, p: &Vector2<f64>) -> bool {
-        let ab = self.tip - self.foot;
-        let t = ((p - self.foot).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
-        (p - (self.foot + ab * t)).norm() < self.half_px
-    }
-}
-
-/// The images of `pins` in the fixed view, `half_width_m` (metres on the board at the pin's
-/// foot) plus `margin_px` to either side of each axis; a pin that does not project is left out.
-pub(crate) fn pin_images(
-    cam: &CameraModel,
-    pose: &Pose,
-    pins: &[PinSpec],
-    half_width_m: f64,
-    margin_px: f64,
-) -> Vec<PinImage> {
-    pins.iter()
-        .filter_map(|pp| {
-            let foot = cam.project(&(pose * Point3::new(pp.at[0], pp.at[1], 0.0)))?;
-            let tip = cam.project(&(pose * Point3::new(pp.at[0], pp.at[1], pp.height)))?;
-            let m = metres_per_px(cam, pose, Vector2::new(pp.at[0], pp.at[1]))?;
-            Some(PinImage { foot, tip, half_px: half_width_m / m + margin_px })
-        })
-        .collect()
-}
-
-/// What the camera sees at a board point.
-enum Look {
-    /// Outside the image (or behind the camera).
-    Outside,
-    /// Hidden by a pin's own image.
-    Hidden,
-    /// The shadow ratio there.
-    Seen(f64),
-}
-
-impl Sampler<'_> {
-    fn new<'a>(
-        cam: &'a CameraModel,
-        pose: &Pose,
-        q: &'a Plane,
-        all_pins: &[PinSpec],
-        ground: Option<&'a GroundSurface>,
-    ) -> Sampler<'a> {
-        let r = pose.rotation.to_rotation_matrix();
-        let pins_px = pin_images(cam, pose, all_pins, PIN_MASK_M, PIN_MASK_PX);
-        Sampler {
-            cam,
-            q,
-            rx: r.matrix().column(0).into_owned(),
-            ry: r.matrix().column(1).into_owned(),
-            rz: r.matrix().column(2).into_owned(),
-            t: pose.translation.vector,
-            ground: ground.map(|g| (g, *pose)),
-            pins_px,
-        }
-    }
-    /// The ground point over board point `b`, camera frame; `None` where the known surface
-    /// has no height there.
-    fn point(&self, b: Vector2<f64>) -> Option<Vector3<f64>> {
-        match self.ground {
-            None => Some(self.rx * b.x + self.ry * b.y + self.t),
-            Some((g, pose)) => {
-                let z = g.height_at(&pose, b.x, b.y)?;
-                Some(self.rx * b.x + self.ry * b.y + self.rz * z + self.t)
-            }
-        }
-    }
-    /// The ground's board-frame height over `b` (0 on the board plane).
-    fn height(&self, b: Vector2<f64>) -> Option<f64> {
-        match self.ground {
-            None => Some(0.0),
-            Some((g, pose)) => g.height_at(&pose, b.x, b.y),
-        }
-    }
-    fn look(&self, b: Vector2<f64>) -> Look {
-        let Some(pc) = self.point(b) else { return Look::Outside };
-        let Some(p) = self.cam.project(&Point3::from(pc)) else { return Look::Outside };
-        let inside = p.x >= 1.0 && p.y >= 1.0 && p.x <= self.q.w as f64 - 2.0 && p.y <= self.q.h as f64 - 2.0;
-        if !inside {
-            return Look::Outside;
-        }
-        if self.pins_px.iter().any(|im| im.covers(&p)) {
-            Look::Hidden
-        } else {
-            Look::Seen(self.q.sample(p.x, p.y) as f64)
-        }
-    }
-    fn seen(&self, b: Vector2<f64>) -> Option<f64> {
-        match self.look(b) {
-            Look::Seen(v) => Some(v),
-            _ => None,
-        }
-    }
-    /// Lit level beside the line at `c` (unit normal `v`): the mean of the side samples seen.
-    fn lit(&self, c: Vector2<f64>, v: Vector2<f64>) -> Option<f64> {
-        let l = match (self.seen(c + v * SIDE_M), self.seen(c - v * SIDE_M)) {
-            (Some(a), Some(b)) => 0.5 * (a + b),
-            (Some(a), None) | (None, Some(a)) => a,
-            (None, None) => return None,
-        };
-        (l > 1e-6).then_some(l)
-    }
-}
-
-/// Metres per pixel on the board near board point `p`.
-fn metres_per_px(cam: &CameraModel, pose: &Pose, p: Vector2<f64>) -> Option<f64> {
-    let step = 0.005;
-    let a = cam.project(&(pose * Point3::new(p.x, p.y, 0.0)))?;
-    let b = cam.project(&(pose * Point3::new(p.x + step, p.y, 0.0)))?;
-    let c = cam.project(&(pose * Point3::new(p.x, p.y + step, 0.0)))?;
-    let px = (b - a).norm().max((c - a).norm());
-    (px > 1e-9).then(|| step / px)
-}
 
 /// One step along a candidate line: the perpendicular darkness profile at `s`.
 struct ProfileSample {
@@ -613,7 +474,10 @@ pub(crate) fn find_pin_shadow(
         pin: k,
         phi,
         sigma_phi,
-        s_tip_m: (seen_end && end_z.is_some()).then_some(s_end - TIP_HALF_CHORD * radius_m),
+        // A tip on ground as high as the pin's top (a tall bump, a short pin) has no light
+        // ray through the top to meet the ground: no tip.
+        s_tip_m: (seen_end && end_z.is_some_and(|z| z < pin.height))
+            .then_some(s_end - TIP_HALF_CHORD * radius_m),
         sigma_s_m: TIP_SIGMA_PX * tip_mpp + TIP_SIGMA_RADII * radius_m,
         s_end_m: s_end,
         radius_m,

@@ -198,9 +198,15 @@ pub fn write_calibration(c: &Calibration, out: &Path) -> Result<Vec<String>, Pip
 
 /// Reads what [`write_calibration`] wrote.
 pub fn read_calibration(out: &Path) -> Result<Calibration, PipelineError> {
+    read_calibration_in(out, None)
+}
+
+/// [`read_calibration`], a known ground's file read from the capture folder `capture` when
+/// given ([`Rig::read_json_in`]).
+pub fn read_calibration_in(out: &Path, capture: Option<&Path>) -> Result<Calibration, PipelineError> {
     let st = Stage::Calibration;
     let rig_path = out.join("rig.json");
-    let rig = Rig::read_json(&rig_path).map_err(|e| stage_err(st, &rig_path, e))?;
+    let rig = Rig::read_json_in(&rig_path, capture).map_err(|e| stage_err(st, &rig_path, e))?;
     let path = out.join("calibration.json");
     let text = std::fs::read_to_string(&path).map_err(|e| stage_err(st, &path, e))?;
     let json: CalibrationJson = serde_json::from_str(&text).map_err(|e| stage_err(st, &path, e))?;
