@@ -321,13 +321,22 @@ fn pin_lights_are_fitted_on_the_known_ground() {
 
     let (m_med, m_worst) = (mesh[mesh.len() / 2], mesh[mesh.len() - 1]);
     let (b_med, b_worst) = (board[board.len() / 2], board[board.len() - 1]);
-    // Measured (release): on the mesh median 0.51 %, worst 2.42 %; as board median 0.99 %,
+    // Measured (release; a given camera and one calibration view, so not the figures of
+    // docs/recon.md, whose renders calibrate the camera): on the mesh median 0.51 %, worst
+    // 2.42 %; as board median 0.99 %,
     // worst 17.3 % (three lights whose tips fall on the bumps); on the flat render of the same
     // lights `umbra calibrate` gives 0.60 % / 2.67 %. Bounds: the mesh's median under 0.8 % and
     // worst under 3.5 %, the board's worst at least 3 times the mesh's.
     assert!(m_med < 0.8 && m_worst < 3.5, "with the mesh: {mesh:?}");
     assert!(b_worst > 3.0 * m_worst, "as board: {board:?} vs with the mesh {mesh:?}");
     assert!(b_med > m_med, "as board: {board:?} vs with the mesh {mesh:?}");
+
+    // A ground file that cannot be read is an error naming it, even with gt/ to fall back on.
+    std::fs::write(mesh_cap.join("ground.obj"), "v 1 2\nf 1 2 3\n").unwrap();
+    let cap = Capture::load(&mesh_cap).unwrap();
+    let e = build_rig(&cap, RigFrom::Capture, &RigOptions::default()).map(|_| ()).unwrap_err();
+    let msg = message(&e);
+    assert!(msg.contains("ground.obj"), "{msg}");
 }
 
 /// `rig.json` names the ground file; reading it rebuilds the surface, and a missing file is

@@ -150,7 +150,8 @@ fn from_capture(
                 };
                 return Ok((c, Some(rc)));
             }
-            Err(e) if truth.is_some() => {
+            // A ground file that cannot be read is the user's to fix, whatever gt/ holds.
+            Err(e) if truth.is_some() && !matches!(e, CalibError::Ground(_)) => {
                 let msg = format!("rig calibration failed ({e}); falling back to gt/truth.json");
                 tracing::warn!("{msg}");
                 warnings.push(msg);
