@@ -252,4 +252,68 @@ mod tests {
         assert!(got.iter().all(|l| l.0 != 1));
         assert!(decode_pixel(&groups, &u, |k| Some([0.3, 0.0, 0.0][k]).filter(|_| k == 0)).is_none());
     }
+
+    /// On a plane seen from above, with light 1 shadowed (about half as bright there as light
+    /// 0, so the two are told apart): the object pixel's masks are decoded from the plane's
+    /// normal, and only for masks thresholded from grouped photos.
+    #[test]
+    fn redecodes_only_thresholded_grouped_masks() {
+        use crate::capture::config::Encoding;
+        use crate::geom::{CameraModel, Pose};
+        use crate::rig::{Ground, Rig};
+        let g = SdfGrid::from_fn([-1.0, -1.0, -1.0], 0.125, [16, 16, 16], 4.0, "board", |p| p[2] as f32);
+        let lights = vec![
+            Light::Point { position: [0.5, 0.2, 2.0] },
+            Light::Point { position: [-1.5, 0.8, 1.0] },
+            Light::Point { position: [0.3, -1.2, 1.8] },
+            Light::Point { position: [-0.6, -0.7, 2.2] },
+        ];
+        let x = [0.013, -0.021, 0.0];
+        let u: Vec<f32> = lights
+            .iter()
+            .map(|l| {
+                let (d, r) = l.toward(&Vector3::from(x));
+                (d.z / (r * r)) as f32
+            })
+            .collect();
+        let rig = Rig {
+            camera: CameraModel::pinhole(2, 1, 2.0, 2.0, 0.5, 0.0),
+            cam_from_world: Pose::identity(),
+            lights: lights.clone(),
+            has_board: false,
+            ground: Ground::None,
+            bound: None,
+        };
+        let base = ReconInput {
+            rig,
+            width: 2,
+            height: 1,
+            masks: vec![vec![0.5; 2]; 4],
+            confidence: None,
+            silhouette: None,
+            shading: None,
+        };
+        // Photos [0, 1], [2], [3] at albedo 0.6, light 1 shadowed.
+        let photo = |v: f32| vec![0.6 * v, 0.0];
+        let images = ShadingImages {
+            intensity: vec![photo(u[0]), photo(u[2]), photo(u[3])],
+            weight: vec![vec![1.0; 2]; 3],
+            light_scale: vec![1.0; 4],
+            noise: 0.0,
+            encoding: Encoding::Linear,
+            groups: Some(vec![vec![0, 1], vec![2], vec![3]]),
+            masks_from_photos: true,
+        };
+        let hits = [Hit { pixel: 0, x, on_object: true, edge: None }];
+        let got = redecode(&g, &base, &images, &hits, &lights).expect("grouped, thresholded");
+        let conf = got.confidence.as_ref().unwrap();
+        assert_eq!([0, 1, 2, 3].map(|j| got.masks[j][0]), [1.0, 0.0, 1.0, 1.0]);
+        assert_eq!([0, 1, 2, 3].map(|j| conf[j][0]), [1.0; 4]);
+        // The other pixel had no hit: as given.
+        assert_eq!([0, 1, 2, 3].map(|j| (got.masks[j][1], conf[j][1])), [(0.5, 1.0); 4]);
+        let given = ShadingImages { masks_from_photos: false, ..images.clone() };
+        assert!(redecode(&g, &base, &given, &hits, &lights).is_none());
+        let single = ShadingImages { groups: None, ..images };
+        assert!(redecode(&g, &base, &single, &hits, &lights).is_none());
+    }
 }
