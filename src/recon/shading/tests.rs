@@ -19,6 +19,16 @@ fn setup() -> (SdfGrid, Vec<Light>) {
     (g, lights)
 }
 
+/// A linear field: a constant normal, so the dropped second-derivative term is exactly zero.
+fn plane() -> SdfGrid {
+    SdfGrid::from_fn([-1.0, -1.0, -1.0], 0.125, [24, 24, 24], 4.0, "board", |p| {
+        (0.3 * p[0] - 0.2 * p[1] + 0.93 * p[2] - 0.1) as f32
+    })
+}
+
+/// The lights' relative intensities `E_j`.
+const SCALE: [f32; 5] = [1.0, 0.8, 1.2, 0.5, 1.0];
+
 fn obs() -> Vec<(f32, f32)> {
     vec![(0.31, 1.0), (0.22, 1.0), (0.18, 0.7), (0.52, 1.0), (0.27, 1.0)]
 }
@@ -39,11 +49,16 @@ fn grouped_obs() -> Vec<(f32, f32)> {
     vec![(0.55, 1.0), (0.2, 0.8), (0.7, 1.0), (0.4, 1.0)]
 }
 
-fn loss_at(g: &SdfGrid, lights: &[Light], x: [f64; 3], f: &FitSettings, op: Option<&Opacity>) -> f32 {
-    loss_with(g, lights, x, f, op, None, &obs())
+/// What one fit of the intensities `obs` gives: (loss, dL/dx, dL/dθ).
+struct Fitted {
+    loss: f32,
+    dl_dx: [f32; 3],
+    grad: Vec<f32>,
 }
 
-fn loss_with(
+/// [`pixel_fit`] at `x` with the light scales [`SCALE`], its own buffers and weight 1; the
+/// pixel must carry shading.
+fn run(
     g: &SdfGrid,
     lights: &[Light],
     x: [f64; 3],
@@ -51,22 +66,18 @@ fn loss_with(
     op: Option<&Opacity>,
     groups: Option<&[Vec<usize>]>,
     obs: &[(f32, f32)],
-) -> f32 {
+) -> Fitted {
     let mut bufs = vec![Vec::new(); lights.len()];
-    let mut scratch = vec![0.0; g.values.len()];
-    pixel_fit(g, x, lights, &[1.0, 0.8, 1.2, 0.5, 1.0], groups, obs, f, op, &mut bufs, 0.0, &mut scratch)
-        .unwrap()
-        .0
+    let mut grad = vec![0.0f32; g.values.len()];
+    let (loss, dl_dx) = pixel_fit(g, x, lights, &SCALE, groups, obs, f, op, &mut bufs, 1.0, &mut grad)
+        .expect("the pixel carries shading");
+    Fitted { loss, dl_dx, grad }
 }
 
 /// dL/dθ at fixed x, against central differences of the loss in each touched value.
 /// The robust weights are constants of the step, so the finite difference is taken with
 /// the reweighting off.
-fn check_grid_gradient(normal: NormalKind, op: Option<Opacity>) {
-    check_grid_gradient_of(normal, op, None, &obs());
-}
-
-fn check_grid_gradient_of(
+fn check_grid_gradient(
     normal: NormalKind,
     op: Option<Opacity>,
     groups: Option<&[Vec<usize>]>,
@@ -74,22 +85,7 @@ fn check_grid_gradient_of(
 ) {
     let (g, lights) = setup();
     let f = FitSettings { robust: 0.0, ..fit(normal) };
-    let mut bufs = vec![Vec::new(); lights.len()];
-    let mut grad = vec![0.0f32; g.values.len()];
-    pixel_fit(
-        &g,
-        X,
-        &lights,
-        &[1.0, 0.8, 1.2, 0.5, 1.0],
-        groups,
-        obs,
-        &f,
-        op.as_ref(),
-        &mut bufs,
-        1.0,
-        &mut grad,
-    )
-    .unwrap();
+    let grad = run(&g, &lights, X, &f, op.as_ref(), groups, obs).grad;
     let touched: Vec<usize> = (0..grad.len()).filter(|&i| grad[i] != 0.0).collect();
     assert!(touched.len() >= 8, "only {} values touched", touched.len());
     let scale = touched.iter().map(|&i| grad[i].abs()).fold(0.0, f32::max);
@@ -99,8 +95,8 @@ fn check_grid_gradient_of(
         gp.values[i] += h;
         let mut gm = g.clone();
         gm.values[i] -= h;
-        let fd = (loss_with(&gp, &lights, X, &f, op.as_ref(), groups, obs)
-            - loss_with(&gm, &lights, X, &f, op.as_ref(), groups, obs))
+        let fd = (run(&gp, &lights, X, &f, op.as_ref(), groups, obs).loss
+            - run(&gm, &lights, X, &f, op.as_ref(), groups, obs).loss)
             / (2.0 * h);
         // f32 throughout: the loss is about 1e-2, so differences carry ~1e-4 relative noise.
         assert!(
@@ -111,57 +107,12 @@ fn check_grid_gradient_of(
     }
 }
 
-#[test]
-fn grid_gradient_trilinear_normal() {
-    check_grid_gradient(NormalKind::Trilinear, None);
-}
-
-#[test]
-fn grid_gradient_central_normal() {
-    check_grid_gradient(NormalKind::Central, None);
-}
-
-#[test]
-fn grid_gradient_with_visibility() {
-    let op = Opacity { sharpness: 40.0, anneal: 1.0, step: 0.06 };
-    check_grid_gradient(NormalKind::Central, Some(op));
-}
-
-/// Photos lit by several lights: the summed prediction's gradient, with a light shared
-/// by two photos, through the normal and through the visibility.
-#[test]
-fn grid_gradient_grouped_photos() {
-    let gs = groups();
-    check_grid_gradient_of(NormalKind::Central, None, Some(&gs), &grouped_obs());
-    let op = Opacity { sharpness: 40.0, anneal: 1.0, step: 0.06 };
-    check_grid_gradient_of(NormalKind::Trilinear, Some(op), Some(&gs), &grouped_obs());
-}
-
-/// dL/dx of grouped photos, on a linear field (as [`point_gradient_on_a_plane`]).
-#[test]
-fn point_gradient_grouped_photos() {
-    let g = SdfGrid::from_fn([-1.0, -1.0, -1.0], 0.125, [24, 24, 24], 4.0, "board", |p| {
-        (0.3 * p[0] - 0.2 * p[1] + 0.93 * p[2] - 0.1) as f32
-    });
+/// dL/dx through the light directions and distances, on [`plane`].
+fn check_point_gradient(groups: Option<&[Vec<usize>]>, obs: &[(f32, f32)]) {
+    let g = plane();
     let (_, lights) = setup();
-    let gs = groups();
     let f = FitSettings { robust: 0.0, ..fit(NormalKind::Trilinear) };
-    let mut bufs = vec![Vec::new(); lights.len()];
-    let mut grad = vec![0.0f32; g.values.len()];
-    let (_, dl_dx) = pixel_fit(
-        &g,
-        X,
-        &lights,
-        &[1.0, 0.8, 1.2, 0.5, 1.0],
-        Some(&gs),
-        &grouped_obs(),
-        &f,
-        None,
-        &mut bufs,
-        1.0,
-        &mut grad,
-    )
-    .unwrap();
+    let dl_dx = run(&g, &lights, X, &f, None, groups, obs).dl_dx;
     let scale = dl_dx.iter().map(|v| v.abs()).fold(0.0, f32::max) as f64;
     assert!(scale > 0.0);
     for a in 0..3 {
@@ -169,9 +120,9 @@ fn point_gradient_grouped_photos() {
         let (mut xp, mut xm) = (X, X);
         xp[a] += h;
         xm[a] -= h;
-        let at = |x| loss_with(&g, &lights, x, &f, None, Some(&gs), &grouped_obs()) as f64;
+        let at = |x| run(&g, &lights, x, &f, None, groups, obs).loss as f64;
         let fd = (at(xp) - at(xm)) / (2.0 * h);
-        // As in point_gradient_on_a_plane: f32 losses, so 2 % of the largest component.
+        // f32 losses: 2 % of the largest component.
         assert!(
             (fd - dl_dx[a] as f64).abs() <= 2e-2 * scale + 1e-3,
             "axis {a}: analytic {} finite difference {fd}",
@@ -180,146 +131,89 @@ fn point_gradient_grouped_photos() {
     }
 }
 
+/// Intensities the model renders at `X` on [`plane`] (albedo 0.37, every light visible),
+/// one per group of `groups` (each the sum of its lights), or one per light without.
+fn rendered(lights: &[Light], groups: Option<&[Vec<usize>]>) -> Vec<(f32, f32)> {
+    let n = Vector3::new(0.3, -0.2, 0.93).normalize();
+    let one = |j: usize| {
+        let (d, r) = lights[j].toward(&Vector3::from(X));
+        let e = SCALE[j] as f64;
+        let f = if r.is_finite() { e / (r * r) } else { e };
+        f * n.dot(&d).max(0.0)
+    };
+    let singles: Vec<Vec<usize>> = (0..lights.len()).map(|j| vec![j]).collect();
+    groups
+        .unwrap_or(&singles)
+        .iter()
+        .map(|grp| ((0.37 * grp.iter().map(|&j| one(j)).sum::<f64>()) as f32, 1.0))
+        .collect()
+}
+
+#[test]
+fn grid_gradient_trilinear_normal() {
+    check_grid_gradient(NormalKind::Trilinear, None, None, &obs());
+}
+
+#[test]
+fn grid_gradient_central_normal() {
+    check_grid_gradient(NormalKind::Central, None, None, &obs());
+}
+
+#[test]
+fn grid_gradient_with_visibility() {
+    let op = Opacity { sharpness: 40.0, anneal: 1.0, step: 0.06 };
+    check_grid_gradient(NormalKind::Central, Some(op), None, &obs());
+}
+
+/// Photos lit by several lights: the summed prediction's gradient, with a light shared
+/// by two photos, through the normal and through the visibility.
+#[test]
+fn grid_gradient_grouped_photos() {
+    let gs = groups();
+    check_grid_gradient(NormalKind::Central, None, Some(&gs), &grouped_obs());
+    let op = Opacity { sharpness: 40.0, anneal: 1.0, step: 0.06 };
+    check_grid_gradient(NormalKind::Trilinear, Some(op), Some(&gs), &grouped_obs());
+}
+
+#[test]
+fn point_gradient_on_a_plane() {
+    check_point_gradient(None, &obs());
+}
+
+#[test]
+fn point_gradient_grouped_photos() {
+    let gs = groups();
+    check_point_gradient(Some(&gs), &grouped_obs());
+}
+
 /// One light per group is the same fit as no groups, to the bit.
 #[test]
 fn singleton_groups_match_no_groups() {
     let (g, lights) = setup();
     let op = Opacity { sharpness: 40.0, anneal: 1.0, step: 0.06 };
     let single: Vec<Vec<usize>> = (0..lights.len()).map(|j| vec![j]).collect();
-    let run = |groups: Option<&[Vec<usize>]>| {
-        let mut bufs = vec![Vec::new(); lights.len()];
-        let mut grad = vec![0.0f32; g.values.len()];
-        let (loss, dx) = pixel_fit(
-            &g,
-            X,
-            &lights,
-            &[1.0, 0.8, 1.2, 0.5, 1.0],
-            groups,
-            &obs(),
-            &fit(NormalKind::Central),
-            Some(&op),
-            &mut bufs,
-            1.0,
-            &mut grad,
-        )
-        .unwrap();
-        (loss, dx, grad)
-    };
-    assert_eq!(run(None), run(Some(&single)));
-}
-
-/// Grouped photos rendered by the model (each the sum of its lights) fit exactly.
-#[test]
-fn exact_grouped_model_has_zero_loss() {
-    let g = SdfGrid::from_fn([-1.0, -1.0, -1.0], 0.125, [24, 24, 24], 4.0, "board", |p| {
-        (0.3 * p[0] - 0.2 * p[1] + 0.93 * p[2] - 0.1) as f32
-    });
-    let (_, lights) = setup();
-    let n = Vector3::new(0.3, -0.2, 0.93).normalize();
-    let scale = [1.0, 0.8, 1.2, 0.5, 1.0];
-    let one = |j: usize| {
-        let (d, r) = lights[j].toward(&Vector3::from(X));
-        let f = if r.is_finite() { scale[j] / (r * r) } else { scale[j] };
-        f * n.dot(&d).max(0.0)
-    };
-    let gs = groups();
-    let obs: Vec<(f32, f32)> =
-        gs.iter().map(|grp| ((0.37 * grp.iter().map(|&j| one(j)).sum::<f64>()) as f32, 1.0)).collect();
-    let scale32 = scale.map(|v| v as f32);
-    let mut bufs = vec![Vec::new(); lights.len()];
-    let mut grad = vec![0.0f32; g.values.len()];
-    let (loss, _) = pixel_fit(
-        &g,
-        X,
-        &lights,
-        &scale32,
-        Some(&gs),
-        &obs,
-        &fit(NormalKind::Trilinear),
-        None,
-        &mut bufs,
-        1.0,
-        &mut grad,
-    )
-    .unwrap();
-    assert!(loss < 1e-6, "loss {loss}");
-}
-
-/// dL/dx through the light directions and distances, on a linear field (constant normal,
-/// so the dropped second-derivative term is exactly zero).
-#[test]
-fn point_gradient_on_a_plane() {
-    let g = SdfGrid::from_fn([-1.0, -1.0, -1.0], 0.125, [24, 24, 24], 4.0, "board", |p| {
-        (0.3 * p[0] - 0.2 * p[1] + 0.93 * p[2] - 0.1) as f32
-    });
-    let (_, lights) = setup();
-    let f = FitSettings { robust: 0.0, ..fit(NormalKind::Trilinear) };
-    let mut bufs = vec![Vec::new(); lights.len()];
-    let mut grad = vec![0.0f32; g.values.len()];
-    let (_, dl_dx) = pixel_fit(
-        &g,
-        X,
-        &lights,
-        &[1.0, 0.8, 1.2, 0.5, 1.0],
-        None,
-        &obs(),
-        &f,
-        None,
-        &mut bufs,
-        1.0,
-        &mut grad,
-    )
-    .unwrap();
-    for a in 0..3 {
-        let h = 1e-4;
-        let (mut xp, mut xm) = (X, X);
-        xp[a] += h;
-        xm[a] -= h;
-        let fd = (loss_at(&g, &lights, xp, &f, None) as f64 - loss_at(&g, &lights, xm, &f, None) as f64)
-            / (2.0 * h);
-        assert!(
-            (fd - dl_dx[a] as f64).abs()
-                <= 2e-2 * dl_dx.iter().map(|v| v.abs()).fold(0.0, f32::max) as f64 + 1e-3,
-            "axis {a}: analytic {} finite difference {fd}",
-            dl_dx[a]
-        );
-    }
+    let f = fit(NormalKind::Central);
+    let a = run(&g, &lights, X, &f, Some(&op), None, &obs());
+    let b = run(&g, &lights, X, &f, Some(&op), Some(&single), &obs());
+    assert_eq!((a.loss, a.dl_dx, a.grad), (b.loss, b.dl_dx, b.grad));
 }
 
 /// The true normal with intensities rendered by the model itself fits exactly (loss 0),
 /// whatever the albedo.
 #[test]
 fn exact_model_has_zero_loss() {
-    let g = SdfGrid::from_fn([-1.0, -1.0, -1.0], 0.125, [24, 24, 24], 4.0, "board", |p| {
-        (0.3 * p[0] - 0.2 * p[1] + 0.93 * p[2] - 0.1) as f32
-    });
     let (_, lights) = setup();
-    let n = Vector3::new(0.3, -0.2, 0.93).normalize();
-    let scale = [1.0, 0.8, 1.2, 0.5, 1.0];
-    let obs: Vec<(f32, f32)> = lights
-        .iter()
-        .zip(scale)
-        .map(|(l, e)| {
-            let (d, r) = l.toward(&Vector3::from(X));
-            let f = if r.is_finite() { e as f64 / (r * r) } else { e as f64 };
-            ((0.37 * f * n.dot(&d).max(0.0)) as f32, 1.0)
-        })
-        .collect();
-    let mut bufs = vec![Vec::new(); lights.len()];
-    let mut grad = vec![0.0f32; g.values.len()];
-    let (loss, _) = pixel_fit(
-        &g,
-        X,
-        &lights,
-        &scale,
-        None,
-        &obs,
-        &fit(NormalKind::Trilinear),
-        None,
-        &mut bufs,
-        1.0,
-        &mut grad,
-    )
-    .unwrap();
+    let loss =
+        run(&plane(), &lights, X, &fit(NormalKind::Trilinear), None, None, &rendered(&lights, None)).loss;
+    assert!(loss < 1e-6, "loss {loss}");
+}
+
+/// Grouped photos rendered by the model (each the sum of its lights) fit exactly.
+#[test]
+fn exact_grouped_model_has_zero_loss() {
+    let (_, lights) = setup();
+    let gs = groups();
+    let obs = rendered(&lights, Some(&gs));
+    let loss = run(&plane(), &lights, X, &fit(NormalKind::Trilinear), None, Some(&gs), &obs).loss;
     assert!(loss < 1e-6, "loss {loss}");
 }
