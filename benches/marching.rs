@@ -116,7 +116,11 @@ fn main() {
         bound: None,
     };
     let t = Instant::now();
-    let maps = render_maps(&Field::new(&grid, Clip::None), &rig);
+    let maps = render_maps(
+        &Field::new(&grid, Clip::None),
+        &rig,
+        umbra::export::maps::NORMAL_STEP_SHADOWS * grid.voxel,
+    );
     let hits = maps.depth_m.iter().filter(|&&d| d > 0.0).count();
     println!("maps 1280x960 of the 256^3 sphere: {hits} surface pixels, {:.3} s", t.elapsed().as_secs_f64());
 }

@@ -3,7 +3,7 @@
 use std::path::Path;
 
 use nalgebra::{Point3, Vector3};
-use umbra::export::maps::{depth_preview, normal_preview, render_maps, write_maps};
+use umbra::export::maps::{depth_preview, normal_preview, render_maps, write_maps, NORMAL_STEP_SHADOWS};
 use umbra::export::marching::{Clip, Field};
 use umbra::geom::{ray_sphere, CameraModel, Pose, Ray};
 use umbra::recon::grid::SdfGrid;
@@ -31,7 +31,7 @@ fn compare(camera: CameraModel) -> (usize, usize, f64, f64) {
         ((Vector3::from(p) - c).norm() - r) as f32
     });
     let rig = camera_frame_rig(camera.clone());
-    let maps = render_maps(&Field::new(&grid, Clip::None), &rig);
+    let maps = render_maps(&Field::new(&grid, Clip::None), &rig, NORMAL_STEP_SHADOWS * grid.voxel);
     assert_eq!(maps.depth_m.len(), (camera.width * camera.height) as usize);
     let (mut hits, mut mismatch, mut worst_d, mut worst_a) = (0, 0, 0.0f64, 0.0f64);
     for v in 0..camera.height {
@@ -110,7 +110,8 @@ fn files_and_previews() {
         let dent = ((q - Vector3::new(0.05, -0.04, -0.06)).norm() - 0.04) as f32;
         ((q.norm() - 0.08) as f32).max(-dent)
     });
-    let maps = render_maps(&Field::new(&grid, Clip::None), &camera_frame_rig(cam));
+    let maps =
+        render_maps(&Field::new(&grid, Clip::None), &camera_frame_rig(cam), NORMAL_STEP_SHADOWS * grid.voxel);
     let dir = tempfile::tempdir().unwrap();
     let files = write_maps(&maps, dir.path()).unwrap();
     assert_eq!(files.len(), 4);

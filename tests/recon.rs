@@ -16,8 +16,10 @@ fn fixture() -> Capture {
     Capture::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/chair")).expect("fixture loads")
 }
 
-fn score(cap: &Capture, grid: &SdfGrid, rig: &umbra::rig::Rig, dir: &Path) -> Metrics {
-    export::write_all(grid, rig, dir, &ExportOptions::default()).expect("export");
+/// Exports `grid` as `umbra run` would (its normals at the step of the cues that fitted it,
+/// `shading`) and scores it against the fixture's truth.
+fn score(cap: &Capture, grid: &SdfGrid, rig: &umbra::rig::Rig, shading: bool, dir: &Path) -> Metrics {
+    export::write_all(grid, rig, dir, &ExportOptions::default().fitted(shading)).expect("export");
     let opts = EvalOptions { board: cap.config.board.clone(), ..EvalOptions::default() };
     eval::evaluate(dir, &cap.gt, &opts).expect("evaluate")
 }
@@ -34,8 +36,8 @@ fn chair_meets_the_bars_and_beats_carving() {
     let (dir_opt, dir_carved) = (tmp.path().join("opt"), tmp.path().join("carved"));
     std::fs::create_dir_all(&dir_opt).unwrap();
     std::fs::create_dir_all(&dir_carved).unwrap();
-    let m = score(&cap, &out.grid, &inp.rig, &dir_opt);
-    let c = score(&cap, &out.carved, &inp.rig, &dir_carved);
+    let m = score(&cap, &out.grid, &inp.rig, out.cues.shading, &dir_opt);
+    let c = score(&cap, &out.carved, &inp.rig, false, &dir_carved);
     let depth = |m: &Metrics| m.depth.as_ref().unwrap().l1.l1_m.unwrap();
     let missing = |m: &Metrics| m.depth.as_ref().unwrap().l1.missing_fraction;
     let normal = |m: &Metrics| m.normal.as_ref().unwrap().mae_deg.unwrap();
@@ -187,9 +189,10 @@ fn downsampled_view_keeps_rays_and_averages_masks() {
 
 /// The shading cue on the chair fixture's photos (true rig and masks, default settings,
 /// `auto`): it must be chosen, and it must set the normals far better than the shadows
-/// alone. Measured: normal MAE 6.96 deg with shading against 14.05 deg with shadows only
-/// (`umbra recon fixtures/chair --gt-masks --truth-rig --cues shading|shadows`), depth L1
-/// 0.419 mm against 1.04 mm; the run is deterministic, the bars leave 1 deg and 20 % of margin.
+/// alone. Measured: normal MAE 5.36 deg with shading (its normals exported at the shading
+/// step, `NORMAL_STEP_SHADING`) against 14.05 deg with shadows only (`umbra recon
+/// fixtures/chair --gt-masks --truth-rig --cues shading|shadows`), depth L1 0.419 mm against
+/// 1.04 mm; the run is deterministic, the bars leave about 1 deg and 20 % of margin.
 #[test]
 fn chair_shading_cue_sets_the_normals() {
     let cap = fixture();
@@ -201,11 +204,11 @@ fn chair_shading_cue_sets_the_normals() {
     eprintln!("cues: {} (fit residual {:?})", out.cues.reason, out.cues.fit_residual);
     assert!(out.cues.shading, "auto must choose shading on rendered Lambertian photos");
     let tmp = tempfile::tempdir().unwrap();
-    let m = score(&cap, &out.grid, &inp.rig, tmp.path());
+    let m = score(&cap, &out.grid, &inp.rig, out.cues.shading, tmp.path());
     let normal = m.normal.as_ref().unwrap().mae_deg.unwrap();
     let depth = m.depth.as_ref().unwrap().l1.l1_m.unwrap();
     eprintln!("shading + shadows: normal MAE {normal:.2} deg, depth L1 {:.3} mm", depth * 1e3);
-    assert!(normal <= 8.0, "normal MAE {normal:.2} deg");
+    assert!(normal <= 6.5, "normal MAE {normal:.2} deg");
     assert!(depth <= 0.5e-3, "depth L1 {:.3} mm", depth * 1e3);
 }
 

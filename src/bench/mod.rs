@@ -471,8 +471,10 @@ pub fn bench_capture(
     let rig = pipeline::read_calibration_in(out, cap.as_ref().map(|c| c.root.as_path())).ok().map(|c| c.rig);
     if let (Some(cap), Some(rig)) = (&cap, &rig) {
         if cap.gt.any() {
-            let export =
-                ExportOptions { formats: vec![crate::export::MeshFormat::Obj], ..opts.settings.export() };
+            let export = pipeline::export_for(
+                ExportOptions { formats: vec![crate::export::MeshFormat::Obj], ..opts.settings.export() },
+                out,
+            );
             let eval = opts.settings.eval(cap);
             let scratch = ck_dir.join("score");
             let mut score = |label: &str, level: Option<usize>, step: usize, recon_s: f64, path: &Path| {

@@ -207,7 +207,8 @@ pub fn run(a: Args) -> Result<()> {
         write_truth_rig(&rig, &a.out)?;
     }
     let field = umbra::export::marching::Field::new(&out.grid, umbra::export::clip_for(&rig));
-    let mut maps = umbra::export::maps::render_maps(&field, &rig);
+    let step_m = umbra::export::maps::normal_step_voxels(out.cues.shading) * out.grid.voxel;
+    let mut maps = umbra::export::maps::render_maps(&field, &rig, step_m);
     maps.confidence = Some(out.confidence.values.clone());
     umbra::export::maps::write_maps(&maps, &a.out)?;
     super::tell!("recon: {}", out.cues.reason);

@@ -14,6 +14,9 @@
 //! n_cam    = R grad g(X_w) / |grad g(X_w)|, flipped if n_cam . d_cam > 0 (faces the camera)
 //! ```
 //!
+//! `grad g` is a central difference whose step, a multiple of the fitted grid's voxel, depends
+//! on what fitted the field's normals ([`normal_step_voxels`]).
+//!
 //! Pixels whose ray meets no object surface get depth 0 and normal (0, 0, 0). The ground is
 //! not rendered: with the board clip the field is positive below z = 0.
 
@@ -36,6 +39,27 @@ const MIN_STEP_VOXELS: f64 = 0.5;
 /// f32 resolution of the depth.
 const BISECTIONS: usize = 24;
 
+/// Step of the normal's central difference, in voxels, for a field fitted to shadows alone.
+/// Shadows fix where the surface is, not its slope, so a wider stencil smooths the facets the
+/// trilinear grid leaves (measured in [`smooth_gradient`]).
+pub const NORMAL_STEP_SHADOWS: f64 = 1.0;
+/// The same where the shading term fitted the normals. That term fits the half-voxel central
+/// difference (`recon::shading::NormalKind::Central`), so the wide stencil only blurs what it
+/// fitted. Chosen on 23 scenes (the ground-plane set with rig-chair, and the DeepShadow-geometry
+/// set with the two DeepShadow scenes; docs/recon.md, "Normals of the maps"): mean normal
+/// MAE 8.73 / 9.15 deg at 1 voxel, 8.19 / 9.17 at 0.5, 8.06 / 9.10 at 0.6, 8.11 / 9.06 at 0.75.
+pub const NORMAL_STEP_SHADING: f64 = 0.6;
+
+/// The normal's difference step for a field whose normals the shading term did (`true`) or
+/// did not fit.
+pub fn normal_step_voxels(shading: bool) -> f64 {
+    if shading {
+        NORMAL_STEP_SHADING
+    } else {
+        NORMAL_STEP_SHADOWS
+    }
+}
+
 /// The rendered maps, row-major, `width * height` pixels.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Maps {
@@ -52,8 +76,10 @@ pub struct Maps {
     pub confidence: Option<Vec<f32>>,
 }
 
-/// Renders depth and normal maps of the rig's camera view of `field`.
-pub fn render_maps(field: &Field, rig: &Rig) -> Maps {
+/// Renders depth and normal maps of the rig's camera view of `field`, the normals by central
+/// differences `normal_step_m` either side: a multiple of the voxel of the grid that was
+/// fitted ([`normal_step_voxels`]), which is not that of `field` when it was resampled.
+pub fn render_maps(field: &Field, rig: &Rig, normal_step_m: f64) -> Maps {
     let cam = &rig.camera;
     let (w, h) = (cam.width, cam.height);
     let origin_w = rig.camera_center_world().coords;
@@ -68,7 +94,7 @@ pub fn render_maps(field: &Field, rig: &Rig) -> Maps {
             match trace(field, &skip, &origin_w, &d_w, lo, hi) {
                 Some(x_w) => {
                     let x_cam = rig.cam_from_world * Point3::from(x_w);
-                    let g_w = smooth_gradient(field, &x_w);
+                    let g_w = smooth_gradient(field, &x_w, normal_step_m);
                     let mut n_cam = rig.cam_from_world.rotation * g_w;
                     let len = n_cam.norm();
                     if len > 0.0 && len.is_finite() {
@@ -94,14 +120,14 @@ pub fn render_maps(field: &Field, rig: &Rig) -> Maps {
     }
 }
 
-/// The field's gradient by central differences one voxel either side. The trilinear
+/// The field's gradient by central differences `step_m` either side. The trilinear
 /// gradient is constant per cell face and jumps between cells, which shows as voxel-sized
-/// facets in the normal map; the two-cell difference is continuous and, where the field is
-/// smooth, agrees with it to second order. Measured normal MAE, trilinear -> this: DeepShadow
-/// sine_surface 10.1 -> 7.4 deg, fixtures/chair 16.1 -> 15.3 deg (1.5 or 2 voxels smooth the
-/// sine further but cost the chair's thin legs: 17.7 / 20.9 deg).
-fn smooth_gradient(field: &Field, x: &Vector3<f64>) -> Vector3<f64> {
-    let h = field.grid.voxel;
+/// facets in the normal map; the difference is continuous and, where the field is smooth,
+/// agrees with it to second order. Measured normal MAE on shadows-only fields, trilinear ->
+/// one voxel: DeepShadow sine_surface 10.1 -> 7.4 deg, fixtures/chair 16.1 -> 15.3 deg (1.5
+/// or 2 voxels smooth the sine further but cost the chair's thin legs: 17.7 / 20.9 deg).
+fn smooth_gradient(field: &Field, x: &Vector3<f64>, step_m: f64) -> Vector3<f64> {
+    let h = step_m;
     let mut g = Vector3::zeros();
     for a in 0..3 {
         let (mut p, mut q) = ([x.x, x.y, x.z], [x.x, x.y, x.z]);

@@ -111,6 +111,16 @@ pub struct ExportOptions {
     pub clip_ground: bool,
     /// Render and write the depth and normal maps.
     pub maps: bool,
+    /// The normals' difference step, in voxels of the grid given (before any resampling;
+    /// [`maps::normal_step_voxels`], [`ExportOptions::fitted`]).
+    pub normal_step_voxels: f64,
+}
+
+impl ExportOptions {
+    /// These options for a field whose normals the shading term did (`true`) or did not fit.
+    pub fn fitted(self, shading: bool) -> Self {
+        ExportOptions { normal_step_voxels: maps::normal_step_voxels(shading), ..self }
+    }
 }
 
 impl Default for ExportOptions {
@@ -121,6 +131,7 @@ impl Default for ExportOptions {
             components: Components::Significant(marching::SIGNIFICANT_SHARE),
             clip_ground: true,
             maps: true,
+            normal_step_voxels: maps::NORMAL_STEP_SHADOWS,
         }
     }
 }
@@ -222,6 +233,7 @@ pub fn write_all(
     opts: &ExportOptions,
 ) -> Result<ExportReport, ExportError> {
     let frame = world_frame(grid, rig)?;
+    let normal_step_m = opts.normal_step_voxels * grid.voxel;
     let resampled;
     let grid = match opts.resolution {
         Some(n) => {
@@ -252,7 +264,7 @@ pub fn write_all(
     }
     let t1 = Instant::now();
     if opts.maps {
-        let mut m = maps::render_maps(&Field::new(grid, clip), rig);
+        let mut m = maps::render_maps(&Field::new(grid, clip), rig, normal_step_m);
         // The reconstruction's confidence, when it wrote one at the maps' size.
         let conf_path = out_dir.join(crate::recon::confidence::CONFIDENCE_PNG);
         if conf_path.is_file() {

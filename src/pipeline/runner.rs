@@ -392,7 +392,12 @@ pub fn run(
             }
             Stage::Export => {
                 let rig = ctx.calibration(out, &cap.root)?.rig.clone();
-                let r = export(ctx.grid(out)?, &rig, &opts.settings.export(), out)?;
+                let r = export(
+                    ctx.grid(out)?,
+                    &rig,
+                    &crate::pipeline::export_for(opts.settings.export(), out),
+                    out,
+                )?;
                 let mut o: Vec<String> = r
                     .files
                     .iter()
@@ -402,7 +407,12 @@ pub fn run(
                 o
             }
             Stage::Evaluation => {
-                evaluate(&cap, &opts.settings.eval(&cap), &opts.settings.export(), out)?;
+                evaluate(
+                    &cap,
+                    &opts.settings.eval(&cap),
+                    &crate::pipeline::export_for(opts.settings.export(), out),
+                    out,
+                )?;
                 vec!["metrics.json".into()]
             }
             Stage::Report => {

@@ -72,7 +72,9 @@ pub fn score_hull(
     let grid = crate::recon::SdfGrid::read(&carved).map_err(|e| stage_err(st, &carved, e))?;
     let rig_path = out.join("rig.json");
     let rig = crate::rig::Rig::read_json(&rig_path).map_err(|e| stage_err(st, &rig_path, e))?;
-    let mut m = score_grid(&grid, &rig, gt, export, opts, &out.join(".hull-eval"))?;
+    // The carved hull never met the shading term: its normals are a shadows-only field's.
+    let export = export.clone().fitted(false);
+    let mut m = score_grid(&grid, &rig, gt, &export, opts, &out.join(".hull-eval"))?;
     m.shadow = None;
     m.calibration = None;
     m.skipped.clear();
@@ -182,6 +184,7 @@ pub fn score_snapshot(
 ) -> Result<(Option<crate::eval::metrics::DepthL1>, Option<crate::eval::metrics::NormalMae>), String> {
     use crate::eval::metrics::{depth_l1, normal_mae, Map, NormalMap};
     use crate::export::marching::{Clip, Field};
+    let normal_step_m = export.normal_step_voxels * grid.voxel;
     let resampled;
     let grid = match export.resolution {
         Some(n) => {
@@ -191,7 +194,7 @@ pub fn score_snapshot(
         None => grid,
     };
     let clip = if export.clip_ground { crate::export::clip_for(rig) } else { Clip::None };
-    let maps = crate::export::maps::render_maps(&Field::new(grid, clip), rig);
+    let maps = crate::export::maps::render_maps(&Field::new(grid, clip), rig, normal_step_m);
     let (w, h) = (maps.width, maps.height);
     let mask = truth.mask.as_deref();
     let depth = truth

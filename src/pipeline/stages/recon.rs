@@ -8,6 +8,7 @@ use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
 use crate::capture::Capture;
+use crate::export::ExportOptions;
 use crate::pipeline::cache::Reads;
 use crate::pipeline::stages::masks::THRESHOLDED;
 use crate::pipeline::{stage_err, MaskSet, PipelineError, Progress, Settings, Stage};
@@ -143,6 +144,25 @@ pub fn reconstruct(
     }
 }
 
+/// The cues that the reconstruction in `out` fitted, from its `recon.json`; `None` when there
+/// is none or it cannot be read (a folder from elsewhere: its maps are exported as a
+/// shadows-only field's).
+pub fn recorded_cues(out: &Path) -> Option<crate::recon::CueReport> {
+    #[derive(serde::Deserialize)]
+    struct ReconJson {
+        cues: crate::recon::CueReport,
+    }
+    let text = std::fs::read_to_string(out.join("recon.json")).ok()?;
+    serde_json::from_str::<ReconJson>(&text).ok().map(|r| r.cues)
+}
+
+/// The export settings for the reconstruction in `out`: `export`, with the normals' step
+/// of the cues it fitted ([`recorded_cues`]).
+pub fn export_for(export: ExportOptions, out: &Path) -> ExportOptions {
+    let shading = recorded_cues(out).is_some_and(|c| c.shading);
+    export.fitted(shading)
+}
+
 /// Writes `sdf.bin`, `sdf_carved.bin`, `recon_log.csv`, `recon.json` (which cues were
 /// fitted, and why), `confidence.png` (which pixels the shadows hold) and the snapshots
 /// (`recon_snapshots/`, [`crate::recon::snapshot`]); returns their names.
@@ -173,4 +193,27 @@ pub fn write_reconstruction(r: &ReconOutput, out: &Path) -> Result<Vec<String>, 
     let snaps = write_snapshots(&r.snapshots, &r.log, &dir).map_err(|e| stage_err(st, &dir, e))?;
     files.extend(snaps.into_iter().map(|f| format!("{SNAPSHOT_DIR}/{f}")));
     Ok(files)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn export_takes_the_normal_step_of_the_recorded_cues() {
+        use crate::export::maps::{NORMAL_STEP_SHADING, NORMAL_STEP_SHADOWS};
+        let dir = tempfile::tempdir().unwrap();
+        let step = || export_for(ExportOptions::default(), dir.path()).normal_step_voxels;
+        // No recon.json (a folder from elsewhere), then an unreadable one: shadows-only step.
+        assert_eq!(step(), NORMAL_STEP_SHADOWS);
+        std::fs::write(dir.path().join("recon.json"), "{ not json").unwrap();
+        assert_eq!(step(), NORMAL_STEP_SHADOWS);
+        for shading in [true, false] {
+            let cues = crate::recon::CueReport { shading, ..Default::default() };
+            let text = serde_json::json!({ "cues": cues }).to_string();
+            std::fs::write(dir.path().join("recon.json"), text).unwrap();
+            assert_eq!(recorded_cues(dir.path()).map(|c| c.shading), Some(shading));
+            assert_eq!(step(), if shading { NORMAL_STEP_SHADING } else { NORMAL_STEP_SHADOWS });
+        }
+    }
 }
