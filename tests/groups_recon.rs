@@ -34,15 +34,17 @@ fn grouped_photos_shading_sets_the_normals() {
     assert!(res.cues.shading, "auto must choose shading on grouped Lambertian renders");
     let out_dir = t.path().join("out");
     std::fs::create_dir_all(&out_dir).unwrap();
-    export::write_all(&res.grid, &inp.rig, &out_dir, &ExportOptions::default()).unwrap();
+    export::write_all(&res.grid, &inp.rig, &out_dir, &ExportOptions::default().fitted(res.cues.shading))
+        .unwrap();
     let opts = EvalOptions { board: cap.config.board.clone(), ..EvalOptions::default() };
     let m = eval::evaluate(&out_dir, &cap.gt, &opts).unwrap_or_else(|e| panic!("evaluate: {e}"));
     let normal = m.normal.as_ref().unwrap().mae_deg.unwrap();
     let depth = m.depth.as_ref().unwrap().l1.l1_m.unwrap();
     eprintln!("grouped, shading + shadows: normal MAE {normal:.2} deg, depth L1 {:.3} mm", depth * 1e3);
-    // Measured: 7.26 deg and 0.393 mm (deterministic). The same photos and true masks with
-    // the shadows alone gave 1.08 mm / 14.1 deg (`umbra recon g2 --gt-masks --cues shadows`,
-    // docs/recon.md, light groups). The bars leave 1.2 deg and 25 %.
-    assert!(normal <= 8.5, "normal MAE {normal:.2} deg");
-    assert!(depth <= 0.5e-3, "depth L1 {:.3} mm", depth * 1e3);
+    // Measured: 5.35 deg and 0.372 mm (deterministic; 2048 shading pixels a step, the normals
+    // at the shading step). The same photos and true masks with the shadows alone gave
+    // 1.08 mm / 14.1 deg (`umbra recon g2 --gt-masks --cues shadows`, docs/recon.md, light
+    // groups). The bars leave about 1.2 deg and 20 %.
+    assert!(normal <= 6.5, "normal MAE {normal:.2} deg");
+    assert!(depth <= 0.45e-3, "depth L1 {:.3} mm", depth * 1e3);
 }

@@ -189,9 +189,9 @@ fn downsampled_view_keeps_rays_and_averages_masks() {
 
 /// The shading cue on the chair fixture's photos (true rig and masks, default settings,
 /// `auto`): it must be chosen, and it must set the normals far better than the shadows
-/// alone. Measured: normal MAE 5.36 deg with shading (its normals exported at the shading
+/// alone. Measured: normal MAE 4.62 deg with shading (its normals exported at the shading
 /// step, `NORMAL_STEP_SHADING`) against 14.05 deg with shadows only (`umbra recon
-/// fixtures/chair --gt-masks --truth-rig --cues shading|shadows`), depth L1 0.419 mm against
+/// fixtures/chair --gt-masks --truth-rig --cues shading|shadows`), depth L1 0.377 mm against
 /// 1.04 mm; the run is deterministic, the bars leave about 1 deg and 20 % of margin.
 #[test]
 fn chair_shading_cue_sets_the_normals() {
@@ -208,8 +208,8 @@ fn chair_shading_cue_sets_the_normals() {
     let normal = m.normal.as_ref().unwrap().mae_deg.unwrap();
     let depth = m.depth.as_ref().unwrap().l1.l1_m.unwrap();
     eprintln!("shading + shadows: normal MAE {normal:.2} deg, depth L1 {:.3} mm", depth * 1e3);
-    assert!(normal <= 6.5, "normal MAE {normal:.2} deg");
-    assert!(depth <= 0.5e-3, "depth L1 {:.3} mm", depth * 1e3);
+    assert!(normal <= 5.6, "normal MAE {normal:.2} deg");
+    assert!(depth <= 0.45e-3, "depth L1 {:.3} mm", depth * 1e3);
 }
 
 /// An interrupted run with the shading cue resumes to the same grid, and the cue decision

@@ -213,12 +213,14 @@ impl Quality {
             // end of each level (s to 24 / voxel instead of 8: the soft visibility of a wide
             // surface blurs its relief; sine_surface normal MAE 7.43 -> 6.34 deg, cactus
             // 14.9 -> 13.5 deg; 32 is worse on both). Measured on DeepShadow's two scenes
-            // (docs/recon.md).
+            // (docs/recon.md). 1024 shading pixels a step: 2048 gave worse nMZE on five of
+            // the validation set's first six scenes (docs/recon.md, more shading work).
             let base = ReconConfig {
                 levels: vec![32, 64, 128],
                 steps: vec![150, 150, 150],
                 w_smooth: 0.1,
                 sharpness_voxels: (3.0, 24.0),
+                shading_pixels: 1024,
                 ..base
             };
             return match self {

@@ -171,8 +171,10 @@ pub struct ReconConfig {
     /// scenes and normals within 0.35 deg of the best on all.
     #[serde(default = "default_w_shading")]
     pub w_shading: f32,
-    /// Pixels in each step's shading batch (each traces one shadow ray per light). More
-    /// steps buy more per second than more pixels (`docs/recon.md`, more shading work).
+    /// Pixels in each step's shading batch (each traces one shadow ray per light). 2048
+    /// against 1024 with a ground plane: better normals on all nine scenes of the
+    /// ground-plane set, for 13 s more on fixtures/chair (`docs/recon.md`, more shading
+    /// work). The preset without a ground plane keeps 1024.
     #[serde(default = "default_shading_pixels")]
     pub shading_pixels: usize,
     /// Cauchy scale of the shading fit's reweighting, on the relative residual (0: none).
@@ -196,7 +198,7 @@ fn default_w_shading() -> f32 {
 }
 
 fn default_shading_pixels() -> usize {
-    1024
+    2048
 }
 
 fn default_shading_robust() -> f32 {
