@@ -3,7 +3,9 @@
 use std::path::Path;
 
 use nalgebra::{Point3, Vector3};
-use umbra::export::maps::{depth_preview, normal_preview, render_maps, write_maps, NORMAL_STEP_SHADOWS};
+use umbra::export::maps::{
+    depth_preview, normal_preview, render_maps, write_maps, NORMAL_STEP_SHADING, NORMAL_STEP_SHADOWS,
+};
 use umbra::export::marching::{Clip, Field};
 use umbra::geom::{ray_sphere, CameraModel, Pose, Ray};
 use umbra::recon::grid::SdfGrid;
@@ -21,8 +23,9 @@ fn camera_frame_rig(camera: CameraModel) -> Rig {
 }
 
 /// Renders a sphere in front of the camera and compares with ray_sphere; returns
-/// (hit pixels, silhouette mismatches, worst depth error / voxel, worst normal angle deg).
-fn compare(camera: CameraModel) -> (usize, usize, f64, f64) {
+/// (hit pixels, silhouette mismatches, worst depth error / voxel, worst normal angle deg),
+/// the normals by central differences `step_voxels` either side.
+fn compare(camera: CameraModel, step_voxels: f64) -> (usize, usize, f64, f64) {
     let (c, r) = (Vector3::new(0.03, -0.02, 0.5), 0.1);
     let n = 64;
     let voxel = 0.26 / (n - 1) as f64;
@@ -31,7 +34,7 @@ fn compare(camera: CameraModel) -> (usize, usize, f64, f64) {
         ((Vector3::from(p) - c).norm() - r) as f32
     });
     let rig = camera_frame_rig(camera.clone());
-    let maps = render_maps(&Field::new(&grid, Clip::None), &rig, NORMAL_STEP_SHADOWS * grid.voxel);
+    let maps = render_maps(&Field::new(&grid, Clip::None), &rig, step_voxels * grid.voxel);
     assert_eq!(maps.depth_m.len(), (camera.width * camera.height) as usize);
     let (mut hits, mut mismatch, mut worst_d, mut worst_a) = (0, 0, 0.0f64, 0.0f64);
     for v in 0..camera.height {
@@ -80,22 +83,34 @@ fn compare(camera: CameraModel) -> (usize, usize, f64, f64) {
 #[test]
 fn pinhole_sphere_depth_and_normals() {
     let cam = CameraModel::pinhole(160, 120, 180.0, 180.0, 79.5, 59.5);
-    let (hits, mismatch, worst_d, worst_a) = compare(cam);
+    let (hits, mismatch, worst_d, worst_a) = compare(cam, NORMAL_STEP_SHADOWS);
     eprintln!("pinhole: {hits} hits, {mismatch} mismatches, depth err {worst_d:.4} voxel, normal err {worst_a:.3} deg");
     assert!(hits > 3000);
     // Trilinear interpolation of the sampled SDF: depth error O(voxel^2 / r), measured
-    // 0.032 voxel; the trilinear gradient's error is O(voxel / r), measured 1.61 degrees
-    // (voxel / r = 0.04).
+    // 0.032 voxel. The trilinear gradient's error is O(voxel / r), measured 1.61 degrees
+    // (voxel / r = 0.04); the one-voxel central difference the maps take measures 0.08.
     assert!(worst_d < 0.06, "depth error {worst_d} voxel");
     assert!(worst_a < 2.5, "normal error {worst_a} deg");
     assert!(mismatch * 50 < hits, "{mismatch} silhouette mismatches");
+}
+
+/// The shading cue's step (0.6 voxel) on the same sphere. Measured 0.24 deg worst, against
+/// 0.08 deg at one voxel: the narrower stencil sees more of the trilinear facets, which a
+/// sphere (no edges for it to keep) only shows as error. The bar leaves twice that.
+#[test]
+fn shading_step_normals_on_a_sphere() {
+    let cam = CameraModel::pinhole(160, 120, 180.0, 180.0, 79.5, 59.5);
+    let (hits, mismatch, worst_d, worst_a) = compare(cam, NORMAL_STEP_SHADING);
+    eprintln!("shading step: {hits} hits, {mismatch} mismatches, depth err {worst_d:.4} voxel, normal err {worst_a:.3} deg");
+    assert!(hits > 3000 && worst_d < 0.06 && mismatch * 50 < hits);
+    assert!(worst_a < 0.5, "normal error {worst_a} deg");
 }
 
 #[test]
 fn distorted_camera_follows_the_lens_model() {
     let mut cam = CameraModel::pinhole(160, 120, 180.0, 181.0, 80.2, 58.7);
     cam.dist = [-0.25, 0.08, 0.001, -0.0005, 0.01];
-    let (hits, mismatch, worst_d, worst_a) = compare(cam);
+    let (hits, mismatch, worst_d, worst_a) = compare(cam, NORMAL_STEP_SHADOWS);
     eprintln!("distorted: {hits} hits, {mismatch} mismatches, depth err {worst_d:.4} voxel, normal err {worst_a:.3} deg");
     assert!(hits > 3000 && worst_d < 0.06 && worst_a < 2.5 && mismatch * 50 < hits);
 }

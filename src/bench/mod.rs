@@ -471,10 +471,12 @@ pub fn bench_capture(
     let rig = pipeline::read_calibration_in(out, cap.as_ref().map(|c| c.root.as_path())).ok().map(|c| c.rig);
     if let (Some(cap), Some(rig)) = (&cap, &rig) {
         if cap.gt.any() {
-            let export = pipeline::export_for(
-                ExportOptions { formats: vec![crate::export::MeshFormat::Obj], ..opts.settings.export() },
-                out,
-            );
+            let obj =
+                ExportOptions { formats: vec![crate::export::MeshFormat::Obj], ..opts.settings.export() };
+            let export = pipeline::export_for(obj.clone(), out).unwrap_or_else(|e| {
+                errors.push(format!("scores: {e}; the maps take the shadows-only normal step"));
+                obj
+            });
             let eval = opts.settings.eval(cap);
             let scratch = ck_dir.join("score");
             let mut score = |label: &str, level: Option<usize>, step: usize, recon_s: f64, path: &Path| {

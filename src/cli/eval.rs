@@ -45,7 +45,7 @@ pub fn run(a: Args) -> Result<()> {
     }
     // And the error against time, when OUT holds the reconstruction's snapshots.
     if a.out.join("rig.json").is_file() {
-        let export = umbra::pipeline::export_for(umbra::pipeline::Settings::default().export(), &a.out);
+        let export = umbra::pipeline::export_for(umbra::pipeline::Settings::default().export(), &a.out)?;
         metrics.error_vs_time = umbra::pipeline::error_vs_time(&gt, &export, &a.out, &metrics)?;
     }
     let path = a.out.join("metrics.json");

@@ -86,9 +86,9 @@ pub fn run(a: Args) -> Result<()> {
         components,
         clip_ground: !a.no_clip,
         maps: !a.no_maps,
-        normal_step_voxels: ExportOptions::default().normal_step_voxels,
+        ..ExportOptions::default()
     };
-    let opts = umbra::pipeline::export_for(opts, &a.out);
+    let opts = umbra::pipeline::export_for(opts, &a.out)?;
     umbra::pipeline::invalidate_record(&a.out, umbra::pipeline::Stage::Export)?;
     let bar = super::progress("export", None);
     let r = export_folder(&a.out, &opts);

@@ -41,7 +41,7 @@ const BISECTIONS: usize = 24;
 
 /// Step of the normal's central difference, in voxels, for a field fitted to shadows alone.
 /// Shadows fix where the surface is, not its slope, so a wider stencil smooths the facets the
-/// trilinear grid leaves (measured in [`smooth_gradient`]).
+/// trilinear grid leaves (measured at `smooth_gradient`).
 pub const NORMAL_STEP_SHADOWS: f64 = 1.0;
 /// The same where the shading term fitted the normals. That term fits the half-voxel central
 /// difference (`recon::shading::NormalKind::Central`), so the wide stencil only blurs what it

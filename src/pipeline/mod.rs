@@ -8,8 +8,8 @@
 //! |---|---|---|---|
 //! | calibration | [`calibrate`] | `capture.toml`, `calib/`, `ground`, `lightcal/`, `dark`, the shading fit's photos, (`gt/truth.json`) | `calibration.json`, `rig.json` |
 //! | masks | [`masks`] | `lights/` or `masks/`, `dark`, the rig, silhouette sources | `masks/<name>.png`, `silhouette.png`, `masks_overlay.png`, `masks.json` |
-//! | reconstruction | [`reconstruct`] | rig, masks, [`ReconConfig`] | `sdf.bin`, `sdf_carved.bin`, `recon_log.csv`, `recon_snapshots/` |
-//! | export | [`export`] | `sdf.bin`, rig, [`ExportOptions`] | `mesh.obj`, `mesh.ply`, `mesh.glb`, `depth.exr`, `normal.exr`, `depth.png`, `normal.png`, `export.json` |
+//! | reconstruction | [`reconstruct`] | rig, masks, [`ReconConfig`] | `sdf.bin`, `sdf_carved.bin`, `recon_log.csv`, `recon.json`, `recon_snapshots/` |
+//! | export | [`export`] | `sdf.bin`, `recon.json` (the normals' step), rig, [`ExportOptions`] | `mesh.obj`, `mesh.ply`, `mesh.glb`, `depth.exr`, `normal.exr`, `depth.png`, `normal.png`, `export.json` |
 //! | evaluation | [`evaluate`] | the outputs above, `sdf_carved.bin`, `recon_snapshots/`, `gt/` | `metrics.json` (skipped without `gt/`; `hull` scores the carved start the same way, `error_vs_time` the snapshots) |
 //! | report | [`report::write_report`] | everything | `report.html` |
 //!

@@ -395,7 +395,7 @@ pub fn run(
                 let r = export(
                     ctx.grid(out)?,
                     &rig,
-                    &crate::pipeline::export_for(opts.settings.export(), out),
+                    &crate::pipeline::export_for(opts.settings.export(), out)?,
                     out,
                 )?;
                 let mut o: Vec<String> = r
@@ -410,7 +410,7 @@ pub fn run(
                 evaluate(
                     &cap,
                     &opts.settings.eval(&cap),
-                    &crate::pipeline::export_for(opts.settings.export(), out),
+                    &crate::pipeline::export_for(opts.settings.export(), out)?,
                     out,
                 )?;
                 vec!["metrics.json".into()]

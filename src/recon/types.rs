@@ -173,8 +173,9 @@ pub struct ReconConfig {
     pub w_shading: f32,
     /// Pixels in each step's shading batch (each traces one shadow ray per light). 2048
     /// against 1024 with a ground plane: better normals on all nine scenes of the
-    /// ground-plane set, for 13 s more on fixtures/chair (`docs/recon.md`, more shading
-    /// work). The preset without a ground plane keeps 1024.
+    /// ground-plane set, for 13 s more of `umbra recon fixtures/chair` (`docs/recon.md`,
+    /// "2048 shading pixels with a ground plane"). The preset without a ground plane keeps
+    /// 1024.
     #[serde(default = "default_shading_pixels")]
     pub shading_pixels: usize,
     /// Cauchy scale of the shading fit's reweighting, on the relative residual (0: none).

@@ -13,7 +13,8 @@ use crate::rig::Rig;
 pub const EXPORT_UPSTREAM: &[Stage] = &[Stage::Calibration, Stage::Reconstruction];
 
 /// What the export stage reads: the calibration's outputs (the camera), the reconstruction's
-/// (`sdf.bin`) and the export settings; nothing of the capture.
+/// (`sdf.bin`, and `recon.json` for the cues that set the normals' step) and the export
+/// settings; nothing of the capture.
 pub fn export_reads(settings: &Settings) -> Reads {
     let mut r = Reads { upstream: EXPORT_UPSTREAM, ..Reads::default() };
     r.setting("export", format!("{:?}", settings.export()));

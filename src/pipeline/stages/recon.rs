@@ -145,22 +145,29 @@ pub fn reconstruct(
 }
 
 /// The cues that the reconstruction in `out` fitted, from its `recon.json`; `None` when there
-/// is none or it cannot be read (a folder from elsewhere: its maps are exported as a
-/// shadows-only field's).
-pub fn recorded_cues(out: &Path) -> Option<crate::recon::CueReport> {
+/// is none (an SDF from elsewhere: its maps are exported as a shadows-only field's). A
+/// `recon.json` that cannot be read or parsed is an error, not a silent change of the maps.
+pub fn recorded_cues(out: &Path) -> Result<Option<crate::recon::CueReport>, PipelineError> {
     #[derive(serde::Deserialize)]
     struct ReconJson {
         cues: crate::recon::CueReport,
     }
-    let text = std::fs::read_to_string(out.join("recon.json")).ok()?;
-    serde_json::from_str::<ReconJson>(&text).ok().map(|r| r.cues)
+    let p = out.join("recon.json");
+    let st = Stage::Reconstruction;
+    let text = match std::fs::read_to_string(&p) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(stage_err(st, &p, e)),
+    };
+    let r: ReconJson = serde_json::from_str(&text).map_err(|e| stage_err(st, &p, e))?;
+    Ok(Some(r.cues))
 }
 
 /// The export settings for the reconstruction in `out`: `export`, with the normals' step
 /// of the cues it fitted ([`recorded_cues`]).
-pub fn export_for(export: ExportOptions, out: &Path) -> ExportOptions {
-    let shading = recorded_cues(out).is_some_and(|c| c.shading);
-    export.fitted(shading)
+pub fn export_for(export: ExportOptions, out: &Path) -> Result<ExportOptions, PipelineError> {
+    let shading = recorded_cues(out)?.is_some_and(|c| c.shading);
+    Ok(export.fitted(shading))
 }
 
 /// Writes `sdf.bin`, `sdf_carved.bin`, `recon_log.csv`, `recon.json` (which cues were
@@ -203,16 +210,18 @@ mod tests {
     fn export_takes_the_normal_step_of_the_recorded_cues() {
         use crate::export::maps::{NORMAL_STEP_SHADING, NORMAL_STEP_SHADOWS};
         let dir = tempfile::tempdir().unwrap();
-        let step = || export_for(ExportOptions::default(), dir.path()).normal_step_voxels;
-        // No recon.json (a folder from elsewhere), then an unreadable one: shadows-only step.
+        let step = || export_for(ExportOptions::default(), dir.path()).unwrap().normal_step_voxels;
+        // No recon.json (an SDF from elsewhere): the shadows-only step.
         assert_eq!(step(), NORMAL_STEP_SHADOWS);
+        // A damaged one is an error that names it.
         std::fs::write(dir.path().join("recon.json"), "{ not json").unwrap();
-        assert_eq!(step(), NORMAL_STEP_SHADOWS);
+        let err = export_for(ExportOptions::default(), dir.path()).unwrap_err().to_string();
+        assert!(err.contains("recon.json"), "{err}");
         for shading in [true, false] {
             let cues = crate::recon::CueReport { shading, ..Default::default() };
             let text = serde_json::json!({ "cues": cues }).to_string();
             std::fs::write(dir.path().join("recon.json"), text).unwrap();
-            assert_eq!(recorded_cues(dir.path()).map(|c| c.shading), Some(shading));
+            assert_eq!(recorded_cues(dir.path()).unwrap().map(|c| c.shading), Some(shading));
             assert_eq!(step(), if shading { NORMAL_STEP_SHADING } else { NORMAL_STEP_SHADOWS });
         }
     }
