@@ -113,10 +113,8 @@ pub(super) fn section(out: &Path, metrics: Option<&serde_json::Value>) -> String
     let eik: Vec<(f64, f64)> = log.iter().map(|r| (r[2], r[4])).collect();
     let shading: Vec<(f64, f64)> = log.iter().filter(|r| r[7] > 0.0).map(|r| (r[2], r[7])).collect();
     let agree: Vec<(f64, f64)> = log.iter().map(|r| (r[2], 1.0 - r[6])).collect();
-    let cues = std::fs::read_to_string(out.join("recon.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .and_then(|v| v["cues"]["reason"].as_str().map(str::to_string));
+    // A recon.json that cannot be read leaves the line out; the export stage reports it.
+    let cues = crate::pipeline::recorded_cues(out).ok().flatten().map(|c| c.reason);
     let last = log.last().map_or(0.0, |r| r[2]);
     let mut h = String::from("<h2 id='recon'>Reconstruction</h2>");
     if let Some(c) = cues {
