@@ -95,20 +95,24 @@ pub(crate) fn check_fit(
             .par_iter()
             .step_by(stride)
             .map_init(
-                || (vec![Vec::new(); lights_world.len()], vec![0.0f32; g.values.len()]),
-                |(bufs, scratch), &hi| {
+                || {
+                    let photos = images.intensity.len();
+                    (
+                        vec![Vec::new(); lights_world.len()],
+                        vec![0.0f32; g.values.len()],
+                        vec![(0.0, 0.0); photos],
+                    )
+                },
+                |(bufs, scratch, obs), &hi| {
                     let h = hit_list[hi as usize];
-                    let p = h.pixel as usize;
-                    let obs: Vec<(f32, f32)> = (0..images.intensity.len())
-                        .map(|j| (map(images.intensity[j][p]), images.weight[j][p]))
-                        .collect();
+                    images.observe(h.pixel as usize, map, obs);
                     shading::pixel_fit(
                         g,
                         h.x,
                         lights_world,
                         &images.light_scale,
                         images.groups.as_deref(),
-                        &obs,
+                        obs,
                         &fit,
                         Some(&op),
                         bufs,

@@ -65,6 +65,16 @@ pub struct ShadingImages {
     pub encoding: Encoding,
 }
 
+impl ShadingImages {
+    /// Fills `obs` (one entry per photo) with pixel `p`'s intensity, mapped through `map`,
+    /// and weight in each photo: the observations [`pixel_fit`] takes.
+    pub(crate) fn observe(&self, p: usize, map: impl Fn(f32) -> f32, obs: &mut [(f32, f32)]) {
+        for (j, o) in obs.iter_mut().enumerate() {
+            *o = (map(self.intensity[j][p]), self.weight[j][p]);
+        }
+    }
+}
+
 /// How the normal is taken from the grid.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -414,9 +424,7 @@ impl ShadingTerm<'_> {
                 for &hi in part {
                     let h = hit_list[hi as usize];
                     let p = h.pixel as usize;
-                    for (j, o) in obs.iter_mut().enumerate() {
-                        *o = (images.intensity[j][p], images.weight[j][p]);
-                    }
+                    images.observe(p, |v| v, &mut obs);
                     let Some((l, dl_dx)) = pixel_fit(
                         g,
                         h.x,
