@@ -341,30 +341,52 @@ impl SdfGrid {
         }
     }
 
-    /// True when the cell containing `p` lies inside one absent block (a constant field there,
-    /// so zero gradient): a cheap test that lets ray marching skip empty space.
+    /// Where a ray from `p` along unit direction `l` leaves the absent block whose interior
+    /// cells hold `p`: the distance, in metres, over which every point of the ray lies in an
+    /// interior cell of that block (all eight corners absent), so a march can jump it. `None`
+    /// when `p`'s cell is not an interior cell of an absent block.
     #[inline]
-    pub fn in_absent_block(&self, p: [f64; 3]) -> bool {
+    pub fn absent_exit(&self, p: [f64; 3], l: [f64; 3]) -> Option<f64> {
         let inv = 1.0 / self.voxel;
-        let mut c = [0usize; 3];
+        let mut g = [0f64; 3];
+        let mut b = [0usize; 3];
         for a in 0..3 {
-            let g = (p[a] - self.origin[a]) * inv;
-            if !(g >= 0.0 && g < (self.dims[a] - 1) as f64) {
-                return false;
+            g[a] = (p[a] - self.origin[a]) * inv;
+            if !(g[a] >= 0.0 && g[a] < (self.dims[a] - 1) as f64) {
+                return None;
             }
-            c[a] = g as usize;
-            if c[a] % BLOCK == BLOCK - 1 {
-                return false;
+            let c = g[a] as usize;
+            if c % BLOCK == BLOCK - 1 {
+                return None;
             }
+            b[a] = c / BLOCK;
         }
         let nb = self.blocks();
-        let b = (c[0] / BLOCK) + nb[0] * ((c[1] / BLOCK) + nb[1] * (c[2] / BLOCK));
-        self.block_table[b] >= ABSENT_INSIDE
+        if self.block_table[b[0] + nb[0] * (b[1] + nb[1] * b[2])] < ABSENT_INSIDE {
+            return None;
+        }
+        let mut exit = f64::INFINITY;
+        for a in 0..3 {
+            // The block's interior cells span grid coordinates [lo, hi).
+            let lo = (b[a] * BLOCK) as f64;
+            let hi = ((b[a] * BLOCK + BLOCK - 1).min(self.dims[a] - 1)) as f64;
+            let v = l[a] * inv;
+            let t = if v > 0.0 {
+                (hi - g[a]) / v
+            } else if v < 0.0 {
+                (lo - g[a]) / v
+            } else {
+                f64::INFINITY
+            };
+            exit = exit.min(t);
+        }
+        Some(exit.max(0.0))
     }
 
-    /// The interpolation stencil at world point `p`; `None` outside the sampled box.
+    /// The cell of world point `p` (its lowest corner's sample indices) and the fractional
+    /// position in it; `None` outside the sampled box.
     #[inline]
-    pub fn stencil(&self, p: [f64; 3]) -> Option<Stencil> {
+    fn cell_of(&self, p: [f64; 3]) -> Option<([usize; 3], [f32; 3])> {
         let inv = 1.0 / self.voxel;
         let mut cell = [0usize; 3];
         let mut frac = [0f32; 3];
@@ -378,14 +400,43 @@ impl SdfGrid {
             cell[a] = c;
             frac[a] = (g - c as f64) as f32;
         }
+        Some((cell, frac))
+    }
+
+    /// The interpolation stencil at world point `p`; `None` outside the sampled box.
+    #[inline]
+    pub fn stencil(&self, p: [f64; 3]) -> Option<Stencil> {
+        let (cell, frac) = self.cell_of(p)?;
+        self.stencil_at(cell, frac, false)
+    }
+
+    /// [`Self::stencil`] where at least one corner is stored; `None` outside the sampled box
+    /// and where every corner lies in an absent block (a constant field, zero gradient). The
+    /// same as `stencil(p).filter(|s| s.index.iter().any(|&k| k != usize::MAX))`, but a cell
+    /// on a block boundary between absent blocks costs table lookups instead of eight corner
+    /// reads. A shadow ray's march meets such cells often: a fifth of its samples on
+    /// fixtures/chair.
+    #[inline]
+    pub fn stored_stencil(&self, p: [f64; 3]) -> Option<Stencil> {
+        let (cell, frac) = self.cell_of(p)?;
+        self.stencil_at(cell, frac, true)
+    }
+
+    /// The stencil of `cell`; `None` only with `skip_absent`, when no corner is stored.
+    #[inline]
+    fn stencil_at(&self, cell: [usize; 3], frac: [f32; 3], skip_absent: bool) -> Option<Stencil> {
         let mut index = [usize::MAX; 8];
         let mut value = [0f32; 8];
+        let nb = self.blocks();
         let interior = cell.iter().all(|&c| c % BLOCK != BLOCK - 1);
         if interior {
             // All 8 corners in one block: one table lookup.
-            let nb = self.blocks();
             let b = (cell[0] / BLOCK) + nb[0] * ((cell[1] / BLOCK) + nb[1] * (cell[2] / BLOCK));
-            match self.block_table[b] {
+            let entry = self.block_table[b];
+            if skip_absent && entry >= ABSENT_INSIDE {
+                return None;
+            }
+            match entry {
                 ABSENT_OUTSIDE => value = [self.truncation; 8],
                 ABSENT_INSIDE => value = [-self.truncation; 8],
                 s => {
@@ -400,6 +451,22 @@ impl SdfGrid {
                 }
             }
             return Some(Stencil { index, value, frac });
+        }
+        if skip_absent {
+            // The corners span two to eight blocks: stored if any of them is.
+            let lo = cell.map(|c| c / BLOCK);
+            let hi = cell.map(|c| (c + 1) / BLOCK);
+            let mut any_stored = false;
+            for bz in lo[2]..=hi[2] {
+                for by in lo[1]..=hi[1] {
+                    for bx in lo[0]..=hi[0] {
+                        any_stored |= self.block_table[bx + nb[0] * (by + nb[1] * bz)] < ABSENT_INSIDE;
+                    }
+                }
+            }
+            if !any_stored {
+                return None;
+            }
         }
         for c in 0..8 {
             let (v, idx) = self.sample(cell[0] + (c & 1), cell[1] + ((c >> 1) & 1), cell[2] + ((c >> 2) & 1));
@@ -577,6 +644,45 @@ mod tests {
         }
         assert!(g.eval([0.0; 3]) < 0.0);
         assert!(g.eval([0.95, 0.95, 0.95]) > 0.0);
+    }
+
+    /// The march's fast paths: `stored_stencil` is `stencil` without the all-absent cells, and
+    /// every point before `absent_exit` lies in an interior cell of the same absent block.
+    #[test]
+    fn stored_stencil_and_absent_exit_agree_with_stencil() {
+        let g = sphere_grid();
+        let mut rng = crate::rng::SplitMix64(7);
+        let (mut skipped, mut jumps) = (0usize, 0usize);
+        for _ in 0..400 {
+            let o = [0.0; 3].map(|_: f64| rng.next_f64() * 2.2 - 1.1);
+            let d = [0.0; 3].map(|_: f64| rng.next_f64() * 2.0 - 1.0);
+            let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt().max(1e-9);
+            let l = d.map(|v| v / n);
+            for k in 0..300 {
+                let t = k as f64 * 0.007;
+                let p = [o[0] + t * l[0], o[1] + t * l[1], o[2] + t * l[2]];
+                let full = g.stencil(p).filter(|st| st.index.iter().any(|&i| i != usize::MAX));
+                let fast = g.stored_stencil(p);
+                assert_eq!(
+                    full.map(|st| (st.index, st.value, st.frac)),
+                    fast.map(|st| (st.index, st.value, st.frac))
+                );
+                skipped += usize::from(fast.is_none());
+                let Some(dt) = g.absent_exit(p, l) else { continue };
+                jumps += 1;
+                assert!(fast.is_none(), "an absent block's cell has a stored corner at {p:?}");
+                for m in 0..20 {
+                    let s = dt * (m as f64 / 20.0) * (1.0 - 1e-9);
+                    let q = [p[0] + s * l[0], p[1] + s * l[1], p[2] + s * l[2]];
+                    assert!(g.stored_stencil(q).is_none(), "{q:?}, {s} of {dt} along the jump");
+                    assert!(g.absent_exit(q, l).is_some(), "{q:?} left the block before its exit");
+                }
+            }
+        }
+        assert!(
+            skipped > 1000 && jumps > 1000,
+            "{skipped} skipped, {jumps} jumps: the rays missed the absent blocks"
+        );
     }
 
     #[test]

@@ -101,14 +101,19 @@ pub fn shadow_forward(
             break;
         }
         let p = [x[0] + t * l[0], x[1] + t * l[1], x[2] + t * l[2]];
-        if grid.in_absent_block(p) {
+        // Outside the box, or every corner absent: a constant field there has zero gradient,
+        // so cc = 0 and alpha = 0 (A = B).
+        let Some(st) = grid.stored_stencil(p) else {
+            if let Some(dt) = grid.absent_exit(p, l) {
+                // Every sample before the block's exit lies in it (less a margin far above
+                // rounding), so skipping them leaves the same samples as visiting each.
+                let first_unsure = ((t + dt - 1e-3 * grid.voxel - t0) / step - 0.5).ceil();
+                if first_unsure > i as f64 {
+                    i = first_unsure as usize;
+                }
+            }
             continue;
-        }
-        let Some(st) = grid.stencil(p) else { continue };
-        if st.index.iter().all(|&k| k == usize::MAX) {
-            // Constant block: zero gradient, so cc = 0 and alpha = 0 (a = b).
-            continue;
-        }
+        };
         let f = st.value();
         let far = f - 0.5 * op.step - NEGLIGIBLE / s;
         if far > 0.0 {
