@@ -30,23 +30,16 @@ pub struct Opacity {
     pub step: f32,
 }
 
+/// `(log sigmoid(x), sigmoid(x))`, stable for both signs, from one `exp(-|x|)`.
 #[inline]
-fn log_sigmoid(x: f32) -> f32 {
-    // -softplus(-x), stable for both signs.
+fn log_sigmoid_and_sigmoid(x: f32) -> (f32, f32) {
+    // log sigmoid = -softplus(-x).
     if x >= 0.0 {
-        -(-x).exp().ln_1p()
-    } else {
-        x - x.exp().ln_1p()
-    }
-}
-
-#[inline]
-fn sigmoid(x: f32) -> f32 {
-    if x >= 0.0 {
-        1.0 / (1.0 + (-x).exp())
+        let e = (-x).exp();
+        (-e.ln_1p(), 1.0 / (1.0 + e))
     } else {
         let e = x.exp();
-        e / (1.0 + e)
+        (x - e.ln_1p(), e / (1.0 + e))
     }
 }
 
@@ -132,7 +125,9 @@ pub fn shadow_forward(
         };
         let half = 0.5 * op.step;
         let (big_a, big_b) = (f - cc * half, f + cc * half);
-        let log_r = log_sigmoid(s * big_b) - log_sigmoid(s * big_a);
+        let ((log_sig_b, sig_b), (log_sig_a, sig_a)) =
+            (log_sigmoid_and_sigmoid(s * big_b), log_sigmoid_and_sigmoid(s * big_a));
+        let log_r = log_sig_b - log_sig_a;
         let r = log_r.exp();
         let raw = 1.0 - r;
         let (alpha, da, db) = if raw <= 0.0 {
@@ -140,7 +135,7 @@ pub fn shadow_forward(
         } else if raw >= 1.0 {
             (1.0, 0.0, 0.0)
         } else {
-            (raw, s * r * (1.0 - sigmoid(s * big_a)), -s * r * (1.0 - sigmoid(s * big_b)))
+            (raw, s * r * (1.0 - sig_a), -s * r * (1.0 - sig_b))
         };
         vis *= 1.0 - alpha;
         samples.push(RaySample {
