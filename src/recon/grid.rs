@@ -128,6 +128,17 @@ pub struct SdfGrid {
     pub values: Vec<f32>,
 }
 
+/// What a ray march finds at a point ([`SdfGrid::march_cell`]).
+#[derive(Clone, Copy, Debug)]
+pub enum MarchCell {
+    /// At least one corner of the cell is stored.
+    Stored(Stencil),
+    /// Nothing to evaluate: outside the sampled box, or every corner absent (a constant
+    /// field, zero gradient). `Some(d)`: the ray stays in interior cells of this absent
+    /// block for `d` metres, so the march can jump them.
+    Skip(Option<f64>),
+}
+
 /// Interpolation stencil of one point: the 8 corner samples and their weights.
 #[derive(Clone, Copy, Debug)]
 pub struct Stencil {
@@ -341,55 +352,14 @@ impl SdfGrid {
         }
     }
 
-    /// Where a ray from `p` along unit direction `l` leaves the absent block whose interior
-    /// cells hold `p`: the distance, in metres, over which every point of the ray lies in an
-    /// interior cell of that block (all eight corners absent), so a march can jump it. `None`
-    /// when `p`'s cell is not an interior cell of an absent block.
+    /// The cell of world point `p` (its lowest corner's sample indices), the fractional
+    /// position in it and `p` in grid units; `None` outside the sampled box.
     #[inline]
-    pub fn absent_exit(&self, p: [f64; 3], l: [f64; 3]) -> Option<f64> {
-        let inv = 1.0 / self.voxel;
-        let mut g = [0f64; 3];
-        let mut b = [0usize; 3];
-        for a in 0..3 {
-            g[a] = (p[a] - self.origin[a]) * inv;
-            if !(g[a] >= 0.0 && g[a] < (self.dims[a] - 1) as f64) {
-                return None;
-            }
-            let c = g[a] as usize;
-            if c % BLOCK == BLOCK - 1 {
-                return None;
-            }
-            b[a] = c / BLOCK;
-        }
-        let nb = self.blocks();
-        if self.block_table[b[0] + nb[0] * (b[1] + nb[1] * b[2])] < ABSENT_INSIDE {
-            return None;
-        }
-        let mut exit = f64::INFINITY;
-        for a in 0..3 {
-            // The block's interior cells span grid coordinates [lo, hi).
-            let lo = (b[a] * BLOCK) as f64;
-            let hi = ((b[a] * BLOCK + BLOCK - 1).min(self.dims[a] - 1)) as f64;
-            let v = l[a] * inv;
-            let t = if v > 0.0 {
-                (hi - g[a]) / v
-            } else if v < 0.0 {
-                (lo - g[a]) / v
-            } else {
-                f64::INFINITY
-            };
-            exit = exit.min(t);
-        }
-        Some(exit.max(0.0))
-    }
-
-    /// The cell of world point `p` (its lowest corner's sample indices) and the fractional
-    /// position in it; `None` outside the sampled box.
-    #[inline]
-    fn cell_of(&self, p: [f64; 3]) -> Option<([usize; 3], [f32; 3])> {
+    fn cell_of(&self, p: [f64; 3]) -> Option<([usize; 3], [f32; 3], [f64; 3])> {
         let inv = 1.0 / self.voxel;
         let mut cell = [0usize; 3];
         let mut frac = [0f32; 3];
+        let mut grid_at = [0f64; 3];
         for a in 0..3 {
             let g = (p[a] - self.origin[a]) * inv;
             if !(g >= 0.0 && g <= (self.dims[a] - 1) as f64) {
@@ -399,27 +369,52 @@ impl SdfGrid {
             let c = (g as usize).min(self.dims[a] - 2);
             cell[a] = c;
             frac[a] = (g - c as f64) as f32;
+            grid_at[a] = g;
         }
-        Some((cell, frac))
+        Some((cell, frac, grid_at))
     }
 
     /// The interpolation stencil at world point `p`; `None` outside the sampled box.
     #[inline]
     pub fn stencil(&self, p: [f64; 3]) -> Option<Stencil> {
-        let (cell, frac) = self.cell_of(p)?;
+        let (cell, frac, _) = self.cell_of(p)?;
         self.stencil_at(cell, frac, false)
     }
 
-    /// [`Self::stencil`] where at least one corner is stored; `None` outside the sampled box
-    /// and where every corner lies in an absent block (a constant field, zero gradient). The
-    /// same as `stencil(p).filter(|s| s.index.iter().any(|&k| k != usize::MAX))`, but a cell
-    /// on a block boundary between absent blocks costs table lookups instead of eight corner
-    /// reads. A shadow ray's march meets such cells often: a fifth of its samples on
-    /// fixtures/chair.
+    /// What a march along unit direction `l` finds at `p`: [`Self::stencil`] where at least
+    /// one corner is stored (`stencil(p).filter(|s| s.index.iter().any(|&k| k != usize::MAX))`),
+    /// else a skip. A cell on a block boundary between absent blocks is told from the block
+    /// table, not eight corner reads; a shadow ray's march meets such cells often (a fifth of
+    /// its samples on fixtures/chair).
     #[inline]
-    pub fn stored_stencil(&self, p: [f64; 3]) -> Option<Stencil> {
-        let (cell, frac) = self.cell_of(p)?;
-        self.stencil_at(cell, frac, true)
+    pub fn march_cell(&self, p: [f64; 3], l: [f64; 3]) -> MarchCell {
+        let Some((cell, frac, grid_at)) = self.cell_of(p) else { return MarchCell::Skip(None) };
+        if let Some(st) = self.stencil_at(cell, frac, true) {
+            return MarchCell::Stored(st);
+        }
+        // No corner stored. An interior cell (all corners in one block) lies in an absent
+        // block; the ray stays in that block's interior cells until it leaves the box of grid
+        // coordinates [lo, hi) on some axis.
+        let interior = cell.iter().all(|&c| c % BLOCK != BLOCK - 1);
+        if !interior || (0..3).any(|a| grid_at[a] >= (self.dims[a] - 1) as f64) {
+            return MarchCell::Skip(None);
+        }
+        let inv = 1.0 / self.voxel;
+        let mut exit = f64::INFINITY;
+        for a in 0..3 {
+            let lo = (cell[a] / BLOCK * BLOCK) as f64;
+            let hi = ((cell[a] / BLOCK * BLOCK + BLOCK - 1).min(self.dims[a] - 1)) as f64;
+            let v = l[a] * inv;
+            let t = if v > 0.0 {
+                (hi - grid_at[a]) / v
+            } else if v < 0.0 {
+                (lo - grid_at[a]) / v
+            } else {
+                f64::INFINITY
+            };
+            exit = exit.min(t);
+        }
+        MarchCell::Skip(Some(exit.max(0.0)))
     }
 
     /// The stencil of `cell`; `None` only with `skip_absent`, when no corner is stored.
@@ -646,10 +641,10 @@ mod tests {
         assert!(g.eval([0.95, 0.95, 0.95]) > 0.0);
     }
 
-    /// The march's fast paths: `stored_stencil` is `stencil` without the all-absent cells, and
-    /// every point before `absent_exit` lies in an interior cell of the same absent block.
+    /// The march's fast paths: `march_cell` stores `stencil` except on all-absent cells, and
+    /// every point before a jump's end lies in an interior cell of the same absent block.
     #[test]
-    fn stored_stencil_and_absent_exit_agree_with_stencil() {
+    fn march_cell_agrees_with_stencil() {
         let g = sphere_grid();
         let mut rng = crate::rng::SplitMix64(7);
         let (mut skipped, mut jumps) = (0usize, 0usize);
@@ -662,20 +657,24 @@ mod tests {
                 let t = k as f64 * 0.007;
                 let p = [o[0] + t * l[0], o[1] + t * l[1], o[2] + t * l[2]];
                 let full = g.stencil(p).filter(|st| st.index.iter().any(|&i| i != usize::MAX));
-                let fast = g.stored_stencil(p);
+                let fast = match g.march_cell(p, l) {
+                    MarchCell::Stored(st) => Some(st),
+                    MarchCell::Skip(_) => None,
+                };
                 assert_eq!(
                     full.map(|st| (st.index, st.value, st.frac)),
                     fast.map(|st| (st.index, st.value, st.frac))
                 );
                 skipped += usize::from(fast.is_none());
-                let Some(dt) = g.absent_exit(p, l) else { continue };
+                let MarchCell::Skip(Some(dt)) = g.march_cell(p, l) else { continue };
                 jumps += 1;
-                assert!(fast.is_none(), "an absent block's cell has a stored corner at {p:?}");
                 for m in 0..20 {
                     let s = dt * (m as f64 / 20.0) * (1.0 - 1e-9);
                     let q = [p[0] + s * l[0], p[1] + s * l[1], p[2] + s * l[2]];
-                    assert!(g.stored_stencil(q).is_none(), "{q:?}, {s} of {dt} along the jump");
-                    assert!(g.absent_exit(q, l).is_some(), "{q:?} left the block before its exit");
+                    assert!(
+                        matches!(g.march_cell(q, l), MarchCell::Skip(Some(_))),
+                        "{q:?}, {s} of {dt} along the jump, left the absent block"
+                    );
                 }
             }
         }

@@ -17,7 +17,7 @@
 //! `dA/df = dB/df = 1`, `dA/dcc = -d/2`, `dB/dcc = d/2`; `dcc/dc = (1-a) 0.5 [c < 1] + a [c < 0]`;
 //! `df_i/dθ_k = w_k(p_i)`, `dc_i/dθ_k = l . grad w_k(p_i)`.
 
-use super::grid::{SdfGrid, Stencil};
+use super::grid::{MarchCell, SdfGrid, Stencil};
 
 /// Settings of the opacity model.
 #[derive(Clone, Copy, Debug)]
@@ -96,16 +96,20 @@ pub fn shadow_forward(
         let p = [x[0] + t * l[0], x[1] + t * l[1], x[2] + t * l[2]];
         // Outside the box, or every corner absent: a constant field there has zero gradient,
         // so cc = 0 and alpha = 0 (A = B).
-        let Some(st) = grid.stored_stencil(p) else {
-            if let Some(dt) = grid.absent_exit(p, l) {
-                // Every sample before the block's exit lies in it (less a margin far above
-                // rounding), so skipping them leaves the same samples as visiting each.
-                let first_unsure = ((t + dt - 1e-3 * grid.voxel - t0) / step - 0.5).ceil();
-                if first_unsure > i as f64 {
-                    i = first_unsure as usize;
+        let st = match grid.march_cell(p, l) {
+            MarchCell::Stored(st) => st,
+            MarchCell::Skip(jump) => {
+                if let Some(dt) = jump {
+                    // Every sample before the block's exit lies in it (less a margin far
+                    // above rounding), so skipping them leaves the same samples as visiting
+                    // each.
+                    let first_unsure = ((t + dt - 1e-3 * grid.voxel - t0) / step - 0.5).ceil();
+                    if first_unsure > i as f64 {
+                        i = first_unsure as usize;
+                    }
                 }
+                continue;
             }
-            continue;
         };
         let f = st.value();
         let far = f - 0.5 * op.step - NEGLIGIBLE / s;
