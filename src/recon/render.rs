@@ -127,6 +127,12 @@ pub fn shadow_forward(
             let slope = (1.0 - a) * if c < 1.0 { 0.5 } else { 0.0 } + a * if c < 0.0 { 1.0 } else { 0.0 };
             (-((1.0 - a) * soft + a * hard), slope)
         };
+        if cc == 0.0 {
+            // A = B: alpha and both its derivatives are exactly 0, and a factor of exactly 1
+            // leaves every product of the forward and backward passes unchanged. With the
+            // exact cosine (anneal 1) this is every sample where the ray leaves the surface.
+            continue;
+        }
         let half = 0.5 * op.step;
         let (big_a, big_b) = (f - cc * half, f + cc * half);
         let ((log_sig_b, sig_b), (log_sig_a, sig_a)) =
