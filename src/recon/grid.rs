@@ -134,8 +134,8 @@ pub enum MarchCell {
     /// At least one corner of the cell is stored.
     Stored(Stencil),
     /// Nothing to evaluate: outside the sampled box, or every corner absent (a constant
-    /// field, zero gradient). `Some(d)`: the ray stays in interior cells of this absent
-    /// block for `d` metres, so the march can jump them.
+    /// field, zero gradient). `Some(d)`: the ray stays in such cells for `d` metres, so the
+    /// march can jump them.
     Skip(Option<f64>),
 }
 
@@ -383,27 +383,49 @@ impl SdfGrid {
 
     /// What a march along unit direction `l` finds at `p`: [`Self::stencil`] where at least
     /// one corner is stored (`stencil(p).filter(|s| s.index.iter().any(|&k| k != usize::MAX))`),
-    /// else a skip. A cell on a block boundary between absent blocks is told from the block
-    /// table, not eight corner reads; a shadow ray's march meets such cells often (a fifth of
-    /// its samples on fixtures/chair).
+    /// else a skip, with how far the ray stays in cells that have no stored corner either.
+    ///
+    /// Block `b`'s cells are those with `cell / BLOCK == b`: the cube `[BLOCK b, BLOCK (b + 1))`
+    /// of grid coordinates. Their corners lie in blocks `b` and `b + 1` on each axis, so when
+    /// those (up to eight) blocks are all absent, the ray can jump to the cube's exit. When
+    /// only block `b` is absent, its interior cells (`cell % BLOCK < BLOCK - 1`) are skipped
+    /// the same way. A shadow ray's march meets such cells for most of its length (60 % of
+    /// its samples on fixtures/chair), and a cell on a block face, one voxel thick, would
+    /// otherwise be stepped through one sample at a time.
     #[inline]
     pub fn march_cell(&self, p: [f64; 3], l: [f64; 3]) -> MarchCell {
         let Some((cell, frac, grid_at)) = self.cell_of(p) else { return MarchCell::Skip(None) };
         if let Some(st) = self.stencil_at(cell, frac, true) {
             return MarchCell::Stored(st);
         }
-        // No corner stored. An interior cell (all corners in one block) lies in an absent
-        // block; the ray stays in that block's interior cells until it leaves the box of grid
-        // coordinates [lo, hi) on some axis.
-        let interior = cell.iter().all(|&c| c % BLOCK != BLOCK - 1);
-        if !interior || (0..3).any(|a| grid_at[a] >= (self.dims[a] - 1) as f64) {
-            return MarchCell::Skip(None);
+        let nb = self.blocks();
+        let b = cell.map(|c| c / BLOCK);
+        let absent =
+            |x: usize, y: usize, z: usize| self.block_table[x + nb[0] * (y + nb[1] * z)] >= ABSENT_INSIDE;
+        let up = [0, 1, 2].map(|a| (b[a] + 1).min(nb[a] - 1));
+        let mut cube_absent = true;
+        for z in b[2]..=up[2] {
+            for y in b[1]..=up[1] {
+                for x in b[0]..=up[0] {
+                    cube_absent &= absent(x, y, z);
+                }
+            }
         }
+        // The box of grid coordinates the ray stays in: the whole cube, or the block's
+        // interior cells (a boundary cell of a partly stored cube is stepped over).
+        let extent = if cube_absent {
+            BLOCK
+        } else if cell.iter().all(|&c| c % BLOCK != BLOCK - 1) {
+            BLOCK - 1
+        } else {
+            return MarchCell::Skip(None);
+        };
         let inv = 1.0 / self.voxel;
         let mut exit = f64::INFINITY;
         for a in 0..3 {
-            let lo = (cell[a] / BLOCK * BLOCK) as f64;
-            let hi = ((cell[a] / BLOCK * BLOCK + BLOCK - 1).min(self.dims[a] - 1)) as f64;
+            let lo = (b[a] * BLOCK) as f64;
+            // The last block's cube ends at the box's far face.
+            let hi = ((b[a] * BLOCK + extent).min(self.dims[a] - 1)) as f64;
             let v = l[a] * inv;
             let t = if v > 0.0 {
                 (hi - grid_at[a]) / v
@@ -642,12 +664,13 @@ mod tests {
     }
 
     /// The march's fast paths: `march_cell` stores `stencil` except on all-absent cells, and
-    /// every point before a jump's end lies in an interior cell of the same absent block.
+    /// every point before a jump's end is one of those too. Some jumps cross a block face
+    /// (the cube of an absent neighbourhood), not only a block's interior cells.
     #[test]
     fn march_cell_agrees_with_stencil() {
         let g = sphere_grid();
         let mut rng = crate::rng::SplitMix64(7);
-        let (mut skipped, mut jumps) = (0usize, 0usize);
+        let (mut skipped, mut jumps, mut on_faces) = (0usize, 0usize, 0usize);
         for _ in 0..400 {
             let o = [0.0; 3].map(|_: f64| rng.next_f64() * 2.2 - 1.1);
             let d = [0.0; 3].map(|_: f64| rng.next_f64() * 2.0 - 1.0);
@@ -673,14 +696,17 @@ mod tests {
                     let q = [p[0] + s * l[0], p[1] + s * l[1], p[2] + s * l[2]];
                     assert!(
                         matches!(g.march_cell(q, l), MarchCell::Skip(Some(_))),
-                        "{q:?}, {s} of {dt} along the jump, left the absent block"
+                        "{q:?}, {s} of {dt} along the jump, left the absent cells"
                     );
+                    let (cell, _, _) = g.cell_of(q).expect("a skipped point inside the box");
+                    on_faces += usize::from(cell.iter().any(|&c| c % BLOCK == BLOCK - 1));
                 }
             }
         }
         assert!(
-            skipped > 1000 && jumps > 1000,
-            "{skipped} skipped, {jumps} jumps: the rays missed the absent blocks"
+            skipped > 1000 && jumps > 1000 && on_faces > 100,
+            "{skipped} skipped, {jumps} jumps, {on_faces} jumped points on block faces: the rays \
+             missed the absent blocks"
         );
     }
 
