@@ -152,7 +152,7 @@ pub struct Stencil {
 
 impl Stencil {
     /// Trilinear weights of the 8 corners (corner c = bits x | y << 1 | z << 2).
-    #[inline]
+    #[inline(always)]
     pub fn weights(&self) -> [f32; 8] {
         let [x, y, z] = self.frac;
         let mut w = [0.0; 8];
@@ -196,14 +196,14 @@ impl Stencil {
     }
 
     /// Interpolated value.
-    #[inline]
+    #[inline(always)]
     pub fn value(&self) -> f32 {
         let w = self.weights();
         (0..8).map(|c| w[c] * self.value[c]).sum()
     }
 
     /// Interpolated gradient, per metre.
-    #[inline]
+    #[inline(always)]
     pub fn gradient(&self, inv_voxel: f32) -> [f32; 3] {
         let g = self.grad_weights(inv_voxel);
         let mut out = [0.0f32; 3];
@@ -354,7 +354,7 @@ impl SdfGrid {
 
     /// The cell of world point `p` (its lowest corner's sample indices), the fractional
     /// position in it and `p` in grid units; `None` outside the sampled box.
-    #[inline]
+    #[inline(always)]
     fn cell_of(&self, p: [f64; 3]) -> Option<([usize; 3], [f32; 3], [f64; 3])> {
         let inv = 1.0 / self.voxel;
         let mut cell = [0usize; 3];
@@ -365,8 +365,9 @@ impl SdfGrid {
             if !(g >= 0.0 && g <= (self.dims[a] - 1) as f64) {
                 return None;
             }
-            // g >= 0, so truncation is floor.
-            let c = (g as usize).min(self.dims[a] - 2);
+            // g >= 0, so truncation is floor; g < 4096 (MAX_SAMPLES_PER_AXIS), so the
+            // conversion through i32 is exact and cheaper than a saturating one to usize.
+            let c = (g as i32 as usize).min(self.dims[a] - 2);
             cell[a] = c;
             frac[a] = (g - c as f64) as f32;
             grid_at[a] = g;
@@ -392,7 +393,7 @@ impl SdfGrid {
     /// the same way. A shadow ray's march meets such cells for most of its length (60 % of
     /// its samples on fixtures/chair), and a cell on a block face, one voxel thick, would
     /// otherwise be stepped through one sample at a time.
-    #[inline]
+    #[inline(always)]
     pub fn march_cell(&self, p: [f64; 3], l: [f64; 3]) -> MarchCell {
         let Some((cell, frac, grid_at)) = self.cell_of(p) else { return MarchCell::Skip(None) };
         if let Some(st) = self.stencil_at(cell, frac, true) {
@@ -440,7 +441,7 @@ impl SdfGrid {
     }
 
     /// The stencil of `cell`; `None` only with `skip_absent`, when no corner is stored.
-    #[inline]
+    #[inline(always)]
     fn stencil_at(&self, cell: [usize; 3], frac: [f32; 3], skip_absent: bool) -> Option<Stencil> {
         let mut index = [usize::MAX; 8];
         let mut value = [0f32; 8];
