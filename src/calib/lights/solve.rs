@@ -148,6 +148,30 @@ fn scaled_cov(inv: &nalgebra::DMatrix<f64>, r: &[f64], n_par: usize) -> (nalgebr
 /// 0.25, whitened residual at most 0.47).
 const INCONSISTENT_CHI2: f64 = 9.0;
 
+/// Largest stretch of the top disc's shadow along a sloped ground ([`slope_stretch`]).
+const MAX_SLOPE_STRETCH: f64 = 4.0;
+
+/// How much a ground of slope `dz_ds` along the shadow line (rising away from the pin when
+/// positive) stretches the top disc's shadow along the line, for a point light at `x` (board
+/// frame). The light ray through the pin's top descends with slope `t = (Lz - h) / D`, `D`
+/// the light foot's distance from the pin. A ray moved by `delta` across the disc meets the
+/// ground `t / (t + dz/ds)` times as far along as it would meet a level ground there: rising
+/// ground shortens the disc's shadow, falling ground lengthens it, without bound as the
+/// ground falls as steeply as the ray (capped at [`MAX_SLOPE_STRETCH`]). 1 on the board plane.
+fn slope_stretch(x: &[f64; 3], pin: &PinSpec, dz_ds: f64) -> f64 {
+    if dz_ds == 0.0 {
+        return 1.0;
+    }
+    let dist = Vector2::new(pin.at[0] - x[0], pin.at[1] - x[1]).norm().max(1e-6);
+    let t = (x[2] - pin.height).max(1e-6) / dist;
+    let den = t + dz_ds;
+    if den * MAX_SLOPE_STRETCH <= t {
+        MAX_SLOPE_STRETCH
+    } else {
+        t / den
+    }
+}
+
 /// Point light from two or more lines and at least one tip: the solution, its chi-square
 /// and degrees of freedom.
 fn solve_point(pins: &[PinSpec], shadows: Vec<PinShadow>) -> Result<(PinLight, f64, usize), CalibError> {
@@ -181,9 +205,10 @@ fn solve_point(pins: &[PinSpec], shadows: Vec<PinShadow>) -> Result<(PinLight, f
         for s in shadows.iter_mut() {
             if s.s_tip_m.is_some() {
                 // The top disc's shadow, on the ground at the end's height, is magnified by
-                // (Lz - z) / (Lz - h).
-                let h = pins[s.pin].height;
-                let m = (x[2] - s.end_z_m) / (x[2] - h).max(1e-3);
+                // (Lz - z) / (Lz - h), and along the line by t / (t + dz/ds) on a slope.
+                let pin = &pins[s.pin];
+                let m =
+                    (x[2] - s.end_z_m) / (x[2] - pin.height).max(1e-3) * slope_stretch(&x, pin, s.end_dz_ds);
                 s.s_tip_m = Some(s.s_end_m - TIP_HALF_CHORD * s.radius_m * m);
             }
         }
@@ -333,6 +358,43 @@ mod tests {
                 }
             })
             .collect()
+    }
+
+    /// The disc's shadow length on a slope, against rays traced to the ground exactly: in the
+    /// vertical plane through the light and the pin (`s` from the pin's foot, away from the
+    /// light), rays from the light through the top at `+-delta` along the line meet the
+    /// ground `z = z_e + m (s - s_e)`; their spread over `2 delta` is the magnification
+    /// `(Lz - z) / (Lz - h)` times the stretch.
+    #[test]
+    fn slope_stretch_matches_traced_rays() {
+        let pin = PinSpec { at: [0.1, 0.05], height: 0.04 };
+        for (light, m) in [
+            (Vector3::new(-0.2, 0.05, 0.25), 0.3),
+            (Vector3::new(-0.2, 0.05, 0.25), -0.3),
+            (Vector3::new(0.1, -0.35, 0.15), 0.15),
+            (Vector3::new(0.4, 0.3, 0.5), -0.6),
+        ] {
+            let d = Vector2::new(pin.at[0] - light.x, pin.at[1] - light.y).norm();
+            let (h, lz) = (pin.height, light.z);
+            // Level-ground tip, then the ground's height there: the slope passes through it.
+            let s_e = h * d / (lz - h);
+            let z_e = 0.004;
+            let hit = |delta: f64| {
+                // Ray z(s) = lz - (lz - h) (s + d) / (d + delta); ground z_e + m (s - s_e).
+                let k = (lz - h) / (d + delta);
+                (lz - k * d - z_e + m * s_e) / (k + m)
+            };
+            let delta = 1e-6;
+            let traced = (hit(delta) - hit(-delta)) / (2.0 * delta);
+            let tip_z = z_e + m * (hit(0.0) - s_e);
+            let predicted = (lz - tip_z) / (lz - h) * slope_stretch(&[light.x, light.y, lz], &pin, m);
+            assert!(
+                (traced - predicted).abs() < 1e-6 * traced.abs(),
+                "light {light:?} slope {m}: traced {traced}, predicted {predicted}"
+            );
+        }
+        // Level ground: no stretch, exactly.
+        assert_eq!(slope_stretch(&[0.0, 0.0, 0.3], &pin, 0.0), 1.0);
     }
 
     fn pins() -> Vec<PinSpec> {
