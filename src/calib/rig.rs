@@ -5,7 +5,7 @@
 //! `calib/`, `[ground] R t` over board detection, given lights over `lightcal/`; an input that
 //! is present but not used is logged with `tracing::info!` and listed in `notes`.
 
-use nalgebra::{Point3, Vector2, Vector3};
+use nalgebra::{Matrix3, Point3, Vector2, Vector3};
 use rayon::prelude::*;
 
 use crate::capture::config::{Frame, LightKind, LightMethod};
@@ -538,6 +538,27 @@ pub fn combine_weak_pin_lights(
         let Some(sum_inv) = (cp + cs).try_inverse() else { continue };
         let m2 = (diff.transpose() * sum_inv * diff)[(0, 0)];
         if !m2.is_finite() || m2 > COMBINE_CHI2 {
+            if tips == 1 && lc.shadows.len() >= 2 {
+                if let Some((x, c)) = foot_from_lines_height_from_shading(&xp, &cp, &f.pos_board, &cs) {
+                    note(
+                        notes,
+                        format!(
+                            "{}: its one pin tip disagrees with the shading fit (Mahalanobis {:.1}): \
+                             foot from the {} pin lines, height from the shading; moved {:.1} mm",
+                            lc.name,
+                            m2.sqrt(),
+                            lc.shadows.len(),
+                            (x - xp).norm() * 1e3
+                        ),
+                    );
+                    lc.board = Some(x);
+                    lc.cov_board = Some(c);
+                    lc.sigma = c.trace().max(0.0).sqrt();
+                    lc.light = Light::Point { position: x.into() }.transformed(cam_from_board);
+                    lc.with_shading = true;
+                    continue;
+                }
+            }
             note(
                 notes,
                 format!(
@@ -574,6 +595,27 @@ pub fn combine_weak_pin_lights(
     }
 }
 
+/// A point light from the pin fit's foot and the shading fit's height: the information the
+/// pin fit holds about board x y (its marginal covariance there) added to all of the shading
+/// fit's. For a pin light whose height rests on one tip: nothing checks that tip (a shadow's
+/// end found short or long, as over a bump that casts its own shadow), while its two or more
+/// lines fix the foot and agree with each other. Measured: `umbra synth chair|knot --seed 2
+/// --ground-bumps 10`, lights 005 and 000, 7.0 % and 20 % of their distance from pins alone.
+fn foot_from_lines_height_from_shading(
+    xp: &Vector3<f64>,
+    cp: &Matrix3<f64>,
+    xs: &Vector3<f64>,
+    cs: &Matrix3<f64>,
+) -> Option<(Vector3<f64>, Matrix3<f64>)> {
+    let ixy = cp.fixed_view::<2, 2>(0, 0).into_owned().try_inverse()?;
+    let mut ip = Matrix3::zeros();
+    ip.fixed_view_mut::<2, 2>(0, 0).copy_from(&ixy);
+    let is = cs.try_inverse()?;
+    let c = (ip + is).try_inverse()?;
+    let x = c * (ip * xp + is * xs);
+    (x.iter().all(|v| v.is_finite()) && x.z > 0.0).then_some((x, c))
+}
+
 /// Pixel of a board point through the calibrated camera.
 pub fn project_board(cal: &RigCalibration, x_board: &Vector3<f64>) -> Option<Vector2<f64>> {
     cal.camera.project(&(cal.rig.cam_from_world * Point3::from(*x_board)))
@@ -584,7 +626,6 @@ mod tests {
     use super::*;
     use crate::calib::shading::ShadingFit;
     use crate::capture::config::{BoardSpec, PinSpec};
-    use nalgebra::Matrix3;
 
     fn pin_light(name: &str, board: Vector3<f64>, sigma_m: f64, shadows: usize) -> LightCalibration {
         let shadow = PinShadow {
@@ -659,6 +700,27 @@ mod tests {
         assert!(!lights[2].with_shading);
         assert_eq!(lights[2].board, Some(truth));
         assert!(notes.iter().any(|n| n.starts_with("disagree: weak pin fit not combined")), "{notes:?}");
+        // One tip of three, its height 10 cm off the shading's: the foot stays the pins', the
+        // height becomes the shading's.
+        let mut one_tip = pin_light("one tip", truth + Vector3::new(0.0, 0.0, 0.1), 0.005 * dist, 3);
+        one_tip.shadows[1].s_tip_m = None;
+        one_tip.shadows[2].s_tip_m = None;
+        let mut more = vec![one_tip];
+        combine_weak_pin_lights(
+            CombineShading::Weak,
+            &mut more,
+            &fits[..1],
+            &pins,
+            &pose,
+            &board,
+            &mut notes,
+        );
+        let b = more[0].board.unwrap();
+        assert!(more[0].with_shading);
+        // The pins' x y variance is (0.5 % d)^2 / 3, the shading's (2 mm)^2 / 3 plus its
+        // radial term: x y within a millimetre of the truth, and z the shading's to 0.1 mm.
+        assert!((b.xy() - truth.xy()).norm() < 1e-3 && (b.z - truth.z).abs() < 1e-4, "{b:?}");
+        assert!(notes.iter().any(|n| n.starts_with("one tip: its one pin tip disagrees")), "{notes:?}");
         // `All` combines the strong light too.
         combine_weak_pin_lights(CombineShading::All, &mut lights, &fits, &pins, &pose, &board, &mut notes);
         assert!(lights[0].with_shading);
