@@ -238,6 +238,7 @@ pub fn reconstruct_with(
         let shading_on = cues.shading && level >= cfg.shading_from_level;
         let shading_fit = shading::FitSettings::new(cfg, lin.shading.as_ref());
         let mut shade_px: Vec<u32> = Vec::new();
+        let mut floor_px: Vec<u32> = Vec::new();
         let mut adam = Adam::new(g.values.len());
         let mut first_step = 0;
         if let Some(ck) = &resumed {
@@ -303,6 +304,10 @@ pub fn reconstruct_with(
                 pairs = shadow_pairs(&hit_list, &lights_world, &bound);
                 if let (true, Some(images)) = (shading_on, lin.shading.as_ref()) {
                     shade_px = shading::shading_pixels(&hit_list, images, shading_fit.min_intensity);
+                    if plane.is_some() && cfg.shading_floor_pixels > 0 {
+                        floor_px =
+                            shading::floor_shading_pixels(&hit_list, images, shading_fit.min_intensity);
+                    }
                     regrouped = groups::redecode(&g, lin, images, &hit_list, &lights_world);
                 }
                 if pairs.is_empty() {
@@ -330,7 +335,7 @@ pub fn reconstruct_with(
                 cfg,
                 ground,
             };
-            let ShadowSums { mut grad, loss, agree, wsum, plane_grad } = term.batch(&batch);
+            let ShadowSums { mut grad, loss, agree, wsum, mut plane_grad } = term.batch(&batch);
             let shadow_loss = (loss / wsum.max(1e-12)) as f32;
             let mut shading_loss = 0.0f32;
             if let (false, Some(images)) = (shade_px.is_empty(), lin.shading.as_ref()) {
@@ -351,10 +356,22 @@ pub fn reconstruct_with(
                     fit: shading_fit,
                     weight: cfg.w_shading,
                     surface_gradient: cfg.surface_gradient,
+                    plane: None,
                 };
                 let sums = term.batch(&picks);
                 grad.iter_mut().zip(&sums.grad).for_each(|(a, b)| *a += b);
                 shading_loss = (sums.loss / sums.used.max(1) as f64) as f32;
+                if let (false, Some(pp)) = (floor_px.is_empty(), plane.as_ref()) {
+                    // The floor's own batch, drawn after the object's so that one is the same
+                    // with and without it.
+                    let picks: Vec<u32> = (0..cfg.shading_floor_pixels.min(floor_px.len() * 2))
+                        .map(|_| floor_px[srng.below(floor_px.len())])
+                        .collect();
+                    let term = shading::ShadingTerm { plane: Some((pp, cam)), ..term };
+                    let sums = term.batch(&picks);
+                    grad.iter_mut().zip(&sums.grad).for_each(|(a, b)| *a += b);
+                    plane_grad.iter_mut().zip(sums.plane_grad).for_each(|(a, b)| *a += b);
+                }
             }
             let eik = eikonal(&g, &mut rng, 4096, cfg.w_eikonal, &mut grad);
             let smooth = smoothness(&g, cfg.w_smooth, &mut grad);

@@ -178,6 +178,13 @@ pub struct ReconConfig {
     /// 1024.
     #[serde(default = "default_shading_pixels")]
     pub shading_pixels: usize,
+    /// Pixels of the learned floor plane in each step's shading batch, with the plane's
+    /// normal; their gradient moves the plane's offset (and the grid through `V_j`). 0: the
+    /// floor carries no shading. Only with a learned floor (`[ground] kind = "none"`). 512
+    /// chosen on the DeepShadow-geometry set (`docs/recon.md`, "The floor's shading"): mean
+    /// normal MAE 9.10 -> 8.64 deg, nMZE 0.0292 -> 0.0277 (128, 256 and 1024 measured too).
+    #[serde(default = "default_shading_floor_pixels")]
+    pub shading_floor_pixels: usize,
     /// Cauchy scale of the shading fit's reweighting, on the relative residual (0: none).
     #[serde(default = "default_shading_robust")]
     pub shading_robust: f32,
@@ -200,6 +207,10 @@ fn default_w_shading() -> f32 {
 
 fn default_shading_pixels() -> usize {
     2048
+}
+
+fn default_shading_floor_pixels() -> usize {
+    512
 }
 
 fn default_shading_robust() -> f32 {
@@ -271,6 +282,7 @@ impl Default for ReconConfig {
             cues: Cues::Auto,
             w_shading: default_w_shading(),
             shading_pixels: default_shading_pixels(),
+            shading_floor_pixels: default_shading_floor_pixels(),
             shading_robust: default_shading_robust(),
             shading_normal: NormalKind::default(),
             shading_from_level: default_shading_from_level(),

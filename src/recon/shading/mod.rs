@@ -228,13 +228,38 @@ pub(crate) fn pixel_fit(
     coef: f32,
     grad: &mut [f32],
 ) -> Option<(f32, [f32; 3])> {
-    let (nst, gr) = NormalStencil::at(g, x, fit.normal)?;
-    let gn = (gr[0] * gr[0] + gr[1] * gr[1] + gr[2] * gr[2]).sqrt();
-    // A signed distance has |grad f| near 1; a flat spot has no normal to fit.
-    if gn.is_nan() || gn <= 0.1 {
-        return None;
-    }
-    let n = [gr[0] / gn, gr[1] / gn, gr[2] / gn];
+    fit_point(g, x, None, lights, light_scale, groups, obs, fit, op, bufs, coef, grad)
+}
+
+/// [`pixel_fit`] with the normal either the grid's (`fixed_normal` `None`) or a given unit
+/// vector (the learned floor plane's), which then takes no gradient.
+#[allow(clippy::too_many_arguments)]
+fn fit_point(
+    g: &SdfGrid,
+    x: [f64; 3],
+    fixed_normal: Option<[f32; 3]>,
+    lights: &[Light],
+    light_scale: &[f32],
+    groups: Option<&[Vec<usize>]>,
+    obs: &[(f32, f32)],
+    fit: &FitSettings,
+    op: Option<&Opacity>,
+    bufs: &mut [Vec<RaySample>],
+    coef: f32,
+    grad: &mut [f32],
+) -> Option<(f32, [f32; 3])> {
+    let (nst, n, gn) = match fixed_normal {
+        Some(n) => (None, n, 1.0),
+        None => {
+            let (nst, gr) = NormalStencil::at(g, x, fit.normal)?;
+            let gn = (gr[0] * gr[0] + gr[1] * gr[1] + gr[2] * gr[2]).sqrt();
+            // A signed distance has |grad f| near 1; a flat spot has no normal to fit.
+            if gn.is_nan() || gn <= 0.1 {
+                return None;
+            }
+            (Some(nst), [gr[0] / gn, gr[1] / gn, gr[2] / gn], gn)
+        }
+    };
     let xv = Vector3::from(x);
     // The photos with a usable observation, and the lights they need.
     let usable = |&(i, w): &(f32, f32)| w > 0.0 && !i.is_nan() && i > fit.min_intensity;
@@ -368,7 +393,9 @@ pub(crate) fn pixel_fit(
     // n = g / |g|: dn/dg = (I - n n^T) / |g|.
     let nd = dl_dn[0] * n[0] + dl_dn[1] * n[1] + dl_dn[2] * n[2];
     let dl_dg = [0, 1, 2].map(|a| (dl_dn[a] - nd * n[a]) / gn);
-    nst.scatter(dl_dg, grad);
+    if let Some(nst) = nst {
+        nst.scatter(dl_dg, grad);
+    }
     Some(((loss / norm) as f32, dl_dx))
 }
 
@@ -380,6 +407,8 @@ pub(crate) struct ShadingSums {
     pub loss: f64,
     /// Pixels that carried shading.
     pub used: usize,
+    /// `dL/d(a, b, delta)` of the learned floor plane, from its pixels.
+    pub plane_grad: [f64; 3],
 }
 
 /// What one step's shading term sees.
@@ -402,14 +431,21 @@ pub(crate) struct ShadingTerm<'a> {
     pub weight: f32,
     /// Let the surface point move (implicit differentiation of the camera hit).
     pub surface_gradient: bool,
+    /// The learned floor plane and the camera centre (world frame): a pick that hits the
+    /// plane is fitted with the plane's normal, and its `dL/dx` goes to the plane's offset.
+    pub plane: Option<(&'a super::floor::PlaneParams, Vector3<f64>)>,
 }
 
 impl ShadingTerm<'_> {
     /// Loss and gradient of the pixels `picks` (indices into `hit_list`), summed over
     /// [`CHUNKS`] chunks in a fixed order.
     pub(crate) fn batch(&self, picks: &[u32]) -> ShadingSums {
-        let ShadingTerm { g, images, hit_list, lights_world, rays, op, fit, weight, surface_gradient } =
+        let ShadingTerm { g, images, hit_list, lights_world, rays, op, fit, weight, surface_gradient, plane } =
             *self;
+        let floor_normal = plane.map(|(pp, _)| {
+            let n = pp.plane().n;
+            [n.x as f32, n.y as f32, n.z as f32]
+        });
         let nl = lights_world.len();
         let photos = images.intensity.len();
         let coef = weight / picks.len().max(1) as f32;
@@ -421,13 +457,23 @@ impl ShadingTerm<'_> {
                 let mut bufs: Vec<Vec<RaySample>> = vec![Vec::new(); nl];
                 let mut obs = vec![(0.0f32, 0.0f32); photos];
                 let (mut loss, mut used) = (0.0f64, 0usize);
+                let mut plane_grad = [0.0f64; 3];
                 for &hi in part {
                     let h = hit_list[hi as usize];
                     let p = h.pixel as usize;
+                    // A floor hit takes the plane's normal; without a plane it carries none.
+                    let fixed = if h.on_object {
+                        None
+                    } else if floor_normal.is_some() {
+                        floor_normal
+                    } else {
+                        continue;
+                    };
                     images.observe(p, |v| v, &mut obs);
-                    let Some((l, dl_dx)) = pixel_fit(
+                    let Some((l, dl_dx)) = fit_point(
                         g,
                         h.x,
+                        fixed,
                         lights_world,
                         &images.light_scale,
                         images.groups.as_deref(),
@@ -442,33 +488,50 @@ impl ShadingTerm<'_> {
                     };
                     loss += l as f64;
                     used += 1;
-                    if surface_gradient {
-                        if let Some(d) = rays[p] {
+                    match (h.on_object, plane, rays[p]) {
+                        (true, _, Some(d)) if surface_gradient => {
                             render::scatter_surface_point(g, h.x, [d.x, d.y, d.z], dl_dx, 0.2, &mut grad);
                         }
+                        (false, Some((pp, cam)), Some(d)) => {
+                            let gx = Vector3::new(dl_dx[0] as f64, dl_dx[1] as f64, dl_dx[2] as f64);
+                            let gp = pp.hit_grad(&cam, &d, &gx);
+                            plane_grad.iter_mut().zip(gp).for_each(|(a, b)| *a += b);
+                        }
+                        _ => {}
                     }
                 }
-                ShadingSums { grad, loss, used }
+                ShadingSums { grad, loss, used, plane_grad }
             })
             .collect();
         let mut grad = vec![0.0f32; g.values.len()];
         let (mut loss, mut used) = (0.0f64, 0usize);
+        let mut plane_grad = [0.0f64; 3];
         for part in &parts {
             grad.iter_mut().zip(&part.grad).for_each(|(a, b)| *a += b);
             loss += part.loss;
             used += part.used;
+            plane_grad.iter_mut().zip(part.plane_grad).for_each(|(a, b)| *a += b);
         }
-        ShadingSums { grad, loss, used }
+        ShadingSums { grad, loss, used, plane_grad }
     }
 }
 
 /// The hits whose pixel can carry shading: object hits off the silhouette band, with at
 /// least three photos usable there.
 pub(crate) fn shading_pixels(hit_list: &[Hit], images: &ShadingImages, min_intensity: f32) -> Vec<u32> {
+    usable_pixels(hit_list, images, min_intensity, true)
+}
+
+/// The same for the hits on the learned floor plane.
+pub(crate) fn floor_shading_pixels(hit_list: &[Hit], images: &ShadingImages, min_intensity: f32) -> Vec<u32> {
+    usable_pixels(hit_list, images, min_intensity, false)
+}
+
+fn usable_pixels(hit_list: &[Hit], images: &ShadingImages, min_intensity: f32, on_object: bool) -> Vec<u32> {
     hit_list
         .iter()
         .enumerate()
-        .filter(|(_, h)| h.on_object && h.edge.is_none())
+        .filter(|(_, h)| h.on_object == on_object && h.edge.is_none())
         .filter(|(_, h)| {
             let p = h.pixel as usize;
             let usable = (0..images.intensity.len())

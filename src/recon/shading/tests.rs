@@ -217,3 +217,54 @@ fn exact_grouped_model_has_zero_loss() {
     let loss = run(&plane(), &lights, X, &fit(NormalKind::Trilinear), None, Some(&gs), &obs).loss;
     assert!(loss < 1e-6, "loss {loss}");
 }
+
+/// The floor plane's offset gradient from its shading: a pixel of the learned floor is fitted
+/// with the plane's normal (fixed, so the grid takes nothing through it), and its `dL/dx`
+/// reaches the offset through the camera hit ([`super::super::floor::PlaneParams::hit_grad`]),
+/// against central differences of the loss in the offset.
+#[test]
+fn floor_offset_gradient_from_shading() {
+    use super::super::floor::{Plane, PlaneParams};
+    let (g, lights) = setup();
+    let f = FitSettings { robust: 0.0, ..fit(NormalKind::Central) };
+    let n = Vector3::new(0.1, -0.05, 1.0).normalize();
+    let cam = Vector3::new(0.2, 0.1, 3.0);
+    let dir = (Vector3::new(0.15, -0.2, -0.3) - cam).normalize();
+    let fixed = [n.x as f32, n.y as f32, n.z as f32];
+    let at = |delta: f64| {
+        let pl = Plane { n, d: delta };
+        let t = pl.hit_t(&cam, &dir).expect("the ray meets the plane");
+        let x = cam + dir * t;
+        let mut bufs = vec![Vec::new(); lights.len()];
+        let mut grad = vec![0.0f32; g.values.len()];
+        let (loss, dl_dx) = fit_point(
+            &g,
+            [x.x, x.y, x.z],
+            Some(fixed),
+            &lights,
+            &SCALE,
+            None,
+            &obs(),
+            &f,
+            None,
+            &mut bufs,
+            1.0,
+            &mut grad,
+        )
+        .expect("the floor pixel carries shading");
+        assert!(grad.iter().all(|&v| v == 0.0), "a fixed normal takes no grid gradient");
+        (loss as f64, dl_dx)
+    };
+    let delta = n.dot(&Vector3::new(0.0, 0.0, -0.3));
+    let (_, dl_dx) = at(delta);
+    let gx = Vector3::new(dl_dx[0] as f64, dl_dx[1] as f64, dl_dx[2] as f64);
+    let analytic = PlaneParams::new(Plane { n, d: delta }).hit_grad(&cam, &dir, &gx)[2];
+    let h = 1e-4;
+    let fd = (at(delta + h).0 - at(delta - h).0) / (2.0 * h);
+    assert!(analytic.abs() > 1e-3, "a gradient to check: {analytic}");
+    // f32 losses: 2 % of the value.
+    assert!(
+        (fd - analytic).abs() <= 2e-2 * analytic.abs() + 1e-3,
+        "analytic {analytic} finite difference {fd}"
+    );
+}
