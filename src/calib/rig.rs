@@ -551,11 +551,7 @@ pub fn combine_weak_pin_lights(
                             (x - xp).norm() * 1e3
                         ),
                     );
-                    lc.board = Some(x);
-                    lc.cov_board = Some(c);
-                    lc.sigma = c.trace().max(0.0).sqrt();
-                    lc.light = Light::Point { position: x.into() }.transformed(cam_from_board);
-                    lc.with_shading = true;
+                    set_with_shading(lc, x, c, cam_from_board);
                     continue;
                 }
             }
@@ -587,12 +583,17 @@ pub fn combine_weak_pin_lights(
                 (x - xp).norm() * 1e3
             ),
         );
-        lc.board = Some(x);
-        lc.cov_board = Some(c);
-        lc.sigma = c.trace().max(0.0).sqrt();
-        lc.light = Light::Point { position: x.into() }.transformed(cam_from_board);
-        lc.with_shading = true;
+        set_with_shading(lc, x, c, cam_from_board);
     }
+}
+
+/// Makes `lc` the point light at `x` (board frame) with covariance `c`, from pins and shading.
+fn set_with_shading(lc: &mut LightCalibration, x: Vector3<f64>, c: Matrix3<f64>, cam_from_board: &Pose) {
+    lc.board = Some(x);
+    lc.cov_board = Some(c);
+    lc.sigma = c.trace().max(0.0).sqrt();
+    lc.light = Light::Point { position: x.into() }.transformed(cam_from_board);
+    lc.with_shading = true;
 }
 
 /// A point light from the pin fit's foot and the shading fit's height: the information the

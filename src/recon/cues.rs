@@ -109,6 +109,7 @@ pub(crate) fn check_fit(
                     shading::pixel_fit(
                         g,
                         h.x,
+                        None,
                         lights_world,
                         &images.light_scale,
                         images.groups.as_deref(),

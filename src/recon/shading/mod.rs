@@ -213,28 +213,10 @@ fn photo_lights<'a>(groups: Option<&'a [Vec<usize>]>, k: usize, one: &'a mut [us
 /// together, or by light `k` alone without groups, and predicts the sum of their irradiances.
 /// With `op`, visibility is rendered (and differentiated) along each shadow ray; without, it
 /// is 1. `bufs` holds one sample buffer per light. `None` when the pixel carries no shading
-/// (fewer than three usable photos).
+/// (fewer than three usable photos). The normal is the grid's (`fixed_normal` `None`) or a
+/// given unit vector (the learned floor plane's), which then takes no gradient.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn pixel_fit(
-    g: &SdfGrid,
-    x: [f64; 3],
-    lights: &[Light],
-    light_scale: &[f32],
-    groups: Option<&[Vec<usize>]>,
-    obs: &[(f32, f32)],
-    fit: &FitSettings,
-    op: Option<&Opacity>,
-    bufs: &mut [Vec<RaySample>],
-    coef: f32,
-    grad: &mut [f32],
-) -> Option<(f32, [f32; 3])> {
-    fit_point(g, x, None, lights, light_scale, groups, obs, fit, op, bufs, coef, grad)
-}
-
-/// [`pixel_fit`] with the normal either the grid's (`fixed_normal` `None`) or a given unit
-/// vector (the learned floor plane's), which then takes no gradient.
-#[allow(clippy::too_many_arguments)]
-fn fit_point(
     g: &SdfGrid,
     x: [f64; 3],
     fixed_normal: Option<[f32; 3]>,
@@ -470,7 +452,7 @@ impl ShadingTerm<'_> {
                         continue;
                     };
                     images.observe(p, |v| v, &mut obs);
-                    let Some((l, dl_dx)) = fit_point(
+                    let Some((l, dl_dx)) = pixel_fit(
                         g,
                         h.x,
                         fixed,

@@ -69,7 +69,7 @@ fn run(
 ) -> Fitted {
     let mut bufs = vec![Vec::new(); lights.len()];
     let mut grad = vec![0.0f32; g.values.len()];
-    let (loss, dl_dx) = pixel_fit(g, x, lights, &SCALE, groups, obs, f, op, &mut bufs, 1.0, &mut grad)
+    let (loss, dl_dx) = pixel_fit(g, x, None, lights, &SCALE, groups, obs, f, op, &mut bufs, 1.0, &mut grad)
         .expect("the pixel carries shading");
     Fitted { loss, dl_dx, grad }
 }
@@ -237,7 +237,7 @@ fn floor_offset_gradient_from_shading() {
         let x = cam + dir * t;
         let mut bufs = vec![Vec::new(); lights.len()];
         let mut grad = vec![0.0f32; g.values.len()];
-        let (loss, dl_dx) = fit_point(
+        let (loss, dl_dx) = pixel_fit(
             &g,
             [x.x, x.y, x.z],
             Some(fixed),
