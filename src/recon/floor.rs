@@ -182,6 +182,12 @@ impl PlaneParams {
         [dl_dv.dot(&self.e1), dl_dv.dot(&self.e2), gd / nd]
     }
 
+    /// Adds [`Self::hit_grad`] of `dl_dx` (f32, as the renderers give it) to `acc`.
+    pub fn add_hit_grad(&self, c: &Vector3<f64>, d: &Vector3<f64>, dl_dx: [f32; 3], acc: &mut [f64; 3]) {
+        let g = Vector3::new(dl_dx[0] as f64, dl_dx[1] as f64, dl_dx[2] as f64);
+        acc.iter_mut().zip(self.hit_grad(c, d, &g)).for_each(|(a, b)| *a += b);
+    }
+
     /// One Adam step (the grid's betas) with learning rates `lr_tilt` for `(a, b)` and
     /// `lr_offset` (metres) for delta.
     pub fn adam_step(&mut self, g: [f64; 3], lr_tilt: f64, lr_offset: f64) {

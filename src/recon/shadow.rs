@@ -132,9 +132,7 @@ impl ShadowTerm<'_> {
                         }
                     }
                     if let (false, Some(pp), Some(d)) = (h.on_object, &plane, rays[h.pixel as usize]) {
-                        let gx = Vector3::new(dl_dx[0] as f64, dl_dx[1] as f64, dl_dx[2] as f64);
-                        let gp = pp.hit_grad(cam, &d, &gx);
-                        plane_grad.iter_mut().zip(gp).for_each(|(a, b)| *a += b);
+                        pp.add_hit_grad(cam, &d, dl_dx, &mut plane_grad);
                     }
                     if h.on_object && cfg.surface_gradient {
                         if let Some(d) = rays[h.pixel as usize] {

@@ -444,12 +444,10 @@ impl ShadingTerm<'_> {
                     let h = hit_list[hi as usize];
                     let p = h.pixel as usize;
                     // A floor hit takes the plane's normal; without a plane it carries none.
-                    let fixed = if h.on_object {
-                        None
-                    } else if floor_normal.is_some() {
-                        floor_normal
-                    } else {
-                        continue;
+                    let fixed = match (h.on_object, floor_normal) {
+                        (true, _) => None,
+                        (false, Some(n)) => Some(n),
+                        (false, None) => continue,
                     };
                     images.observe(p, |v| v, &mut obs);
                     let Some((l, dl_dx)) = pixel_fit(
@@ -475,9 +473,7 @@ impl ShadingTerm<'_> {
                             render::scatter_surface_point(g, h.x, [d.x, d.y, d.z], dl_dx, 0.2, &mut grad);
                         }
                         (false, Some((pp, cam)), Some(d)) => {
-                            let gx = Vector3::new(dl_dx[0] as f64, dl_dx[1] as f64, dl_dx[2] as f64);
-                            let gp = pp.hit_grad(&cam, &d, &gx);
-                            plane_grad.iter_mut().zip(gp).for_each(|(a, b)| *a += b);
+                            pp.add_hit_grad(&cam, &d, dl_dx, &mut plane_grad);
                         }
                         _ => {}
                     }
