@@ -243,4 +243,41 @@ fn a_light_without_pin_shadows_is_named() {
     let err = calibrate_rig(&cap, &RigOptions::default()).unwrap_err().to_string();
     assert!(err.contains("1 of 16 pin lights"), "{err}");
     assert!(err.contains("005.png"), "{err}");
+    // The board's shading of a photo without the lamp fits no light well enough to stand in.
+    assert!(err.contains("cannot stand in"), "{err}");
+}
+
+/// A light whose pins fail (a seed-3 render of the rig chair at 256 x 192: light 011 shows one
+/// pin shadow) is taken from the board's shading, with a warning naming its photo, and the
+/// calibration goes on. Measured: 1.47 % of its distance to the board centre (its sigma 10.2
+/// mm, 1.6 %). The bound, 3 %, is the bar for a light.
+#[test]
+fn a_light_whose_pins_fail_is_taken_from_the_shading() {
+    use umbra::synth::{synthesize, SynthOptions};
+    let tmp = tempfile::tempdir().unwrap();
+    let opts = SynthOptions { width: 256, height: 192, seed: 3, ..SynthOptions::default() };
+    synthesize(&opts, tmp.path()).unwrap();
+    let cap = Capture::load(tmp.path()).unwrap();
+    let truth = cap.ground_truth().unwrap().unwrap();
+    let cal = calibrate_rig(&cap, &RigOptions::default()).unwrap();
+    let stand_in: Vec<&str> = cal
+        .lights
+        .iter()
+        .filter(|l| l.method == umbra::capture::config::LightMethod::Shading)
+        .map(|l| l.name.as_str())
+        .collect();
+    assert_eq!(stand_in, ["011"]);
+    assert!(
+        cal.notes.iter().any(|n| n.contains("011.png") && n.contains("shading alone")),
+        "{:?}",
+        cal.notes
+    );
+    let tp = truth.cam_from_board().unwrap();
+    let centre = (tp * Point3::new(0.08, 0.05, 0.0)).coords;
+    let l = &cal.lights[11];
+    let Light::Point { position } = l.light else { panic!("point light expected") };
+    let t = Vector3::from(truth.lights_camera[11]);
+    let pct = 100.0 * (Vector3::from(position) - t).norm() / (t - centre).norm();
+    eprintln!("light 011 from shading: {pct:.2} %, sigma {:.2} mm", l.sigma * 1e3);
+    assert!(pct < 3.0, "light 011 {pct:.2} %");
 }

@@ -320,7 +320,7 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
             let g = ground
                 .as_ref()
                 .ok_or_else(|| CalibError::Underdetermined("pins need the board pose".into()))?;
-            lights = super::rig_pins::pin_lights(
+            let solved = super::rig_pins::pin_lights(
                 cap,
                 &camera,
                 g,
@@ -329,6 +329,10 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                 ground_img.as_ref(),
                 &mut notes,
             )?;
+            // One shading fit serves the stand-ins and the cross-check.
+            let shading = board_shading_fits(cap, &camera, g, opts);
+            lights = failed_pins_from_shading(shading.as_ref(), cap, g, solved, &mut notes)?;
+            pins_with_shading(shading, cap, g, opts, &mut lights, &mut notes);
         }
         LightMethod::Shading => {
             let (Some(g), Some(board)) = (ground.as_ref(), cfg.board.as_ref()) else {
@@ -378,12 +382,14 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                     &lightcal,
                     ground_img.as_ref(),
                     &mut notes,
-                );
+                )
+                .and_then(super::rig_pins::all_pin_lights);
                 match found {
                     Ok(mut pins) => {
                         // The pins as `method = "pins"` has them: weak ones combined with
                         // their shading fit first.
-                        pins_with_shading(cap, &camera, g, opts, &mut pins, &mut notes);
+                        let shading = board_shading_fits(cap, &camera, g, opts);
+                        pins_with_shading(shading, cap, g, opts, &mut pins, &mut notes);
                         super::lights::spheres::combine::combine_with_pins(
                             &mut lights,
                             &pins,
@@ -395,9 +401,6 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
                 }
             }
         }
-    }
-    if let (LightMethod::Pins, Some(g)) = (l.method, ground.as_ref()) {
-        pins_with_shading(cap, &camera, g, opts, &mut lights, &mut notes);
     }
     let rig = Rig {
         camera: camera.clone(),
@@ -414,22 +417,128 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
     Ok(RigCalibration { camera, intrinsics, ground, ground_source, lights, rig, notes, spheres })
 }
 
+/// The pin lights of `solved`, with each light whose pins failed taken from the board's
+/// shading alone, with a warning naming its photo: a point light over a board whose shading
+/// fit the cross-check already makes (median 1.0-1.4 % of the light's distance on the
+/// captures of docs/calib.md, against the pins' 0.3 %), where the failure would otherwise
+/// stop the whole calibration. Its covariance carries the shading's shared scale
+/// ([`SHADING_SCALE_SHARE`]). Without a board, for directional lights, or when the shading
+/// fit fails too, the failures are the error, both reasons given.
+fn failed_pins_from_shading(
+    shading: Option<&ShadingFits>,
+    cap: &Capture,
+    g: &GroundPose,
+    solved: Vec<Result<LightCalibration, String>>,
+    notes: &mut Vec<String>,
+) -> Result<Vec<LightCalibration>, CalibError> {
+    let (Some(shading), Some(board)) = (shading, cap.config.board.as_ref()) else {
+        return super::rig_pins::all_pin_lights(solved);
+    };
+    if solved.iter().all(Result::is_ok) {
+        return super::rig_pins::all_pin_lights(solved);
+    }
+    let fits = match shading {
+        Ok((fits, _)) => fits,
+        Err(e) => {
+            let cannot = |why: String| format!("{why}; the board's shading cannot stand in: {e}");
+            return super::rig_pins::all_pin_lights(solved.into_iter().map(|s| s.map_err(cannot)).collect());
+        }
+    };
+    let centre = board_centre_of(board);
+    let mut lights = Vec::with_capacity(solved.len());
+    for ((s, f), name) in solved.into_iter().zip(fits).zip(&cap.light_names) {
+        let why = match s {
+            Ok(lc) => {
+                lights.push(Ok(lc));
+                continue;
+            }
+            Err(why) => why,
+        };
+        let dist = (f.pos_board - centre).norm();
+        let u = (f.pos_board - centre).try_normalize(1e-12).unwrap_or_else(Vector3::z);
+        let cov = with_shared_scale(f, &u, dist);
+        let sigma = cov.trace().max(0.0).sqrt();
+        let share = sigma / dist.max(1e-9);
+        // A NaN share (a degenerate fit) is refused too.
+        if share.is_nan() || share > STAND_IN_MAX_SHARE {
+            lights.push(Err(format!(
+                "{why}; the board's shading cannot stand in: its fit's sigma is {:.1} % of the light's \
+                 distance (at most {:.0} %)",
+                100.0 * share,
+                100.0 * STAND_IN_MAX_SHARE
+            )));
+            continue;
+        }
+        note(
+            notes,
+            format!(
+                "{why}; this light is taken from the board's shading alone (sigma {:.1} mm, {:.1} % of \
+                 its distance)",
+                sigma * 1e3,
+                100.0 * share
+            ),
+        );
+        lights.push(Ok(LightCalibration {
+            name: name.clone(),
+            light: Light::Point { position: f.pos_board.into() }.transformed(&g.cam_from_board),
+            board: Some(f.pos_board),
+            sigma,
+            method: LightMethod::Shading,
+            residual: f.residual,
+            shadows: Vec::new(),
+            cov_board: Some(cov),
+            with_shading: false,
+        }));
+    }
+    super::rig_pins::all_pin_lights(lights)
+}
+
+/// Largest sigma of a shading fit standing in for a failed pin light, as a share of the
+/// light's distance (the shared-scale term included). Lit `lightcal/` photos fit at 1.1-1.6 %
+/// (fixtures/chair, a seed-3 render of it, rig-chair; fixtures/knot's eight lights 2.6-3.5 %),
+/// a photo with no lamp in it (fixtures/chair's room light only) at 9.5 %.
+const STAND_IN_MAX_SHARE: f64 = 0.05;
+
 /// Point pin lights cross-checked with their shading fit on a board, the weak ones combined
 /// with it ([`combine_weak_pin_lights`]); directional lights and captures without a board
 /// are left alone.
 fn pins_with_shading(
+    shading: Option<ShadingFits>,
     cap: &Capture,
-    camera: &CameraModel,
     g: &GroundPose,
     opts: &RigOptions,
     pins: &mut [LightCalibration],
     notes: &mut Vec<String>,
 ) {
     let l = &cap.config.lights;
-    let (LightKind::Point, Some(board)) = (l.kind, cap.config.board.as_ref()) else { return };
-    if let Some(fits) = shading_cross_check(cap, camera, g, board, &opts.shading, pins, notes) {
+    let (Some(shading), Some(board)) = (shading, cap.config.board.as_ref()) else { return };
+    if let Some(fits) = shading_cross_check(shading, board, pins, notes) {
         combine_weak_pin_lights(opts.combine_shading, pins, &fits, &l.pins, &g.cam_from_board, board, notes);
     }
+}
+
+/// The board's shading fit of every `lightcal/` photo ([`super::shading::fit_capture`]), with
+/// the images it used, or why it failed.
+type ShadingFits = Result<(Vec<super::shading::ShadingFit>, super::shading::ShadingSource), CalibError>;
+
+/// The shading fit of a capture of point lights over a board; `None` for directional lights or
+/// without a board, where the board's shading does not place a light.
+fn board_shading_fits(
+    cap: &Capture,
+    camera: &CameraModel,
+    g: &GroundPose,
+    opts: &RigOptions,
+) -> Option<ShadingFits> {
+    let (LightKind::Point, Some(board)) = (cap.config.lights.kind, cap.config.board.as_ref()) else {
+        return None;
+    };
+    Some(super::shading::fit_capture(cap, camera, &g.cam_from_board, board, &opts.shading))
+}
+
+/// A shading fit's covariance with the shared scale's radial sigma ([`SHADING_SCALE_SHARE`]
+/// of `dist`) along `u`, the unit direction from the board centre.
+fn with_shared_scale(f: &super::shading::ShadingFit, u: &Vector3<f64>, dist: f64) -> nalgebra::Matrix3<f64> {
+    f.cov_board + u * u.transpose() * (SHADING_SCALE_SHARE * dist).powi(2)
 }
 
 /// Centre of the board's inner corners, board frame.
@@ -444,21 +553,18 @@ pub(super) fn board_centre_of(board: &crate::capture::config::BoardSpec) -> Vect
 /// Notes how far the shading fit of each light lies from its pin fit, as a share of the
 /// light's distance to the board centre (the two methods share no input but the board pose).
 fn shading_cross_check(
-    cap: &Capture,
-    camera: &CameraModel,
-    g: &GroundPose,
+    shading: ShadingFits,
     board: &crate::capture::config::BoardSpec,
-    opts: &super::shading::ShadingOptions,
     lights: &[LightCalibration],
     notes: &mut Vec<String>,
 ) -> Option<Vec<super::shading::ShadingFit>> {
-    match super::shading::fit_capture(cap, camera, &g.cam_from_board, board, opts) {
+    match shading {
         Ok((fits, source)) => {
             let centre = board_centre_of(board);
             let mut parts = Vec::new();
             let mut rel = Vec::new();
             for (lc, f) in lights.iter().zip(&fits) {
-                let Some(p) = lc.board else { continue };
+                let (Some(p), LightMethod::Pins) = (lc.board, lc.method) else { continue };
                 let d = (f.pos_board - p).norm();
                 let r = d / (p - centre).norm().max(1e-9);
                 rel.push(r);
@@ -525,6 +631,9 @@ pub fn combine_weak_pin_lights(
     }
     let centre = board_centre_of(board);
     for (lc, f) in lights.iter_mut().zip(fits) {
+        if lc.method != LightMethod::Pins {
+            continue;
+        }
         let (Some(xp), Some(cp), Light::Point { .. }) = (lc.board, lc.cov_board, lc.light) else { continue };
         let dist = (xp - centre).norm();
         let tips = lc.shadows.iter().filter(|s| s.s_tip_m.is_some()).count();
@@ -533,7 +642,7 @@ pub fn combine_weak_pin_lights(
             continue;
         }
         let Some(u) = (f.pos_board - centre).try_normalize(1e-12) else { continue };
-        let cs = f.cov_board + u * u.transpose() * (SHADING_SCALE_SHARE * dist).powi(2);
+        let cs = with_shared_scale(f, &u, dist);
         let diff = f.pos_board - xp;
         let Some(sum_inv) = (cp + cs).try_inverse() else { continue };
         let m2 = (diff.transpose() * sum_inv * diff)[(0, 0)];

@@ -18,7 +18,9 @@ use super::rig::{board_centre_of, cap_err, note, LightCalibration};
 use super::CalibError;
 
 /// The pin light of every `lightcal/` photo (decoded in `lightcal`), board pose `g`, the
-/// shadows on the known ground `surface` when there is one (else on the board plane).
+/// shadows on the known ground `surface` when there is one (else on the board plane). One
+/// entry per light, in order: its calibration, or why its pins could not give one (the
+/// photo named). A configuration that no light can use is the outer error.
 pub(super) fn pin_lights(
     cap: &Capture,
     camera: &CameraModel,
@@ -27,7 +29,7 @@ pub(super) fn pin_lights(
     lightcal: &[Vec<f32>],
     ground_img: Option<&crate::capture::ImageF32>,
     notes: &mut Vec<String>,
-) -> Result<Vec<LightCalibration>, CalibError> {
+) -> Result<Vec<Result<LightCalibration, String>>, CalibError> {
     let cfg = &cap.config;
     let l = &cfg.lights;
     let (w, h) = (camera.width as usize, camera.height as usize);
@@ -87,40 +89,44 @@ pub(super) fn pin_lights(
             Ok((lc, warnings))
         })
         .collect();
-    // Every light is tried; the ones that fail are named together, with their reasons.
-    let mut failed = Vec::new();
     for (s, lc_im) in solved.into_iter().zip(&cap.lightcal) {
-        match s {
-            Ok((lc, warnings)) => {
-                for w in warnings {
-                    note(notes, format!("{}: {w}", lc_im.path.display()));
-                }
-                if lc.shadows.len() < l.pins.len() {
-                    let seen: Vec<usize> = lc.shadows.iter().map(|s| s.pin).collect();
-                    note(
-                        notes,
-                        format!(
-                            "{}: {} of {} pin shadows used (pins {seen:?})",
-                            lc_im.path.display(),
-                            lc.shadows.len(),
-                            l.pins.len()
-                        ),
-                    );
-                }
-                lights.push(lc);
+        lights.push(s.map(|(lc, warnings)| {
+            for w in warnings {
+                note(notes, format!("{}: {w}", lc_im.path.display()));
             }
-            Err(e) => failed.push(e),
-        }
-    }
-    if !failed.is_empty() {
-        return Err(CalibError::Solve(format!(
-            "{} of {} pin lights could not be calibrated: {}",
-            failed.len(),
-            cap.light_count(),
-            failed.join("; ")
-        )));
+            if lc.shadows.len() < l.pins.len() {
+                let seen: Vec<usize> = lc.shadows.iter().map(|s| s.pin).collect();
+                note(
+                    notes,
+                    format!(
+                        "{}: {} of {} pin shadows used (pins {seen:?})",
+                        lc_im.path.display(),
+                        lc.shadows.len(),
+                        l.pins.len()
+                    ),
+                );
+            }
+            lc
+        }));
     }
     Ok(lights)
+}
+
+/// Every light of [`pin_lights`], or the error that names all that failed, with their reasons.
+pub(super) fn all_pin_lights(
+    solved: Vec<Result<LightCalibration, String>>,
+) -> Result<Vec<LightCalibration>, CalibError> {
+    let total = solved.len();
+    let (ok, failed): (Vec<_>, Vec<_>) = solved.into_iter().partition(Result::is_ok);
+    if !failed.is_empty() {
+        let reasons: Vec<String> = failed.into_iter().filter_map(Result::err).collect();
+        return Err(CalibError::Solve(format!(
+            "{} of {total} pin lights could not be calibrated: {}",
+            reasons.len(),
+            reasons.join("; ")
+        )));
+    }
+    Ok(ok.into_iter().filter_map(Result::ok).collect())
 }
 
 /// Sigma of a pin light's distance from the board centre, as a share of that distance, above
