@@ -68,35 +68,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .iter()
         .map(|p| load_linear(p, encoding).map(|i| i.to_grey().data))
         .collect::<Result<_, _>>()?;
-    let mut errs = Vec::new();
     let [cu, cv] = o.centre_px;
-    for y in 0..h {
-        for x in 0..w {
-            let (nx, ny) = ((x as f64 - cu) / o.radius_px, (y as f64 - cv) / o.radius_px);
-            let rho2 = nx * nx + ny * ny;
-            if rho2 > SCORED_SHARE * SCORED_SHARE {
-                continue;
-            }
-            let i = y * w + x;
-            let top = imgs.iter().map(|im| im[i]).fold(0f32, f32::max);
-            let mut ata = Matrix3::zeros();
-            let mut atb = Vector3::zeros();
-            let mut used = 0;
-            for (im, l) in imgs.iter().zip(&dirs) {
-                if im[i] > shadow_share * top {
-                    ata += l * l.transpose();
-                    atb += l * im[i] as f64;
-                    used += 1;
-                }
-            }
-            let Some(g) = (used >= 3).then(|| ata.lu().solve(&atb)).flatten() else { continue };
-            let Some(n) = g.try_normalize(1e-12) else { continue };
-            let truth = Vector3::new(nx, ny, -(1.0 - rho2).sqrt());
-            errs.push(n.angle(&truth).to_degrees());
-        }
-    }
+    let errs = solve_and_score(&imgs, &dirs, (w, h), [cu, cv, o.radius_px], shadow_share);
     // The reverse check: each light fitted to the grey ball's known normals,
     // `I = n . s_j` over its lit pixels; `s_j / |s_j|` against the chrome ball's direction.
+    let mut fitted = Vec::with_capacity(dirs.len());
     for (j, (im, l)) in imgs.iter().zip(&dirs).enumerate() {
         let mut ata = Matrix3::zeros();
         let mut atb = Vector3::zeros();
@@ -120,18 +96,68 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 sj.angle(l).to_degrees(),
                 sj.norm()
             );
+            fitted.push(sj);
         }
     }
+    println!("circle centre [{cu:.2}, {cv:.2}] px radius {:.2} px ({encoding:?})", o.radius_px);
+    print_errors("lights from the chrome ball", errs)?;
+    // The Lambertian model's own floor on these photos: the same solve with every light
+    // fitted to the ball's true normals, so no light error is left in it.
+    if fitted.len() == dirs.len() {
+        let floor = solve_and_score(&imgs, &fitted, (w, h), [cu, cv, o.radius_px], shadow_share);
+        print_errors("lights fitted to the grey ball's own normals", floor)?;
+    }
+    Ok(())
+}
+
+/// Per-pixel least squares `min_g sum_j (I_j - l_j . g)^2` over the lights that light the
+/// pixel, inside [`SCORED_SHARE`] of the circle `[cu, cv, r]`; the angles to the sphere's
+/// normals, degrees. Only the lights' directions matter: `g` absorbs their common strength.
+fn solve_and_score(
+    imgs: &[Vec<f32>],
+    dirs: &[Vector3<f64>],
+    (w, h): (usize, usize),
+    [cu, cv, r]: [f64; 3],
+    shadow_share: f32,
+) -> Vec<f64> {
+    let dirs: Vec<Vector3<f64>> = dirs.iter().map(|d| d.normalize()).collect();
+    let mut errs = Vec::new();
+    for y in 0..h {
+        for x in 0..w {
+            let (nx, ny) = ((x as f64 - cu) / r, (y as f64 - cv) / r);
+            let rho2 = nx * nx + ny * ny;
+            if rho2 > SCORED_SHARE * SCORED_SHARE {
+                continue;
+            }
+            let i = y * w + x;
+            let top = imgs.iter().map(|im| im[i]).fold(0f32, f32::max);
+            let mut ata = Matrix3::zeros();
+            let mut atb = Vector3::zeros();
+            let mut used = 0;
+            for (im, l) in imgs.iter().zip(&dirs) {
+                if im[i] > shadow_share * top {
+                    ata += l * l.transpose();
+                    atb += l * im[i] as f64;
+                    used += 1;
+                }
+            }
+            let Some(g) = (used >= 3).then(|| ata.lu().solve(&atb)).flatten() else { continue };
+            let Some(n) = g.try_normalize(1e-12) else { continue };
+            let truth = Vector3::new(nx, ny, -(1.0 - rho2).sqrt());
+            errs.push(n.angle(&truth).to_degrees());
+        }
+    }
+    errs
+}
+
+fn print_errors(what: &str, mut errs: Vec<f64>) -> Result<(), Box<dyn std::error::Error>> {
     if errs.is_empty() {
-        return Err("no pixel could be solved".into());
+        return Err(format!("{what}: no pixel could be solved").into());
     }
     errs.sort_by(f64::total_cmp);
     let mean = errs.iter().sum::<f64>() / errs.len() as f64;
     println!(
-        "circle centre [{:.2}, {:.2}] px radius {:.2} px; {} pixels: normal MAE {:.2} deg, median {:.2} deg, 95th percentile {:.2} deg ({encoding:?})",
-        cu,
-        cv,
-        o.radius_px,
+        "{what}: {} pixels, normal MAE {:.2} deg, median {:.2} deg, 95th percentile {:.2} deg",
         errs.len(),
         mean,
         errs[errs.len() / 2],
