@@ -320,10 +320,12 @@ fn pin_lights_are_fitted_on_the_known_ground() {
     assert!(back.rig == c.rig, "rig.json read back differs");
 
     let (m_med, m_worst) = (mesh[mesh.len() / 2], mesh[mesh.len() - 1]);
+    eprintln!("mesh {mesh:.2?} board {board:.2?}");
     let (b_med, b_worst) = (board[board.len() / 2], board[board.len() - 1]);
     // Measured (release; a given camera and one calibration view, so not the figures of
-    // docs/recon.md, whose renders calibrate the camera): on the mesh median 0.51 %, worst
-    // 2.42 %; as board median 0.99 %,
+    // docs/recon.md, whose renders calibrate the camera): on the mesh median 0.41 %, worst
+    // 2.46 % (0.51 % and 2.42 % with the ground's own shading left in the ratio); as board
+    // median 0.99 %,
     // worst 17.3 % (three lights whose tips fall on the bumps); on the flat render of the same
     // lights `umbra calibrate` gives 0.60 % / 2.67 %. Bounds: the mesh's median under 0.8 % and
     // worst under 3.5 %, the board's worst at least 3 times the mesh's.
@@ -337,6 +339,40 @@ fn pin_lights_are_fitted_on_the_known_ground() {
     let e = build_rig(&cap, RigFrom::Capture, &RigOptions::default()).map(|_| ()).unwrap_err();
     let msg = message(&e);
     assert!(msg.contains("ground.obj"), "{msg}");
+}
+
+/// Where pin tips fall on bumps turned from the lamp, the ground's own shading reads as
+/// shadow past the tip; divided out by the first light's shading of the known ground
+/// (`calib::lights`, second pass), the tips land where they are.
+#[test]
+fn the_grounds_own_shading_is_not_taken_for_shadow() {
+    use umbra::calib::{build_rig, RigFrom, RigOptions};
+    use umbra::capture::Capture;
+    use umbra::synth::{scenes::SceneKind, synthesize, SynthOptions};
+
+    let tmp = tempfile::tempdir().unwrap();
+    let cap_dir = tmp.path().join("mesh");
+    let opts = SynthOptions {
+        scene: SceneKind::Chair,
+        width: 256,
+        height: 192,
+        lights: 16,
+        seed: 5,
+        calib_views: 1,
+        given_camera: true,
+        ground_bumps_mm: 10.0,
+        ..SynthOptions::default()
+    };
+    synthesize(&opts, &cap_dir).unwrap();
+    let cap = Capture::load(&cap_dir).unwrap();
+    let c = build_rig(&cap, RigFrom::Capture, &RigOptions::default()).unwrap();
+    let e = light_errors_pct(&c.rig, &cap.ground_truth().unwrap().unwrap());
+    let mean = e.iter().sum::<f64>() / e.len() as f64;
+    eprintln!("seed 5 bumpy: mean {mean:.3} %, lights {e:.2?}");
+    // Measured (release): mean 0.93 %, worst 2.53 %; with the first pass alone (the shading
+    // left in) mean 1.47 %, worst 6.21 % (one light whose tip falls on a bump turned from it).
+    // Bounds between the two, nearer the first: mean under 1.2 %, worst under 3.5 %.
+    assert!(mean < 1.2 && e[e.len() - 1] < 3.5, "{e:?}");
 }
 
 /// `rig.json` names the ground file; reading it rebuilds the surface, and a missing file is

@@ -12,6 +12,13 @@
 //! pins' solution predicts; a line more than 8 sigma off the others' solution is dropped.
 //! Two lines and one tip fix a point light (the lines meet at its foot, the tip gives the
 //! height); fewer is an error naming the pins found.
+//!
+//! **Known non-planar ground.** The ratio to the reference carries the ground's own shading
+//! under the lamp, and on a bump the lit level beside a line (on another slope) is not the
+//! level under it: a slope turned from the lamp reads as a shallow shadow past the tip. So the
+//! whole search runs twice, the second time with the first light's shading of the ground
+//! divided out (`sampler::Shade`); a third pass changes the lights by under 0.01 % of their
+//! distance on average (docs/recon.md, "Non-planar ground").
 
 mod sampler;
 mod shadow;
@@ -29,6 +36,7 @@ use crate::ground::GroundSurface;
 
 use super::corners::Plane;
 use super::CalibError;
+use sampler::Shade;
 use shadow::find_pin_shadow;
 use solve::{predicted_phi, worst_angle};
 
@@ -50,7 +58,28 @@ pub(crate) fn calibrate_pin_light(
     pins: &[PinSpec],
     ground: Option<&GroundSurface>,
 ) -> Result<PinLight, CalibError> {
-    let find = |k: usize, hint: Option<f64>| find_pin_shadow(cam, cam_from_board, q, pins, k, hint, ground);
+    let first = pin_light_pass(kind, cam, cam_from_board, q, pins, ground, None)?;
+    if ground.is_none() {
+        return Ok(first);
+    }
+    // On a known non-planar ground, look again with the first light's shading of that ground
+    // divided out (`sampler::Shade`).
+    let shade = Shade { kind, board: first.board };
+    Ok(pin_light_pass(kind, cam, cam_from_board, q, pins, ground, Some(shade)).unwrap_or(first))
+}
+
+/// One pass of [`calibrate_pin_light`], the ratio read through `shade` when given.
+fn pin_light_pass(
+    kind: LightKind,
+    cam: &CameraModel,
+    cam_from_board: &Pose,
+    q: &Plane,
+    pins: &[PinSpec],
+    ground: Option<&GroundSurface>,
+    shade: Option<Shade>,
+) -> Result<PinLight, CalibError> {
+    let find =
+        |k: usize, hint: Option<f64>| find_pin_shadow(cam, cam_from_board, q, pins, k, hint, ground, shade);
     let shadows: Vec<PinShadow> = (0..pins.len()).filter_map(|k| find(k, None)).collect();
     let found: Vec<usize> = shadows.iter().map(|s| s.pin).collect();
     let mut pl = solve_light(kind, pins, shadows).map_err(|e| {

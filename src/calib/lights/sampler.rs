@@ -6,7 +6,7 @@ use nalgebra::{Point3, Vector2, Vector3};
 
 use super::shadow::{PIN_MASK_M, PIN_MASK_PX, SIDE_M};
 use crate::calib::corners::Plane;
-use crate::capture::config::PinSpec;
+use crate::capture::config::{LightKind, PinSpec};
 use crate::geom::{CameraModel, Pose};
 use crate::ground::GroundSurface;
 
@@ -24,6 +24,45 @@ pub(super) struct Sampler<'a> {
     ground: Option<(&'a GroundSurface, Pose)>,
     /// The pins' images, which hide the board.
     pins_px: Vec<PinImage>,
+    /// A first estimate of the light, by which the known ground's own shading is divided out.
+    shade: Option<Shade>,
+}
+
+/// A light estimate (board frame) whose shading of a known non-planar ground is divided out
+/// of the ratio image: on a bump the photo's ratio to the reference carries the slope's
+/// cosine toward the lamp, which the lit level beside the line (9 mm away, on another slope)
+/// does not share, so a slope turned from the lamp reads as shadow.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Shade {
+    pub(crate) kind: LightKind,
+    /// Position (point) or unit direction toward the light (directional), board frame.
+    pub(crate) board: Vector3<f64>,
+}
+
+/// Cosine toward the light below which a ground point is taken as not seen: it is turned from
+/// the lamp (attached shadow), and its ratio says nothing of the pin's shadow.
+const MIN_SHADE_COS: f64 = 0.1;
+
+impl Shade {
+    /// The irradiance at ground point `x` (normal `n`, board frame) over that at the board
+    /// plane's point `x0` below or above it; `None` where `x` is turned from the light.
+    fn relative(&self, x: &Vector3<f64>, n: &Vector3<f64>, x0: &Vector3<f64>) -> Option<f64> {
+        let (to, to0) = match self.kind {
+            LightKind::Point => (self.board - x, self.board - x0),
+            LightKind::Directional => (self.board, self.board),
+        };
+        let (r, r0) = (to.norm(), to0.norm());
+        let cos = n.dot(&to) / r;
+        let cos0 = to0.z / r0;
+        if !(cos > MIN_SHADE_COS && cos0 > MIN_SHADE_COS) {
+            return None;
+        }
+        let falloff = match self.kind {
+            LightKind::Point => (r0 / r).powi(2),
+            LightKind::Directional => 1.0,
+        };
+        Some(cos / cos0 * falloff)
+    }
 }
 
 /// A pin's image: the segment from its foot to its tip, widened to either side.
@@ -79,6 +118,7 @@ impl Sampler<'_> {
         q: &'a Plane,
         all_pins: &[PinSpec],
         ground: Option<&'a GroundSurface>,
+        shade: Option<Shade>,
     ) -> Sampler<'a> {
         let r = pose.rotation.to_rotation_matrix();
         let pins_px = pin_images(cam, pose, all_pins, PIN_MASK_M, PIN_MASK_PX);
@@ -91,6 +131,7 @@ impl Sampler<'_> {
             t: pose.translation.vector,
             ground: ground.map(|g| (g, *pose)),
             pins_px,
+            shade,
         }
     }
     /// The ground point over board point `b`, camera frame; `None` where the known surface
@@ -119,9 +160,16 @@ impl Sampler<'_> {
             return Look::Outside;
         }
         if self.pins_px.iter().any(|im| im.covers(&p)) {
-            Look::Hidden
-        } else {
-            Look::Seen(self.q.sample(p.x, p.y) as f64)
+            return Look::Hidden;
+        }
+        let v = self.q.sample(p.x, p.y) as f64;
+        let (Some(shade), Some((g, pose))) = (self.shade, self.ground) else { return Look::Seen(v) };
+        let Some(n_cam) = g.normal_at(p.x, p.y) else { return Look::Seen(v) };
+        let x = pose.inverse_transform_point(&Point3::from(pc)).coords;
+        let n = pose.inverse_transform_vector(&n_cam);
+        match shade.relative(&x, &n, &Vector3::new(b.x, b.y, 0.0)) {
+            Some(s) => Look::Seen(v / s),
+            None => Look::Hidden,
         }
     }
     pub(super) fn seen(&self, b: Vector2<f64>) -> Option<f64> {

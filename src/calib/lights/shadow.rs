@@ -46,7 +46,7 @@ use crate::calib::corners::Plane;
 use crate::calib::median;
 use crate::ground::GroundSurface;
 
-use super::sampler::{metres_per_px, Look, Sampler};
+use super::sampler::{metres_per_px, Look, Sampler, Shade};
 
 /// Start of the shadow search past the foot, metres (the pin's own base hides it there).
 const SEARCH_START_M: f64 = 0.004;
@@ -173,11 +173,12 @@ pub(crate) fn find_pin_shadow(
     k: usize,
     hint: Option<f64>,
     ground: Option<&GroundSurface>,
+    shade: Option<Shade>,
 ) -> Option<PinShadow> {
     let pin = all_pins.get(k)?;
     let p = Vector2::new(pin.at[0], pin.at[1]);
     let mpp = metres_per_px(cam, cam_from_board, p)?;
-    let sm = Sampler::new(cam, cam_from_board, q, all_pins, ground);
+    let sm = Sampler::new(cam, cam_from_board, q, all_pins, ground, shade);
     let ds = mpp.max(1e-4);
     let n_s = ((SEARCH_LEN_M - SEARCH_START_M) / ds) as usize;
     let dir = |phi: f64| Vector2::new(phi.cos(), phi.sin());
