@@ -58,28 +58,29 @@ pub(crate) fn calibrate_pin_light(
     pins: &[PinSpec],
     ground: Option<&GroundSurface>,
 ) -> Result<PinLight, CalibError> {
-    let first = pin_light_pass(kind, cam, cam_from_board, q, pins, ground, None)?;
+    // The shadow finder of one pass, the ratio read through `shade` when given.
+    let finder = |shade: Option<Shade>| {
+        move |k: usize, hint: Option<f64>| {
+            find_pin_shadow(cam, cam_from_board, q, pins, k, hint, ground, shade)
+        }
+    };
+    let first = pin_light_pass(kind, pins, finder(None))?;
     if ground.is_none() {
         return Ok(first);
     }
     // On a known non-planar ground, look again with the first light's shading of that ground
     // divided out (`sampler::Shade`).
     let shade = Shade { kind, board: first.board };
-    Ok(pin_light_pass(kind, cam, cam_from_board, q, pins, ground, Some(shade)).unwrap_or(first))
+    Ok(pin_light_pass(kind, pins, finder(Some(shade))).unwrap_or(first))
 }
 
-/// One pass of [`calibrate_pin_light`], the ratio read through `shade` when given.
+/// One pass of [`calibrate_pin_light`]: `find(k, hint)` is pin `k`'s shadow, searched in all
+/// directions or around the direction `hint`.
 fn pin_light_pass(
     kind: LightKind,
-    cam: &CameraModel,
-    cam_from_board: &Pose,
-    q: &Plane,
     pins: &[PinSpec],
-    ground: Option<&GroundSurface>,
-    shade: Option<Shade>,
+    find: impl Fn(usize, Option<f64>) -> Option<PinShadow>,
 ) -> Result<PinLight, CalibError> {
-    let find =
-        |k: usize, hint: Option<f64>| find_pin_shadow(cam, cam_from_board, q, pins, k, hint, ground, shade);
     let shadows: Vec<PinShadow> = (0..pins.len()).filter_map(|k| find(k, None)).collect();
     let found: Vec<usize> = shadows.iter().map(|s| s.pin).collect();
     let mut pl = solve_light(kind, pins, shadows).map_err(|e| {
