@@ -120,6 +120,7 @@ fn main() {
         &Field::new(&grid, Clip::None),
         &rig,
         umbra::export::maps::NORMAL_STEP_SHADOWS * grid.voxel,
+        0.0,
     );
     let hits = maps.depth_m.iter().filter(|&&d| d > 0.0).count();
     println!("maps 1280x960 of the 256^3 sphere: {hits} surface pixels, {:.3} s", t.elapsed().as_secs_f64());

@@ -34,7 +34,7 @@ fn compare(camera: CameraModel, step_voxels: f64) -> (usize, usize, f64, f64) {
         ((Vector3::from(p) - c).norm() - r) as f32
     });
     let rig = camera_frame_rig(camera.clone());
-    let maps = render_maps(&Field::new(&grid, Clip::None), &rig, step_voxels * grid.voxel);
+    let maps = render_maps(&Field::new(&grid, Clip::None), &rig, step_voxels * grid.voxel, 0.0);
     assert_eq!(maps.depth_m.len(), (camera.width * camera.height) as usize);
     let (mut hits, mut mismatch, mut worst_d, mut worst_a) = (0, 0, 0.0f64, 0.0f64);
     for v in 0..camera.height {
@@ -125,8 +125,12 @@ fn files_and_previews() {
         let dent = ((q - Vector3::new(0.05, -0.04, -0.06)).norm() - 0.04) as f32;
         ((q.norm() - 0.08) as f32).max(-dent)
     });
-    let maps =
-        render_maps(&Field::new(&grid, Clip::None), &camera_frame_rig(cam), NORMAL_STEP_SHADOWS * grid.voxel);
+    let maps = render_maps(
+        &Field::new(&grid, Clip::None),
+        &camera_frame_rig(cam),
+        NORMAL_STEP_SHADOWS * grid.voxel,
+        0.0,
+    );
     let dir = tempfile::tempdir().unwrap();
     let files = write_maps(&maps, dir.path()).unwrap();
     assert_eq!(files.len(), 4);
@@ -155,4 +159,78 @@ fn files_and_previews() {
             std::fs::copy(&f, Path::new(&keep).join(f.file_name().unwrap())).unwrap();
         }
     }
+}
+
+/// Box SDF (exact outside, the largest face distance inside).
+fn box_sdf(p: [f64; 3], lo: [f64; 3], hi: [f64; 3]) -> f64 {
+    let mut out = 0.0f64;
+    let mut inside = f64::NEG_INFINITY;
+    for a in 0..3 {
+        let d = (lo[a] - p[a]).max(p[a] - hi[a]);
+        out += d.max(0.0).powi(2);
+        inside = inside.max(d);
+    }
+    if inside > 0.0 {
+        out.sqrt()
+    } else {
+        inside
+    }
+}
+
+#[test]
+fn a_skin_on_the_board_is_ground_and_a_low_box_is_not() {
+    use umbra::export::maps::{film_height_m, FILM_HEIGHT_VOXELS};
+    // Board frame, z up; a camera 0.5 m off, looking down at the origin at about 50 degrees.
+    let eye = Point3::new(0.0, -0.32, 0.38);
+    let world_from_cam = Pose::face_towards(&eye, &Point3::origin(), &Vector3::new(0.0, 0.0, -1.0));
+    let rig = Rig {
+        camera: CameraModel::pinhole(160, 120, 260.0, 260.0, 79.5, 59.5),
+        cam_from_world: world_from_cam.inverse(),
+        has_board: true,
+        ground: Ground::None,
+        lights: vec![],
+        bound: None,
+    };
+    let voxel = 0.2 / 63.0;
+    // A skin half the rule's height on the board, and a box three times that beside it.
+    let skin = ([-0.08, -0.06, -0.01], [-0.02, 0.02, 0.5 * FILM_HEIGHT_VOXELS * voxel]);
+    let low_box = ([0.02, -0.06, -0.01], [0.08, 0.02, 3.0 * FILM_HEIGHT_VOXELS * voxel]);
+    let grid =
+        SdfGrid::from_fn([-0.1, -0.1, -0.02], voxel, [64, 64, 32], (4.0 * voxel) as f32, "board", |p| {
+            box_sdf(p, skin.0, skin.1).min(box_sdf(p, low_box.0, low_box.1)) as f32
+        });
+    let field = Field::new(&grid, Clip::BoardZ);
+    let step = NORMAL_STEP_SHADOWS * voxel;
+    let all = render_maps(&field, &rig, step, 0.0);
+    let kept = render_maps(&field, &rig, step, film_height_m(voxel));
+    // Where each pixel's hit lies (board frame), from its depth.
+    let hit_at = |maps: &umbra::export::maps::Maps, i: usize| {
+        let (u, v) = ((i % 160) as f64, (i / 160) as f64);
+        let d = rig.camera.pixel_ray(u, v).unwrap();
+        let z = maps.depth_m[i] as f64;
+        (z > 0.0).then(|| world_from_cam * Point3::from(d * (z / d.z)))
+    };
+    let (mut skin_all, mut skin_kept, mut box_all, mut box_same) = (0, 0, 0, 0);
+    for i in 0..all.depth_m.len() {
+        if let Some(p) = hit_at(&all, i) {
+            let n = all.normal_cam[i];
+            let up = (world_from_cam.rotation * Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64)).z;
+            if p.x < 0.0 {
+                // The skin's top; its low walls face sideways and are kept.
+                if up > 0.5 {
+                    skin_all += 1;
+                    skin_kept += usize::from(kept.depth_m[i] > 0.0);
+                }
+            } else {
+                box_all += 1;
+                box_same +=
+                    usize::from(kept.depth_m[i] == all.depth_m[i] && kept.normal_cam[i] == all.normal_cam[i]);
+            }
+        }
+    }
+    println!("skin top {skin_all} px, kept {skin_kept}; box {box_all} px, unchanged {box_same}");
+    assert!(skin_all > 300, "the skin's top should cover pixels without the rule ({skin_all})");
+    assert_eq!(skin_kept, 0, "no pixel of the skin should keep a depth");
+    assert!(box_all > 300, "the box should cover pixels ({box_all})");
+    assert_eq!(box_same, box_all, "the box's pixels should not change");
 }

@@ -208,7 +208,8 @@ pub fn run(a: Args) -> Result<()> {
     }
     let field = umbra::export::marching::Field::new(&out.grid, umbra::export::clip_for(&rig));
     let step_m = umbra::export::maps::normal_step_voxels(out.cues.shading) * out.grid.voxel;
-    let mut maps = umbra::export::maps::render_maps(&field, &rig, step_m);
+    let film_m = umbra::export::maps::film_height_m(out.grid.voxel);
+    let mut maps = umbra::export::maps::render_maps(&field, &rig, step_m, film_m);
     maps.confidence = Some(out.confidence.values.clone());
     umbra::export::maps::write_maps(&maps, &a.out)?;
     super::tell!("recon: {}", out.cues.reason);

@@ -19,6 +19,12 @@
 //!
 //! Pixels whose ray meets no object surface get depth 0 and normal (0, 0, 0). The ground is
 //! not rendered: with the board clip the field is positive below z = 0.
+//!
+//! **Films on the ground.** With a ground clip, a hit less than [`FILM_HEIGHT_VOXELS`] above
+//! the ground whose normal is within 60 degrees of the ground's ([`FILM_MIN_COS`]) is taken
+//! for ground, and the ray goes on through it. Such a skin is lit and shadowed as the ground
+//! under it would be, so no photo tells the two apart; the shadows leave them where the masks
+//! are wrong near the object's base. The mesh keeps them.
 
 use std::path::{Path, PathBuf};
 
@@ -50,6 +56,23 @@ pub const NORMAL_STEP_SHADOWS: f64 = 1.0;
 /// MAE 8.73 / 9.15 deg at 1 voxel, 8.19 / 9.17 at 0.5, 8.06 / 9.10 at 0.6, 8.11 / 9.06 at 0.75.
 pub const NORMAL_STEP_SHADING: f64 = 0.6;
 
+/// Hits at most this many voxels (of the fitted grid) above the ground clip, facing up, are
+/// taken for ground ([`FILM_MIN_COS`]). Chosen on the ground-plane set with rig-chair through
+/// `umbra run` (nine captures, export only; docs/export.md, "Films on the ground"): false area
+/// 3.83 % of the object's pixels with no rule, 2.62 / 1.95 / 1.87 % at 1 / 2 / 2 voxels with
+/// a cosine of 0.8 / 0.6 / 0.5, missed pixels 1.78 -> 1.80 %; 3 voxels at 0.5 gives 1.77 %
+/// and 1.82 %, but reaches about 5 mm up at the default grid.
+pub const FILM_HEIGHT_VOXELS: f64 = 2.0;
+/// Smallest cosine between a film's normal and the ground's (60 degrees): 0.4 and 0.3 remove
+/// little more (false area 1.83 / 1.80 %) and take more of the objects' lower sides.
+pub const FILM_MIN_COS: f64 = 0.5;
+
+/// Height below which an up-facing hit is taken for ground, for a field fitted on a grid of
+/// voxel `fitted_voxel_m` (before any resampling).
+pub fn film_height_m(fitted_voxel_m: f64) -> f64 {
+    FILM_HEIGHT_VOXELS * fitted_voxel_m
+}
+
 /// The normal's difference step for a field whose normals the shading term did (`true`) or
 /// did not fit.
 pub fn normal_step_voxels(shading: bool) -> f64 {
@@ -79,7 +102,9 @@ pub struct Maps {
 /// Renders depth and normal maps of the rig's camera view of `field`, the normals by central
 /// differences `normal_step_m` either side: a multiple of the voxel of the grid that was
 /// fitted ([`normal_step_voxels`]), which is not that of `field` when it was resampled.
-pub fn render_maps(field: &Field, rig: &Rig, normal_step_m: f64) -> Maps {
+/// Up-facing hits within `film_height_m` of the ground clip are passed through
+/// ([`film_height_m`]; 0 renders every hit).
+pub fn render_maps(field: &Field, rig: &Rig, normal_step_m: f64, film_height_m: f64) -> Maps {
     let cam = &rig.camera;
     let (w, h) = (cam.width, cam.height);
     let origin_w = rig.camera_center_world().coords;
@@ -91,7 +116,12 @@ pub fn render_maps(field: &Field, rig: &Rig, normal_step_m: f64) -> Maps {
             let (u, v) = ((i % w as usize) as f64, (i / w as usize) as f64);
             let Some(d_cam) = cam.pixel_ray(u, v) else { return (0.0, [0.0; 3]) };
             let d_w = rig.cam_from_world.inverse_transform_vector(&d_cam);
-            match trace(field, &skip, &origin_w, &d_w, lo, hi) {
+            let ground = |x_w: &Vector3<f64>| {
+                film_height_m > 0.0
+                    && above_ground(field, rig, x_w, &d_cam)
+                        .is_some_and(|(h, up)| is_film(field, x_w, normal_step_m, h, up, film_height_m))
+            };
+            match trace(field, &skip, &origin_w, &d_w, lo, hi, ground) {
                 Some(x_w) => {
                     let x_cam = rig.cam_from_world * Point3::from(x_w);
                     let g_w = smooth_gradient(field, &x_w, normal_step_m);
@@ -118,6 +148,41 @@ pub fn render_maps(field: &Field, rig: &Rig, normal_step_m: f64) -> Maps {
         normal_cam: pixels.iter().map(|p| p.1).collect(),
         confidence: None,
     }
+}
+
+/// Height of `x_w` above the ground (metres) and the ground's unit normal there, world frame:
+/// the clip plane's, or on a known surface that of the surface point on the same camera ray
+/// (`d_cam`); `None` without a ground.
+fn above_ground(
+    field: &Field,
+    rig: &Rig,
+    x_w: &Vector3<f64>,
+    d_cam: &Vector3<f64>,
+) -> Option<(f64, Vector3<f64>)> {
+    if let Some((h, n)) = field.height([x_w.x, x_w.y, x_w.z]) {
+        return Some((h, Vector3::from(n)));
+    }
+    let (g_cam, n_cam) = rig.ground.surface()?.along_ray(d_cam)?;
+    let x_cam = rig.cam_from_world * Point3::from(*x_w);
+    Some(((x_cam.coords - g_cam).dot(&n_cam), rig.cam_from_world.inverse_transform_vector(&n_cam)))
+}
+
+/// Whether a hit `x_w` at height `h` over ground of normal `up` is a skin on the ground: at
+/// most `max_height_m` above it, its normal within [`FILM_MIN_COS`] of the ground's.
+fn is_film(
+    field: &Field,
+    x_w: &Vector3<f64>,
+    normal_step_m: f64,
+    h: f64,
+    up: Vector3<f64>,
+    max_height_m: f64,
+) -> bool {
+    if h > max_height_m {
+        return false;
+    }
+    let g = smooth_gradient(field, x_w, normal_step_m);
+    let len = g.norm();
+    len > 0.0 && g.dot(&up) / len >= FILM_MIN_COS
 }
 
 /// The field's gradient by central differences `step_m` either side. The trilinear
@@ -203,7 +268,8 @@ impl EmptySpace {
     }
 }
 
-/// First point where the ray enters `g < 0` inside the box.
+/// First point where the ray enters `g < 0` inside the box, passing through the parts where
+/// `pass(point)` holds.
 fn trace(
     field: &Field,
     skip: &EmptySpace,
@@ -211,6 +277,7 @@ fn trace(
     d: &Vector3<f64>,
     lo: [f64; 3],
     hi: [f64; 3],
+    pass: impl Fn(&Vector3<f64>) -> bool,
 ) -> Option<Vector3<f64>> {
     let (t0, t1) = ray_box(o, d, lo, hi)?;
     let at = |t: f64| {
@@ -232,19 +299,32 @@ fn trace(
         }
         let g = at(t);
         if g < 0.0 {
-            if t == t0 {
-                return Some(o + d * t0);
-            }
-            let (mut a, mut b) = (t_pos, t);
-            for _ in 0..BISECTIONS {
-                let m = 0.5 * (a + b);
-                if at(m) < 0.0 {
-                    b = m;
-                } else {
-                    a = m;
+            let hit = if t == t0 {
+                o + d * t0
+            } else {
+                let (mut a, mut b) = (t_pos, t);
+                for _ in 0..BISECTIONS {
+                    let m = 0.5 * (a + b);
+                    if at(m) < 0.0 {
+                        b = m;
+                    } else {
+                        a = m;
+                    }
                 }
+                o + d * (0.5 * (a + b))
+            };
+            if !pass(&hit) {
+                return Some(hit);
             }
-            return Some(o + d * (0.5 * (a + b)));
+            // Through the skin, then on as before.
+            while t < t1 && at(t) < 0.0 {
+                t = (t + min_step).min(t1);
+            }
+            if at(t) < 0.0 {
+                break;
+            }
+            t_pos = t;
+            continue;
         }
         if t == t1 {
             break;

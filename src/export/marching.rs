@@ -68,7 +68,7 @@ impl<'a> Field<'a> {
 
     /// Height above the clip plane (metres); `None` without clip.
     #[inline]
-    fn height(&self, p: [f64; 3]) -> Option<(f64, [f64; 3])> {
+    pub(crate) fn height(&self, p: [f64; 3]) -> Option<(f64, [f64; 3])> {
         match self.clip {
             Clip::None => None,
             Clip::BoardZ => Some((p[2], [0.0, 0.0, 1.0])),

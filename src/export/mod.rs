@@ -234,6 +234,7 @@ pub fn write_all(
 ) -> Result<ExportReport, ExportError> {
     let frame = world_frame(grid, rig)?;
     let normal_step_m = opts.normal_step_voxels * grid.voxel;
+    let film_m = maps::film_height_m(grid.voxel);
     let resampled;
     let grid = match opts.resolution {
         Some(n) => {
@@ -264,7 +265,7 @@ pub fn write_all(
     }
     let t1 = Instant::now();
     if opts.maps {
-        let mut m = maps::render_maps(&Field::new(grid, clip), rig, normal_step_m);
+        let mut m = maps::render_maps(&Field::new(grid, clip), rig, normal_step_m, film_m);
         // The reconstruction's confidence, when it wrote one at the maps' size.
         let conf_path = out_dir.join(crate::recon::confidence::CONFIDENCE_PNG);
         if conf_path.is_file() {

@@ -185,6 +185,7 @@ pub fn score_snapshot(
     use crate::eval::metrics::{depth_l1, normal_mae, Map, NormalMap};
     use crate::export::marching::{Clip, Field};
     let normal_step_m = export.normal_step_voxels * grid.voxel;
+    let film_m = crate::export::maps::film_height_m(grid.voxel);
     let resampled;
     let grid = match export.resolution {
         Some(n) => {
@@ -194,7 +195,7 @@ pub fn score_snapshot(
         None => grid,
     };
     let clip = if export.clip_ground { crate::export::clip_for(rig) } else { Clip::None };
-    let maps = crate::export::maps::render_maps(&Field::new(grid, clip), rig, normal_step_m);
+    let maps = crate::export::maps::render_maps(&Field::new(grid, clip), rig, normal_step_m, film_m);
     let (w, h) = (maps.width, maps.height);
     let mask = truth.mask.as_deref();
     let depth = truth
