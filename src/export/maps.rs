@@ -116,12 +116,12 @@ pub fn render_maps(field: &Field, rig: &Rig, normal_step_m: f64, film_height_m: 
             let (u, v) = ((i % w as usize) as f64, (i / w as usize) as f64);
             let Some(d_cam) = cam.pixel_ray(u, v) else { return (0.0, [0.0; 3]) };
             let d_w = rig.cam_from_world.inverse_transform_vector(&d_cam);
-            let ground = |x_w: &Vector3<f64>| {
+            let film = |x_w: &Vector3<f64>| {
                 film_height_m > 0.0
                     && above_ground(field, rig, x_w, &d_cam)
                         .is_some_and(|(h, up)| is_film(field, x_w, normal_step_m, h, up, film_height_m))
             };
-            match trace(field, &skip, &origin_w, &d_w, lo, hi, ground) {
+            match trace(field, &skip, &origin_w, &d_w, lo, hi, film) {
                 Some(x_w) => {
                     let x_cam = rig.cam_from_world * Point3::from(x_w);
                     let g_w = smooth_gradient(field, &x_w, normal_step_m);
