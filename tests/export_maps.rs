@@ -234,3 +234,72 @@ fn a_skin_on_the_board_is_ground_and_a_low_box_is_not() {
     assert!(box_all > 300, "the box should cover pixels ({box_all})");
     assert_eq!(box_same, box_all, "the box's pixels should not change");
 }
+
+#[test]
+fn a_skin_on_a_known_sloped_ground_is_ground() {
+    use umbra::capture::config::GroundKind;
+    use umbra::export::maps::{film_height_m, FILM_HEIGHT_VOXELS};
+    use umbra::ground::{GroundSurface, SurfaceSource};
+    use umbra::mesh::Mesh;
+    let eye = Point3::new(0.0, -0.32, 0.38);
+    let world_from_cam = Pose::face_towards(&eye, &Point3::origin(), &Vector3::new(0.0, 0.0, -1.0));
+    let camera = CameraModel::pinhole(160, 120, 260.0, 260.0, 79.5, 59.5);
+    // A ground rising along x at 0.2 (11 degrees): z = 0.2 x, as a board-frame mesh.
+    let z_at = |x: f64| 0.2 * x;
+    let corners = [[-0.3, -0.3], [0.3, -0.3], [0.3, 0.3], [-0.3, 0.3]];
+    let mesh = Mesh {
+        positions: corners.iter().map(|c| [c[0], c[1], z_at(c[0])]).collect(),
+        normals: vec![],
+        triangles: vec![[0, 1, 2], [0, 2, 3]],
+    };
+    let source = SurfaceSource { kind: GroundKind::Mesh, file: "ground.obj".into(), capture: ".".into() };
+    let surface = GroundSurface::from_mesh(&mesh, &camera, &world_from_cam.inverse(), source).unwrap();
+    let rig = Rig {
+        camera,
+        cam_from_world: world_from_cam.inverse(),
+        has_board: true,
+        ground: Ground::Surface(std::sync::Arc::new(surface)),
+        lights: vec![],
+        bound: None,
+    };
+    let voxel = 0.2 / 63.0;
+    // Along the ground's normal: a skin at half the rule's height on it (x < 0), a slab at
+    // three times it (x > 0); nothing under the ground.
+    let n = Vector3::new(-0.2, 0.0, 1.0).normalize();
+    let above = |p: [f64; 3]| (p[2] - z_at(p[0])) * n.z;
+    let grid =
+        SdfGrid::from_fn([-0.1, -0.1, -0.04], voxel, [64, 64, 40], (4.0 * voxel) as f32, "board", |p| {
+            let h = above(p);
+            let top = if p[0] < 0.0 { 0.5 } else { 3.0 } * FILM_HEIGHT_VOXELS * voxel;
+            let sides = (p[0].abs() - 0.08).max(-0.06 - p[1]).max(p[1] - 0.02);
+            (h - top).max(-h - voxel).max(sides) as f32
+        });
+    // A known surface has no clip: its hull ends at the surface.
+    let field = Field::new(&grid, Clip::None);
+    let step = NORMAL_STEP_SHADOWS * voxel;
+    let all = render_maps(&field, &rig, step, 0.0);
+    let kept = render_maps(&field, &rig, step, film_height_m(voxel));
+    let (mut skin, mut skin_kept, mut slab, mut slab_same) = (0, 0, 0, 0);
+    for i in 0..all.depth_m.len() {
+        let z = all.depth_m[i] as f64;
+        if z <= 0.0 {
+            continue;
+        }
+        let d = rig.camera.pixel_ray((i % 160) as f64, (i / 160) as f64).unwrap();
+        let p = world_from_cam * Point3::from(d * (z / d.z));
+        let nm = all.normal_cam[i];
+        let up = (world_from_cam.rotation * Vector3::new(nm[0] as f64, nm[1] as f64, nm[2] as f64)).dot(&n);
+        if p.x < 0.0 && up > 0.9 {
+            skin += 1;
+            skin_kept += usize::from(kept.depth_m[i] > 0.0);
+        } else if p.x > 0.0 {
+            slab += 1;
+            slab_same += usize::from(kept.depth_m[i] == all.depth_m[i]);
+        }
+    }
+    println!("skin top {skin} px, kept {skin_kept}; slab {slab} px, unchanged {slab_same}");
+    assert!(skin > 300, "the skin's top should cover pixels without the rule ({skin})");
+    assert_eq!(skin_kept, 0, "no pixel of the skin's top should keep a depth");
+    assert!(slab > 300, "the slab should cover pixels ({slab})");
+    assert_eq!(slab_same, slab, "the slab's pixels should not change");
+}
