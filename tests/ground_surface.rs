@@ -259,27 +259,32 @@ fn light_errors_pct(rig: &umbra::rig::Rig, gt: &umbra::capture::GroundTruth) -> 
     e
 }
 
-/// The pin lights of a bumpy render, fitted with the tips' shadows on the known ground, are
-/// as good as on a flat board; read as on the board plane they are not.
-#[test]
-fn pin_lights_are_fitted_on_the_known_ground() {
-    use umbra::calib::{build_rig, RigFrom, RigOptions};
-    use umbra::capture::Capture;
-    use umbra::synth::{scenes::SceneKind, synthesize, SynthOptions};
-
-    let tmp = tempfile::tempdir().unwrap();
-    let mesh_cap = tmp.path().join("mesh");
-    let opts = SynthOptions {
-        scene: SceneKind::Chair,
+/// A 256 x 192 chair with 16 lights on 10 mm bumps (the mesh ground), a given camera and one
+/// calibration view.
+fn bumpy_chair() -> umbra::synth::SynthOptions {
+    umbra::synth::SynthOptions {
+        scene: umbra::synth::scenes::SceneKind::Chair,
         width: 256,
         height: 192,
         lights: 16,
         calib_views: 1,
         given_camera: true,
         ground_bumps_mm: 10.0,
-        ..SynthOptions::default()
-    };
-    synthesize(&opts, &mesh_cap).unwrap();
+        ..umbra::synth::SynthOptions::default()
+    }
+}
+
+/// The pin lights of a bumpy render, fitted with the tips' shadows on the known ground, are
+/// as good as on a flat board; read as on the board plane they are not.
+#[test]
+fn pin_lights_are_fitted_on_the_known_ground() {
+    use umbra::calib::{build_rig, RigFrom, RigOptions};
+    use umbra::capture::Capture;
+    use umbra::synth::synthesize;
+
+    let tmp = tempfile::tempdir().unwrap();
+    let mesh_cap = tmp.path().join("mesh");
+    synthesize(&bumpy_chair(), &mesh_cap).unwrap();
     // The truth names the ground rendered.
     let truth: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(mesh_cap.join("gt/truth.json")).unwrap()).unwrap();
@@ -348,22 +353,11 @@ fn pin_lights_are_fitted_on_the_known_ground() {
 fn the_grounds_own_shading_is_not_taken_for_shadow() {
     use umbra::calib::{build_rig, RigFrom, RigOptions};
     use umbra::capture::Capture;
-    use umbra::synth::{scenes::SceneKind, synthesize, SynthOptions};
+    use umbra::synth::{synthesize, SynthOptions};
 
     let tmp = tempfile::tempdir().unwrap();
     let cap_dir = tmp.path().join("mesh");
-    let opts = SynthOptions {
-        scene: SceneKind::Chair,
-        width: 256,
-        height: 192,
-        lights: 16,
-        seed: 5,
-        calib_views: 1,
-        given_camera: true,
-        ground_bumps_mm: 10.0,
-        ..SynthOptions::default()
-    };
-    synthesize(&opts, &cap_dir).unwrap();
+    synthesize(&SynthOptions { seed: 5, ..bumpy_chair() }, &cap_dir).unwrap();
     let cap = Capture::load(&cap_dir).unwrap();
     let c = build_rig(&cap, RigFrom::Capture, &RigOptions::default()).unwrap();
     let e = light_errors_pct(&c.rig, &cap.ground_truth().unwrap().unwrap());

@@ -438,6 +438,8 @@ fn failed_pins_from_shading(
         return super::rig_pins::all_pin_lights(solved);
     }
     let fits = match shading {
+        // One fit per light; were it not so, a zip below would drop lights.
+        Ok((fits, _)) if fits.len() != solved.len() => return super::rig_pins::all_pin_lights(solved),
         Ok((fits, _)) => fits,
         Err(e) => {
             let cannot = |why: String| format!("{why}; the board's shading cannot stand in: {e}");
