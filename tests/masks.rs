@@ -77,10 +77,31 @@ fn chair_silhouette_misses_nothing() {
     let sil = umbra::capture::silhouette::silhouette(&cap).unwrap().unwrap();
     let truth: Vec<bool> = grey(cap.gt.mask.as_ref().unwrap()).iter().map(|&v| v >= 0.5).collect();
     let s = score_silhouette(&sil, &truth);
-    // Measured: no object pixel missed; 6961 px marked for 3876 object px (the |scene - ground|
-    // outline of recon::input marks 7740 before its own dilation).
-    assert_eq!(s.missed_fraction, 0.0);
+    // Measured: 1 of 3876 object px missed (an outline pixel the photos show as ground), 5758 px
+    // marked (6084 before ground the photos show was given back; the |scene - ground| outline
+    // of recon::input marks 7740 before its own dilation).
+    assert!(s.missed_fraction * s.object_px as f64 <= 3.0, "{s:?}");
     assert!(s.marked_px < 2 * s.object_px, "{s:?}");
+}
+
+/// The knot's loops: ground seen through them is ground in every photo, so the silhouette
+/// leaves it out although the filled outline holds it.
+#[test]
+fn knot_silhouette_leaves_out_the_ground_seen_through_its_loops() {
+    let cap = Capture::load(Path::new("fixtures/knot")).unwrap();
+    let (w, h) = (cap.image_size.0 as usize, cap.image_size.1 as usize);
+    let sil = umbra::capture::silhouette::silhouette(&cap).unwrap().unwrap();
+    let truth: Vec<bool> = grey(cap.gt.mask.as_ref().unwrap()).iter().map(|&v| v >= 0.5).collect();
+    let s = score_silhouette(&sil, &truth);
+    let loops = umbra::raster::fill_holes(&truth, w, h);
+    let open = (0..w * h).filter(|&p| loops[p] && !truth[p] && !sil[p]).count();
+    let ground_in_loops = (0..w * h).filter(|&p| loops[p] && !truth[p]).count();
+    eprintln!("knot silhouette: {s:?}; {open} of {ground_in_loops} ground px in the loops left out");
+    // Measured: 1 of 2073 object px missed, 3174 px marked (3387 before); 68 of the 410 ground
+    // px inside the loops left out (none before).
+    assert!(s.missed_fraction * s.object_px as f64 <= 3.0, "{s:?}");
+    assert!(s.marked_px <= 3300, "{s:?}");
+    assert!(open >= 45, "{open} of {ground_in_loops} ground px in the loops left out");
 }
 
 #[test]

@@ -44,7 +44,10 @@ pub fn silhouette(cap: &Capture) -> Result<Option<Vec<bool>>, CaptureError> {
 /// the ground, or where `scene` is brighter than `ground`. With `[lights] groups` a grouped
 /// photo is compared with the sum of its lights' `lightcal/` photos, and a `q` at the level of
 /// some of the group lit counts as lit ground ([`partly_lit`]). The result is grown by [`CLOSE_PX`]
-/// within `C`, its holes are filled, then it is dilated by `grow_px`.
+/// within `C`, its holes are filled, then it is dilated by `grow_px`. Last, those steps give
+/// back the ground they took in that the photos show as ground: a pixel outside `C` whose `q`
+/// is lit or shadow for every light, never between nor brighter, and lit for at least one
+/// (the ground seen through a loop of the object, the margin of the growth).
 pub fn silhouette_with(cap: &Capture, opts: &SilhouetteOptions) -> Result<Option<Vec<bool>>, CaptureError> {
     silhouette_from(cap, opts, None)
 }
@@ -114,6 +117,8 @@ pub fn silhouette_from(
             })
             .collect();
     }
+    let photos =
+        Photos { lights, cal: &cal, cal_light: &cal_light, dark, groups: cap.groups.as_deref(), w, h };
     let floor = opts.min_signal;
     let evidence: Vec<bool> = (0..npix)
         .into_par_iter()
@@ -125,27 +130,8 @@ pub fn silhouette_from(
             if s[p] > g[p] * (1.0 + SCENE_CHANGE) {
                 return true;
             }
-            let (mut middle, mut lit, mut usable) = (0usize, 0usize, 0usize);
-            for i in 0..lights.len() {
-                let c = mean3(&cal[i], dark, w, h, p);
-                if c < floor {
-                    continue;
-                }
-                usable += 1;
-                let q = mean3(&lights[i], dark, w, h, p) / c;
-                if q > 1.0 + BRIGHTER {
-                    return true;
-                }
-                if q > 1.0 - LIT_BAND {
-                    lit += 1;
-                } else if q > SHADOW_BAND {
-                    match cap.groups.as_ref().and_then(|gs| gs.get(i)) {
-                        Some(g) if partly_lit(q, g, &cal_light, dark, w, h, p) => lit += 1,
-                        _ => middle += 1,
-                    }
-                }
-            }
-            usable > 0 && (lit == 0 || middle > MIDDLE_LIGHTS)
+            let v = photos.votes(p, floor);
+            v.usable > 0 && (v.brighter || v.lit == 0 || v.middle > MIDDLE_LIGHTS)
         })
         .collect();
     // Close the evidence within the candidates, so object pixels that happen to look like the
@@ -161,7 +147,82 @@ pub fn silhouette_from(
     for (o, j) in obj.iter_mut().zip(&joined) {
         *o &= *j;
     }
-    Ok(Some(dilate(&fill_holes(&obj, w, h), w, h, opts.grow_px)))
+    let mut out = dilate(&fill_holes(&obj, w, h), w, h, opts.grow_px);
+    // The generous steps above (closing, filled holes, growth) also take in ground that the
+    // photos show as ground; such a pixel is given back, so the camera ray through it carves.
+    let ground: Vec<bool> = (0..npix)
+        .into_par_iter()
+        .with_min_len(4096)
+        .map(|p| out[p] && !cand[p] && photos.votes(p, floor).seen_ground())
+        .collect();
+    for (o, g) in out.iter_mut().zip(&ground) {
+        *o &= !*g;
+    }
+    Ok(Some(out))
+}
+
+/// The photos the silhouette's per-pixel tests read (linear grey, dark frame not yet
+/// subtracted).
+struct Photos<'a> {
+    lights: &'a [Vec<f32>],
+    /// `lightcal/` photo of each `lights/` photo (with groups, the sum of the group's).
+    cal: &'a [Vec<f32>],
+    /// With groups, each light's own `lightcal/` photo; else empty.
+    cal_light: &'a [Vec<f32>],
+    dark: &'a [f32],
+    groups: Option<&'a [Vec<usize>]>,
+    w: usize,
+    h: usize,
+}
+
+/// How the photos see one pixel, light by light, against the empty view (`q`, see
+/// [`silhouette_with`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct Votes {
+    /// Lights whose `lightcal/` signal is above the floor.
+    usable: usize,
+    /// Lit as the empty ground (or, grouped, as ground lit by part of the group).
+    lit: usize,
+    /// Between shadow and lit.
+    middle: usize,
+    /// Brighter than the empty view under some light.
+    brighter: bool,
+}
+
+impl Votes {
+    /// Ground for every light the pixel can be read under: lit or in shadow, never between,
+    /// never brighter, and lit at least once. On the ground-plane set (`docs/masks.md`,
+    /// "Silhouette") this holds for at most 1 object pixel per capture of those
+    /// that `scene` does not tell from `ground`.
+    fn seen_ground(&self) -> bool {
+        self.usable > 0 && self.lit > 0 && self.middle == 0 && !self.brighter
+    }
+}
+
+impl Photos<'_> {
+    fn votes(&self, p: usize, floor: f32) -> Votes {
+        let (w, h, dark) = (self.w, self.h, self.dark);
+        let mut v = Votes::default();
+        for i in 0..self.lights.len() {
+            let c = mean3(&self.cal[i], dark, w, h, p);
+            if c < floor {
+                continue;
+            }
+            v.usable += 1;
+            let q = mean3(&self.lights[i], dark, w, h, p) / c;
+            if q > 1.0 + BRIGHTER {
+                v.brighter = true;
+            } else if q > 1.0 - LIT_BAND {
+                v.lit += 1;
+            } else if q > SHADOW_BAND {
+                match self.groups.and_then(|gs| gs.get(i)) {
+                    Some(g) if partly_lit(q, g, self.cal_light, dark, w, h, p) => v.lit += 1,
+                    _ => v.middle += 1,
+                }
+            }
+        }
+        v
+    }
 }
 
 /// Relative change between `ground` and `scene` that makes a pixel a candidate: far above sensor

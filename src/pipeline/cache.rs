@@ -22,8 +22,9 @@ use super::Stage;
 /// Bumped when a stage's outputs change meaning, so old caches are not reused (2: keys are
 /// the stages' declarations, files named relative to the capture; 3: a known ground is held
 /// in rig.json by its file, and grouped photos get the shading cue; 4: on a known non-planar
-/// ground the pins take a second pass, and the maps take skins on the ground for ground).
-pub const CACHE_VERSION: u64 = 4;
+/// ground the pins take a second pass, and the maps take skins on the ground for ground; 5: the
+/// silhouette leaves out ground that every photo shows as ground).
+pub const CACHE_VERSION: u64 = 5;
 
 /// What one stage reads: the declaration its cache key is the hash of.
 #[derive(Clone, Debug, Default, PartialEq)]
