@@ -47,6 +47,7 @@
 use nalgebra::{Matrix3, Matrix4, Point3, Vector3, Vector4};
 
 use crate::capture::config::BoardSpec;
+use crate::capture::silhouette::SilhouetteOptions;
 use crate::geom::{CameraModel, Pose};
 use crate::raster::dilate;
 
@@ -652,9 +653,13 @@ pub fn fit_capture(
         ShadingSource::Lights
     };
     // The dark frame has the object in it (see above), so even `lightcal/` needs the silhouette.
+    // The fit only loses pixels to it, so it keeps all that the silhouette takes in: with the
+    // ground given back (`SilhouetteOptions::give_back_ground`), the rig-chair fixture's
+    // median light error went from 1.05 to 1.52 % (`tests/calib_rig.rs`).
     let needs_silhouette = source == ShadingSource::Lights || cap.dark.is_some();
     let sil = if needs_silhouette {
-        crate::capture::silhouette::silhouette(cap)
+        let opts = SilhouetteOptions { give_back_ground: false, ..SilhouetteOptions::default() };
+        crate::capture::silhouette::silhouette_with(cap, &opts)
             .map_err(|e| CalibError::BadImage(format!("silhouette: {e}")))?
             .map(|s| dilate(&s, w, h, SILHOUETTE_MARGIN_PX))
     } else {

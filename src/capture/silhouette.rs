@@ -17,11 +17,19 @@ pub struct SilhouetteOptions {
     /// `lightcal/` signal (linear, 1 = white) under which a light says nothing about a pixel;
     /// the default is the linear value of 8/255 in sRGB, a few 8-bit noise steps.
     pub min_signal: f32,
+    /// Give back the ground the photos show as ground (see [`silhouette_with`]). Off where
+    /// the silhouette only has to leave the object out and a larger one costs nothing (the
+    /// calibration's shading fit over the board).
+    pub give_back_ground: bool,
 }
 
 impl Default for SilhouetteOptions {
     fn default() -> Self {
-        SilhouetteOptions { grow_px: 2, min_signal: image_io::srgb_to_linear(8.0 / 255.0) }
+        SilhouetteOptions {
+            grow_px: 2,
+            min_signal: image_io::srgb_to_linear(8.0 / 255.0),
+            give_back_ground: true,
+        }
     }
 }
 
@@ -153,7 +161,7 @@ pub fn silhouette_from(
     let ground: Vec<bool> = (0..npix)
         .into_par_iter()
         .with_min_len(4096)
-        .map(|p| out[p] && !cand[p] && photos.votes(p, floor).seen_ground())
+        .map(|p| opts.give_back_ground && out[p] && !cand[p] && photos.votes(p, floor).seen_ground())
         .collect();
     for (o, g) in out.iter_mut().zip(&ground) {
         *o &= !*g;

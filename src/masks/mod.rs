@@ -117,7 +117,11 @@ impl Default for MaskOptions {
 impl MaskOptions {
     /// The silhouette's settings within these.
     pub fn silhouette(&self) -> SilhouetteOptions {
-        SilhouetteOptions { grow_px: self.silhouette_grow_px, min_signal: self.min_signal }
+        SilhouetteOptions {
+            grow_px: self.silhouette_grow_px,
+            min_signal: self.min_signal,
+            give_back_ground: true,
+        }
     }
 }
 
