@@ -156,15 +156,18 @@ pub fn silhouette_from(
         *o &= *j;
     }
     let mut out = dilate(&fill_holes(&obj, w, h), w, h, opts.grow_px);
-    // The generous steps above (closing, filled holes, growth) also take in ground that the
-    // photos show as ground; such a pixel is given back, so the camera ray through it carves.
-    let ground: Vec<bool> = (0..npix)
-        .into_par_iter()
-        .with_min_len(4096)
-        .map(|p| opts.give_back_ground && out[p] && !cand[p] && photos.votes(p, floor).seen_ground())
-        .collect();
-    for (o, g) in out.iter_mut().zip(&ground) {
-        *o &= !*g;
+    if opts.give_back_ground {
+        // The generous steps above (closing, filled holes, growth) also take in ground that
+        // the photos show as ground; such a pixel is given back, so the camera ray through it
+        // carves.
+        let ground: Vec<bool> = (0..npix)
+            .into_par_iter()
+            .with_min_len(4096)
+            .map(|p| out[p] && !cand[p] && photos.votes(p, floor).seen_ground())
+            .collect();
+        for (o, g) in out.iter_mut().zip(&ground) {
+            *o &= !*g;
+        }
     }
     Ok(Some(out))
 }
