@@ -37,7 +37,10 @@ def srgb_to_linear(x):
     return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
 
 
-def main(cap, out):
+def photo_tests(cap):
+    """The per-pixel counts of `capture::silhouette` for CAPTURE: a dict of arrays `cand`
+    (`scene` differs from `ground`), `scene_brighter`, `light_brighter` (q above 1 + BRIGHTER
+    for some photo), `lit`, `middle` and `usable` (photos per pixel)."""
     toml = open(f"{cap}/capture.toml").read()
     srgb = re.search(r'^encoding\s*=\s*"srgb"', toml, re.M) is not None
 
@@ -59,13 +62,14 @@ def main(cap, out):
     cal_sig = [np.maximum(c - dark, 0) for c in cal]
     shape = dark.shape
     lit, middle, usable = (np.zeros(shape, int) for _ in range(3))
-    bright = scene > ground * (1 + SCENE_CHANGE)
+    scene_brighter = scene > ground * (1 + SCENE_CHANGE)
+    light_brighter = np.zeros(shape, bool)
     for photo, group in zip(lights, groups):
         c = box(sum(cal_sig[j] for j in group))
         q = box(np.maximum(photo - dark, 0)) / np.maximum(c, 1e-12)
         ok = c >= floor
         usable += ok
-        bright |= ok & (q > 1 + BRIGHTER)
+        light_brighter |= ok & (q > 1 + BRIGHTER)
         is_lit = ok & (q > 1 - LIT_BAND)
         between = ok & ~is_lit & (q > SHADOW_BAND)
         partly = np.zeros(shape, bool)
@@ -75,6 +79,15 @@ def main(cap, out):
                 partly |= np.abs(q - level) <= PARTIAL_BAND
         lit += is_lit | (between & partly)
         middle += between & ~partly
+    return dict(
+        cand=cand, scene_brighter=scene_brighter, light_brighter=light_brighter, lit=lit, middle=middle, usable=usable
+    )
+
+
+def main(cap, out):
+    t = photo_tests(cap)
+    cand, lit, middle, usable = t["cand"], t["lit"], t["middle"], t["usable"]
+    bright = t["scene_brighter"] | t["light_brighter"]
     evidence = cand & (bright | ((usable > 0) & ((lit == 0) | (middle > MIDDLE_LIGHTS))))
     strict = cand & (bright | ((usable > 0) & (middle > MIDDLE_LIGHTS)))
 

@@ -1,68 +1,49 @@
 #!/usr/bin/env python3
 """Counts, per capture of LIST (one capture folder per line), the pixels that the silhouette's
-ground give-back (`capture::silhouette`) would take out of the grown silhouette, under three
-variants of the test, and how many of them are object pixels (`gt/mask.png`).
+ground give-back (`capture::silhouette`) takes out of the grown silhouette, under umbra's test
+and two looser ones, and how many of them are object pixels (`gt/mask.png`).
 
-The tests are those of src/capture/silhouette.rs, repeated in NumPy (sRGB 8-bit photos; the
-3x3 means at the border use the nearest pixel, where umbra clips the window). Needs numpy,
-scipy and pillow.
+A measurement for docs/masks.md ("Silhouette"), not a stage of umbra. The per-pixel tests are
+`photo_tests` of scripts/object_evidence.py; the closing, hole filling and 2-px growth are
+repeated here with SciPy (a cross for the growth). Needs numpy, scipy and OpenCV.
+
+    scripts/silhouette_ground.py LIST
 """
-import glob
+import os
 import sys
 
+import cv2
 import numpy as np
-from PIL import Image
 from scipy import ndimage as ndi
 
-
-def lin(p):
-    a = np.asarray(Image.open(p).convert("RGB")).astype(np.float32) / 255
-    a = np.where(a <= 0.04045, a / 12.92, ((a + 0.055) / 1.055) ** 2.4)
-    return a @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from object_evidence import MIDDLE_LIGHTS, photo_tests  # noqa: E402
 
 
-def one(cap):
-    g = lin(glob.glob(cap + "/ground.*")[0])
-    s = lin(glob.glob(cap + "/scene.*")[0])
-    dp = glob.glob(cap + "/dark.*")
-    d = lin(dp[0]) if dp else 0 * g
-    lights = [lin(p) for p in sorted(glob.glob(cap + "/lights/*"))]
-    cal = [lin(p) for p in sorted(glob.glob(cap + "/lightcal/*"))]
-    gt = np.asarray(Image.open(cap + "/gt/mask.png").convert("L")) > 127
-    cand = np.abs(g - s) > 0.15 * np.maximum(np.maximum(g, s), 0.02)
-    box = lambda a: ndi.uniform_filter(np.maximum(a, 0), 3, mode="nearest")
-    floor = (8 / 255) / 12.92
-    q, usable = [], []
-    for l, c in zip(lights, cal):
-        cc, ll = box(c - d), box(l - d)
-        u = cc >= floor
-        q.append(np.where(u, ll / np.maximum(cc, 1e-9), 0))
-        usable.append(u)
-    return g, s, np.array(q), np.array(usable), gt, cand
-
-
-def main():
-    caps = [l.strip() for l in open(sys.argv[1]) if l.strip()]
+def main(list_path):
+    caps = [l.strip() for l in open(list_path) if l.strip()]
     for cap in caps:
-        g, s, q, u, gt, cand = one(cap)
-        bri = (u & (q > 1.25)).any(0)
-        lit = (u & (q > 0.85)).sum(0)
-        mid = (u & (q <= 0.85) & (q > 0.3)).sum(0)
-        ev = cand & ((s > g * 1.15) | bri | ((u.sum(0) > 0) & ((lit == 0) | (mid > 2))))
+        t = photo_tests(cap)
+        cand, lit, mid, usable = t["cand"], t["lit"], t["middle"], t["usable"]
+        bri, scene_bri = t["light_brighter"], t["scene_brighter"]
+        gt = cv2.imread(f"{cap}/gt/mask.png", 0) > 127
+        ev = cand & (scene_bri | bri | ((usable > 0) & ((lit == 0) | (mid > MIDDLE_LIGHTS))))
         obj = ev | (ndi.binary_dilation(ev, np.ones((3, 3))) & cand)
         cross = ndi.generate_binary_structure(2, 1)
         sil = ndi.binary_dilation(ndi.binary_fill_holes(obj), cross, iterations=2)
         variants = [
             ("umbra's test", (~cand) & (mid == 0) & ~bri & (lit > 0)),
             ("one light between", (~cand) & (mid <= 1) & ~bri & (lit > 0)),
-            ("without scene", (mid == 0) & ~bri & (lit > 0) & ~(s > g * 1.15)),
+            ("without scene", (mid == 0) & ~bri & (lit > 0) & ~scene_bri),
         ]
         for name, ground in variants:
             print(
                 "%-20s %-18s object %5d px, given back %5d px, of them object %3d px"
-                % (cap.rstrip("/").split("/")[-1], name, gt.sum(), (ground & sil & ~gt).sum(), (ground & sil & gt).sum())
+                % (os.path.basename(cap.rstrip("/")), name, gt.sum(), (ground & sil & ~gt).sum(), (ground & sil & gt).sum())
             )
 
 
 if __name__ == "__main__":
-    main()
+    if len(sys.argv) != 2:
+        sys.exit(__doc__)
+    main(sys.argv[1])

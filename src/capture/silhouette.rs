@@ -125,9 +125,16 @@ pub fn silhouette_from(
             })
             .collect();
     }
-    let photos =
-        Photos { lights, cal: &cal, cal_light: &cal_light, dark, groups: cap.groups.as_deref(), w, h };
-    let floor = opts.min_signal;
+    let photos = Photos {
+        lights,
+        cal: &cal,
+        cal_light: &cal_light,
+        dark,
+        groups: cap.groups.as_deref(),
+        floor: opts.min_signal,
+        w,
+        h,
+    };
     let evidence: Vec<bool> = (0..npix)
         .into_par_iter()
         .with_min_len(4096)
@@ -138,7 +145,7 @@ pub fn silhouette_from(
             if s[p] > g[p] * (1.0 + SCENE_CHANGE) {
                 return true;
             }
-            let v = photos.votes(p, floor);
+            let v = photos.votes(p);
             v.usable > 0 && (v.brighter || v.lit == 0 || v.middle > MIDDLE_LIGHTS)
         })
         .collect();
@@ -163,7 +170,7 @@ pub fn silhouette_from(
         let ground: Vec<bool> = (0..npix)
             .into_par_iter()
             .with_min_len(4096)
-            .map(|p| out[p] && !cand[p] && photos.votes(p, floor).seen_ground())
+            .map(|p| out[p] && !cand[p] && photos.votes(p).seen_ground())
             .collect();
         for (o, g) in out.iter_mut().zip(&ground) {
             *o &= !*g;
@@ -182,6 +189,8 @@ struct Photos<'a> {
     cal_light: &'a [Vec<f32>],
     dark: &'a [f32],
     groups: Option<&'a [Vec<usize>]>,
+    /// `lightcal/` signal under which a light says nothing ([`SilhouetteOptions::min_signal`]).
+    floor: f32,
     w: usize,
     h: usize,
 }
@@ -211,12 +220,12 @@ impl Votes {
 }
 
 impl Photos<'_> {
-    fn votes(&self, p: usize, floor: f32) -> Votes {
+    fn votes(&self, p: usize) -> Votes {
         let (w, h, dark) = (self.w, self.h, self.dark);
         let mut v = Votes::default();
         for i in 0..self.lights.len() {
             let c = mean3(&self.cal[i], dark, w, h, p);
-            if c < floor {
+            if c < self.floor {
                 continue;
             }
             v.usable += 1;

@@ -120,7 +120,7 @@ impl MaskOptions {
         SilhouetteOptions {
             grow_px: self.silhouette_grow_px,
             min_signal: self.min_signal,
-            give_back_ground: true,
+            ..SilhouetteOptions::default()
         }
     }
 }
