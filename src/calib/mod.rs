@@ -32,6 +32,7 @@ pub(crate) mod lm;
 pub mod report;
 pub mod rig;
 mod rig_pins;
+mod rig_shading;
 pub mod shading;
 pub mod synthetic;
 pub mod views;
