@@ -506,7 +506,8 @@ mod tests {
         assert_eq!(lights[2].board, Some(truth));
         assert!(notes.iter().any(|n| n.starts_with("disagree: weak pin fit not combined")), "{notes:?}");
         // One tip of three, its height 10 cm off the shading's: the foot stays the pins', the
-        // height becomes the shading's.
+        // height becomes the shading's but for `sigma_z^2 COMBINE_CHI2 / 0.1 m` toward the
+        // tip (`rig_shading::one_tip_with_shading`), 0.83 mm here.
         let mut one_tip = pin_light("one tip", truth + Vector3::new(0.0, 0.0, 0.1), 0.005 * dist, 3);
         one_tip.shadows[1].s_tip_m = None;
         one_tip.shadows[2].s_tip_m = None;
@@ -523,8 +524,9 @@ mod tests {
         let b = more[0].board.unwrap();
         assert!(more[0].with_shading);
         // The pins' x y variance is (0.5 % d)^2 / 3, the shading's (2 mm)^2 / 3 plus its
-        // radial term: x y within a millimetre of the truth, and z the shading's to 0.1 mm.
-        assert!((b.xy() - truth.xy()).norm() < 1e-3 && (b.z - truth.z).abs() < 1e-4, "{b:?}");
+        // radial term: x y within a millimetre of the truth, and z above the shading's by
+        // under 1.5 mm.
+        assert!((b.xy() - truth.xy()).norm() < 1e-3 && b.z > truth.z && b.z - truth.z < 1.5e-3, "{b:?}");
         assert!(notes.iter().any(|n| n.starts_with("one tip: its one pin tip disagrees")), "{notes:?}");
         // `All` combines the strong light too.
         combine_weak_pin_lights(CombineShading::All, &mut lights, &fits, &pins, &pose, &board, &mut notes);

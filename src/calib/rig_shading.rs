@@ -208,6 +208,8 @@ pub(super) const SHADING_SCALE_SHARE: f64 = 0.01;
 /// Squared Mahalanobis distance between the pin and shading fits (3 degrees of freedom, 99 %)
 /// above which they disagree and the pin fit is kept alone.
 pub(crate) const COMBINE_CHI2: f64 = 11.34;
+/// Halvings of `k` in [`one_tip_with_shading`]: 2^-30, far below what moves a light.
+const BISECTIONS: usize = 30;
 
 /// Combines each weak pin light with the shading fit of the same `lightcal/` image.
 ///
@@ -251,15 +253,17 @@ pub fn combine_weak_pin_lights(
         let m2 = (diff.transpose() * sum_inv * diff)[(0, 0)];
         if !m2.is_finite() || m2 > COMBINE_CHI2 {
             if tips == 1 && lc.shadows.len() >= 2 {
-                if let Some((x, c)) = foot_from_lines_height_from_shading(&xp, &cp, &f.pos_board, &cs) {
+                if let Some((x, c, k)) = one_tip_with_shading(&xp, &cp, &f.pos_board, &cs) {
                     note(
                         notes,
                         format!(
                             "{}: its one pin tip disagrees with the shading fit (Mahalanobis {:.1}): \
-                             foot from the {} pin lines, height from the shading; moved {:.1} mm",
+                             foot from the {} pin lines, height from the shading and {:.1} % of the \
+                             tip's information; moved {:.1} mm",
                             lc.name,
                             m2.sqrt(),
                             lc.shadows.len(),
+                            100.0 * k,
                             (x - xp).norm() * 1e3
                         ),
                     );
@@ -313,23 +317,98 @@ pub(super) fn set_with_shading(
     lc.with_shading = true;
 }
 
-/// A point light from the pin fit's foot and the shading fit's height: the information the
-/// pin fit holds about board x y (its marginal covariance there) added to all of the shading
-/// fit's. For a pin light whose height rests on one tip: nothing checks that tip (a shadow's
-/// end found short or long, as over a bump that casts its own shadow), while its two or more
-/// lines fix the foot and agree with each other. Measured: `umbra synth chair|knot --seed 2
-/// --ground-bumps 10`, lights 005 and 000, 7.0 % and 20 % of their distance from pins alone.
-pub(super) fn foot_from_lines_height_from_shading(
+/// A point light from a pin fit whose height rests on one tip, and the shading fit it
+/// disagrees with. Nothing checks that one tip (a shadow's end found short or long, as over a
+/// bump that casts its own shadow), while the two or more lines fix the foot and agree with
+/// each other. So the pin fit's information about board x y (its marginal covariance there)
+/// is kept whole, and what it holds beyond that (the tip's height) is scaled by the largest
+/// `k` in [0, 1] at which the two fits pass the combine test (squared Mahalanobis distance
+/// [`COMBINE_CHI2`]); the light is the information-weighted mean of the shading fit and that
+/// scaled pin fit, and `k` is returned with it. The result is continuous in the data: a tip
+/// just over the test is nearly combined in full, a gross one hardly at all (in one dimension
+/// the height moves from the shading's toward the tip's by `sigma_s^2 COMBINE_CHI2 / delta`
+/// for a disagreement `delta`). Measured (`umbra synth chair|knot --size 256x192 --lights 16
+/// --seed N --ground-bumps 10`, the three lights of the twelve bumpy renders that take this
+/// path, error in % of the distance, `k` = 0 against this): chair seed 4 light 000 1.25 ->
+/// 0.35, knot seed 2 light 000 1.47 -> 1.21, knot seed 5 light 000 0.62 -> 0.31.
+pub(super) fn one_tip_with_shading(
     xp: &Vector3<f64>,
     cp: &Matrix3<f64>,
     xs: &Vector3<f64>,
     cs: &Matrix3<f64>,
-) -> Option<(Vector3<f64>, Matrix3<f64>)> {
+) -> Option<(Vector3<f64>, Matrix3<f64>, f64)> {
     let ixy = cp.fixed_view::<2, 2>(0, 0).into_owned().try_inverse()?;
-    let mut ip = Matrix3::zeros();
-    ip.fixed_view_mut::<2, 2>(0, 0).copy_from(&ixy);
+    let mut foot = Matrix3::zeros();
+    foot.fixed_view_mut::<2, 2>(0, 0).copy_from(&ixy);
     let is = cs.try_inverse()?;
+    let full = cp.try_inverse()?;
+    let diff = xs - xp;
+    // Squared Mahalanobis distance of the two fits with the pin fit's information beyond its
+    // foot scaled by `k` (Woodbury: the scaled information may be singular).
+    let m2 = |k: f64| -> Option<f64> {
+        let inner = (foot + (full - foot) * k + is).try_inverse()?;
+        Some((diff.transpose() * (is - is * inner * is) * diff)[(0, 0)])
+    };
+    // m2 falls as k does; the largest k at which the fits agree, by bisection.
+    let (mut lo, mut hi) = (0.0f64, 1.0f64);
+    if m2(0.0)? < COMBINE_CHI2 {
+        for _ in 0..BISECTIONS {
+            let mid = 0.5 * (lo + hi);
+            if m2(mid)? > COMBINE_CHI2 {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+    }
+    let ip = foot + (full - foot) * lo;
     let c = (ip + is).try_inverse()?;
     let x = c * (ip * xp + is * xs);
-    (x.iter().all(|v| v.is_finite()) && x.z > 0.0).then_some((x, c))
+    (x.iter().all(|v| v.is_finite()) && x.z > 0.0).then_some((x, c, lo))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The squared Mahalanobis distance of the pin fit (information beyond the foot scaled
+    /// by `k`) and the shading fit, computed with plain covariances (`k` > 0).
+    fn m2_plain(xp: &Vector3<f64>, cp: &Matrix3<f64>, xs: &Vector3<f64>, cs: &Matrix3<f64>, k: f64) -> f64 {
+        let full = cp.try_inverse().unwrap();
+        let mut foot = Matrix3::zeros();
+        foot.fixed_view_mut::<2, 2>(0, 0)
+            .copy_from(&cp.fixed_view::<2, 2>(0, 0).into_owned().try_inverse().unwrap());
+        let ck = (foot + (full - foot) * k).try_inverse().unwrap();
+        let d = xs - xp;
+        (d.transpose() * (ck + cs).try_inverse().unwrap() * d)[(0, 0)]
+    }
+
+    #[test]
+    fn one_tip_keeps_the_share_of_its_height_that_agrees() {
+        // A pin fit with correlated x z (a line's tip moves the light along the line) and a
+        // shading fit of 3 mm sigma, 0.5 m up.
+        let xs = Vector3::new(0.10, 0.05, 0.50);
+        let cs = Matrix3::identity() * 0.003f64.powi(2);
+        let cp = Matrix3::new(4e-6, 0.0, 3e-6, 0.0, 4e-6, 0.0, 3e-6, 0.0, 9e-6);
+        // Height a little over the test (m2 13.0 against 11.34 at k = 1): nearly all of the
+        // tip's information is kept, and the fits then sit exactly at the test.
+        let near = xs + Vector3::new(0.0, 0.0, -0.015);
+        let (x, _, k) = one_tip_with_shading(&near, &cp, &xs, &cs).unwrap();
+        assert!(m2_plain(&near, &cp, &xs, &cs, 1.0) > COMBINE_CHI2);
+        assert!(k > 0.5 && k < 1.0, "k {k}");
+        assert!((m2_plain(&near, &cp, &xs, &cs, k) - COMBINE_CHI2).abs() < 1e-6);
+        assert!(x.z < xs.z - 0.004, "{x:?}");
+        // A tip 10 cm off: hardly any of it is kept, and the height is the shading's but for
+        // sigma_s^2 chi2 / delta (1 mm here) toward the tip.
+        let far = xs + Vector3::new(0.0, 0.0, -0.1);
+        let (x, c, k) = one_tip_with_shading(&far, &cp, &xs, &cs).unwrap();
+        assert!(k < 0.01, "k {k}");
+        let shift = cs[(2, 2)] * COMBINE_CHI2 / 0.1;
+        assert!((xs.z - x.z - shift).abs() < 0.2 * shift, "{x:?} shift {shift}");
+        // The foot stays the pins' (here it agrees with the shading's) but for what the pin
+        // fit's x z correlation carries over from the height (0.24 mm), and the sigma is
+        // below the shading's alone.
+        assert!((x.xy() - xs.xy()).norm() < 5e-4, "{x:?}");
+        assert!(c.trace() < cs.trace());
+    }
 }
