@@ -140,33 +140,18 @@ pub fn report_md(results: &[SceneResult], opts: &BenchOptions) -> String {
                 (Some(v), Some(k)) => Some(v * k),
                 _ => None,
             };
-            s += &format!(
-                "| {} | depth L1 (ICP), scene units | {} | {} | {} |\n",
-                r.name,
-                p(0, 0),
-                p(0, 1),
-                umbra(l1, 4)
-            );
-            s += &format!(
-                "| {} | depth L1 (ICP), ×{} | | | {} |\n",
-                r.name,
-                md(r.shadowneus_scale, 4),
-                umbra(l1_scaled, 4)
-            );
-            s += &format!(
-                "| {} | normal MAE (deg) | {} | {} | {} |\n",
-                r.name,
-                p(1, 0),
-                p(1, 1),
-                umbra(fin.and_then(|f| f.normal_mae_deg), 2)
-            );
-            s += &format!(
-                "| {} | nMZE | {} | {} | {} |\n",
-                r.name,
-                p(2, 0),
-                p(2, 1),
-                umbra(fin.and_then(|f| f.nmze), 4)
-            );
+            // Rows in this order: `umbra` names the failure in the first one only.
+            let rows = [
+                ("depth L1 (ICP), scene units".to_string(), Some(0), l1, 4),
+                (format!("depth L1 (ICP), ×{}", md(r.shadowneus_scale, 4)), None, l1_scaled, 4),
+                ("normal MAE (deg)".to_string(), Some(1), fin.and_then(|f| f.normal_mae_deg), 2),
+                ("nMZE".to_string(), Some(2), fin.and_then(|f| f.nmze), 4),
+            ];
+            for (metric, published, v, prec) in rows {
+                // The DeepShadow and ShadowNeuS columns, empty on the rescaled row.
+                let cols = published.map_or("|".to_string(), |i| format!("{} | {}", p(i, 0), p(i, 1)));
+                s += &format!("| {} | {metric} | {cols} | {} |\n", r.name, umbra(v, prec));
+            }
         }
         s += "\n";
     }
@@ -249,4 +234,73 @@ pub(super) fn write_outputs(results: &[SceneResult], opts: &BenchOptions) -> Res
     let p = opts.out.join("report.md");
     crate::io::write_atomic(&p, report_md(results, opts).as_bytes()).map_err(io_err(&p))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bench::{CheckpointRow, ErrorScores, StageRow};
+    use crate::pipeline::Stage;
+
+    fn scene(final_scores: Option<ErrorScores>, failed: Option<&str>) -> SceneResult {
+        let stages = failed
+            .map(|e| {
+                vec![StageRow {
+                    status: "failed".into(),
+                    error: Some(e.into()),
+                    ..StageRow::not_run(Stage::Reconstruction)
+                }]
+            })
+            .unwrap_or_default();
+        let checkpoints = final_scores
+            .map(|scores| {
+                vec![CheckpointRow {
+                    label: "final".into(),
+                    level: None,
+                    step: 450,
+                    recon_seconds: 30.0,
+                    seconds: 31.0,
+                    scores,
+                }]
+            })
+            .unwrap_or_default();
+        SceneResult {
+            name: "cactus".into(),
+            capture: "cap".into(),
+            out: "out".into(),
+            deepshadow: Some("cactus".into()),
+            stages,
+            checkpoints,
+            mesh_samples: 0,
+            errors: Vec::new(),
+            shadowneus_scale: Some(0.5),
+        }
+    }
+
+    fn opts() -> BenchOptions {
+        BenchOptions { settings: Default::default(), out: "bench".into(), every: 50, cues: Vec::new() }
+    }
+
+    #[test]
+    fn deepshadow_rows_beside_the_published_numbers() {
+        let scores = ErrorScores {
+            depth_l1_icp_m: Some(0.012),
+            normal_mae_deg: Some(13.91),
+            nmze: Some(0.0148),
+            ..Default::default()
+        };
+        let md = report_md(&[scene(Some(scores), None)], &opts());
+        for row in [
+            "| cactus | depth L1 (ICP), scene units | 0.0091 | 0.0063 | 0.0120 |\n",
+            "| cactus | depth L1 (ICP), ×0.5000 | | | 0.0060 |\n",
+            "| cactus | normal MAE (deg) | 20.79 | 20.02 | 13.91 |\n",
+            "| cactus | nMZE | 0.1001 | 0.0392 | 0.0148 |\n",
+        ] {
+            assert!(md.contains(row), "{row} not in\n{md}");
+        }
+        // A failed run names its error in the first row only.
+        let md = report_md(&[scene(None, Some("no shadow ray meets the bound"))], &opts());
+        assert!(md.contains("| cactus | depth L1 (ICP), scene units | 0.0091 | 0.0063 | failed: no shadow ray meets the bound |\n"), "{md}");
+        assert!(md.contains("| cactus | nMZE | 0.1001 | 0.0392 | failed |\n"), "{md}");
+    }
 }
