@@ -16,7 +16,6 @@ use crate::rig::{Bound, Ground, Light, Rig};
 use super::ground::{board_pose, plane_of, GroundPose};
 use super::intrinsics::board_points;
 use super::lights::PinShadow;
-pub(crate) use super::rig_shading::{board_centre_of, COMBINE_CHI2};
 use super::rig_shading::{board_shading_fits, failed_pins_from_shading, pins_with_shading};
 pub use super::rig_shading::{combine_weak_pin_lights, WEAK_PIN_SHARE};
 use super::{CalibError, CalibOptions, DetectOptions, IntrinsicsReport};
@@ -418,6 +417,15 @@ pub fn calibrate_rig(cap: &Capture, opts: &RigOptions) -> Result<RigCalibration,
         bound: cfg.object.as_ref().map(|o| Bound { center: o.center, radius: o.radius }),
     };
     Ok(RigCalibration { camera, intrinsics, ground, ground_source, lights, rig, notes, spheres })
+}
+
+/// Centre of the board's inner corners, board frame.
+pub(crate) fn board_centre_of(board: &crate::capture::config::BoardSpec) -> Vector3<f64> {
+    Vector3::new(
+        (board.inner_corners[0] as f64 - 1.0) * board.square / 2.0,
+        (board.inner_corners[1] as f64 - 1.0) * board.square / 2.0,
+        0.0,
+    )
 }
 
 /// Pixel of a board point through the calibrated camera.

@@ -10,7 +10,7 @@ use crate::geom::{CameraModel, Pose};
 use crate::rig::Light;
 
 use super::ground::GroundPose;
-use super::rig::{note, CombineShading, LightCalibration, RigOptions};
+use super::rig::{board_centre_of, note, CombineShading, LightCalibration, RigOptions};
 use super::CalibError;
 
 /// The pin lights of `solved`, with each light whose pins failed taken from the board's
@@ -144,15 +144,6 @@ pub(super) fn with_shared_scale(
     f.cov_board + u * u.transpose() * (SHADING_SCALE_SHARE * dist).powi(2)
 }
 
-/// Centre of the board's inner corners, board frame.
-pub(crate) fn board_centre_of(board: &crate::capture::config::BoardSpec) -> Vector3<f64> {
-    Vector3::new(
-        (board.inner_corners[0] as f64 - 1.0) * board.square / 2.0,
-        (board.inner_corners[1] as f64 - 1.0) * board.square / 2.0,
-        0.0,
-    )
-}
-
 /// Notes how far the shading fit of each light lies from its pin fit, as a share of the
 /// light's distance to the board centre (the two methods share no input but the board pose).
 pub(super) fn shading_cross_check(
@@ -211,6 +202,32 @@ pub(crate) const COMBINE_CHI2: f64 = 11.34;
 /// Halvings of `k` in [`one_tip_with_shading`]: 2^-30, far below what moves a light.
 const BISECTIONS: usize = 30;
 
+/// Squared Mahalanobis distance between two position fits under the sum of their
+/// covariances; `None` when that sum is singular.
+pub(crate) fn mahalanobis2(
+    xa: &Vector3<f64>,
+    ca: &Matrix3<f64>,
+    xb: &Vector3<f64>,
+    cb: &Matrix3<f64>,
+) -> Option<f64> {
+    let d = xb - xa;
+    Some((d.transpose() * (ca + cb).try_inverse()? * d)[(0, 0)])
+}
+
+/// The information-weighted mean of two position fits given by their information matrices,
+/// `x = C (Ia xa + Ib xb)` with covariance `C = (Ia + Ib)^-1`; `None` when singular or not
+/// finite.
+pub(crate) fn information_mean(
+    ia: &Matrix3<f64>,
+    xa: &Vector3<f64>,
+    ib: &Matrix3<f64>,
+    xb: &Vector3<f64>,
+) -> Option<(Vector3<f64>, Matrix3<f64>)> {
+    let c = (ia + ib).try_inverse()?;
+    let x = c * (ia * xa + ib * xb);
+    x.iter().all(|v| v.is_finite()).then_some((x, c))
+}
+
 /// Combines each weak pin light with the shading fit of the same `lightcal/` image.
 ///
 /// The two share no input but the board pose: the pins see shadow lines and tips, the
@@ -248,9 +265,7 @@ pub fn combine_weak_pin_lights(
         }
         let Some(u) = (f.pos_board - centre).try_normalize(1e-12) else { continue };
         let cs = with_shared_scale(f, &u, dist);
-        let diff = f.pos_board - xp;
-        let Some(sum_inv) = (cp + cs).try_inverse() else { continue };
-        let m2 = (diff.transpose() * sum_inv * diff)[(0, 0)];
+        let Some(m2) = mahalanobis2(&xp, &cp, &f.pos_board, &cs) else { continue };
         if !m2.is_finite() || m2 > COMBINE_CHI2 {
             if tips == 1 && lc.shadows.len() >= 2 {
                 if let Some((x, c, k)) = one_tip_with_shading(&xp, &cp, &f.pos_board, &cs) {
@@ -282,11 +297,9 @@ pub fn combine_weak_pin_lights(
             continue;
         }
         let (Some(ip), Some(is)) = (cp.try_inverse(), cs.try_inverse()) else { continue };
-        let Some(c) = (ip + is).try_inverse() else { continue };
-        let x = c * (ip * xp + is * f.pos_board);
-        if !x.iter().all(|v| v.is_finite()) || x.z <= 0.0 {
+        let Some((x, c)) = information_mean(&ip, &xp, &is, &f.pos_board).filter(|(x, _)| x.z > 0.0) else {
             continue;
-        }
+        };
         note(
             notes,
             format!(
@@ -361,10 +374,8 @@ pub(super) fn one_tip_with_shading(
             }
         }
     }
-    let ip = foot + (full - foot) * lo;
-    let c = (ip + is).try_inverse()?;
-    let x = c * (ip * xp + is * xs);
-    (x.iter().all(|v| v.is_finite()) && x.z > 0.0).then_some((x, c, lo))
+    let (x, c) = information_mean(&(foot + (full - foot) * lo), xp, &is, xs)?;
+    (x.z > 0.0).then_some((x, c, lo))
 }
 
 #[cfg(test)]

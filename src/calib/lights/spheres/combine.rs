@@ -16,7 +16,8 @@
 
 use nalgebra::Vector3;
 
-use crate::calib::rig::{LightCalibration, COMBINE_CHI2};
+use crate::calib::rig::LightCalibration;
+use crate::calib::rig_shading::{information_mean, mahalanobis2, COMBINE_CHI2};
 use crate::geom::Pose;
 use crate::rig::Light;
 
@@ -91,18 +92,12 @@ fn point(ls: &mut LightCalibration, lp: &LightCalibration, cam_from_board: &Pose
     let (Some(xs), Some(cs), Some(xp), Some(cp)) = (ls.board, ls.cov_board, lp.board, lp.cov_board) else {
         return Combined::Skipped;
     };
-    let d = xs - xp;
-    let Some(sum_inv) = (cs + cp).try_inverse() else { return Combined::Skipped };
-    let m2 = (d.transpose() * sum_inv * d)[(0, 0)];
+    let Some(m2) = mahalanobis2(&xp, &cp, &xs, &cs) else { return Combined::Skipped };
     if !m2.is_finite() || m2 > COMBINE_CHI2 {
         return keep_surer(ls, lp);
     }
     let (Some(is), Some(ip)) = (cs.try_inverse(), cp.try_inverse()) else { return Combined::Skipped };
-    let Some(c) = (is + ip).try_inverse() else { return Combined::Skipped };
-    let x = c * (is * xs + ip * xp);
-    if !x.iter().all(|v| v.is_finite()) {
-        return Combined::Skipped;
-    }
+    let Some((x, c)) = information_mean(&is, &xs, &ip, &xp) else { return Combined::Skipped };
     ls.board = Some(x);
     ls.cov_board = Some(c);
     ls.sigma = c.trace().max(0.0).sqrt();
