@@ -2,7 +2,8 @@
 //! fitted. The masks stage splits a grouped photo into one mask per light with a free-normal
 //! Lambertian fit per pixel, which on the object is often wrong (docs/recon.md, light
 //! groups). Once the shading term runs, the current surface gives each object pixel its
-//! normal, so each light's unshadowed irradiance `u_j = E_j max(0, n . l_j) / d_j^2` is
+//! normal, taken from the grid as the shading term takes it (`ReconConfig::shading_normal`),
+//! so each light's unshadowed irradiance `u_j = E_j max(0, n . l_j) / d_j^2` is
 //! known and only the albedo `rho` is left: photo `k`, lit by the lights `S_k`, shows
 //! `I_k = rho sum_{j in T_k} u_j` for the subset `T_k` of its lights that reach the point.
 //! Starting from the second largest ratio of a photo to its all-lit level (a shadow only
@@ -20,7 +21,7 @@ use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use super::hits::Hit;
-use super::shading::{ShadingImages, MIN_COS};
+use super::shading::{self, NormalKind, ShadingImages, MIN_COS};
 use super::{ReconInput, SdfGrid};
 use crate::masks::UNSURE;
 use crate::rig::Light;
@@ -35,26 +36,26 @@ type Label = (usize, f32, f32);
 const ROUNDS: usize = 3;
 
 /// The masks and confidences of `base` with the object pixels of `hit_list` decoded from the
-/// surface `g`; `None` without grouped photos, or when the masks were given rather than
-/// thresholded from the photos. Only `masks` and `confidence` of the result are
-/// meant to be read (it holds no photos and no silhouette).
+/// surface `g`, its normals taken as `normal` says; `None` without grouped photos, or when
+/// the masks were given rather than thresholded from the photos. Only `masks` and
+/// `confidence` of the result are meant to be read (it holds no photos and no silhouette).
 pub(crate) fn redecode(
     g: &SdfGrid,
     base: &ReconInput,
     images: &ShadingImages,
     hit_list: &[Hit],
     lights_world: &[Light],
+    normal: NormalKind,
 ) -> Option<ReconInput> {
     let groups = images.groups.as_ref().filter(|_| images.masks_from_photos)?;
     let npix = (base.width * base.height) as usize;
     let nl = lights_world.len();
-    let inv_voxel = (1.0 / g.voxel) as f32;
     let updates: Vec<(usize, Vec<Label>)> = hit_list
         .par_iter()
         .filter(|h| h.on_object && h.edge.is_none())
         .filter_map(|h| {
             let p = h.pixel as usize;
-            let gr = g.stencil(h.x)?.gradient(inv_voxel);
+            let gr = shading::gradient_at(g, h.x, normal)?;
             let gn = (gr[0] * gr[0] + gr[1] * gr[1] + gr[2] * gr[2]).sqrt();
             if gn.is_nan() || gn <= 0.1 {
                 return None;
@@ -305,15 +306,16 @@ mod tests {
             masks_from_photos: true,
         };
         let hits = [Hit { pixel: 0, x, on_object: true, edge: None }];
-        let got = redecode(&g, &base, &images, &hits, &lights).expect("grouped, thresholded");
+        let got = redecode(&g, &base, &images, &hits, &lights, NormalKind::default())
+            .expect("grouped, thresholded");
         let conf = got.confidence.as_ref().unwrap();
         assert_eq!([0, 1, 2, 3].map(|j| got.masks[j][0]), [1.0, 0.0, 1.0, 1.0]);
         assert_eq!([0, 1, 2, 3].map(|j| conf[j][0]), [1.0; 4]);
         // The other pixel had no hit: as given.
         assert_eq!([0, 1, 2, 3].map(|j| (got.masks[j][1], conf[j][1])), [(0.5, 1.0); 4]);
         let given = ShadingImages { masks_from_photos: false, ..images.clone() };
-        assert!(redecode(&g, &base, &given, &hits, &lights).is_none());
+        assert!(redecode(&g, &base, &given, &hits, &lights, NormalKind::default()).is_none());
         let single = ShadingImages { groups: None, ..images };
-        assert!(redecode(&g, &base, &single, &hits, &lights).is_none());
+        assert!(redecode(&g, &base, &single, &hits, &lights, NormalKind::default()).is_none());
     }
 }

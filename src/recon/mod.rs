@@ -308,7 +308,8 @@ pub fn reconstruct_with(
                         floor_px =
                             shading::floor_shading_pixels(&hit_list, images, shading_fit.min_intensity);
                     }
-                    regrouped = groups::redecode(&g, lin, images, &hit_list, &lights_world);
+                    regrouped =
+                        groups::redecode(&g, lin, images, &hit_list, &lights_world, shading_fit.normal);
                 }
                 if pairs.is_empty() {
                     return Err(ReconError::Input("no shadow ray meets the bound".into()));

@@ -163,6 +163,11 @@ impl FitSettings {
     }
 }
 
+/// The grid's (unnormalised) gradient at `x`, taken as the shading term takes it.
+pub(crate) fn gradient_at(g: &SdfGrid, x: [f64; 3], kind: NormalKind) -> Option<[f32; 3]> {
+    NormalStencil::at(g, x, kind).map(|(_, gr)| gr)
+}
+
 /// One light's part of a pixel's fit.
 #[derive(Clone, Copy, Debug)]
 struct LightTerm {
