@@ -94,7 +94,7 @@ const DEPTH_CANDIDATES: usize = 6;
 /// is taken as lit by light bounced off the object, i.e. in shadow of the lamp.
 pub const GRAZING_MAX_RATIO: f32 = 1.3;
 /// Cosine under which light grazes a surface of fitted normal.
-const COS_FLOOR: f64 = 0.25;
+pub const COS_FLOOR: f64 = 0.25;
 
 /// Per pixel, per light (pixel-major, `npix * n`): the intensity the pixel would show if lit;
 /// 0 where the surface faces away from the light, negated where the light grazes it

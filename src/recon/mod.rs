@@ -18,6 +18,7 @@ pub mod confidence;
 mod cues;
 mod fill;
 pub mod floor;
+mod grazing;
 pub mod grid;
 mod groups;
 mod hits;
@@ -251,8 +252,9 @@ pub fn reconstruct_with(
         let mut pairs: Vec<(u32, u16)> = Vec::new();
         let op_step = (voxel as f32) / cfg.samples_per_voxel;
         let mut hidden: Vec<bool> = Vec::new();
-        // With grouped photos and the shading on: the object's masks decoded from the surface.
-        let mut regrouped: Option<ReconInput> = None;
+        // With the shading on and masks thresholded from the photos: the object's masks decoded
+        // from the surface (grouped photos), or their grazing lights made unsure (one per photo).
+        let mut redecoded: Option<ReconInput> = None;
         for step in first_step..steps {
             if step % rehit == 0 {
                 let cancel = control.cancel.is_some_and(|c| c.load(std::sync::atomic::Ordering::Relaxed));
@@ -308,8 +310,18 @@ pub fn reconstruct_with(
                         floor_px =
                             shading::floor_shading_pixels(&hit_list, images, shading_fit.min_intensity);
                     }
-                    regrouped =
+                    redecoded =
                         groups::redecode(&g, lin, images, &hit_list, &lights_world, shading_fit.normal);
+                    if redecoded.is_none() {
+                        redecoded = grazing::unsure_at_grazing(
+                            &g,
+                            lin,
+                            images,
+                            &hit_list,
+                            &lights_world,
+                            shading_fit.normal,
+                        );
+                    }
                 }
                 if pairs.is_empty() {
                     return Err(ReconError::Input("no shadow ray meets the bound".into()));
@@ -326,7 +338,7 @@ pub fn reconstruct_with(
                 (0..cfg.batch.min(pairs.len() * 4)).map(|_| pairs[rng.below(pairs.len())]).collect();
             let term = ShadowTerm {
                 g: &g,
-                lin: regrouped.as_ref().unwrap_or(lin),
+                lin: redecoded.as_ref().unwrap_or(lin),
                 hit_list: &hit_list,
                 lights_world: &lights_world,
                 rays: &rays,
