@@ -44,12 +44,7 @@ pub(crate) fn unsure_at_grazing(
         .par_iter()
         .filter(|h| h.on_object && h.edge.is_none())
         .filter_map(|h| {
-            let gr = shading::gradient_at(g, h.x, normal)?;
-            let gn = (gr[0] * gr[0] + gr[1] * gr[1] + gr[2] * gr[2]).sqrt();
-            if gn.is_nan() || gn <= 0.1 {
-                return None;
-            }
-            let n = Vector3::new((gr[0] / gn) as f64, (gr[1] / gn) as f64, (gr[2] / gn) as f64);
+            let n = shading::unit_normal_at(g, h.x, normal)?;
             let x = Vector3::from(h.x);
             let grazing: Vec<usize> = lights_world
                 .iter()
@@ -69,15 +64,7 @@ pub(crate) fn unsure_at_grazing(
             confidence[j][p] = confidence[j][p].min(UNSURE);
         }
     }
-    Some(ReconInput {
-        rig: base.rig.clone(),
-        width: base.width,
-        height: base.height,
-        masks: base.masks.clone(),
-        confidence: Some(confidence),
-        silhouette: None,
-        shading: None,
-    })
+    Some(base.with_labels(base.masks.clone(), confidence))
 }
 
 #[cfg(test)]

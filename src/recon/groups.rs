@@ -55,12 +55,7 @@ pub(crate) fn redecode(
         .filter(|h| h.on_object && h.edge.is_none())
         .filter_map(|h| {
             let p = h.pixel as usize;
-            let gr = shading::gradient_at(g, h.x, normal)?;
-            let gn = (gr[0] * gr[0] + gr[1] * gr[1] + gr[2] * gr[2]).sqrt();
-            if gn.is_nan() || gn <= 0.1 {
-                return None;
-            }
-            let n = Vector3::new((gr[0] / gn) as f64, (gr[1] / gn) as f64, (gr[2] / gn) as f64);
+            let n = shading::unit_normal_at(g, h.x, normal)?;
             let x = Vector3::from(h.x);
             let u: Vec<f64> = lights_world
                 .iter()
@@ -96,15 +91,7 @@ pub(crate) fn redecode(
             }
         }
     }
-    Some(ReconInput {
-        rig: base.rig.clone(),
-        width: base.width,
-        height: base.height,
-        masks,
-        confidence: Some(confidence),
-        silhouette: None,
-        shading: None,
-    })
+    Some(base.with_labels(masks, confidence))
 }
 
 /// One pixel's decode: `u[j]` the unshadowed irradiance of light `j` (0 where it does not

@@ -53,6 +53,22 @@ pub struct ReconInput {
     pub shading: Option<ShadingImages>,
 }
 
+impl ReconInput {
+    /// The same rig and view with other masks and confidences, for the shadow term alone: it
+    /// holds no photos and no silhouette.
+    pub(crate) fn with_labels(&self, masks: Vec<Vec<f32>>, confidence: Vec<Vec<f32>>) -> ReconInput {
+        ReconInput {
+            rig: self.rig.clone(),
+            width: self.width,
+            height: self.height,
+            masks,
+            confidence: Some(confidence),
+            silhouette: None,
+            shading: None,
+        }
+    }
+}
+
 /// Which cues the reconstruction fits.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]

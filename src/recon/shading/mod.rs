@@ -163,9 +163,15 @@ impl FitSettings {
     }
 }
 
-/// The grid's (unnormalised) gradient at `x`, taken as the shading term takes it.
-pub(crate) fn gradient_at(g: &SdfGrid, x: [f64; 3], kind: NormalKind) -> Option<[f32; 3]> {
-    NormalStencil::at(g, x, kind).map(|(_, gr)| gr)
+/// The surface's unit normal at `x`, taken from the grid as the shading term takes it; `None`
+/// off the grid or where the gradient is under 0.1 (no surface to speak of).
+pub(crate) fn unit_normal_at(g: &SdfGrid, x: [f64; 3], kind: NormalKind) -> Option<Vector3<f64>> {
+    let (_, gr) = NormalStencil::at(g, x, kind)?;
+    let gn = (gr[0] * gr[0] + gr[1] * gr[1] + gr[2] * gr[2]).sqrt();
+    if gn.is_nan() || gn <= 0.1 {
+        return None;
+    }
+    Some(Vector3::new((gr[0] / gn) as f64, (gr[1] / gn) as f64, (gr[2] / gn) as f64))
 }
 
 /// One light's part of a pixel's fit.
