@@ -365,6 +365,7 @@ pub fn bench_capture(
         let failed = match (&rec.current, &e) {
             (Some((s, _)), _) => *s,
             (None, pipeline::PipelineError::Stage { stage, .. }) => *stage,
+            (None, pipeline::PipelineError::Rig { stage, .. }) => *stage,
             (None, pipeline::PipelineError::Cancelled { stage }) => *stage,
             // OUT is locked by another run: refused before the first stage.
             (None, pipeline::PipelineError::Locked(_)) => pipeline::Stage::Calibration,

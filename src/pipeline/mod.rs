@@ -165,6 +165,15 @@ pub enum PipelineError {
         /// What went wrong.
         cause: String,
     },
+    /// `rig.json` could not be read; the rig file's error names the file.
+    #[error("stage {stage}: {source}")]
+    Rig {
+        /// The stage that read it.
+        stage: Stage,
+        /// What went wrong, with the file.
+        #[source]
+        source: Box<crate::rig::RigFileError>,
+    },
     /// Another run is writing into OUT (`OUT/.lock`).
     #[error(transparent)]
     Locked(#[from] lock::LockError),

@@ -206,7 +206,8 @@ pub fn read_calibration(out: &Path) -> Result<Calibration, PipelineError> {
 pub fn read_calibration_in(out: &Path, capture: Option<&Path>) -> Result<Calibration, PipelineError> {
     let st = Stage::Calibration;
     let rig_path = out.join("rig.json");
-    let rig = Rig::read_json_in(&rig_path, capture).map_err(|e| stage_err(st, &rig_path, e))?;
+    let rig = Rig::read_json_in(&rig_path, capture)
+        .map_err(|e| PipelineError::Rig { stage: st, source: Box::new(e) })?;
     let path = out.join("calibration.json");
     let text = std::fs::read_to_string(&path).map_err(|e| stage_err(st, &path, e))?;
     let json: CalibrationJson = serde_json::from_str(&text).map_err(|e| stage_err(st, &path, e))?;
@@ -219,4 +220,20 @@ pub fn read_calibration_in(out: &Path, capture: Option<&Path>) -> Result<Calibra
         light_sigma,
         spheres: json.spheres,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A missing `rig.json` is named once, after the stage, with the OS's reason.
+    #[test]
+    fn a_missing_rig_file_is_named_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let e = read_calibration(dir.path()).expect_err("no rig.json must be an error");
+        let msg = e.to_string();
+        assert!(msg.starts_with("stage calibration: "), "{msg}");
+        assert_eq!(msg.matches("rig.json").count(), 1, "{msg}");
+        assert!(std::error::Error::source(&e).is_some(), "the rig file's error is kept as the cause");
+    }
 }
