@@ -23,8 +23,10 @@ use super::Stage;
 /// the stages' declarations, files named relative to the capture; 3: a known ground is held
 /// in rig.json by its file, and grouped photos get the shading cue; 4: on a known non-planar
 /// ground the pins take a second pass, and the maps take skins on the ground for ground; 5: the
-/// silhouette leaves out ground that every photo shows as ground).
-pub const CACHE_VERSION: u64 = 5;
+/// silhouette leaves out ground that every photo shows as ground; 6: the reconstruction makes
+/// labels at grazing light on its surface unsure, and its decode of grouped photos counts a
+/// shadowed light's share).
+pub const CACHE_VERSION: u64 = 6;
 
 /// What one stage reads: the declaration its cache key is the hash of.
 #[derive(Clone, Debug, Default, PartialEq)]

@@ -5,7 +5,9 @@
 //! normal, taken from the grid as the shading term takes it (`ReconConfig::shading_normal`),
 //! so each light's unshadowed irradiance `u_j = E_j max(0, n . l_j) / d_j^2` is
 //! known and only the albedo `rho` is left: photo `k`, lit by the lights `S_k`, shows
-//! `I_k = rho sum_{j in T_k} u_j` for the subset `T_k` of its lights that reach the point.
+//! `I_k = rho (sum_{j in T_k} u_j + s sum_{j in S_k \ T_k} u_j)` for the subset `T_k` of its
+//! lights that reach the point, the shadowed ones giving the share `s` ([`SHADOWED_SHARE`])
+//! that comes back from around the point.
 //! Starting from the second largest ratio of a photo to its all-lit level (a shadow only
 //! darkens), every `T_k` is decoded as the nearest level and `rho` refitted by least squares
 //! on the photos with something lit, for three rounds of decoding.
@@ -34,6 +36,14 @@ type Label = (usize, f32, f32);
 
 /// Rounds of decoding the subsets (with an albedo refit between them).
 const ROUNDS: usize = 3;
+
+/// What a light that does not reach the point is taken still to give it, as a share of its
+/// unshadowed irradiance: a shadowed point is not black but lit by what the lit board and the
+/// object around it send back (on rig-chair a shadowed point shows a median 46 % of its lit
+/// level). A photo's level for the lit subset `T` of its lights `S` is then
+/// `rho (sum_{T} u_j + SHADOWED_SHARE sum_{S \ T} u_j)`. Chosen on the three grouped captures
+/// of docs/recon.md ("light groups") over 0, 0.15, 0.3 and 0.45, three seeds each.
+const SHADOWED_SHARE: f64 = 0.3;
 
 /// The masks and confidences of `base` with the object pixels of `hit_list` decoded from the
 /// surface `g`, its normals taken as `normal` says; `None` without grouped photos, or when
@@ -112,8 +122,14 @@ fn decode_pixel(groups: &[Vec<usize>], u: &[f64], obs: impl Fn(usize) -> Option<
             (!facing.is_empty()).then_some((i, facing))
         })
         .collect();
-    let level =
+    // The direct irradiance of the subset `t` of the facing lights `f`, and the level the
+    // photo shows when `t` is lit: the direct part plus the share the shadowed ones give.
+    let direct =
         |f: &[usize], t: u32| -> f64 { (0..f.len()).filter(|&m| t & (1 << m) != 0).map(|m| u[f[m]]).sum() };
+    let level = |f: &[usize], t: u32| -> f64 {
+        let lit = direct(f, t);
+        lit + SHADOWED_SHARE * (direct(f, (1u32 << f.len()) - 1) - lit)
+    };
     // A shadow only darkens, so each photo's ratio to its all-lit level is at most rho: the
     // start is the second largest ratio (the largest may be a highlight).
     let mut ratios: Vec<f64> = photos.iter().map(|(i, f)| i / level(f, (1u32 << f.len()) - 1)).collect();
@@ -136,7 +152,7 @@ fn decode_pixel(groups: &[Vec<usize>], u: &[f64], obs: impl Fn(usize) -> Option<
         let (mut num, mut den, mut lit) = (0.0f64, 0.0f64, 0usize);
         for ((i, f), &t) in photos.iter().zip(&sets) {
             let s = level(f, t);
-            if s > 0.0 {
+            if direct(f, t) > 0.0 {
                 num += i * s;
                 den += s * s;
                 lit += 1;
@@ -187,15 +203,21 @@ fn decode_pixel(groups: &[Vec<usize>], u: &[f64], obs: impl Fn(usize) -> Option<
 mod tests {
     use super::*;
 
+    /// What a photo shows at albedo `rho` with `lit` the irradiance of its lit lights and
+    /// `shadowed` that of its shadowed ones, as the decode models it.
+    fn seen(rho: f64, lit: f64, shadowed: f64) -> f64 {
+        rho * (lit + SHADOWED_SHARE * shadowed)
+    }
+
     /// Photos of two lights and of one: the albedo and every light's state come back from
     /// intensities rendered with some lights shadowed.
     #[test]
     fn decodes_shadowed_lights_of_each_photo() {
         let groups = vec![vec![0, 1], vec![2, 3], vec![4], vec![5, 6]];
-        let u = [0.5, 0.2, 0.4, 0.1, 0.3, 0.25, 0.15];
+        let u = [0.5, 0.2, 0.4, 0.15, 0.3, 0.25, 0.15];
         let rho = 0.8;
         // Lights 1 and 2 shadowed.
-        let obs = [rho * 0.5, rho * 0.1, rho * 0.3, rho * 0.4];
+        let obs = [seen(rho, 0.5, 0.2), seen(rho, 0.15, 0.4), rho * 0.3, rho * 0.4];
         let got = decode_pixel(&groups, &u, |k| Some(obs[k])).unwrap();
         let state: Vec<(usize, f32)> = got.iter().filter(|l| l.2 >= 1.0).map(|l| (l.0, l.1)).collect();
         assert_eq!(state, vec![(0, 1.0), (1, 0.0), (2, 0.0), (3, 1.0), (4, 1.0), (5, 1.0), (6, 1.0)]);
@@ -215,8 +237,8 @@ mod tests {
         };
         // Light 1 lit in both photos.
         assert_eq!(label([rho * 0.7, rho * 0.6, rho * 0.3, rho * 0.35], 1), (1, 1.0, 1.0));
-        // Photo 0 says light 1 is lit (0.7), photo 1 that it is dark (0.4 alone).
-        assert!(label([rho * 0.7, rho * 0.4, rho * 0.3, rho * 0.35], 1).2 < 1.0);
+        // Photo 0 says light 1 is lit (0.7), photo 1 that it is dark (light 2 alone).
+        assert!(label([rho * 0.7, seen(rho, 0.4, 0.2), rho * 0.3, rho * 0.35], 1).2 < 1.0);
     }
 
     /// Two equally bright lights, one of them lit: either could be, so neither is decided.
@@ -224,7 +246,7 @@ mod tests {
     fn equal_lights_half_lit_stay_unsure() {
         let groups = vec![vec![0, 1], vec![2], vec![3]];
         let u = [0.3, 0.3, 0.5, 0.4];
-        let obs = [0.3, 0.5, 0.4];
+        let obs = [seen(1.0, 0.3, 0.3), 0.5, 0.4];
         let got = decode_pixel(&groups, &u, |k| Some(obs[k])).unwrap();
         assert!(got.iter().filter(|l| l.0 < 2).all(|l| l.2 < 1.0), "{got:?}");
         assert!(got.iter().filter(|l| l.0 >= 2).all(|l| l.2 >= 1.0 && l.1 == 1.0), "{got:?}");
@@ -283,8 +305,9 @@ mod tests {
         };
         // Photos [0, 1], [2], [3] at albedo 0.6, light 1 shadowed.
         let photo = |v: f32| vec![0.6 * v, 0.0];
+        let shadowed = SHADOWED_SHARE as f32 * u[1];
         let images = ShadingImages {
-            intensity: vec![photo(u[0]), photo(u[2]), photo(u[3])],
+            intensity: vec![photo(u[0] + shadowed), photo(u[2]), photo(u[3])],
             weight: vec![vec![1.0; 2]; 3],
             light_scale: vec![1.0; 4],
             noise: 0.0,
