@@ -1,15 +1,15 @@
 //! Object labels at grazing light made unsure, from the surface being fitted (one light per
-//! photo, masks thresholded from the photos, a ground plane). The masks stage labels an object pixel with a
-//! normal it fits to that pixel's photos, and marks a light unsure where that normal meets it
-//! under [`COS_FLOOR`]: there the lit surface is dark and a shadow is hard to tell from it.
-//! Where the fitted normal is wrong, near-terminator pixels come out as sure shadows (on the
-//! knots, most of the lit-as-shadow labels on the object; docs/recon.md, "Grazing light on
-//! the surface"). Once the shading term runs, the surface's own normal (taken as the shading
-//! term takes it) gives the same test a second opinion: a light within [`COS_FLOOR`] of
-//! tangent at the pixel's visible point, on either side (that normal is itself some degrees
-//! off), caps that label's confidence at [`UNSURE`]. Labels
-//! are never flipped, and confidence only goes down; it is redone at every re-hit of the
-//! surface and depends only on the grid.
+//! photo, masks thresholded from the photos, a ground plane). The masks stage labels an object
+//! pixel with a normal it fits to that pixel's photos, and marks a light unsure where that
+//! normal meets it under [`COS_FLOOR`]: there the lit surface is dark and a shadow is hard to
+//! tell from it. Where the fitted normal is wrong, near-terminator pixels come out as sure
+//! shadows (on the knots, most of the lit-as-shadow labels on the object; docs/recon.md,
+//! "Grazing light on the surface"). Once the shading term runs, the surface's own normal (taken
+//! as the shading term takes it) gives the same test a second opinion: a light within
+//! [`COS_FLOOR`] of tangent at the pixel's visible point, on either side (that normal is itself
+//! some degrees off), caps that label's confidence at [`UNSURE`]. Labels are never flipped, and
+//! confidence only goes down; it is redone at every re-hit of the surface and depends only on
+//! the grid.
 
 use nalgebra::Vector3;
 use rayon::prelude::*;
