@@ -202,9 +202,58 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
+/// An error as one line a person can act on: its chain of causes, outermost first. Many
+/// errors end their own message with their cause's (`"{path}: {source}"`), so a cause that
+/// the line already ends with is not said again; one that only appears inside it is.
+pub fn error_line<'a>(chain: impl IntoIterator<Item = &'a (dyn std::error::Error + 'static)>) -> String {
+    let mut line = String::new();
+    for cause in chain.into_iter().map(|c| c.to_string()) {
+        if line.ends_with(&cause) {
+            continue;
+        }
+        if !line.is_empty() {
+            line.push_str(": ");
+        }
+        line.push_str(&cause);
+    }
+    line
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A cause its parent already ends with is said once; one that only appears inside an
+    /// earlier message is kept.
+    #[test]
+    fn error_line_says_each_cause_once() {
+        #[derive(Debug, thiserror::Error)]
+        #[error("{text}")]
+        struct E {
+            text: String,
+            #[source]
+            source: Option<Box<E>>,
+        }
+        let chain = |texts: &[&str]| {
+            texts
+                .iter()
+                .rev()
+                .fold(None, |source: Option<Box<E>>, t| Some(Box::new(E { text: t.to_string(), source })))
+        };
+        let line = |texts: &[&str]| {
+            let e = anyhow::Error::new(*chain(texts).unwrap());
+            error_line(e.chain())
+        };
+        let io = "No such file or directory (os error 2)";
+        let rig = format!("OUT/rig.json: {io}");
+        assert_eq!(
+            line(&[&format!("stage calibration: {rig}"), &rig, io]),
+            format!("stage calibration: {rig}")
+        );
+        // "bad" appears inside the path but is its own cause.
+        assert_eq!(line(&["reading bad/capture.toml", "bad"]), "reading bad/capture.toml: bad");
+        assert_eq!(line(&["a", "b"]), "a: b");
+    }
 
     #[test]
     fn colour_only_on_a_terminal_without_no_color() {

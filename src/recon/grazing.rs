@@ -1,5 +1,5 @@
 //! Object labels at grazing light made unsure, from the surface being fitted (one light per
-//! photo, masks thresholded from the photos, a ground plane). The masks stage labels an object
+//! photo, masks thresholded from the photos, a known ground). The masks stage labels an object
 //! pixel with a normal it fits to that pixel's photos, and marks a light unsure where that
 //! normal meets it under [`COS_FLOOR`]: there the lit surface is dark and a shadow is hard to
 //! tell from it. Where the fitted normal is wrong, near-terminator pixels come out as sure
@@ -23,7 +23,7 @@ use crate::rig::Light;
 
 /// The masks and confidences of `base` with the object labels of `hit_list` whose light
 /// meets the surface `g` at `|cos| <` [`COS_FLOOR`] capped at [`UNSURE`] confidence; `None`
-/// with grouped photos (see [`super::groups`]), without a ground plane (the masks there come
+/// with grouped photos (see [`super::groups`]), without a known ground (the masks there come
 /// from an intensity split with no normal test), or when the masks were given rather than
 /// thresholded from the photos. Only `masks` and `confidence` of the result are meant to be
 /// read.

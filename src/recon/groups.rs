@@ -152,6 +152,8 @@ fn decode_pixel(groups: &[Vec<usize>], u: &[f64], obs: impl Fn(usize) -> Option<
         let (mut num, mut den, mut lit) = (0.0f64, 0.0f64, 0usize);
         for ((i, f), &t) in photos.iter().zip(&sets) {
             let s = level(f, t);
+            // A photo decoded as all dark would carry the albedo only through the share,
+            // which is the least certain part of the model: it is left out of the refit.
             if direct(f, t) > 0.0 {
                 num += i * s;
                 den += s * s;
@@ -221,6 +223,12 @@ mod tests {
         let got = decode_pixel(&groups, &u, |k| Some(obs[k])).unwrap();
         let state: Vec<(usize, f32)> = got.iter().filter(|l| l.2 >= 1.0).map(|l| (l.0, l.1)).collect();
         assert_eq!(state, vec![(0, 1.0), (1, 0.0), (2, 0.0), (3, 1.0), (4, 1.0), (5, 1.0), (6, 1.0)]);
+        // A weaker lit light beside a shadowed one: the share narrows its lit and dark levels
+        // to 0.7 x 0.1 = 0.07 apart, under 15 % of the photo's all-lit 0.5, so it stays unsure.
+        let u_weak = [0.5, 0.2, 0.4, 0.1, 0.3, 0.25, 0.15];
+        let obs = [seen(rho, 0.5, 0.2), seen(rho, 0.1, 0.4), rho * 0.3, rho * 0.4];
+        let got = decode_pixel(&groups, &u_weak, |k| Some(obs[k])).unwrap();
+        assert!(got.iter().any(|l| l.0 == 3 && l.2 < 1.0), "{got:?}");
     }
 
     /// A light in two photos: decided where both decide it alike, unsure where they differ.

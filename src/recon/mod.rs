@@ -254,7 +254,7 @@ pub fn reconstruct_with(
         let mut hidden: Vec<bool> = Vec::new();
         // With the shading on and masks thresholded from the photos: the object's masks decoded
         // from the surface (grouped photos), or their grazing lights made unsure (one per photo).
-        let mut redecoded: Option<ReconInput> = None;
+        let mut labels_from_surface: Option<ReconInput> = None;
         for step in first_step..steps {
             if step % rehit == 0 {
                 let cancel = control.cancel.is_some_and(|c| c.load(std::sync::atomic::Ordering::Relaxed));
@@ -310,10 +310,10 @@ pub fn reconstruct_with(
                         floor_px =
                             shading::floor_shading_pixels(&hit_list, images, shading_fit.min_intensity);
                     }
-                    redecoded =
+                    labels_from_surface =
                         groups::redecode(&g, lin, images, &hit_list, &lights_world, shading_fit.normal);
-                    if redecoded.is_none() {
-                        redecoded = grazing::unsure_at_grazing(
+                    if labels_from_surface.is_none() {
+                        labels_from_surface = grazing::unsure_at_grazing(
                             &g,
                             lin,
                             images,
@@ -338,7 +338,7 @@ pub fn reconstruct_with(
                 (0..cfg.batch.min(pairs.len() * 4)).map(|_| pairs[rng.below(pairs.len())]).collect();
             let term = ShadowTerm {
                 g: &g,
-                lin: redecoded.as_ref().unwrap_or(lin),
+                lin: labels_from_surface.as_ref().unwrap_or(lin),
                 hit_list: &hit_list,
                 lights_world: &lights_world,
                 rays: &rays,

@@ -71,7 +71,8 @@ pub fn score_hull(
     let carved = out.join("sdf_carved.bin");
     let grid = crate::recon::SdfGrid::read(&carved).map_err(|e| stage_err(st, &carved, e))?;
     let rig_path = out.join("rig.json");
-    let rig = crate::rig::Rig::read_json(&rig_path).map_err(|e| stage_err(st, &rig_path, e))?;
+    let rig = crate::rig::Rig::read_json(&rig_path)
+        .map_err(|e| PipelineError::Rig { stage: st, source: Box::new(e) })?;
     // The carved hull never met the shading term: its normals are a shadows-only field's.
     let export = export.clone().fitted(false);
     let mut m = score_grid(&grid, &rig, gt, &export, opts, &out.join(".hull-eval"))?;
@@ -123,7 +124,8 @@ pub fn error_vs_time(
     }
     let index = read_index(&dir).map_err(|e| stage_err(st, &dir.join(SNAPSHOT_INDEX), e))?;
     let rig_path = out.join("rig.json");
-    let rig = crate::rig::Rig::read_json(&rig_path).map_err(|e| stage_err(st, &rig_path, e))?;
+    let rig = crate::rig::Rig::read_json(&rig_path)
+        .map_err(|e| PipelineError::Rig { stage: st, source: Box::new(e) })?;
     let truth = TrueMaps::read(gt)?;
     let mut points = Vec::with_capacity(index.snapshots.len() + 2);
     if let Some(h) = &metrics.hull {

@@ -168,7 +168,7 @@ impl FitSettings {
 pub(crate) fn unit_normal_at(g: &SdfGrid, x: [f64; 3], kind: NormalKind) -> Option<Vector3<f64>> {
     let (_, gr) = NormalStencil::at(g, x, kind)?;
     let gn = (gr[0] * gr[0] + gr[1] * gr[1] + gr[2] * gr[2]).sqrt();
-    if gn.is_nan() || gn <= 0.1 {
+    if !gn.is_finite() || gn <= 0.1 {
         return None;
     }
     Some(Vector3::new((gr[0] / gn) as f64, (gr[1] / gn) as f64, (gr[2] / gn) as f64))
