@@ -11,7 +11,6 @@
 //! confidence only goes down; it is redone at every re-hit of the surface and depends only on
 //! the grid.
 
-use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use super::hits::{world_ground, Hit};
@@ -38,14 +37,8 @@ pub(crate) fn unsure_at_grazing(
     if images.groups.is_some() || !images.masks_from_photos || !world_ground(&base.rig) {
         return None;
     }
-    let npix = (base.width * base.height) as usize;
-    let nl = lights_world.len();
-    let updates: Vec<(usize, Vec<usize>)> = hit_list
-        .par_iter()
-        .filter(|h| h.on_object && h.edge.is_none())
-        .filter_map(|h| {
-            let n = shading::unit_normal_at(g, h.x, normal)?;
-            let x = Vector3::from(h.x);
+    let updates: Vec<(usize, Vec<usize>)> = shading::object_normals(g, hit_list, normal)
+        .filter_map(|(p, x, n)| {
             let grazing: Vec<usize> = lights_world
                 .iter()
                 .enumerate()
@@ -55,10 +48,10 @@ pub(crate) fn unsure_at_grazing(
                 })
                 .map(|(j, _)| j)
                 .collect();
-            (!grazing.is_empty()).then_some((h.pixel as usize, grazing))
+            (!grazing.is_empty()).then_some((p, grazing))
         })
         .collect();
-    let mut confidence = base.confidence.clone().unwrap_or_else(|| vec![vec![1.0; npix]; nl]);
+    let mut confidence = base.confidence_or_sure();
     for (p, lights) in updates {
         for j in lights {
             confidence[j][p] = confidence[j][p].min(UNSURE);
@@ -69,6 +62,8 @@ pub(crate) fn unsure_at_grazing(
 
 #[cfg(test)]
 mod tests {
+    use nalgebra::Vector3;
+
     use super::*;
     use crate::capture::config::Encoding;
     use crate::geom::{CameraModel, Pose};

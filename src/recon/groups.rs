@@ -19,7 +19,6 @@
 //! re-hit of the surface, and it depends only on the grid, so a resumed run decodes as an
 //! uninterrupted one.
 
-use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use super::hits::Hit;
@@ -58,15 +57,8 @@ pub(crate) fn redecode(
     normal: NormalKind,
 ) -> Option<ReconInput> {
     let groups = images.groups.as_ref().filter(|_| images.masks_from_photos)?;
-    let npix = (base.width * base.height) as usize;
-    let nl = lights_world.len();
-    let updates: Vec<(usize, Vec<Label>)> = hit_list
-        .par_iter()
-        .filter(|h| h.on_object && h.edge.is_none())
-        .filter_map(|h| {
-            let p = h.pixel as usize;
-            let n = shading::unit_normal_at(g, h.x, normal)?;
-            let x = Vector3::from(h.x);
+    let updates: Vec<(usize, Vec<Label>)> = shading::object_normals(g, hit_list, normal)
+        .filter_map(|(p, x, n)| {
             let u: Vec<f64> = lights_world
                 .iter()
                 .enumerate()
@@ -90,7 +82,7 @@ pub(crate) fn redecode(
         })
         .collect();
     let mut masks = base.masks.clone();
-    let mut confidence = base.confidence.clone().unwrap_or_else(|| vec![vec![1.0; npix]; nl]);
+    let mut confidence = base.confidence_or_sure();
     for (p, labels) in updates {
         for (j, m, c) in labels {
             if c >= 1.0 {
@@ -111,50 +103,58 @@ pub(crate) fn redecode(
 /// fewer than two photos have something lit.
 fn decode_pixel(groups: &[Vec<usize>], u: &[f64], obs: impl Fn(usize) -> Option<f64>) -> Option<Vec<Label>> {
     let k_max = crate::capture::config::MAX_GROUP_LIGHTS;
-    // Per photo: its intensity and its facing lights (at most k_max).
-    let photos: Vec<(f64, Vec<usize>)> = groups
+    // Per photo: its intensity, its facing lights (at most k_max), and its level for each
+    // subset `t` of them lit (bit `m` of `t`: light `f[m]`): the direct irradiance of `t`
+    // plus the share the shadowed ones give. Every facing light has `u > 0`, so `t` is
+    // directly lit exactly when it is not empty.
+    let photos: Vec<(f64, Vec<usize>, Vec<f64>)> = groups
         .iter()
         .enumerate()
         .filter_map(|(k, grp)| {
             let i = obs(k)?;
             let facing: Vec<usize> =
                 grp.iter().copied().filter(|&j| u.get(j).is_some_and(|&v| v > 0.0)).take(k_max).collect();
-            (!facing.is_empty()).then_some((i, facing))
+            if facing.is_empty() {
+                return None;
+            }
+            let direct = |t: u32| -> f64 {
+                (0..facing.len()).filter(|&m| t & (1 << m) != 0).map(|m| u[facing[m]]).sum()
+            };
+            let all = direct((1u32 << facing.len()) - 1);
+            let levels = (0..1u32 << facing.len())
+                .map(|t| {
+                    let lit = direct(t);
+                    lit + SHADOWED_SHARE * (all - lit)
+                })
+                .collect();
+            Some((i, facing, levels))
         })
         .collect();
-    // The direct irradiance of the subset `t` of the facing lights `f`, and the level the
-    // photo shows when `t` is lit: the direct part plus the share the shadowed ones give.
-    let direct =
-        |f: &[usize], t: u32| -> f64 { (0..f.len()).filter(|&m| t & (1 << m) != 0).map(|m| u[f[m]]).sum() };
-    let level = |f: &[usize], t: u32| -> f64 {
-        let lit = direct(f, t);
-        lit + SHADOWED_SHARE * (direct(f, (1u32 << f.len()) - 1) - lit)
-    };
     // A shadow only darkens, so each photo's ratio to its all-lit level is at most rho: the
     // start is the second largest ratio (the largest may be a highlight).
-    let mut ratios: Vec<f64> = photos.iter().map(|(i, f)| i / level(f, (1u32 << f.len()) - 1)).collect();
+    let mut ratios: Vec<f64> = photos.iter().map(|(i, _, lv)| i / lv[lv.len() - 1]).collect();
     ratios.sort_by(|a, b| b.total_cmp(a));
     let mut rho = match ratios.len() {
         0 | 1 => return None,
         2 => ratios[0],
         _ => ratios[1],
     };
-    let mut sets: Vec<u32> = vec![0; photos.len()];
+    let mut sets: Vec<usize> = vec![0; photos.len()];
     for round in 0..ROUNDS {
-        for ((i, f), t) in photos.iter().zip(sets.iter_mut()) {
-            *t = (0..1u32 << f.len())
-                .min_by(|&a, &b| (i - rho * level(f, a)).abs().total_cmp(&(i - rho * level(f, b)).abs()))
+        for ((i, _, lv), t) in photos.iter().zip(sets.iter_mut()) {
+            *t = (0..lv.len())
+                .min_by(|&a, &b| (i - rho * lv[a]).abs().total_cmp(&(i - rho * lv[b]).abs()))
                 .unwrap_or(0);
         }
         if round + 1 == ROUNDS {
             break;
         }
         let (mut num, mut den, mut lit) = (0.0f64, 0.0f64, 0usize);
-        for ((i, f), &t) in photos.iter().zip(&sets) {
-            let s = level(f, t);
+        for ((i, _, lv), &t) in photos.iter().zip(&sets) {
             // A photo decoded as all dark would carry the albedo only through the share,
             // which is the least certain part of the model: it is left out of the refit.
-            if direct(f, t) > 0.0 {
+            if t != 0 {
+                let s = lv[t];
                 num += i * s;
                 den += s * s;
                 lit += 1;
@@ -170,14 +170,14 @@ fn decode_pixel(groups: &[Vec<usize>], u: &[f64], obs: impl Fn(usize) -> Option<
     }
     // (light, mask, decided) of every photo that holds the light.
     let mut votes: Vec<(usize, f32, bool)> = Vec::new();
-    for ((i, f), &t) in photos.iter().zip(&sets) {
-        let all = rho * level(f, (1u32 << f.len()) - 1);
+    for ((i, f, lv), &t) in photos.iter().zip(&sets) {
+        let all = rho * lv[lv.len() - 1];
         for (m, &j) in f.iter().enumerate() {
             // The nearest level with light j lit, and with it dark.
             let nearest = |on: bool| {
-                (0..1u32 << f.len())
+                (0..lv.len())
                     .filter(|&s| (s & (1 << m) != 0) == on)
-                    .map(|s| rho * level(f, s))
+                    .map(|s| rho * lv[s])
                     .min_by(|a, b| (i - a).abs().total_cmp(&(i - b).abs()))
                     .unwrap_or(0.0)
             };
@@ -203,6 +203,8 @@ fn decode_pixel(groups: &[Vec<usize>], u: &[f64], obs: impl Fn(usize) -> Option<
 
 #[cfg(test)]
 mod tests {
+    use nalgebra::Vector3;
+
     use super::*;
 
     /// What a photo shows at albedo `rho` with `lit` the irradiance of its lit lights and

@@ -54,6 +54,13 @@ pub struct ReconInput {
 }
 
 impl ReconInput {
+    /// Per light and pixel, the labels' confidence: as given, or 1 everywhere when none is
+    /// (as the shadow term reads a missing one).
+    pub(crate) fn confidence_or_sure(&self) -> Vec<Vec<f32>> {
+        let npix = (self.width * self.height) as usize;
+        self.confidence.clone().unwrap_or_else(|| vec![vec![1.0; npix]; self.masks.len()])
+    }
+
     /// The same rig and view with other masks and confidences, for the shadow term alone: it
     /// holds no photos and no silhouette.
     pub(crate) fn with_labels(&self, masks: Vec<Vec<f32>>, confidence: Vec<Vec<f32>>) -> ReconInput {

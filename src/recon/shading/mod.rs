@@ -174,6 +174,20 @@ pub(crate) fn unit_normal_at(g: &SdfGrid, x: [f64; 3], kind: NormalKind) -> Opti
     Some(Vector3::new((gr[0] / gn) as f64, (gr[1] / gn) as f64, (gr[2] / gn) as f64))
 }
 
+/// The object hits of `hit_list` away from the outline, each with its pixel, its point (as a
+/// vector) and the surface's unit normal there ([`unit_normal_at`]); hits without a normal
+/// are left out. What the decode of grouped photos and the grazing test read.
+pub(crate) fn object_normals<'a>(
+    g: &'a SdfGrid,
+    hit_list: &'a [Hit],
+    kind: NormalKind,
+) -> impl ParallelIterator<Item = (usize, Vector3<f64>, Vector3<f64>)> + 'a {
+    hit_list.par_iter().filter(|h| h.on_object && h.edge.is_none()).filter_map(move |h| {
+        let n = unit_normal_at(g, h.x, kind)?;
+        Some((h.pixel as usize, Vector3::from(h.x), n))
+    })
+}
+
 /// One light's part of a pixel's fit.
 #[derive(Clone, Copy, Debug)]
 struct LightTerm {
