@@ -25,8 +25,9 @@ use super::Stage;
 /// ground the pins take a second pass, and the maps take skins on the ground for ground; 5: the
 /// silhouette leaves out ground that every photo shows as ground; 6: the reconstruction makes
 /// labels at grazing light on its surface unsure, and its decode of grouped photos counts a
-/// shadowed light's share).
-pub const CACHE_VERSION: u64 = 6;
+/// shadowed light's share; 7: the hidden margin of the minimal-volume prior is taken normal to
+/// the visible surface).
+pub const CACHE_VERSION: u64 = 7;
 
 /// What one stage reads: the declaration its cache key is the hash of.
 #[derive(Clone, Debug, Default, PartialEq)]

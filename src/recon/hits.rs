@@ -6,6 +6,7 @@ use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 
 use super::grid::BLOCK3;
+use super::shading::{self, NormalKind};
 use super::{floor, render, ReconInput, SdfGrid};
 use crate::rig::{Ground, Rig};
 
@@ -202,18 +203,32 @@ pub(crate) fn add_edges(
 }
 
 /// Per stored value: true when its sample lies behind the visible surface as the camera sees
-/// it (farther than the pixel's current hit plus `margin`), so no camera ray observes it.
+/// it (farther along its pixel's ray than the pixel's current hit plus the margin), so no
+/// camera ray observes it. The margin is `margin` normal to the surface: along a ray that
+/// meets an object hit at angle `theta` to the surface's normal it is `margin / cos(theta)`,
+/// at most `stretch` times `margin`; ground hits keep `margin`.
 pub(crate) fn hidden_samples(
     g: &SdfGrid,
     input: &ReconInput,
     cam: &Vector3<f64>,
     hits: &[Hit],
     margin: f64,
+    stretch: f64,
 ) -> Vec<bool> {
     let npix = (input.width * input.height) as usize;
-    let mut t_vis = vec![f64::INFINITY; npix];
+    // Per pixel: how far along its ray a sample must lie to be hidden.
+    let mut t_hidden = vec![f64::INFINITY; npix];
     for h in hits {
-        t_vis[h.pixel as usize] = (Vector3::from(h.x) - cam).norm();
+        let to_hit = Vector3::from(h.x) - cam;
+        let t = to_hit.norm();
+        let mut along = margin;
+        if stretch > 1.0 && h.on_object {
+            if let Some(n) = shading::unit_normal_at(g, h.x, NormalKind::default()) {
+                let cos = (n.dot(&to_hit) / t).abs();
+                along = margin * (1.0 / cos.max(1e-6)).min(stretch);
+            }
+        }
+        t_hidden[h.pixel as usize] = t + along;
     }
     let (w, hgt) = (input.width as f64, input.height as f64);
     let mut hidden = vec![false; g.values.len()];
@@ -232,8 +247,7 @@ pub(crate) fn hidden_samples(
                         // Outside the image: never observed by the camera.
                         return true;
                     }
-                    let t = t_vis[v as usize * input.width as usize + u as usize];
-                    (Vector3::from(p) - cam).norm() > t + margin
+                    (Vector3::from(p) - cam).norm() > t_hidden[v as usize * input.width as usize + u as usize]
                 })
                 .collect();
             (s, flags)
@@ -249,4 +263,80 @@ pub(crate) fn hidden_samples(
 pub(crate) fn lights_in_world(rig: &Rig) -> Vec<crate::rig::Light> {
     let world_from_cam = rig.cam_from_world.inverse();
     rig.lights.iter().map(|l| l.transformed(&world_from_cam)).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Isometry3;
+
+    use super::*;
+    use crate::geom::CameraModel;
+    use crate::rig::Ground;
+
+    /// Whether the sample at `p` (a grid point) is flagged hidden.
+    fn hidden_at(g: &SdfGrid, hidden: &[bool], p: [f64; 3]) -> bool {
+        let (b, s) = g
+            .stored_block_list()
+            .into_iter()
+            .find(|&(b, _)| (0..BLOCK3).any(|l| near(g, b, l, p)))
+            .expect("a stored sample at p");
+        let l = (0..BLOCK3).find(|&l| near(g, b, l, p)).unwrap();
+        hidden[s * BLOCK3 + l]
+    }
+
+    fn near(g: &SdfGrid, b: usize, l: usize, p: [f64; 3]) -> bool {
+        let [i, j, k] = g.block_sample_ijk(b, l);
+        let q = g.sample_pos(i, j, k);
+        (0..3).all(|c| (q[c] - p[c]).abs() < 1e-9)
+    }
+
+    /// The plane z = 0 seen at 80 degrees from its normal, through one pixel that every
+    /// sample projects into. Along the ray the margin (3 voxels) reaches only half a voxel
+    /// into the solid, so a sample one voxel under the face, 2.39 from the camera against the
+    /// hit's 2 + 0.375, counts as hidden; with the margin taken normal to the face (stretch
+    /// 4: 1.5 along the ray) it does not, and a cap of 2 (0.75) still hides a sample 2.97
+    /// away.
+    #[test]
+    fn the_hidden_margin_is_taken_normal_to_a_grazing_face() {
+        let voxel = 0.125;
+        let g = SdfGrid::from_fn([-1.0, -1.0, -1.0], voxel, [16, 16, 16], 4.0, "board", |p| p[2] as f32);
+        let theta = 80f64.to_radians();
+        let ray = Vector3::new(0.0, theta.sin(), -theta.cos());
+        let hit = Point3::origin();
+        let eye = hit - 2.0 * ray;
+        // One pixel that every point in front of the camera projects into.
+        let world_from_cam = Isometry3::face_towards(&eye, &hit, &Vector3::z());
+        let input = ReconInput {
+            rig: Rig {
+                camera: CameraModel::pinhole(1, 1, 1e-3, 1e-3, 0.0, 0.0),
+                cam_from_world: world_from_cam.inverse(),
+                lights: Vec::new(),
+                has_board: false,
+                ground: Ground::None,
+                bound: None,
+            },
+            width: 1,
+            height: 1,
+            masks: Vec::new(),
+            confidence: None,
+            silhouette: None,
+            shading: None,
+        };
+        let hits = [Hit { pixel: 0, x: [0.0, 0.0, 0.0], on_object: true, edge: None }];
+        let margin = 3.0 * voxel;
+        let under_face = [0.0, 0.375, -0.125];
+        let far_along = [0.0, 0.875, -0.5];
+        let along_ray = hidden_samples(&g, &input, &eye.coords, &hits, margin, 1.0);
+        assert!(hidden_at(&g, &along_ray, under_face));
+        let normal = hidden_samples(&g, &input, &eye.coords, &hits, margin, 4.0);
+        assert!(!hidden_at(&g, &normal, under_face));
+        assert!(!hidden_at(&g, &normal, far_along));
+        // Capped at twice the margin: the far sample is hidden again, the near one is not.
+        let capped = hidden_samples(&g, &input, &eye.coords, &hits, margin, 2.0);
+        assert!(hidden_at(&g, &capped, far_along));
+        assert!(!hidden_at(&g, &capped, under_face));
+        // A ground hit keeps the margin along the ray.
+        let ground = [Hit { on_object: false, ..hits[0] }];
+        assert!(hidden_at(&g, &hidden_samples(&g, &input, &eye.coords, &ground, margin, 4.0), under_face));
+    }
 }

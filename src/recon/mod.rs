@@ -301,7 +301,14 @@ pub fn reconstruct_with(
                     add_edges(&g, lin, &cam, &rays, &mut hit_list);
                 }
                 if w_shrink > 0.0 {
-                    hidden = hidden_samples(&g, lin, &cam, &hit_list, cfg.hidden_margin_voxels * voxel);
+                    hidden = hidden_samples(
+                        &g,
+                        lin,
+                        &cam,
+                        &hit_list,
+                        cfg.hidden_margin_voxels * voxel,
+                        cfg.hidden_margin_stretch,
+                    );
                 }
                 pairs = shadow_pairs(&hit_list, &lights_world, &bound);
                 if let (true, Some(images)) = (shading_on, lin.shading.as_ref()) {

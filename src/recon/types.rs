@@ -132,6 +132,15 @@ pub struct ReconConfig {
     /// visible surface. Measured on fixtures/chair: 2 erodes the back of the thin legs
     /// (4.5 % of object pixels lost), 4 leaves hull remnants (Chamfer 1.9 mm vs 1.5 mm at 3).
     pub hidden_margin_voxels: f64,
+    /// The hidden margin is taken normal to the visible surface: along a camera ray that
+    /// meets the surface at angle `theta` to its normal it is `margin / cos(theta)`, at most
+    /// this many times `margin` (1: along the ray). Along the ray alone, a face seen at
+    /// grazing had its inside within a voxel of the face counted as hidden, and the prior
+    /// ate it. 4 chosen over 1, 2 and 4 on the twelve ground-plane captures of docs/recon.md
+    /// ("The hidden margin at grazing views"): normals better on all twelve, mean depth L1
+    /// 1.131 -> 1.026 mm.
+    #[serde(default = "default_hidden_margin_stretch")]
+    pub hidden_margin_stretch: f64,
     /// Keep the field at or above the carved hull's signed distance. The hull contains the
     /// object, so the object's SDF is at least the hull's everywhere: a hard constraint.
     pub hull_constraint: bool,
@@ -228,6 +237,10 @@ fn default_w_shading() -> f32 {
     0.5
 }
 
+fn default_hidden_margin_stretch() -> f64 {
+    4.0
+}
+
 fn default_shading_pixels() -> usize {
     2048
 }
@@ -291,6 +304,7 @@ impl Default for ReconConfig {
             hull_constraint: true,
             w_shrink: 200.0,
             hidden_margin_voxels: 3.0,
+            hidden_margin_stretch: default_hidden_margin_stretch(),
             start_offset: 0.0,
             silhouette_blend: true,
             image_scales: Vec::new(),
