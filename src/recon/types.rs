@@ -134,7 +134,7 @@ pub struct ReconConfig {
     pub hidden_margin_voxels: f64,
     /// The hidden margin is taken normal to the visible surface: along a camera ray that
     /// meets the surface at angle `theta` to its normal it is `margin / cos(theta)`, at most
-    /// this many times `margin` (1: along the ray). Along the ray alone, a face seen at
+    /// this many times `margin` (1, or less: along the ray). Along the ray alone, a face seen at
     /// grazing had its inside within a voxel of the face counted as hidden, and the prior
     /// ate it. 4 chosen over 1, 2 and 4 on the twelve ground-plane captures of docs/recon.md
     /// ("The hidden margin at grazing views"): normals better on all twelve, mean depth L1
